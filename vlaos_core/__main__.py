@@ -1,0 +1,41 @@
+"""Command line: `python -m vlaos_core COMMAND [SUBCOMMAND] [args]`.
+
+Each command lives in the module of its stage; this file only dispatches, so that
+importing one stage (e.g. the simulator) never pulls in another (e.g. torch).
+Every target is a function `main(argv: list[str]) -> int` that parses its own flags.
+"""
+import importlib
+import sys
+
+COMMANDS = {
+    "collect": ("vlaos_core.demos", "main_collect", "collect scripted demonstrations into HDF5"),
+    "annotate": ("vlaos_core.annotate", "main", "add planning annotations to a demo file"),
+    "figures": ("vlaos_core.viz", "main", "contact sheet and annotation overlay PNGs"),
+    "bench sim": ("vlaos_core.sim.bench", "main", "expert success and simulator throughput"),
+    "bench model": ("vlaos_core.model.bench", "main", "parameter counts, train/infer speed"),
+    "train": ("vlaos_core.train", "main", "train a VLA-OS model"),
+    "reproduce": ("vlaos_core.reproduce", "main", "the main job"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: python -m vlaos_core COMMAND [args]", "", "commands:"]
+    lines += [f"  {name:<14} {help_}" for name, (_, _, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    for n_words in (2, 1):
+        name = " ".join(argv[:n_words])
+        if len(argv) >= n_words and name in COMMANDS:
+            module, func, _ = COMMANDS[name]
+            return int(getattr(importlib.import_module(module), func)(argv[n_words:]) or 0)
+    print(usage(), file=sys.stderr)
+    if argv and argv[0] not in ("-h", "--help"):
+        print(f"\nerror: unknown command {' '.join(argv[:2])!r}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
