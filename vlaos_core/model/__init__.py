@@ -1,0 +1,1 @@
+"""The VLA-OS model family: VLM backbone, planning heads, action heads, paradigms."""
