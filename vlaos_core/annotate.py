@@ -1,0 +1,428 @@
+"""Planning annotations (paper appendix B), computed from privileged simulator state.
+
+Every step of a demonstration gets the three planning representations of VLA-OS:
+- language reasoning: one string with the eight keys TASK, PLAN, VISIBLE OBJECTS, SUBTASK REASONING, SUBTASK,
+  MOVE REASONING, MOVE, GRIPPER POSITION;
+- visual reasoning: object boxes, end-effector flow and target affordance as `<loc_i>` tokens on a P x P grid;
+- image foresight: the index of the agentview frame K steps ahead (clipped to the episode end).
+
+Where the paper asks VLMs (Prismatic, Gemini) and SAM2, the kit reads the simulator: a demo is replayed through
+its saved MuJoCo states (`env.set_state`), the renderer's segmentation masks give boxes and the target's mask,
+and the camera matrix projects the gripper and the grasp point. Reasons come from templates picked by a
+generator seeded with (config seed, demo seed): the wording varies, a file is identical for the same seed.
+Collection (`vlaos_core.demos.collect`) and the `annotate` command both call `annotate_demo`: one code path.
+
+Pixel convention: u = column, v = row, origin top-left; pixel (col, row) covers [col, col+1) x [row, row+1).
+Loc token i = row * P + col with bins of image_size / P pixels. Boxes are inclusive pixel indices
+[x1, y1, x2, y2]; `bboxes_px` holds -1 for an object not visible in that frame.
+"""
+import argparse
+import json
+import os
+import re
+import shutil
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+LANGUAGE_KEYS = ("TASK", "PLAN", "VISIBLE OBJECTS", "SUBTASK REASONING", "SUBTASK", "MOVE REASONING", "MOVE",
+                 "GRIPPER POSITION")
+VISUAL_KEYS = ("VISUAL OBJECT BBOXES", "VISUAL EE FLOW", "VISUAL AFFORDANCE")
+
+
+@dataclass(frozen=True)
+class AnnotationConfig:
+    P: int = 16                   # loc grid is P x P; must divide the image size
+    K: int = 8                    # foresight: goal frame K control steps ahead (0.8 s at 10 Hz)
+    flow_len: int = 16            # future gripper points in GRIPPER POSITION and VISUAL EE FLOW (paper: 16)
+    move_window: int = 5          # MOVE is read from the ee motion over this many steps (VLA-OS: 10 at 20 Hz)
+    move_threshold: float = 0.01  # metres over the window below which an axis counts as still
+    rotate_threshold: float = 0.15  # radians of yaw over the window below which there is no rotation
+    sigma_px: float = 3.0         # affordance Gaussian around the projected grasp point, in pixels
+    threshold: float = 0.5        # affordance bins: Gaussian (inside the target's mask) above this
+    camera: str = "agentview"
+    seed: int = 0
+
+    def check(self, image_size: int) -> None:
+        if self.P < 1 or image_size % self.P:
+            divisors = [p for p in range(2, image_size + 1) if image_size % p == 0]
+            raise ValueError(f"AnnotationConfig.P={self.P} must divide the image size {image_size} "
+                             f"(bins of image_size/P pixels); valid P: {divisors}")
+        for name in ("K", "flow_len", "move_window"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"AnnotationConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.threshold < 1.0 or self.sigma_px <= 0:
+            raise ValueError(f"AnnotationConfig needs sigma_px > 0 and 0 < threshold < 1, "
+                             f"got sigma_px={self.sigma_px}, threshold={self.threshold}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "AnnotationConfig":
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown AnnotationConfig fields {sorted(unknown)}; "
+                             f"expected some of {sorted(cls.__dataclass_fields__)}")
+        return cls(**d)
+
+
+# ----------------------------------------------------------------------------- location tokens
+
+def loc_tokens(uv: np.ndarray, image_size: int, P: int) -> np.ndarray:
+    """Bin index (row * P + col) of each pixel coordinate uv [..., 2]; points off the image clip to the border."""
+    cell = image_size / P
+    col = np.clip(np.floor(uv[..., 0] / cell), 0, P - 1).astype(np.int64)
+    row = np.clip(np.floor(uv[..., 1] / cell), 0, P - 1).astype(np.int64)
+    return row * P + col
+
+
+def loc_token(u: float, v: float, image_size: int, P: int) -> int:
+    return int(loc_tokens(np.array([u, v], dtype=np.float64), image_size, P))
+
+
+def loc_center(i: int, image_size: int, P: int) -> tuple[float, float]:
+    """Pixel coordinates (u, v) of the centre of bin i."""
+    if not 0 <= i < P * P:
+        raise ValueError(f"loc token {i} is outside the {P}x{P} grid (expected 0..{P * P - 1})")
+    row, col = divmod(int(i), P)
+    cell = image_size / P
+    return (col + 0.5) * cell, (row + 0.5) * cell
+
+
+# ----------------------------------------------------------------------------- visual plan text
+
+def format_visual_plan(plan: dict) -> str:
+    """dict(bboxes={name: (tl, br)}, flow=[i...], affordance=[i...]) -> the VISUAL ... string."""
+    boxes = ", ".join(f"{name} <loc_{tl}><loc_{br}>" for name, (tl, br) in plan["bboxes"].items())
+    flow = "".join(f"<loc_{i}>" for i in plan["flow"])
+    affordance = "".join(f"<loc_{i}>" for i in plan["affordance"])
+    return f"VISUAL OBJECT BBOXES: {boxes} VISUAL EE FLOW: {flow} VISUAL AFFORDANCE: {affordance}"
+
+
+_LOC = re.compile(r"<loc_(\d+)>")
+_BOX = re.compile(r"([^<>,]*?)\s*<loc_(\d+)>\s*<loc_(\d+)>")
+
+
+def _split_sections(text: str) -> dict[str, str]:
+    found = sorted((text.find(key + ":"), key) for key in VISUAL_KEYS if key + ":" in text)
+    ends = [pos for pos, _ in found[1:]] + [len(text)]
+    return {key: text[pos + len(key) + 1:end] for (pos, key), end in zip(found, ends)}
+
+
+def parse_visual_plan(text: str, P: int, strict: bool = True) -> dict:
+    """The VISUAL ... string back to dict(bboxes={name: (tl, br)}, flow=[...], affordance=[...]).
+
+    strict=True (labels) raises ValueError on any deviation from the format; strict=False (a model's generated
+    plan) keeps whatever well-formed parts it finds and drops tokens outside the grid.
+    """
+    sections = _split_sections(text)
+    if strict:
+        order = [key for key in VISUAL_KEYS if key in sections]
+        positions = [text.find(key + ":") for key in order]
+        if order != list(VISUAL_KEYS) or positions != sorted(positions) or text[:positions[0]].strip():
+            raise ValueError(f"a visual plan must read 'VISUAL OBJECT BBOXES: ... VISUAL EE FLOW: ... "
+                             f"VISUAL AFFORDANCE: ...', got {text[:120]!r}")
+
+    def in_grid(i: int, where: str) -> bool:
+        if i < P * P:
+            return True
+        if strict:
+            raise ValueError(f"<loc_{i}> in {where} is outside the {P}x{P} grid (expected 0..{P * P - 1})")
+        return False
+
+    bboxes = {}
+    box_text = sections.get("VISUAL OBJECT BBOXES", "")
+    for item in filter(None, (part.strip() for part in box_text.split(","))):
+        match = _BOX.fullmatch(item)
+        if match is None or not match.group(1):
+            if strict:
+                raise ValueError(f"bad box {item!r} in VISUAL OBJECT BBOXES; expected 'name <loc_a><loc_b>'")
+            continue
+        name, tl, br = match.group(1), int(match.group(2)), int(match.group(3))
+        if in_grid(tl, "VISUAL OBJECT BBOXES") and in_grid(br, "VISUAL OBJECT BBOXES"):
+            bboxes[name] = (tl, br)
+
+    def tokens(key: str) -> list[int]:
+        body = sections.get(key, "")
+        if strict and _LOC.sub("", body).strip():
+            raise ValueError(f"{key} must hold only <loc_i> tokens, got {body.strip()[:120]!r}")
+        return [i for i in map(int, _LOC.findall(body)) if in_grid(i, key)]
+
+    return {"bboxes": bboxes, "flow": tokens("VISUAL EE FLOW"), "affordance": tokens("VISUAL AFFORDANCE")}
+
+
+def draw_visual_plan(plan: dict, image_size: int, P: int) -> np.ndarray:
+    """The visual plan drawn on a black canvas, one channel per element so a network can tell them apart:
+    red = box outlines, green = flow bins, blue = affordance bins. uint8 [H, W, 3]."""
+    if image_size % P:
+        raise ValueError(f"P={P} must divide the image size {image_size}")
+    cell = image_size // P
+    canvas = np.zeros((image_size, image_size, 3), dtype=np.uint8)
+    for tl, br in plan["bboxes"].values():
+        (r0, c0), (r1, c1) = divmod(tl, P), divmod(br, P)
+        top, left, bottom, right = r0 * cell, c0 * cell, (r1 + 1) * cell - 1, (c1 + 1) * cell - 1
+        canvas[top:bottom + 1, [left, right], 0] = 255
+        canvas[[top, bottom], left:right + 1, 0] = 255
+    for channel, key in ((1, "flow"), (2, "affordance")):
+        for i in plan[key]:
+            row, col = divmod(i, P)
+            canvas[row * cell:(row + 1) * cell, col * cell:(col + 1) * cell, channel] = 255
+    return canvas
+
+
+# ----------------------------------------------------------------------------- geometry from the simulator
+
+def object_bboxes(seg: np.ndarray, object_ids: dict[str, int], names: list[str]) -> np.ndarray:
+    """[n_obj, 4] inclusive pixel boxes (x1, y1, x2, y2) from a segmentation image; -1 where not visible.
+    The renderer's masks are exact, so the paper's morphological clean-up (for noisy masks) is not needed."""
+    boxes = np.full((len(names), 4), -1.0, dtype=np.float32)
+    for j, name in enumerate(names):
+        rows, cols = np.nonzero(seg == object_ids[name])
+        if len(rows):
+            boxes[j] = (cols.min(), rows.min(), cols.max(), rows.max())
+    return boxes
+
+
+def affordance_bins(target_mask: np.ndarray, grasp_uv: np.ndarray, cfg: AnnotationConfig) -> np.ndarray:
+    """uint8 [P, P]: bins where a Gaussian around the projected grasp point, inside the target's mask, exceeds
+    the threshold. When the target is hidden (e.g. behind the gripper) the grasp point's own bin is kept, so
+    every step names where to act."""
+    size = target_mask.shape[0]
+    centres = np.arange(size) + 0.5
+    du2 = (centres[None, :] - grasp_uv[0]) ** 2
+    dv2 = (centres[:, None] - grasp_uv[1]) ** 2
+    heat = np.exp(-(du2 + dv2) / (2 * cfg.sigma_px ** 2)) * target_mask
+    cell = size // cfg.P
+    bins = heat.reshape(cfg.P, cell, cfg.P, cell).max(axis=(1, 3)) > cfg.threshold
+    if not bins.any():
+        bins.flat[loc_token(grasp_uv[0], grasp_uv[1], size, cfg.P)] = True
+    return bins.astype(np.uint8)
+
+
+def camera_axes(env, camera: str, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal world directions that read as 'right' and 'forward' (into the picture) in the camera's view,
+    found from how the projection of `point` moves, so any camera pose (perturbed ones too) works."""
+    step = 0.01
+    base = env.project(point[None], camera)[0]
+    moved = env.project(point[None] + step * np.array([[1.0, 0, 0], [0, 1.0, 0]]), camera)
+    du = (moved[:, 0] - base[0]) / step  # du/dx, du/dy
+    right = np.array([du[0], du[1], 0.0]) / np.hypot(du[0], du[1])
+    forward = np.array([-right[1], right[0], 0.0])
+    dv = (moved[:, 1] - base[1]) / step
+    if forward[0] * dv[0] + forward[1] * dv[1] > 0:  # forward must move up the image (v decreasing)
+        forward = -forward
+    return right, forward
+
+
+def move_primitive(delta: np.ndarray, dyaw: float, grip_before: float, grip_after: float,
+                   right: np.ndarray, forward: np.ndarray, cfg: AnnotationConfig) -> str:
+    """Embodied-CoT style motion primitive: threshold small motions, name each axis in the camera's view."""
+    along = {"right": delta @ right, "forward": delta @ forward, "up": delta[2]}
+    opposite = {"right": "left", "forward": "backward", "up": "down"}
+    dirs = [name if amount > 0 else opposite[name]
+            for name, amount in along.items() if abs(amount) > cfg.move_threshold]
+    parts = ["move " + " and ".join(dirs)] if dirs else []
+    if abs(dyaw) > cfg.rotate_threshold:
+        parts.append("rotate counterclockwise" if dyaw > 0 else "rotate clockwise")
+    if (grip_before > 0) != (grip_after > 0):
+        parts.append("close gripper" if grip_after > 0 else "open gripper")
+    return ", ".join(parts) or "stop"
+
+
+# ----------------------------------------------------------------------------- language reasoning
+
+SUBTASK_REASONS = {
+    "reach": ("The {obj} is not in the gripper yet, so the robot first has to reach and grasp it.",
+              "To {desc}, the robot must first get hold of the {obj}.",
+              "The {obj} still has to be picked up before it can go to the {target}."),
+    "carry": ("The {obj} is grasped; it now has to be brought to the {target}.",
+              "With the {obj} in the gripper, what remains of this step is reaching the {target}.",
+              "The robot holds the {obj}, so it should carry it to the {target}."),
+    "contact": ("Next the robot needs to {desc}.",
+                "The current step is to {desc}; the gripper has to act on the {part}.",
+                "Nothing needs to be held: the robot uses the gripper to {desc}."),
+    "done": ("Every step of the plan is complete, so the robot stops.",
+             "The task is finished; nothing is left to do."),
+}
+PROGRESS = ("", "Step {done} of the plan is done. ", "{done} of {n} steps are complete. ")
+MOVE_REASONS = {
+    "stop": ("The gripper holds still for a moment.", "No motion is needed right now."),
+    "close": ("Closing the gripper secures the {part}.", "The fingers are around the {part}, so the gripper closes."),
+    "open": ("Opening the gripper lets go of the {part}.", "The {part} is where it should be, so the gripper opens."),
+    "move": ("{Moving} brings the gripper toward the {dest}.", "{Moving} aligns the end effector with the {dest}.",
+             "The {dest} lies that way, so the next motion is {moving}."),
+}
+CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer")
+
+
+def sentence(text: str) -> str:
+    text = text.strip().rstrip(".")
+    return text[:1].upper() + text[1:] + "."
+
+
+def canonical_plan(task) -> str:
+    steps = [sentence(s.description) for s in task.plan] + ["Stop."]
+    return " ".join(f"{i}. {step}" for i, step in enumerate(steps, 1))
+
+
+def reasoning(task, k: int, target_name: str, grasped, move: str, rng: np.random.Generator) -> tuple[str, str]:
+    """SUBTASK REASONING and MOVE REASONING for subtask k (k == len(plan): all done)."""
+    def pick(options, **fields):
+        return options[rng.integers(len(options))].format(**fields)
+
+    if k >= len(task.plan):
+        phase, fields = "done", {"obj": "object", "target": "goal", "desc": "stop", "part": "object"}
+        dest = "rest position"
+    else:
+        sub = task.plan[k]
+        part = "drawer handle" if "drawer" in sub.primitive else target_name
+        fields = {"obj": target_name, "target": sub.target, "desc": sub.description.rstrip("."), "part": part}
+        if sub.primitive in CONTACT_PRIMITIVES:
+            phase, dest = "contact", part
+        elif grasped == target_name:
+            phase, dest = "carry", sub.target
+        else:
+            phase, dest = "reach", target_name
+    progress = "" if phase == "done" or k == 0 else pick(PROGRESS, done=k, n=len(task.plan))
+    subtask_reason = progress + pick(SUBTASK_REASONS[phase], **fields)
+    kind = "close" if "close gripper" in move else "open" if "open gripper" in move else \
+        "stop" if move == "stop" else "move"
+    first = move.split(", ")[0]  # "move left and up" -> "moving left and up"
+    moving = "moving" + first[4:] if first.startswith("move") else "rotating" + first[6:]
+    move_reason = pick(MOVE_REASONS[kind], Moving=moving.capitalize(), moving=moving, dest=dest,
+                       part=fields["part"])
+    return subtask_reason, move_reason
+
+
+# ----------------------------------------------------------------------------- one demo
+
+def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
+    """Label every step of one demo (a dict as `DemoFile.demo` returns) by replaying its states in `env`
+    (made for the demo's task and env config; `seed` is the demo's episode seed)."""
+    image_size = env.config.image_size
+    cfg.check(image_size)
+    states, ee_pos = demo["states"], demo["obs"]["ee_pos"].astype(np.float64)
+    yaw, grip = demo["obs"]["ee_ori"][:, 0], demo["actions"][:, 4]
+    subtask = demo["subtask_index"]
+    T, names, task = len(states), list(env.object_names), env.task
+
+    rendering = env.render_observations
+    env.render_observations = False
+    env.reset(seed=seed)  # seeded perturbations (camera pose, colours) must match the recording
+    steps = np.arange(T)
+    gripper_px = env.project(ee_pos, cfg.camera)
+    flow_px = gripper_px[np.minimum(steps[:, None] + np.arange(cfg.flow_len), T - 1)].astype(np.float32)
+    ahead = np.minimum(steps + cfg.move_window, T - 1)
+    right, forward = camera_axes(env, cfg.camera, ee_pos[0])
+    rng = np.random.default_rng([cfg.seed, seed])
+    plan_text = canonical_plan(task)
+
+    bboxes = np.zeros((T, len(names), 4), dtype=np.float32)
+    affordance = np.zeros((T, cfg.P, cfg.P), dtype=np.uint8)
+    language, visual = [], []
+    for t in steps:
+        env.set_state(states[t])
+        seg = env.segmentation(cfg.camera)
+        bboxes[t] = object_bboxes(seg, env.object_ids, names)
+        k = min(int(subtask[t]), len(task.plan) - 1)
+        target = env.target_object(k)
+        grasp_uv = env.project(np.asarray(env.grasp_point(k), dtype=np.float64)[None], cfg.camera)[0]
+        affordance[t] = affordance_bins(seg == env.object_ids[target], grasp_uv, cfg)
+
+        dyaw = float(np.angle(np.exp(1j * (yaw[ahead[t]] - yaw[t]))))  # wrapped to [-pi, pi]
+        move = move_primitive(ee_pos[ahead[t]] - ee_pos[t], dyaw, grip[t], grip[ahead[t]], right, forward, cfg)
+        subtask_reason, move_reason = reasoning(task, int(subtask[t]), target, env.privileged()["grasped"],
+                                                move, rng)
+        visible = [j for j in range(len(names)) if bboxes[t, j, 0] >= 0]
+        pixels = np.clip(np.floor(flow_px[t]), 0, image_size - 1).astype(int)
+        fields = {
+            "TASK": sentence(task.instruction),
+            "PLAN": plan_text,
+            "VISIBLE OBJECTS": ", ".join(f"{names[j]} [{', '.join(str(int(x)) for x in bboxes[t, j])}]"
+                                         for j in visible) or "none",
+            "SUBTASK REASONING": subtask_reason,
+            "SUBTASK": sentence(task.plan[subtask[t]].description) if subtask[t] < len(task.plan) else "Stop.",
+            "MOVE REASONING": move_reason,
+            "MOVE": move,
+            "GRIPPER POSITION": "[" + ", ".join(str(x) for x in pixels.ravel()) + "]",
+        }
+        language.append(" ".join(f"{key}: {fields[key]}" for key in LANGUAGE_KEYS))
+        box_tokens = {names[j]: (loc_token(bboxes[t, j, 0], bboxes[t, j, 1], image_size, cfg.P),
+                                 loc_token(bboxes[t, j, 2], bboxes[t, j, 3], image_size, cfg.P)) for j in visible}
+        visual.append(format_visual_plan({"bboxes": box_tokens,
+                                          "flow": loc_tokens(flow_px[t], image_size, cfg.P).tolist(),
+                                          "affordance": np.flatnonzero(affordance[t]).tolist()}))
+    env.render_observations = rendering
+    return {"language": language, "visual": visual,
+            "foresight_index": np.minimum(steps + cfg.K, T - 1).astype(np.int32),
+            "bboxes_px": bboxes, "flow_px": flow_px, "affordance_mask": affordance,
+            "attrs": {"P": cfg.P, "image_size": image_size, "K": cfg.K, "object_names": json.dumps(names),
+                      "seed": cfg.seed, "config": json.dumps(cfg.to_dict())}}
+
+
+def write_annotations(demo_group: h5py.Group, annotations: dict) -> None:
+    """(Re)write the `annotations` group of one demo."""
+    if "annotations" in demo_group:
+        del demo_group["annotations"]
+    group = demo_group.create_group("annotations")
+    text = h5py.string_dtype("utf-8")
+    for key in ("language", "visual"):
+        group.create_dataset(key, data=np.array(annotations[key], dtype=object), dtype=text)
+    for key in ("foresight_index", "bboxes_px", "flow_px", "affordance_mask"):
+        group.create_dataset(key, data=annotations[key])
+    group.attrs.update(annotations["attrs"])
+
+
+# ----------------------------------------------------------------------------- whole files
+
+def annotate_file(path: str | os.PathLike, cfg: AnnotationConfig, progress: bool = True) -> int:
+    """Add or replace the annotations of every demo in a kit file, atomically. Returns the demo count."""
+    from tqdm import tqdm
+
+    from vlaos_core.demos import DemoFile  # demos imports this module for collection
+    from vlaos_core.sim import make_env, get_task
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.annotate-{os.getpid()}.tmp")
+    with DemoFile(path) as demos:
+        if demos.is_libero:
+            raise ValueError(f"{path}: annotations need the kit's saved simulator states; this is a LIBERO file")
+        config, names = demos.env_config, demos.demo_names
+        envs = {}
+        shutil.copyfile(path, tmp)
+        try:
+            with h5py.File(tmp, "r+") as out:
+                for name in tqdm(names, desc=f"annotate {path.name}", disable=not progress):
+                    task = demos.task(name)
+                    if task not in envs:
+                        envs[task] = make_env(get_task(task), config)
+                    annotations = annotate_demo(envs[task], demos.demo(name), demos.seed(name), cfg)
+                    write_annotations(out["data"][name], annotations)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+    return len(names)
+
+
+def main(argv: list[str]) -> int:
+    defaults = AnnotationConfig()
+    parser = argparse.ArgumentParser(prog="python -m vlaos_core annotate",
+                                     description="add (or replace) planning annotations in a demo file")
+    parser.add_argument("file", help="demo file written by `python -m vlaos_core collect`")
+    parser.add_argument("--P", type=int, default=defaults.P, help="loc grid size (must divide the image size)")
+    parser.add_argument("--K", type=int, default=defaults.K, help="foresight horizon in control steps")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="seed for the reasoning wording")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    cfg = AnnotationConfig(P=args.P, K=args.K, seed=args.seed)
+    try:
+        count = annotate_file(args.file, cfg, progress=not args.no_progress)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(json.dumps({"file": args.file, "demos": count, **cfg.to_dict()}))
+    return 0

@@ -1,0 +1,431 @@
+"""Scripted demonstrations in HDF5 (LIBERO / robomimic layout) and the reader for them and for real LIBERO files.
+
+Layout of a kit file (format "vlaos-kit/1"), one file per suite:
+  data.attrs: format, env_args (EnvConfig JSON), suite, tasks (JSON list), num_demos, total, seed,
+              problem_info (JSON with the first task's language_instruction, as LIBERO has)
+  data/demo_i/{actions [T,5], abs_actions [T,5], states [T,S], dones [T], rewards [T], subtask_index [T]}
+  data/demo_i/obs/{agentview_rgb, eye_in_hand_rgb [T,H,W,3] uint8, ee_states [T,4], ee_pos [T,3],
+                   ee_ori [T,1] (yaw), gripper_states [T,2]}
+  data/demo_i/annotations/...  (vlaos_core.annotate)
+  demo attrs: task, language_instruction, task_spec (JSON), seed, num_samples
+states[t] is the simulator state in which obs[t] was seen and actions[t] chosen; rewards[t] and dones[t] follow
+actions[t]. Images are stored with LZF compression (fast to decode; ~5x smaller on rendered frames).
+
+Collection: demo j of a task tries episode seeds seed, seed+1, ... until demos_per_task successes (at most
+2 * demos_per_task tries); failed episodes are dropped and counted. No-op steps (delta norm below noop_tol with
+the gripper command unchanged, as OpenVLA cleaned LIBERO) are removed. Each finished task is written atomically
+to `.<out>.parts/<task index>.hdf5`; a killed collection run again with the same arguments reuses those parts
+and only collects the missing tasks. The final file is assembled in a temp file and os.replace'd, so `out`
+is either absent, the previous version, or complete.
+"""
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+FORMAT = "vlaos-kit/1"
+STEP_KEYS = ("actions", "abs_actions", "states", "dones", "rewards", "subtask_index")
+OBS_KEYS = ("agentview_rgb", "eye_in_hand_rgb", "ee_states", "ee_pos", "ee_ori", "gripper_states")
+
+# key -> (trailing shape (None = any size), allowed dtype kinds or exact dtype); T must agree across keys.
+KIT_SPEC = {
+    "actions": ((5,), "f"), "abs_actions": ((5,), "f"), "states": ((None,), "f"), "dones": ((), "iub"),
+    "rewards": ((), "f"), "subtask_index": ((), "iu"),
+    "obs/agentview_rgb": ((None, None, 3), "uint8"), "obs/eye_in_hand_rgb": ((None, None, 3), "uint8"),
+    "obs/ee_states": ((4,), "f"), "obs/ee_pos": ((3,), "f"), "obs/ee_ori": ((1,), "f"),
+    "obs/gripper_states": ((2,), "f"),
+}
+LIBERO_SPEC = {
+    "actions": ((7,), "f"),
+    "obs/agentview_rgb": ((None, None, 3), "uint8"), "obs/eye_in_hand_rgb": ((None, None, 3), "uint8"),
+    "obs/ee_states": ((6,), "f"), "obs/gripper_states": ((2,), "f"), "obs/joint_states": ((7,), "f"),
+}
+LIBERO_OPTIONAL = ("states", "robot_states", "rewards", "dones", "obs/ee_pos", "obs/ee_ori")
+ANNOTATION_KEYS = ("language", "visual", "foresight_index", "bboxes_px", "flow_px", "affordance_mask")
+
+
+class DemoFormatError(ValueError):
+    """A demo file that cannot be read as the kit's or LIBERO's layout; the message names file, key, expectation."""
+
+
+# ----------------------------------------------------------------------------- reading
+
+class DemoFile:
+    """Reader for kit demo files and real LIBERO files.
+
+    LIBERO stores its frames upside down and mirrored (robosuite's renderer); with upright=True (default) they
+    are rotated 180 degrees, as OpenVLA does, so every frame this reader returns is upright like the kit's.
+    """
+
+    def __init__(self, path: str | os.PathLike, upright: bool = True):
+        self.path, self.upright = Path(path), upright
+        if not self.path.is_file():
+            raise FileNotFoundError(f"demo file {self.path} does not exist")
+        try:
+            self._file = h5py.File(self.path, "r")
+        except OSError as error:
+            raise DemoFormatError(f"{self.path}: not a readable HDF5 file (corrupt or truncated?): {error}; "
+                                  f"expected a file from `python -m vlaos_core collect` or a LIBERO .hdf5") from None
+        if "data" not in self._file or not isinstance(self._file["data"], h5py.Group):
+            keys = list(self._file.keys())
+            self._file.close()
+            raise DemoFormatError(f"{self.path}: foreign HDF5 file, no /data group (top-level keys: {keys}); "
+                                  f"expected the LIBERO/robomimic layout data/demo_i/...")
+        self._data = self._file["data"]
+        fmt = self._data.attrs.get("format")
+        self.is_libero = fmt is None
+        if fmt is not None and fmt != FORMAT:
+            self.close()
+            raise DemoFormatError(f"{self.path}: data.attrs['format'] is {fmt!r}; this reader knows {FORMAT!r}")
+        self.demo_names = sorted((k for k in self._data if k.startswith("demo_")), key=_demo_number)
+        if not self.demo_names:
+            self.close()
+            raise DemoFormatError(f"{self.path}: /data holds no demo_i groups (keys: {list(self._data)[:10]})")
+        if not self.is_libero:
+            for key in ("env_args", "tasks", "suite"):
+                self._attr(self._data, key)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __len__(self) -> int:
+        return len(self.demo_names)
+
+    def _attr(self, node, key: str):
+        if key not in node.attrs:
+            raise DemoFormatError(f"{self.path}: missing attribute {key!r} on {node.name}")
+        value = node.attrs[key]
+        return value.decode() if isinstance(value, bytes) else value
+
+    def _group(self, name: str) -> h5py.Group:
+        if name not in self._data:
+            raise DemoFormatError(f"{self.path}: no demo {name!r}; it has {self.demo_names[:5]}...")
+        return self._data[name]
+
+    @property
+    def attrs(self) -> dict:
+        """File-level attributes, JSON ones decoded."""
+        out = {}
+        for key, value in self._data.attrs.items():
+            value = value.decode() if isinstance(value, bytes) else value
+            if key in ("env_args", "tasks", "problem_info") and isinstance(value, str):
+                value = json.loads(value)
+            out[key] = value.item() if isinstance(value, np.generic) else value
+        return out
+
+    @property
+    def env_config(self):
+        from vlaos_core.sim import EnvConfig
+        if self.is_libero:
+            raise DemoFormatError(f"{self.path}: a LIBERO file has no kit EnvConfig")
+        return EnvConfig.from_dict(json.loads(self._attr(self._data, "env_args")))
+
+    def instruction(self, name: str) -> str:
+        group = self._group(name)
+        if "language_instruction" in group.attrs:
+            return self._attr(group, "language_instruction")
+        return json.loads(self._attr(self._data, "problem_info"))["language_instruction"]
+
+    def task(self, name: str) -> str:
+        group = self._group(name)
+        if not self.is_libero:
+            return self._attr(group, "task")
+        for key in ("bddl_file_name", "env_name"):  # LIBERO names tasks by their BDDL file
+            if key in self._data.attrs:
+                return Path(self._attr(self._data, key)).stem
+        return self.instruction(name)
+
+    def seed(self, name: str) -> int:
+        return int(self._attr(self._group(name), "seed"))
+
+    def demo(self, name: str) -> dict:
+        """{step keys: arrays, "obs": {obs key: arrays}}, checked against the layout."""
+        group = self._group(name)
+        spec = LIBERO_SPEC if self.is_libero else KIT_SPEC
+        keys = list(spec) + [k for k in LIBERO_OPTIONAL if self.is_libero and k in group]
+        if not self.is_libero and "obs" in group:  # extra kit views (depth, segmentation) come along
+            keys += [f"obs/{k}" for k in group["obs"] if f"obs/{k}" not in spec]
+        arrays = {key: self._read(group, key, spec.get(key)) for key in keys}
+        lengths = {key: len(a) for key, a in arrays.items()}
+        if len(set(lengths.values())) != 1:
+            raise DemoFormatError(f"{self.path}: {name} has datasets of different lengths {lengths}; "
+                                  f"expected one length T for every per-step key")
+        demo = {"obs": {}}
+        for key, array in arrays.items():
+            if key.startswith("obs/"):
+                if self.is_libero and self.upright and array.ndim == 4:
+                    array = np.ascontiguousarray(array[:, ::-1, ::-1])
+                demo["obs"][key[4:]] = array
+            else:
+                demo[key] = array
+        return demo
+
+    def _read(self, group: h5py.Group, key: str, spec) -> np.ndarray:
+        where = f"{self.path}: {group.name}/{key}"
+        if key not in group:
+            raise DemoFormatError(f"{where} is missing (expected by the "
+                                  f"{'LIBERO' if self.is_libero else 'kit'} layout)")
+        try:
+            array = group[key][()]
+        except OSError as error:
+            raise DemoFormatError(f"{where} cannot be read (corrupt or truncated file?): {error}") from None
+        if spec is None:
+            return array
+        shape, dtype = spec
+        bad_shape = array.ndim != 1 + len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape[1:]))
+        bad_dtype = array.dtype != np.dtype(dtype) if dtype == "uint8" else array.dtype.kind not in dtype
+        if bad_shape or bad_dtype:
+            want = "[T" + "".join(f", {'*' if s is None else s}" for s in shape) + "]"
+            kinds = {"f": "float", "iu": "integer", "iub": "integer/bool", "uint8": "uint8"}[dtype]
+            raise DemoFormatError(f"{where} has shape {list(array.shape)} dtype {array.dtype}; "
+                                  f"expected shape {want} of {kinds}")
+        return array
+
+    def has_annotations(self, name: str) -> bool:
+        return "annotations" in self._group(name)
+
+    def annotations(self, name: str) -> dict:
+        """The demo's planning annotations: arrays, text lists and the group's attrs (object_names decoded)."""
+        group = self._group(name)
+        if "annotations" not in group:
+            raise DemoFormatError(f"{self.path}: {name} has no annotations; "
+                                  f"run `python -m vlaos_core annotate {self.path}`")
+        ann = group["annotations"]
+        out = {}
+        for key in ANNOTATION_KEYS:
+            if key not in ann:
+                raise DemoFormatError(f"{self.path}: {ann.name}/{key} is missing")
+            out[key] = list(ann[key].asstr()[()]) if key in ("language", "visual") else ann[key][()]
+        out.update({key: ann.attrs[key] for key in ann.attrs})
+        out["object_names"] = json.loads(out["object_names"])
+        return out
+
+
+def _demo_number(name: str) -> int:
+    suffix = name[len("demo_"):]
+    return int(suffix) if suffix.isdigit() else sys.maxsize
+
+
+# ----------------------------------------------------------------------------- recording
+
+def noop_mask(actions: np.ndarray, tol: float = 1e-4) -> np.ndarray:
+    """True for no-op steps: delta (dx..dyaw) norm below tol and the gripper command unchanged from the previous
+    step (OpenVLA's LIBERO cleaning). The first and last steps are always kept (the last carries the success)."""
+    still = np.linalg.norm(actions[:, :4], axis=1) < tol
+    same_grip = np.r_[False, actions[1:, 4] == actions[:-1, 4]]
+    noop = still & same_grip
+    noop[-1] = False
+    return noop
+
+
+def record_demo(env, expert, seed: int, noop_tol: float = 1e-4) -> dict | None:
+    """Run the expert for one episode; the demo dict (no-ops removed), or None if the task was not solved."""
+    ts = env.reset(seed=seed)
+    expert.reset()
+    steps = {key: [] for key in STEP_KEYS}
+    obs = {key: [] for key in OBS_KEYS}
+    while not ts.last():
+        observation = ts.observation
+        steps["states"].append(env.get_state())
+        steps["subtask_index"].append(env.subtask_index())
+        action = expert.act(ts)
+        steps["actions"].append(action)
+        steps["abs_actions"].append(np.array(expert.abs_target, dtype=np.float32))
+        for key in OBS_KEYS:
+            source = "ee_yaw" if key == "ee_ori" else key
+            obs[key].append(observation[source])
+        ts = env.step(action)
+        steps["rewards"].append(ts.reward)
+        steps["dones"].append(ts.last())
+    if not env.success():
+        return None
+    demo = {"actions": np.asarray(steps["actions"], np.float32),
+            "abs_actions": np.asarray(steps["abs_actions"], np.float32),
+            "states": np.asarray(steps["states"], np.float64),
+            "dones": np.asarray(steps["dones"], np.uint8),
+            "rewards": np.asarray(steps["rewards"], np.float32),
+            "subtask_index": np.asarray(steps["subtask_index"], np.int32),
+            "obs": {key: np.asarray(values) for key, values in obs.items()}}
+    keep = ~noop_mask(demo["actions"], noop_tol)
+    demo = {key: (value[keep] if key != "obs" else {k: v[keep] for k, v in value.items()})
+            for key, value in demo.items()}
+    demo["noops_removed"] = int((~keep).sum())
+    return demo
+
+
+def write_demo(data: h5py.Group, name: str, demo: dict, task, seed: int) -> h5py.Group:
+    group = data.create_group(name)
+    for key in STEP_KEYS:
+        group.create_dataset(key, data=demo[key])
+    obs = group.create_group("obs")
+    for key, array in demo["obs"].items():
+        obs.create_dataset(key, data=array, compression="lzf" if array.ndim == 4 else None)
+    group.attrs.update({"task": task.name, "language_instruction": task.instruction,
+                        "task_spec": json.dumps(task.to_dict()), "seed": seed, "num_samples": len(demo["actions"])})
+    return group
+
+
+def _atomic_h5(path: Path):
+    """A temp file beside `path`; the caller writes it, then _commit moves it into place."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    return tmp, h5py.File(tmp, "w")
+
+
+def _collect_task(task, index: int, config, demos_per_task: int, seed: int, annotation_cfg, noop_tol: float,
+                  part: Path, run_key: str, bar) -> dict:
+    """Collect one task into its part file (atomic), or reuse the part a previous run left."""
+    from vlaos_core import annotate
+    from vlaos_core.sim import ScriptedExpert, make_env
+
+    if part.exists():
+        with h5py.File(part, "r") as f:
+            if f.attrs.get("run_key") == run_key:
+                bar.update(demos_per_task)
+                return json.loads(f.attrs["summary"])
+    env = make_env(task, config)
+    expert = ScriptedExpert(env)
+    tmp, f = _atomic_h5(part)
+    kept = failed = noops = steps = 0
+    try:
+        with f:
+            data = f.create_group("data")
+            for attempt in range(2 * demos_per_task):
+                if kept == demos_per_task:
+                    break
+                demo = record_demo(env, expert, seed + attempt, noop_tol)
+                if demo is None:
+                    failed += 1
+                    continue
+                group = write_demo(data, f"demo_{kept}", demo, task, seed + attempt)
+                if annotation_cfg is not None:
+                    annotate.write_annotations(group, annotate.annotate_demo(env, demo, seed + attempt,
+                                                                             annotation_cfg))
+                kept, noops, steps = kept + 1, noops + demo["noops_removed"], steps + len(demo["actions"])
+                bar.update(1)
+            summary = {"task": task.name, "index": index, "demos": kept, "failed": failed,
+                       "noops_removed": noops, "steps": steps}
+            f.attrs.update({"run_key": run_key, "summary": json.dumps(summary)})
+        os.replace(tmp, part)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return summary
+
+
+def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int = 0, config=None,
+            annotate: bool = True, progress: bool = True, tasks=None, annotation_config=None,
+            noop_tol: float = 1e-4) -> dict:
+    """Collect scripted demos for every task of `suite` (or the given `tasks`: names or Task objects of it)
+    into one HDF5 file. Returns a summary dict (counts, dropped failures, removed no-ops, speed, size)."""
+    from tqdm import tqdm
+
+    from vlaos_core.annotate import AnnotationConfig
+    from vlaos_core.sim import EnvConfig, get_suite, get_task
+
+    if demos_per_task < 1:
+        raise ValueError(f"demos_per_task must be >= 1, got {demos_per_task}")
+    config = config or EnvConfig()
+    missing = [c for c in ("agentview", "eye_in_hand") if c not in config.cameras]
+    if missing:
+        raise ValueError(f"demos record both cameras; EnvConfig.cameras={config.cameras} lacks {missing}")
+    tasks = get_suite(suite) if tasks is None else [get_task(t) if isinstance(t, str) else t for t in tasks]
+    annotation_cfg = (annotation_config or AnnotationConfig()) if annotate else None
+    if annotation_cfg is not None:
+        annotation_cfg.check(config.image_size)
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    parts = out.with_name(f".{out.name}.parts")
+    parts.mkdir(exist_ok=True)
+    start = time.perf_counter()
+    summaries = []
+    with tqdm(total=demos_per_task * len(tasks), desc=f"collect {suite}", unit="demo", disable=not progress) as bar:
+        for index, task in enumerate(tasks):
+            run_key = json.dumps({"task": task.to_dict(), "config": config.to_dict(), "seed": seed,
+                                  "demos_per_task": demos_per_task, "noop_tol": noop_tol,
+                                  "annotation": annotation_cfg and annotation_cfg.to_dict()}, sort_keys=True)
+            summaries.append(_collect_task(task, index, config, demos_per_task, seed, annotation_cfg, noop_tol,
+                                           parts / f"{index:03d}.hdf5", run_key, bar))
+    num_demos = sum(s["demos"] for s in summaries)
+    if num_demos == 0:
+        raise RuntimeError(f"the expert solved none of the {sum(s['failed'] for s in summaries)} episodes; "
+                           f"no file written")
+
+    tmp, f = _atomic_h5(out)
+    try:
+        with f:
+            data = f.create_group("data")
+            next_demo = 0
+            for index in range(len(tasks)):
+                with h5py.File(parts / f"{index:03d}.hdf5", "r") as part:
+                    for name in sorted(part["data"], key=_demo_number):
+                        part.copy(part["data"][name], data, name=f"demo_{next_demo}")
+                        next_demo += 1
+            data.attrs.update({
+                "format": FORMAT, "env_args": json.dumps(config.to_dict()), "suite": suite,
+                "tasks": json.dumps([t.name for t in tasks]), "num_demos": num_demos,
+                "total": sum(s["steps"] for s in summaries), "seed": seed,
+                "problem_info": json.dumps({"language_instruction": tasks[0].instruction})})
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    shutil.rmtree(parts)
+
+    seconds = time.perf_counter() - start
+    size = out.stat().st_size
+    return {"out": str(out), "suite": suite, "tasks": len(tasks), "num_demos": num_demos,
+            "failed_dropped": sum(s["failed"] for s in summaries),
+            "noops_removed": sum(s["noops_removed"] for s in summaries),
+            "total_steps": sum(s["steps"] for s in summaries), "seconds": round(seconds, 2),
+            "demos_per_s": round(num_demos / seconds, 3), "bytes": size, "bytes_per_demo": size // num_demos,
+            "per_task": summaries}
+
+
+def main_collect(argv: list[str]) -> int:
+    from vlaos_core.sim import EnvConfig
+
+    parser = argparse.ArgumentParser(prog="python -m vlaos_core collect",
+                                     description="collect scripted demonstrations of a suite into one HDF5 file")
+    parser.add_argument("--suite", required=True, help="spatial, object, goal, long or pretrain")
+    parser.add_argument("--demos-per-task", type=int, required=True)
+    parser.add_argument("--out", required=True, help="output .hdf5 path")
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed (demo j tries seed + j, ...)")
+    parser.add_argument("--image-size", type=int, default=EnvConfig().image_size)
+    parser.add_argument("--tasks", default=None, help="comma-separated task names (default: the whole suite)")
+    parser.add_argument("--no-annotate", action="store_true", help="skip the planning annotations")
+    parser.add_argument("--P", type=int, default=None, help="loc grid of the annotations (default 16)")
+    parser.add_argument("--K", type=int, default=None, help="foresight horizon of the annotations (default 8)")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    from vlaos_core.annotate import AnnotationConfig
+    overrides = {k: v for k, v in (("P", args.P), ("K", args.K)) if v is not None}
+    try:
+        summary = collect(args.suite, args.demos_per_task, args.out, seed=args.seed,
+                          config=dataclasses.replace(EnvConfig(), image_size=args.image_size),
+                          annotate=not args.no_annotate, progress=not args.no_progress,
+                          tasks=args.tasks.split(",") if args.tasks else None,
+                          annotation_config=AnnotationConfig(**overrides))
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    per_task = summary.pop("per_task")
+    print(f"kept {summary['num_demos']} demos of {summary['tasks']} tasks; dropped {summary['failed_dropped']} "
+          f"failed; removed {summary['noops_removed']} no-op steps", file=sys.stderr)
+    for s in per_task:
+        if s["demos"] < args.demos_per_task:
+            print(f"warning: {s['task']}: only {s['demos']} of {args.demos_per_task} demos succeeded",
+                  file=sys.stderr)
+    print(json.dumps(summary))
+    return 0
