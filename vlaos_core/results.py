@@ -1,0 +1,499 @@
+"""The results store: an experiment is data (RunSpecs), each finished run is one JSON record.
+
+    spec = RunSpec(suite="long", paradigm="I-E", plans=("L", "V"), seed=1, train_steps=300)
+    store = ResultStore("runs/quick")
+    records = run_experiment(specs, run_fn, store)   # run_fn(spec) -> ResultRecord; cached specs are skipped
+    table = store.table()                            # tidy: one row per run x task
+
+Caching and resume. A record's file name ends in its spec's config hash (sha256 of the spec's canonical
+JSON and the schema version, so dict order never matters). `run_experiment` runs only the specs without a
+valid record and writes each record atomically the moment its run finishes, so an experiment killed at
+any point resumes with every finished run kept and nothing half-written.
+
+Trust. `load_all` reads every record and reports, by file name, those it will not use: invalid JSON, a
+missing or malformed field, a schema_version other than this kit's (records are not migrated: rerun the
+spec), a config hash that does not match the config in the file, or a second record of the same config.
+Those files never reach `table()`.
+
+Spec fields the findings read (see findings.py): `planning_pretrain` (the planning heads were pretrained
+on the `pretrain` suite first, Table 3's last row), `eval_perturbations` ("none", or the label of the
+perturbations applied at evaluation only, e.g. "all" for the generalization row), `protocol` ("multitask",
+or "continual" for sequential fine-tuning, whose record carries run-level metrics fwt / nbt / auc). Per-task
+metrics (e.g. the bottleneck study's dcs / ifs) go in `TaskResult.metrics`. Paradigm "DP" is the
+from-scratch Diffusion-Policy-style baseline of Table 1.
+"""
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from functools import lru_cache
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from vlaos_core.stats import wilson_interval
+
+SCHEMA_VERSION = 1
+PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
+PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
+SIZES = ("S", "B", "M", "L")
+ACTION_LOSSES = ("l1", "flow")
+PROTOCOLS = ("multitask", "continual")
+
+
+class SpecError(ValueError):
+    """A RunSpec field has a value the kit does not accept."""
+
+
+class RecordError(ValueError):
+    """A result record (in memory or on disk) is malformed."""
+
+
+def plans_label(plans) -> str:
+    """("L", "IF") -> "L+IF"; () -> "none" (the label used in the results table)."""
+    return "+".join(plans) if plans else "none"
+
+
+def parse_plans(plans) -> tuple[str, ...]:
+    """A planning set as a tuple in canonical order, from a tuple/list or a label like "IF+L" or "none"."""
+    if isinstance(plans, str):
+        plans = () if plans in ("", "none") else tuple(plans.split("+"))
+    if not isinstance(plans, (tuple, list)):
+        raise SpecError(f"plans must be a tuple of {PLANS} or a label like 'L+V', got {plans!r}")
+    unknown = [p for p in plans if p not in PLANS]
+    if unknown:
+        raise SpecError(f"plans has unknown planning representation(s) {unknown}; expected a subset of {PLANS}")
+    if len(set(plans)) != len(plans):
+        raise SpecError(f"plans lists a representation twice: {list(plans)}")
+    return tuple(p for p in PLANS if p in plans)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: what to train, on what, with which budget, and how to evaluate it."""
+    suite: str
+    paradigm: str
+    plans: tuple[str, ...] = ()
+    size: str = "S"
+    action_loss: str = "l1"
+    data_fraction: float = 1.0
+    seed: int = 0
+    # budget
+    train_steps: int = 1000
+    batch_size: int = 32
+    demos_per_task: int = 50
+    episodes_per_task: int = 20
+    # study switches the findings select on (module docstring)
+    planning_pretrain: bool = False
+    eval_perturbations: str = "none"
+    protocol: str = "multitask"
+    extra: dict = field(default_factory=dict)   # anything else the run_fn reads; JSON-able, part of the hash
+
+    def __post_init__(self):
+        object.__setattr__(self, "plans", parse_plans(self.plans))
+        for name in ("suite", "eval_perturbations"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise SpecError(f"{name} must be a non-empty string, got {getattr(self, name)!r}")
+        for name, allowed in (("paradigm", PARADIGMS), ("size", SIZES), ("action_loss", ACTION_LOSSES),
+                              ("protocol", PROTOCOLS)):
+            if getattr(self, name) not in allowed:
+                raise SpecError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.paradigm in ("A", "DP") and self.plans:
+            raise SpecError(f"paradigm {self.paradigm} has no planning heads; plans must be empty, got {self.plans}")
+        if self.paradigm not in ("A", "DP") and not self.plans:
+            raise SpecError(f"paradigm {self.paradigm} needs at least one planning representation of {PLANS}")
+        if self.planning_pretrain and not self.plans:
+            raise SpecError("planning_pretrain=True needs a paradigm with planning heads")
+        if isinstance(self.data_fraction, bool) or not isinstance(self.data_fraction, (int, float)) \
+                or not 0 < self.data_fraction <= 1:
+            raise SpecError(f"data_fraction must be a number in (0, 1], got {self.data_fraction!r}")
+        object.__setattr__(self, "data_fraction", float(self.data_fraction))
+        if not isinstance(self.planning_pretrain, bool):
+            raise SpecError(f"planning_pretrain must be True or False, got {self.planning_pretrain!r}")
+        for name in ("seed", "train_steps", "batch_size", "demos_per_task", "episodes_per_task"):
+            value, lowest = getattr(self, name), 0 if name == "seed" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
+                raise SpecError(f"{name} must be an integer >= {lowest}, got {value!r}")
+        if not isinstance(self.extra, dict):
+            raise SpecError(f"extra must be a dict, got {type(self.extra).__name__}")
+        try:
+            json.dumps(self.extra, allow_nan=False)
+        except (TypeError, ValueError) as error:
+            raise SpecError(f"extra must be JSON-serialisable (str keys, finite numbers): {error}") from None
+
+    def __hash__(self):
+        return hash(self.config_hash())
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out["plans"] = list(self.plans)
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RunSpec":
+        if not isinstance(data, dict):
+            raise SpecError(f"a run spec must be a dict, got {type(data).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise SpecError(f"unknown run spec field(s) {unknown}; expected a subset of {sorted(names)}")
+        missing = [n for n in ("suite", "paradigm") if n not in data]
+        if missing:
+            raise SpecError(f"run spec is missing required field(s) {missing}")
+        return cls(**data)
+
+    def config_hash(self) -> str:
+        payload = json.dumps({"schema_version": SCHEMA_VERSION, "spec": self.to_dict()},
+                             sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+    def label(self) -> str:
+        """Human-readable name, e.g. "long I-E L+V S seed1"."""
+        plans = f" {plans_label(self.plans)}" if self.plans else ""
+        return f"{self.suite} {self.paradigm}{plans} {self.size} seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class TaskResult:
+    """Closed-loop success on one task, plus optional per-task metrics (e.g. dcs, ifs)."""
+    task: str
+    episodes: int
+    successes: int
+    metrics: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.task, str) or not self.task:
+            raise RecordError(f"task must be a non-empty string, got {self.task!r}")
+        for name in ("episodes", "successes"):
+            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), int):
+                raise RecordError(f"{self.task}: {name} must be an integer, got {getattr(self, name)!r}")
+        if self.episodes < 1 or not 0 <= self.successes <= self.episodes:
+            raise RecordError(f"{self.task}: need episodes >= 1 and 0 <= successes <= episodes, "
+                              f"got {self.successes}/{self.episodes}")
+        _check_numbers(f"{self.task}: metrics", self.metrics)
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.episodes
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        """95% Wilson interval."""
+        return wilson_interval(self.successes, self.episodes)
+
+    def to_dict(self) -> dict:
+        low, high = self.interval
+        return {"task": self.task, "episodes": self.episodes, "successes": self.successes,
+                "rate": self.rate, "ci_low": low, "ci_high": high, "metrics": dict(self.metrics)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TaskResult":
+        return cls(data["task"], data["episodes"], data["successes"], data.get("metrics", {}))
+
+
+def git_commit() -> str:
+    """HEAD of the repository this file lives in, or "unknown" outside git."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+@lru_cache(maxsize=1)
+def machine_info() -> dict:
+    """Platform, CPU count, Python, and torch / CUDA when torch is importable."""
+    info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "python": platform.python_version()}
+    try:
+        import torch
+    except ImportError:
+        return info
+    info["torch"] = torch.__version__
+    info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    return info
+
+
+def _utc_now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+# Columns every table row has; metric names must not shadow them.
+RUN_COLUMNS = ("config_hash", "profile", "commit", "created", "suite", "paradigm", "plans", "size",
+               "action_loss", "data_fraction", "seed", "train_steps", "batch_size", "demos_per_task",
+               "episodes_per_task", "planning_pretrain", "eval_perturbations", "protocol", "steps_trained",
+               "seconds_per_step", "training_cost_s", "latency_ms", "planning_ms", "planning_share")
+TASK_COLUMNS = ("task", "episodes", "successes", "rate", "ci_low", "ci_high")
+
+
+@dataclass(frozen=True)
+class ResultRecord:
+    """Everything one finished run produced, with what is needed to trust and reproduce it."""
+    spec: RunSpec
+    tasks: tuple[TaskResult, ...]
+    profile: str
+    phase_seconds: dict              # wall time per phase, e.g. {"train": 412.0, "eval": 95.3}
+    steps_trained: int
+    seconds_per_step: float
+    latency_ms: float | None = None  # inference per action chunk at batch 1 ...
+    planning_ms: float | None = None  # ... and the part of it spent planning
+    metrics: dict = field(default_factory=dict)          # run-level, e.g. {"fwt": .7, "nbt": .3, "auc": .25}
+    resolved_config: dict = field(default_factory=dict)  # the full configs the run used (model, trainer, env)
+    commit: str = field(default_factory=git_commit)
+    machine: dict = field(default_factory=machine_info)
+    created: str = field(default_factory=_utc_now)
+    schema_version: int = SCHEMA_VERSION
+
+    def __post_init__(self):
+        if not isinstance(self.spec, RunSpec):
+            raise RecordError(f"spec must be a RunSpec, got {type(self.spec).__name__}")
+        tasks = tuple(self.tasks)
+        object.__setattr__(self, "tasks", tasks)
+        if not tasks or not all(isinstance(t, TaskResult) for t in tasks):
+            raise RecordError(f"{self.spec.label()}: tasks must be a non-empty list of TaskResult")
+        names = [t.task for t in tasks]
+        if len(set(names)) != len(names):
+            raise RecordError(f"{self.spec.label()}: a task appears twice in {names}")
+        if not isinstance(self.profile, str) or not self.profile:
+            raise RecordError(f"profile must be a non-empty string, got {self.profile!r}")
+        _check_numbers("phase_seconds", self.phase_seconds, non_negative=True)
+        _check_numbers("metrics", self.metrics)
+        if isinstance(self.steps_trained, bool) or not isinstance(self.steps_trained, int) or self.steps_trained < 0:
+            raise RecordError(f"steps_trained must be an integer >= 0, got {self.steps_trained!r}")
+        _check_numbers("timings", {"seconds_per_step": self.seconds_per_step, "latency_ms": self.latency_ms,
+                                   "planning_ms": self.planning_ms}, non_negative=True, optional=True)
+        if self.planning_ms is not None and (self.latency_ms is None or self.planning_ms > self.latency_ms):
+            raise RecordError(f"planning_ms ({self.planning_ms}) is part of latency_ms ({self.latency_ms}); "
+                              "it must not exceed it")
+        clashes = sorted((set(self.metrics) | {k for t in tasks for k in t.metrics})
+                         & set(RUN_COLUMNS + TASK_COLUMNS))
+        clashes += sorted(set(self.metrics) & {k for t in tasks for k in t.metrics})
+        if clashes:
+            raise RecordError(f"metric name(s) {clashes} clash with a table column or with each other")
+
+    @property
+    def config_hash(self) -> str:
+        return self.spec.config_hash()
+
+    @property
+    def training_cost_s(self) -> float:
+        """The paper's training cost: steps x time per step."""
+        return self.steps_trained * self.seconds_per_step
+
+    def to_dict(self) -> dict:
+        return {"schema_version": self.schema_version, "config_hash": self.config_hash,
+                "config": self.spec.to_dict(), "resolved_config": self.resolved_config,
+                "seed": self.spec.seed, "profile": self.profile, "commit": self.commit,
+                "machine": self.machine, "created": self.created,
+                "phase_seconds": dict(self.phase_seconds),
+                "training": {"steps": self.steps_trained, "seconds_per_step": self.seconds_per_step,
+                             "cost_s": self.training_cost_s},
+                "inference": {"latency_ms_per_chunk": self.latency_ms, "planning_ms_per_chunk": self.planning_ms},
+                "metrics": dict(self.metrics), "tasks": [t.to_dict() for t in self.tasks]}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ResultRecord":
+        """Rebuild a record; raises RecordError naming the missing or bad field."""
+        if not isinstance(data, dict):
+            raise RecordError(f"a record must be a JSON object, got {type(data).__name__}")
+        version = data.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise RecordError(f"written under schema_version {version!r}, this kit reads {SCHEMA_VERSION}; "
+                              "rerun the spec to refresh it")
+        try:
+            record = cls(spec=RunSpec.from_dict(data["config"]),
+                         tasks=tuple(TaskResult.from_dict(t) for t in data["tasks"]),
+                         profile=data["profile"], phase_seconds=data["phase_seconds"],
+                         steps_trained=data["training"]["steps"],
+                         seconds_per_step=data["training"]["seconds_per_step"],
+                         latency_ms=data["inference"]["latency_ms_per_chunk"],
+                         planning_ms=data["inference"]["planning_ms_per_chunk"],
+                         metrics=data["metrics"], resolved_config=data["resolved_config"],
+                         commit=data["commit"], machine=data["machine"], created=data["created"])
+        except KeyError as error:
+            raise RecordError(f"missing field {error}") from None
+        except SpecError as error:
+            raise RecordError(f"bad config: {error}") from None
+        except (TypeError, AttributeError) as error:
+            raise RecordError(f"malformed field: {error}") from None
+        if data.get("config_hash") != record.config_hash:
+            raise RecordError(f"config_hash {data.get('config_hash')!r} does not match its config "
+                              f"(hash {record.config_hash}); the file was edited or written by other code")
+        return record
+
+    def rows(self) -> list[dict]:
+        """One tidy row per task (the run's fields repeated on each)."""
+        spec = self.spec
+        run = {"config_hash": self.config_hash, "profile": self.profile, "commit": self.commit,
+               "created": self.created, **{k: v for k, v in spec.to_dict().items() if k != "extra"},
+               "plans": plans_label(spec.plans), "steps_trained": self.steps_trained,
+               "seconds_per_step": self.seconds_per_step, "training_cost_s": self.training_cost_s,
+               "latency_ms": self.latency_ms, "planning_ms": self.planning_ms,
+               "planning_share": (self.planning_ms / self.latency_ms
+                                  if self.planning_ms is not None and self.latency_ms else None)}
+        run.update({f"extra.{k}": v for k, v in spec.extra.items()})
+        run.update({f"time_{k}_s": v for k, v in self.phase_seconds.items()})
+        run.update(self.metrics)
+        rows = []
+        for task in self.tasks:
+            low, high = task.interval
+            rows.append({**run, "task": task.task, "episodes": task.episodes, "successes": task.successes,
+                         "rate": task.rate, "ci_low": low, "ci_high": high, **task.metrics})
+        return rows
+
+
+def _check_numbers(what: str, values, non_negative: bool = False, optional: bool = False):
+    if not isinstance(values, dict) or not all(isinstance(k, str) and k for k in values):
+        raise RecordError(f"{what} must be a dict with non-empty string keys, got {values!r:.120}")
+    for key, value in values.items():
+        if value is None and optional:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                or (non_negative and value < 0):
+            kind = "a finite number >= 0" if non_negative else "a finite number"
+            raise RecordError(f"{what}[{key!r}] must be {kind}, got {value!r}")
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """Write `text` to `path` via a temp file in the same folder and os.replace (never half-written)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+class ResultsWarning(UserWarning):
+    """Some record files were left out of a table (their names and reasons are in the message)."""
+
+
+class ResultStore:
+    """A folder of result records, one JSON file per run, named by the spec's label and config hash."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+
+    def path_for(self, spec: RunSpec) -> Path:
+        slug = re.sub(r"[^A-Za-z0-9+.-]+", "_", f"{spec.suite}_{spec.paradigm}_{plans_label(spec.plans)}"
+                                                f"_{spec.size}_seed{spec.seed}")
+        return self.root / f"{slug}-{spec.config_hash()}.json"
+
+    def write(self, record: ResultRecord) -> Path:
+        if not isinstance(record, ResultRecord):
+            raise RecordError(f"ResultStore.write expects a ResultRecord, got {type(record).__name__}")
+        text = json.dumps(record.to_dict(), indent=1, allow_nan=False)
+        return atomic_write_text(self.path_for(record.spec), text + "\n")
+
+    def read(self, path) -> ResultRecord:
+        """One record file; RecordError says what is wrong with it."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError) as error:
+            raise RecordError(f"unreadable: {error}") from None
+        except json.JSONDecodeError as error:
+            raise RecordError(f"invalid JSON ({error})") from None
+        return ResultRecord.from_dict(data)
+
+    def has(self, spec: RunSpec) -> bool:
+        """True when a valid record of this exact config exists (a corrupt one does not count)."""
+        path = self.path_for(spec)
+        if not path.is_file():
+            return False
+        try:
+            return self.read(path).config_hash == spec.config_hash()
+        except RecordError:
+            return False
+
+    def load(self, spec: RunSpec) -> ResultRecord:
+        return self.read(self.path_for(spec))
+
+    def load_all(self) -> tuple[list[ResultRecord], list[str]]:
+        """(valid records, problems): each problem is "file name: what is wrong"; those files are skipped."""
+        records, problems, seen = [], [], {}
+        for path in sorted(self.root.glob("*.json")) if self.root.is_dir() else []:
+            try:
+                record = self.read(path)
+            except RecordError as error:
+                problems.append(f"{path.name}: {error}")
+                continue
+            if record.config_hash in seen:
+                problems.append(f"{path.name}: same config as {seen[record.config_hash]}; not counted twice")
+                continue
+            seen[record.config_hash] = path.name
+            records.append(record)
+        return records, problems
+
+    def table(self) -> pd.DataFrame:
+        """Tidy table of every valid record: one row per run x task. Skipped files are named in a
+        ResultsWarning and listed in `table.attrs["problems"]`."""
+        records, problems = self.load_all()
+        if problems:
+            warnings.warn(f"{len(problems)} record file(s) in {self.root} left out of the table:\n  "
+                          + "\n  ".join(problems), ResultsWarning, stacklevel=2)
+        table = pd.DataFrame([row for record in records for row in record.rows()],
+                             columns=None if records else list(RUN_COLUMNS + TASK_COLUMNS))
+        table.attrs["problems"] = problems
+        return table
+
+    def export_csv(self, path) -> Path:
+        """Write `table()` as CSV, atomically."""
+        return atomic_write_text(path, self.table().to_csv(index=False))
+
+
+def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True) -> list[ResultRecord]:
+    """Run every spec that has no valid record yet; return the records of all specs, in order.
+
+    `run_fn(spec) -> ResultRecord` trains and evaluates one spec. Each record is written atomically as soon
+    as its run returns, so a killed experiment resumes where it stopped. Specs with the same config run
+    once. A phase "total" (the run_fn's wall time) is added unless the run_fn reported one.
+    """
+    specs = list(specs)
+    bad = [s for s in specs if not isinstance(s, RunSpec)]
+    if bad:
+        raise SpecError(f"run_experiment expects RunSpecs, got {type(bad[0]).__name__}: {bad[0]!r:.80}")
+    unique = list({s.config_hash(): s for s in specs}.values())
+    done, ran = {}, 0
+    with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:
+        for spec in unique:
+            bar.set_postfix_str(spec.label())
+            if store.has(spec):
+                done[spec.config_hash()] = store.load(spec)
+            else:
+                start = time.perf_counter()
+                record = run_fn(spec)
+                if not isinstance(record, ResultRecord):
+                    raise RecordError(f"run_fn returned {type(record).__name__} for {spec.label()}; "
+                                      "expected a ResultRecord")
+                if record.config_hash != spec.config_hash():
+                    raise RecordError(f"run_fn returned a record of {record.spec.label()} for {spec.label()}")
+                if "total" not in record.phase_seconds:
+                    phases = {**record.phase_seconds, "total": time.perf_counter() - start}
+                    record = dataclasses.replace(record, phase_seconds=phases)
+                store.write(record)
+                done[spec.config_hash()] = record
+                ran += 1
+            bar.update(1)
+    if progress:
+        print(f"experiment: {ran} run(s), {len(unique) - ran} from cache in {store.root}", file=sys.stderr)
+    return [done[s.config_hash()] for s in specs]
