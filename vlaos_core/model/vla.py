@@ -1,0 +1,395 @@
+"""The four VLA-OS paradigms, composed from one VLM, the planning heads and an action head.
+
+    A    (ActionOnly)           VLM -> action head.
+    I-I  (Integrated, implicit) A + planning heads trained as auxiliary losses; inference runs no planning head.
+    I-E  (Integrated, explicit) the action head's layer l attends to [VLM kv_l ; each planning head's kv_l];
+                                trained with teacher-forced plans, inference generates the plans first.
+    H    (Hierarchical)         a high-level model (VLM + planning heads) and a separate low-level policy
+                                (`lowlevel.py`) fed the plans and the high-level backbone's *detached* keys and
+                                values: no gradient crosses. Trained on ground-truth plans, run on predicted ones.
+
+Paradigms differ only by composition: `PlannerVLM` (VLM + any subset of the heads) is the shared trunk,
+`IntegratedVLA` adds an action head to it (A, I-I, I-E), `HierarchicalVLA` pairs it with a `LowLevelPolicy`.
+Losses: plan_weight * sum(plan losses) + action_weight * action loss; `forward` returns every part.
+Actions are in the dataset's normalised space ([-1, 1]); `Policy` converts raw observations and actions.
+"""
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import torch
+import torch.nn as nn
+
+from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
+from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
+from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
+from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
+
+PARADIGMS = ("A", "I-I", "I-E", "H")
+PLANS = ("L", "V", "IF")              # language, visual, image foresight
+SIZES = ("S", "B", "M", "L")
+ACTION_LOSSES = ("l1", "flow")
+PLAN_NAMES = {"L": "lang", "V": "visual", "IF": "foresight"}   # keys of forward()'s loss dict
+
+
+class ConfigError(ValueError):
+    """A VLAConfig field has a value the model cannot be built with."""
+
+
+@dataclass
+class VLAConfig:
+    paradigm: str = "A"
+    plans: tuple = ()                # any non-empty subset of PLANS for I-I / I-E / H; empty for A
+    size: str = "S"                  # VLM size (VLMConfig.for_size)
+    action_loss: str = "l1"          # "l1" behaviour cloning or "flow" matching
+    chunk: int = 8
+    n_hist: int = 1
+    n_views: int = 2
+    image_size: int = 64
+    loc_grid: int = 16               # P: <loc_i> bins per image side
+    head_dim: int = 64               # width of every head; one width for all sizes, as the paper's tables
+    head_heads: int = 4
+    lang_max_len: int = 96           # generation budget of the language plan (tokens, BOS/EOS included)
+    visual_max_len: int = 64
+    flow_steps: int = 10
+    dropout: float = 0.1
+    bsc_max_flip: float = 0.3        # Bitwise Self-Correction strength of the foresight head
+    plan_weight: float = 1.0
+    action_weight: float = 1.0
+    vlm: dict = field(default_factory=dict)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
+
+    def __post_init__(self):
+        if isinstance(self.plans, str):      # "L,V,IF" from a command line
+            self.plans = tuple(p for p in self.plans.replace("+", ",").split(",") if p)
+        elif isinstance(self.plans, list):   # from JSON
+            self.plans = tuple(self.plans)
+
+    def validate(self) -> "VLAConfig":
+        def fail(name, value, expected):
+            raise ConfigError(f"VLAConfig.{name}={value!r}: expected {expected}")
+
+        if self.paradigm not in PARADIGMS:
+            fail("paradigm", self.paradigm, f"one of {PARADIGMS}")
+        if not isinstance(self.plans, tuple):
+            fail("plans", self.plans, f"a tuple of planning heads from {PLANS}")
+        for plan in self.plans:
+            if plan not in PLANS:
+                fail("plans", self.plans, f"planning heads from {PLANS}, got unknown {plan!r}")
+        if len(set(self.plans)) != len(self.plans):
+            fail("plans", self.plans, "each planning head at most once")
+        if self.paradigm == "A" and self.plans:
+            fail("plans", self.plans, "() for paradigm 'A' (ActionOnly has no planning head)")
+        if self.paradigm != "A" and not self.plans:
+            fail("plans", self.plans, f"a non-empty subset of {PLANS} for paradigm {self.paradigm!r}")
+        if self.size not in SIZES:
+            fail("size", self.size, f"one of {SIZES}")
+        if self.action_loss not in ACTION_LOSSES:
+            fail("action_loss", self.action_loss, f"one of {ACTION_LOSSES}")
+        for name in ("chunk", "n_hist", "n_views", "image_size", "loc_grid", "head_dim", "head_heads",
+                     "flow_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                fail(name, value, "an integer >= 1")
+        if self.image_size % self.loc_grid:
+            fail("image_size", self.image_size, f"a multiple of loc_grid={self.loc_grid} (the loc-token bins)")
+        if self.head_dim % self.head_heads:
+            fail("head_dim", self.head_dim, f"a multiple of head_heads={self.head_heads}")
+        for name in ("lang_max_len", "visual_max_len"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
+                fail(name, getattr(self, name), "an integer >= 2 (BOS and at least one token)")
+        if not 0.0 <= self.dropout < 1.0:
+            fail("dropout", self.dropout, "a value in [0, 1)")
+        if not 0.0 <= self.bsc_max_flip <= 0.5:
+            fail("bsc_max_flip", self.bsc_max_flip, "a bit-flip probability in [0, 0.5]")
+        for name in ("plan_weight", "action_weight"):
+            if getattr(self, name) < 0:
+                fail(name, getattr(self, name), "a weight >= 0")
+        if not isinstance(self.vlm, dict):
+            fail("vlm", self.vlm, "a dict of VLMConfig overrides")
+        return self
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["plans"] = list(self.plans)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "VLAConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"VLAConfig has no field(s) {unknown}; expected keys among {sorted(known)}")
+        return cls(**d)
+
+    @property
+    def explicit(self) -> bool:
+        return self.paradigm == "I-E"
+
+
+def _merge_contexts(per_layer_lists):
+    """[[ctx_l for l] for each source] -> [ctx sources of layer l for l]: sources concatenated per layer."""
+    return [sum(layer_sources, []) for layer_sources in zip(*per_layer_lists, strict=True)]
+
+
+def _as_lists(per_layer):
+    """A per-layer list of single (k, v, mask) contexts -> a per-layer list of one-element context lists."""
+    return [[ctx] for ctx in per_layer]
+
+
+def vlm_config(cfg: VLAConfig, vocab_size: int) -> VLMConfig:
+    """The VLM of cfg.size at cfg.image_size, with cfg.vlm's overrides (any VLMConfig field)."""
+    unknown = sorted(set(cfg.vlm) - {f.name for f in fields(VLMConfig)})
+    if unknown:
+        raise ConfigError(f"VLAConfig.vlm has unknown key(s) {unknown}; expected VLMConfig fields")
+    base = VLMConfig.for_size(cfg.size, image_size=cfg.image_size, vocab_size=vocab_size)
+    return replace(base, **cfg.vlm)
+
+
+class PlannerVLM(nn.Module):
+    """The VLM and any subset of the planning heads: the trunk of every paradigm, and H's high-level model."""
+
+    def __init__(self, cfg: VLAConfig, tokenizer, image_tokenizer=None):
+        super().__init__()
+        self.cfg = cfg
+        self.tokenizer = tokenizer   # not a module: ids <-> text for generated plans
+        self.vlm = VLM(vlm_config(cfg, tokenizer.vocab_size))
+        n_layers, kv_dim = self.vlm.cfg.n_layers, self.vlm.kv_dim
+        self.heads = nn.ModuleDict()
+        for plan in cfg.plans:
+            if plan == "IF":
+                if image_tokenizer is None:
+                    raise ConfigError("VLAConfig.plans contains 'IF': build_vla needs image_tokenizer "
+                                      "(a trained, frozen ImageTokenizer from train_image_tokenizer)")
+                head_cfg = ForesightHeadConfig(n_layers=n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
+                                               bsc_max_flip=cfg.bsc_max_flip, dropout=cfg.dropout)
+                self.heads[plan] = ForesightHead(head_cfg, [kv_dim], image_tokenizer)
+            else:
+                max_len = cfg.lang_max_len if plan == "L" else cfg.visual_max_len
+                head_cfg = PlanHeadConfig(n_layers=n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
+                                          vocab_size=tokenizer.vocab_size, max_len=max_len, dropout=cfg.dropout)
+                self.heads[plan] = TokenPlanHead(head_cfg, [kv_dim])
+
+    def encode(self, batch) -> list:
+        """Run the VLM on a batch (contract 3) -> contexts_per_layer."""
+        images = batch["images"]
+        b, t, v = images.shape[:3]
+        out = self.vlm(images.reshape(b, t * v, *images.shape[3:]), batch["text_ids"], batch["text_mask"])
+        return vlm_contexts(out)
+
+    def plan_losses(self, contexts, plans: dict) -> tuple[dict, list]:
+        """Teacher-forced plans -> ({plan: loss}, [each head's per-layer contexts]) in one pass per head."""
+        losses, sources = {}, []
+        for plan, head in self.heads.items():
+            target = (plans[plan],) if plan == "IF" else plans[plan]
+            losses[plan], kv = head.loss_and_plan_contexts(contexts, *target)
+            sources.append(_as_lists(kv))
+        return losses, sources
+
+    def generate_plans(self, contexts, stop_at_eos: bool = True) -> dict:
+        """Greedy plans: {"L": (ids, mask), "V": (ids, mask), "IF": goal image [B,3,H,W]} for the active heads.
+
+        stop_at_eos=False generates every plan to its full max_len (speed benchmarks of untrained heads).
+        """
+        eos_id = self.tokenizer.eos_id if stop_at_eos else -1   # -1: an id no token has
+        plans = {}
+        for plan, head in self.heads.items():
+            if plan == "IF":
+                plans[plan] = head.generate(contexts)[1]
+            else:
+                plans[plan] = head.generate(contexts, self.tokenizer.bos_id, eos_id, head.cfg.max_len)
+        return plans
+
+    def plan_contexts(self, contexts, plans: dict) -> list:
+        """Each head's own per-layer contexts for given plans (e.g. generated ones), one list per head."""
+        return [_as_lists(head.plan_contexts(contexts, *((plans[plan],) if plan == "IF" else plans[plan])))
+                for plan, head in self.heads.items()]
+
+
+def ground_truth_plans(batch, plans) -> dict:
+    """The batch's planning targets in the form generate_plans returns."""
+    out = {}
+    for plan in plans:
+        if plan == "IF":
+            out[plan] = batch["goal_image"]
+        else:
+            prefix = "lang" if plan == "L" else "visual"
+            out[plan] = (batch[f"{prefix}_ids"], batch[f"{prefix}_mask"])
+    return out
+
+
+def _now(device) -> float:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    return time.perf_counter()
+
+
+class IntegratedVLA(PlannerVLM):
+    """A, I-I and I-E: the trunk plus one action head; I-E's action head also sees the planning heads' kv."""
+
+    def __init__(self, cfg: VLAConfig, tokenizer, image_tokenizer=None):
+        super().__init__(cfg, tokenizer, image_tokenizer)
+        context_dims = [self.vlm.kv_dim] + ([cfg.head_dim] * len(cfg.plans) if cfg.explicit else [])
+        head_cfg = ActionHeadConfig(n_layers=self.vlm.cfg.n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
+                                    chunk=cfg.chunk, n_hist=cfg.n_hist, loss=cfg.action_loss,
+                                    flow_steps=cfg.flow_steps, dropout=cfg.dropout)
+        self.action_head = ActionHead(head_cfg, context_dims)
+        self.last_timing = {}
+
+    def forward(self, batch) -> dict:
+        contexts = self.encode(batch)
+        plan_losses, plan_sources = self.plan_losses(contexts, ground_truth_plans(batch, self.cfg.plans))
+        action_contexts = _merge_contexts([contexts] + plan_sources) if self.cfg.explicit else contexts
+        action_loss = self.action_head.loss(action_contexts, batch["proprio"], batch["actions"],
+                                            batch["action_is_pad"])
+        return _combine(self.cfg, plan_losses, action_loss)
+
+    @torch.no_grad()
+    def predict_chunk(self, batch, plans: dict | None = None, stop_at_eos: bool = True) -> torch.Tensor:
+        """Normalised actions [B, chunk, A] from an observation batch; I-E plans first, A and I-I never plan.
+
+        plans: I-E only, plans to act on instead of generating them (generate_plans' form, e.g. ground truth).
+        """
+        device = batch["images"].device
+        start = _now(device)
+        contexts = self.encode(batch)
+        backbone_done = _now(device)
+        action_contexts = contexts
+        if self.cfg.explicit:
+            if plans is None:
+                plans = self.generate_plans(contexts, stop_at_eos)
+            action_contexts = _merge_contexts([contexts] + self.plan_contexts(contexts, plans))
+        planning_done = _now(device)
+        actions = self.action_head.sample(action_contexts, batch["proprio"])
+        self.last_timing = _timing(start, backbone_done, planning_done, _now(device))
+        self.last_plans = plans
+        return actions
+
+
+class HierarchicalVLA(nn.Module):
+    """H: a high-level PlannerVLM and a low-level policy joined only by detached keys/values and plans."""
+
+    def __init__(self, cfg: VLAConfig, tokenizer, image_tokenizer=None):
+        super().__init__()
+        self.cfg = cfg
+        self.high = PlannerVLM(cfg, tokenizer, image_tokenizer)
+        vlm = self.high.vlm
+        low_cfg = LowLevelConfig(n_layers=vlm.cfg.n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
+                                 chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views, loss=cfg.action_loss,
+                                 flow_steps=cfg.flow_steps, dropout=cfg.dropout, image_size=cfg.image_size,
+                                 plans=cfg.plans)
+        self.low = LowLevelPolicy(low_cfg, vlm_kv_dim=vlm.kv_dim, text_dim=vlm.cfg.d_model)
+        self.last_timing = {}
+
+    def text_features(self, ids) -> torch.Tensor:
+        """The high-level decoder's token embeddings of a plan, frozen for the low level (the frozen-LLM role)."""
+        return self.high.vlm.decoder.embed(ids).detach()
+
+    @torch.no_grad()
+    def from_integrated(self, state: dict) -> "HierarchicalVLA":
+        """Initialise the high-level model from a trained integrated model's state_dict (paper, appendix C)."""
+        trunk = {k: v for k, v in state.items() if not k.startswith("action_head.")}
+        expected = set(self.high.state_dict())
+        missing, unexpected = sorted(expected - set(trunk)), sorted(set(trunk) - expected)
+        if missing or unexpected:
+            raise ConfigError(f"from_integrated: the integrated state does not match H's high-level model "
+                              f"(plans {self.cfg.plans}, size {self.cfg.size}); missing {missing[:5]}, "
+                              f"unexpected {unexpected[:5]}: train the integrated model with the same plans and size")
+        self.high.load_state_dict(trunk)
+        return self
+
+    def _low_inputs(self, contexts, plans) -> dict:
+        """Everything the low level sees, detached from the high level."""
+        inputs = {"vlm_contexts": [[(k.detach(), v.detach(), m) for k, v, m in layer] for layer in contexts]}
+        if "L" in plans:
+            ids, mask = plans["L"]
+            inputs["text_features"] = self.text_features(ids)
+            inputs["text_mask"] = mask
+        if "V" in plans:
+            inputs["visual_plan_image"] = plans["V"]
+        if "IF" in plans:
+            inputs["goal_image"] = plans["IF"].detach()
+        return inputs
+
+    def forward(self, batch) -> dict:
+        contexts = self.high.encode(batch)
+        plans = ground_truth_plans(batch, self.cfg.plans)
+        plan_losses, _ = self.high.plan_losses(contexts, plans)
+        if "V" in plans:   # the drawn ground-truth plan (drawn here from its tokens if the batch lacks it)
+            plans["V"] = batch["visual_plan_image"] if "visual_plan_image" in batch else \
+                self.draw_visual_plans(*plans["V"], contexts[0][0][0].device)
+        action_loss = self.low.loss(batch["images"][:, -1], batch["proprio"], batch["actions"],
+                                    batch["action_is_pad"], **self._low_inputs(contexts, plans))
+        return _combine(self.cfg, plan_losses, action_loss)
+
+    @torch.no_grad()
+    def predict_chunk(self, batch, plans: dict | None = None, stop_at_eos: bool = True) -> torch.Tensor:
+        """Plans from the high level (visual plan drawn, goal image decoded), then the low level's actions.
+
+        plans: plans to act on instead of generating them (generate_plans' form, e.g. ground truth).
+        """
+        device = batch["images"].device
+        start = _now(device)
+        contexts = self.high.encode(batch)
+        backbone_done = _now(device)
+        if plans is None:
+            plans = self.high.generate_plans(contexts, stop_at_eos)
+        self.last_plans = plans = dict(plans)
+        if "V" in plans:
+            plans["V"] = self.draw_visual_plans(*plans["V"], device)
+        planning_done = _now(device)
+        actions = self.low.sample(batch["images"][:, -1], batch["proprio"], **self._low_inputs(contexts, plans))
+        self.last_timing = _timing(start, backbone_done, planning_done, _now(device))
+        return actions
+
+    def draw_visual_plans(self, ids, mask, device) -> torch.Tensor:
+        """Generated visual-plan token ids -> the plan drawn on a black canvas, float [B, 3, H, W] in [0, 1]."""
+        from vlaos_core.annotate import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
+
+        canvases = []
+        for row, row_mask in zip(ids.tolist(), mask.tolist()):
+            text = self.high.tokenizer.decode([i for i, keep in zip(row, row_mask) if keep])
+            for key in VISUAL_KEYS:   # the tokenizer lower-cases; the parser looks for the upper-case keys
+                text = text.replace(key.lower(), key)
+            plan = parse_visual_plan(text, self.cfg.loc_grid, strict=False)
+            canvases.append(torch.as_tensor(draw_visual_plan(plan, self.cfg.image_size, self.cfg.loc_grid)))
+        return torch.stack(canvases).to(device).permute(0, 3, 1, 2).float() / 255.0
+
+
+def _combine(cfg: VLAConfig, plan_losses: dict, action_loss) -> dict:
+    out = {PLAN_NAMES[plan]: loss for plan, loss in plan_losses.items()}
+    out["action"] = action_loss
+    total = cfg.action_weight * action_loss
+    if plan_losses:
+        total = total + cfg.plan_weight * sum(plan_losses.values())
+    out["loss"] = total
+    return out
+
+
+def _timing(start, backbone_done, planning_done, end) -> dict:
+    return {"backbone_ms": 1000 * (backbone_done - start), "planning_ms": 1000 * (planning_done - backbone_done),
+            "action_ms": 1000 * (end - planning_done)}
+
+
+def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:
+    """The model of cfg.paradigm. Needs a trained, frozen ImageTokenizer when "IF" is planned."""
+    cfg.validate()
+    if cfg.paradigm == "H":
+        return HierarchicalVLA(cfg, tokenizer, image_tokenizer)
+    return IntegratedVLA(cfg, tokenizer, image_tokenizer)
+
+
+def param_counts(model: nn.Module) -> dict:
+    """Trainable parameters per part (frozen ones, e.g. the image tokenizer, listed apart), plus the total."""
+    trunk = model.high if isinstance(model, HierarchicalVLA) else model
+    parts = {"vlm": trunk.vlm}
+    parts.update({f"plan_{PLAN_NAMES[plan]}": head for plan, head in trunk.heads.items()})
+    parts["action_head" if isinstance(model, IntegratedVLA) else "lowlevel"] = (
+        model.action_head if isinstance(model, IntegratedVLA) else model.low)
+    counts = {name: sum(p.numel() for p in part.parameters() if p.requires_grad) for name, part in parts.items()}
+    counts["frozen"] = sum(p.numel() for p in model.parameters() if not p.requires_grad)
+    counts["total"] = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    return counts
+
+
+def head_ratios(counts: dict) -> dict:
+    """Each head's trainable parameters as a fraction of the VLM's (the paper keeps each near 5%)."""
+    return {name: n / counts["vlm"] for name, n in counts.items() if name not in ("vlm", "frozen", "total")}
