@@ -1,0 +1,110 @@
+"""Run profiles are data: how many seeds, episodes, demos and steps, and which part of the paper's grid.
+
+    profile = get_profile("quick")
+    specs = profile.representation_grid()        # Table 2: A, and I-I / I-E / H x the profile's plan sets
+    specs = profile.sanity_grid()                # Table 1: A and the DP baseline on the four suites
+
+- smoke: CI. Every notebook end to end in about two minutes: one seed, a few steps, two tasks per suite,
+  short episodes. Checks that the pipeline runs; its numbers mean nothing.
+- quick: a laptop CPU, every notebook in at most 30 minutes. Two seeds, ten episodes per task; Table 2
+  runs the documented subset L, V, IF and L+V+IF for each planning paradigm.
+- full: the paper's grid (all seven planning sets, four data fractions, four model sizes), three seeds and
+  50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
+
+`run_extra` is merged into every spec's `extra` (so into its config hash); the run function reads these
+keys: `tasks_per_suite` (evaluate and train on the first N tasks of a suite; None = all), `eval_max_steps`
+(cap on an episode's control steps; None = the task's own), `image_size` (camera resolution, pixels).
+The quick budgets are first estimates from the design card's measurements; recalibrate them with a timed
+quick run and keep the change here, where it is visible.
+"""
+from dataclasses import dataclass, field
+
+from vlaos_core.results import RunSpec, parse_plans
+
+TABLE1_SUITES = ("spatial", "object", "goal", "long")
+PLANNING_PARADIGMS = ("I-I", "I-E", "H")
+ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")
+
+
+class UnknownProfileError(ValueError):
+    """No profile of that name."""
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    description: str
+    seeds: tuple[int, ...]
+    episodes_per_task: int
+    demos_per_task: int
+    train_steps: int
+    batch_size: int
+    size: str
+    plan_sets: tuple[str, ...]            # Table 2 columns this profile runs
+    data_fractions: tuple[float, ...]     # data-scalability figure
+    model_sizes: tuple[str, ...]          # model-scalability figure
+    suites: tuple[str, ...] = TABLE1_SUITES
+    paradigms: tuple[str, ...] = PLANNING_PARADIGMS
+    n_envs: int = 8                       # environments evaluated in lockstep
+    notebook_minutes: float = 30.0        # target wall time of one notebook on the reference machine
+    run_extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"profile {self.name}: seeds must be distinct and non-empty, got {self.seeds}")
+        for plans in self.plan_sets:
+            parse_plans(plans)
+        if not all(0 < f <= 1 for f in self.data_fractions):
+            raise ValueError(f"profile {self.name}: data_fractions must lie in (0, 1], got {self.data_fractions}")
+
+    def spec(self, suite: str, paradigm: str, plans=(), seed: int | None = None, **overrides) -> RunSpec:
+        """A RunSpec with this profile's budget; `overrides` set any other RunSpec field."""
+        extra = {**self.run_extra, **overrides.pop("extra", {})}
+        budget = dict(size=self.size, train_steps=self.train_steps, batch_size=self.batch_size,
+                      demos_per_task=self.demos_per_task, episodes_per_task=self.episodes_per_task)
+        budget.update(overrides)
+        return RunSpec(suite=suite, paradigm=paradigm, plans=parse_plans(plans),
+                       seed=self.seeds[0] if seed is None else seed, extra=extra, **budget)
+
+    def specs(self, suite: str, variants, **overrides) -> list[RunSpec]:
+        """Every (paradigm, plans) variant x every seed, seed-major so a partial run has all variants paired."""
+        return [self.spec(suite, paradigm, plans, seed, **overrides)
+                for seed in self.seeds for paradigm, plans in variants]
+
+    def sanity_grid(self) -> list[RunSpec]:
+        """Table 1: VLA-OS-A and the from-scratch DP baseline on each suite."""
+        return [spec for suite in self.suites for spec in self.specs(suite, [("A", ()), ("DP", ())])]
+
+    def representation_grid(self, suite: str = "long") -> list[RunSpec]:
+        """Table 2: A (the baseline every cell is compared to) and each planning paradigm x plan set."""
+        variants = [("A", ())] + [(p, plans) for p in self.paradigms for plans in self.plan_sets]
+        return self.specs(suite, variants)
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+PROFILES = {
+    "smoke": Profile(
+        name="smoke", description="CI: every notebook end to end in about two minutes; numbers mean nothing",
+        seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
+        plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
+        notebook_minutes=2.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": 20, "image_size": 32}),
+    "quick": Profile(
+        name="quick", description="laptop CPU: every notebook in at most 30 minutes",
+        seeds=(0, 1), episodes_per_task=10, demos_per_task=20, train_steps=300, batch_size=16, size="S",
+        plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
+        notebook_minutes=30.0, run_extra={"tasks_per_suite": None, "eval_max_steps": None, "image_size": 64}),
+    "full": Profile(
+        name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
+        seeds=(0, 1, 2), episodes_per_task=50, demos_per_task=50, train_steps=20_000, batch_size=64, size="S",
+        plan_sets=ALL_PLAN_SETS, data_fractions=(0.1, 0.4, 0.7, 1.0), model_sizes=("S", "B", "M", "L"),
+        notebook_minutes=24 * 60.0,
+        run_extra={"tasks_per_suite": None, "eval_max_steps": None, "image_size": 64}),
+}
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise UnknownProfileError(f"unknown profile {name!r}; expected one of {sorted(PROFILES)}")
+    return PROFILES[name]
