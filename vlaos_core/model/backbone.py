@@ -1,0 +1,359 @@
+"""The VLM backbone: two vision encoders (ensemble) -> MLP projector -> a Qwen2.5-style decoder.
+
+Prismatic-style, as VLA-OS uses it: each image is encoded by two *different* encoders that play the roles of
+DINOv2 and SigLIP (here a patch ViT and a strided conv stem, both giving the same token grid), their features
+are concatenated per image token and projected into the decoder width. The decoder sees
+[BOS, image tokens of image 1..N, instruction tokens], causally, and every layer's keys/values (RoPE applied)
+are returned for the heads (contract 4).
+
+Sizes S/B/M/L shrink Qwen2.5 0.5B/1.5B/3B/7B keeping its shape of growth:
+    Qwen2.5  layers 24/28/36/28   hidden 896/1536/2048/3584 (x1, 1.71, 2.29, 4)   heads 14/12/16/28  kv 2/2/2/4
+    kit      layers  4/5/6/5      hidden 128/224/288/512    (x1, 1.75, 2.25, 4)   heads  4/8/8/16    kv 2/2/2/4
+with Qwen2.5's ~5.5x SwiGLU width, q/k/v bias, RMSNorm, RoPE and tied embeddings. As in the paper, the vision
+encoders are the same for every size; only the projector's output width follows the decoder.
+
+`VLMConfig(decoder="hf", hf_config={...})` swaps the kit decoder for a randomly initialised Hugging Face causal LM
+(Qwen2 by default, any `model_type` transformers knows), built offline; keys/values come from its cache.
+"""
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn as nn
+
+from vlaos_core.model.blocks import RMSNorm, SwiGLU, apply_rope, attention, merge_heads, rope_tables, split_heads
+
+# size: (n_layers, d_model, n_heads, n_kv_heads, mlp_hidden)
+SIZES = {
+    "S": (4, 128, 4, 2, 704),
+    "B": (5, 224, 8, 2, 1280),
+    "M": (6, 288, 8, 2, 1536),
+    "L": (5, 512, 16, 4, 2816),
+}
+# Kit config fields -> the Hugging Face config keys that mean the same thing.
+HF_KEYS = {"d_model": "hidden_size", "n_layers": "num_hidden_layers", "n_heads": "num_attention_heads",
+           "n_kv_heads": "num_key_value_heads", "mlp_hidden": "intermediate_size", "vocab_size": "vocab_size"}
+
+
+@dataclass
+class VLMConfig:
+    size: str = "S"
+    image_size: int = 64
+    patch: int = 16              # both encoders emit an (image_size / patch)^2 token grid
+    max_images: int = 8          # views x history per sample (one learned embedding each)
+    vit_dim: int = 96            # DINOv2-role encoder: patch ViT
+    vit_layers: int = 2
+    vit_heads: int = 4
+    conv_dim: int = 96           # SigLIP-role encoder: strided conv stem
+    n_layers: int = 4
+    d_model: int = 128
+    n_heads: int = 4
+    n_kv_heads: int = 2
+    mlp_hidden: int = 704
+    vocab_size: int = 1024       # set to tokenizer.vocab_size
+    rope_base: float = 10000.0
+    norm_eps: float = 1e-6
+    decoder: str = "kit"         # "kit" or "hf"
+    hf_config: dict = field(default_factory=dict)
+
+    @classmethod
+    def for_size(cls, size: str, **overrides) -> "VLMConfig":
+        if size not in SIZES:
+            raise ValueError(f"VLMConfig size must be one of {list(SIZES)}, got {size!r}")
+        n_layers, d_model, n_heads, n_kv_heads, mlp_hidden = SIZES[size]
+        return cls(size=size, n_layers=n_layers, d_model=d_model, n_heads=n_heads, n_kv_heads=n_kv_heads,
+                   mlp_hidden=mlp_hidden, **overrides)
+
+    @property
+    def head_dim(self) -> int:
+        return self.d_model // self.n_heads
+
+    @property
+    def tokens_per_image(self) -> int:
+        return (self.image_size // self.patch) ** 2
+
+    def resolved(self) -> "VLMConfig":
+        """For decoder="hf": the kit fields overwritten by any matching key the user put in hf_config."""
+        if self.decoder != "hf":
+            return self
+        return dataclasses.replace(self, **{f: self.hf_config[k] for f, k in HF_KEYS.items() if k in self.hf_config})
+
+    def hf_config_dict(self) -> dict:
+        base = {"model_type": "qwen2", "tie_word_embeddings": True, "rms_norm_eps": self.norm_eps,
+                "max_position_embeddings": 4096}
+        base.update({k: getattr(self, f) for f, k in HF_KEYS.items()})
+        return base | self.hf_config
+
+    def validate(self) -> "VLMConfig":
+        def need(ok, name, expected):
+            if not ok:
+                raise ValueError(f"VLMConfig.{name} = {getattr(self, name)!r}: expected {expected}")
+        need(self.decoder in ("kit", "hf"), "decoder", '"kit" or "hf"')
+        need(self.patch >= 4 and self.patch & (self.patch - 1) == 0, "patch",
+             "a power of two >= 4 (the conv encoder's 4x4 stem, then halving stages)")
+        need(self.image_size % self.patch == 0, "image_size", f"a multiple of patch ({self.patch})")
+        need(self.max_images >= 1, "max_images", "at least 1")
+        need(self.vit_dim % self.vit_heads == 0, "vit_dim", f"a multiple of vit_heads ({self.vit_heads})")
+        need(self.conv_dim >= 8, "conv_dim", "at least 8")
+        need(self.d_model % self.n_heads == 0, "d_model", f"a multiple of n_heads ({self.n_heads})")
+        need(self.head_dim % 2 == 0, "d_model", "d_model / n_heads even (RoPE rotates pairs)")
+        need(self.n_kv_heads >= 1 and self.n_heads % self.n_kv_heads == 0, "n_kv_heads",
+             f"a divisor of n_heads ({self.n_heads})")
+        need(self.vocab_size >= 5, "vocab_size", "the tokenizer's vocab_size (at least the 4 specials + 1)")
+        return self
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "VLMConfig":
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"VLMConfig: unknown field(s) {sorted(unknown)}")
+        return cls(**d)
+
+
+@dataclass
+class VLMOutput:
+    kv: list            # per decoder layer (k, v), each [B, n_kv_heads, T, head_dim], RoPE applied
+    mask: torch.Tensor  # bool [B, T], True = a real token
+    hidden: torch.Tensor  # [B, T, d_model], last layer after the final norm
+    image_tokens: int   # image tokens after BOS: text token j >= 1 sits at position image_tokens + j
+
+
+class ViTEncoder(nn.Module):
+    """DINOv2 role: non-overlapping patches, learned positions, a few pre-norm transformer layers."""
+
+    def __init__(self, cfg: VLMConfig):
+        super().__init__()
+        self.patchify = nn.Conv2d(3, cfg.vit_dim, cfg.patch, stride=cfg.patch)
+        self.pos = nn.Parameter(torch.randn(1, cfg.tokens_per_image, cfg.vit_dim) * 0.02)
+        layer = nn.TransformerEncoderLayer(cfg.vit_dim, cfg.vit_heads, 4 * cfg.vit_dim, dropout=0.0,
+                                           activation="gelu", batch_first=True, norm_first=True)
+        self.layers = nn.TransformerEncoder(layer, cfg.vit_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(cfg.vit_dim)
+
+    def forward(self, x):  # [B, 3, H, W] -> [B, tokens, vit_dim]
+        return self.norm(self.layers(self.patchify(x).flatten(2).transpose(1, 2) + self.pos))
+
+
+class ConvEncoder(nn.Module):
+    """SigLIP role, with a different inductive bias: a 4x4 stem, then local 3x3 convolutions that halve the
+    resolution per stage until one cell per patch (a full-resolution stem cost 6x more on a CPU)."""
+
+    def __init__(self, cfg: VLMConfig):
+        super().__init__()
+        n_stages = cfg.patch.bit_length() - 3  # the stem already divides by 4
+        width = max(8, cfg.conv_dim >> n_stages)
+        layers = [nn.Conv2d(3, width, 4, stride=4), nn.GroupNorm(1, width), nn.GELU()]
+        for _ in range(n_stages):
+            c = min(2 * width, cfg.conv_dim)  # doubling from conv_dim >> n_stages ends at conv_dim
+            layers += [nn.Conv2d(width, c, 3, stride=2, padding=1), nn.GroupNorm(1, c), nn.GELU(),
+                       nn.Conv2d(c, c, 3, padding=1), nn.GroupNorm(1, c), nn.GELU()]
+            width = c
+        self.stages = nn.Sequential(*layers)
+
+    def forward(self, x):  # [B, 3, H, W] -> [B, tokens, conv_dim]
+        return self.stages(x).flatten(2).transpose(1, 2)
+
+
+class DecoderLayer(nn.Module):
+    """One Qwen2 layer: pre-RMSNorm, GQA with biased q/k/v and RoPE, SwiGLU MLP."""
+
+    def __init__(self, cfg: VLMConfig):
+        super().__init__()
+        self.n_heads, self.n_kv_heads = cfg.n_heads, cfg.n_kv_heads
+        kv_dim = cfg.n_kv_heads * cfg.head_dim
+        self.norm1 = RMSNorm(cfg.d_model, cfg.norm_eps)
+        self.q = nn.Linear(cfg.d_model, cfg.d_model)
+        self.k = nn.Linear(cfg.d_model, kv_dim)
+        self.v = nn.Linear(cfg.d_model, kv_dim)
+        self.o = nn.Linear(cfg.d_model, cfg.d_model, bias=False)
+        self.norm2 = RMSNorm(cfg.d_model, cfg.norm_eps)
+        self.mlp = SwiGLU(cfg.d_model, cfg.mlp_hidden)
+
+    def forward(self, x, cos, sin, allowed):
+        h = self.norm1(x)
+        q = apply_rope(split_heads(self.q(h), self.n_heads), cos, sin)
+        k = apply_rope(split_heads(self.k(h), self.n_kv_heads), cos, sin)
+        v = split_heads(self.v(h), self.n_kv_heads)
+        x = x + self.o(merge_heads(attention(q, k, v, allowed)))
+        return x + self.mlp(self.norm2(x)), (k, v)
+
+
+class KitDecoder(nn.Module):
+    def __init__(self, cfg: VLMConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.embed_tokens = nn.Embedding(cfg.vocab_size, cfg.d_model)
+        self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.n_layers))
+        self.norm = RMSNorm(cfg.d_model, cfg.norm_eps)
+
+    def embed(self, ids):
+        return self.embed_tokens(ids)
+
+    def forward(self, x, mask):
+        """x [B, T, D] embeddings, mask [B, T] -> (hidden [B, T, D], [(k, v)] per layer)."""
+        t = x.shape[1]
+        cos, sin = rope_tables(torch.arange(t, device=x.device), self.cfg.head_dim, self.cfg.rope_base)
+        causal = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
+        allowed = (causal[None] & mask[:, None, :])[:, None]  # [B, 1, T, T]; BOS is always allowed
+        kv = []
+        for layer in self.layers:
+            x, layer_kv = layer(x, cos, sin, allowed)
+            kv.append(layer_kv)
+        return self.norm(x), kv
+
+    def logits(self, hidden):
+        return hidden @ self.embed_tokens.weight.t()  # tied, as Qwen2.5-0.5B
+
+
+class HFDecoder(nn.Module):
+    """A randomly initialised Hugging Face causal LM (offline: built from a config, nothing downloads)."""
+
+    def __init__(self, cfg: VLMConfig):
+        super().__init__()
+        try:
+            import transformers
+        except ImportError:
+            raise ImportError("pip install transformers to use decoder='hf'") from None
+        options = cfg.hf_config_dict()
+        hf_cfg = transformers.AutoConfig.for_model(options.pop("model_type"), **options)
+        explicit_head_dim = getattr(hf_cfg, "head_dim", None)
+        if explicit_head_dim not in (None, cfg.head_dim):
+            raise ValueError(f"hf_config head_dim={explicit_head_dim}: the kit expects hidden_size / "
+                             f"num_attention_heads = {cfg.head_dim}")
+        self.model = transformers.AutoModelForCausalLM.from_config(hf_cfg)
+
+    def embed(self, ids):
+        return self.model.get_input_embeddings()(ids)
+
+    def forward(self, x, mask):
+        out = self.model.base_model(inputs_embeds=x, attention_mask=mask.long(), use_cache=True)
+        return out.last_hidden_state, self._cache_layers(out.past_key_values)
+
+    @staticmethod
+    def _cache_layers(cache):
+        # The cache's layout moved between transformers releases; all hold post-RoPE [B, kv_heads, T, hd].
+        if hasattr(cache, "layers"):
+            return [(layer.keys, layer.values) for layer in cache.layers]
+        if hasattr(cache, "key_cache"):
+            return list(zip(cache.key_cache, cache.value_cache))
+        return [(k, v) for k, v in cache]
+
+    def logits(self, hidden):
+        return self.model.get_output_embeddings()(hidden)
+
+
+class VLM(nn.Module):
+    def __init__(self, cfg: VLMConfig):
+        super().__init__()
+        self.cfg = cfg = cfg.resolved().validate()
+        self.vit = ViTEncoder(cfg)
+        self.conv = ConvEncoder(cfg)
+        # Prismatic's fused projector: concatenated encoder channels -> GELU MLP -> decoder width.
+        self.projector = nn.Sequential(nn.Linear(cfg.vit_dim + cfg.conv_dim, cfg.d_model), nn.GELU(),
+                                       nn.Linear(cfg.d_model, cfg.d_model))
+        # Which of the N images (view x history step) a token came from; RoPE alone only orders them.
+        self.image_embed = nn.Parameter(torch.randn(cfg.max_images, cfg.d_model) * 0.02)
+        self.decoder = KitDecoder(cfg) if cfg.decoder == "kit" else HFDecoder(cfg)
+        if cfg.decoder == "kit":
+            for m in self.decoder.modules():  # Qwen2's init: N(0, 0.02), zero biases
+                if isinstance(m, (nn.Linear, nn.Embedding)):
+                    nn.init.normal_(m.weight, std=0.02)
+                if isinstance(m, nn.Linear) and m.bias is not None:
+                    nn.init.zeros_(m.bias)
+
+    @property
+    def kv_dim(self) -> int:
+        return self.cfg.n_kv_heads * self.cfg.head_dim
+
+    def encode_images(self, images):
+        """images [B, N, 3, H, W] in [0, 1] -> [B, N * tokens_per_image, d_model]."""
+        b, n = images.shape[:2]
+        x = (images.flatten(0, 1) - 0.5) / 0.25
+        fused = torch.cat([self.vit(x), self.conv(x)], dim=-1)
+        tokens = self.projector(fused).view(b, n, self.cfg.tokens_per_image, self.cfg.d_model)
+        return (tokens + self.image_embed[:n, None]).flatten(1, 2)
+
+    def forward(self, images, text_ids, text_mask) -> VLMOutput:
+        self._check_inputs(images, text_ids, text_mask)
+        image_tokens = self.encode_images(images)
+        text = self.decoder.embed(text_ids)
+        x = torch.cat([text[:, :1], image_tokens, text[:, 1:]], dim=1)
+        image_mask = torch.ones(image_tokens.shape[:2], dtype=torch.bool, device=text_mask.device)
+        mask = torch.cat([text_mask[:, :1], image_mask, text_mask[:, 1:]], dim=1)
+        hidden, kv = self.decoder(x, mask)
+        return VLMOutput(kv=kv, mask=mask, hidden=hidden, image_tokens=image_tokens.shape[1])
+
+    def lm_logits(self, hidden):
+        return self.decoder.logits(hidden)
+
+    def _check_inputs(self, images, text_ids, text_mask):
+        c = self.cfg
+        expected = f"float images [B, N, 3, {c.image_size}, {c.image_size}] in [0, 1] with N <= {c.max_images}"
+        if images.dim() != 5 or tuple(images.shape[2:]) != (3, c.image_size, c.image_size) \
+                or images.shape[1] > c.max_images or not images.is_floating_point():
+            raise ValueError(f"VLM images: expected {expected}, got {images.dtype} {tuple(images.shape)}")
+        if text_ids.dim() != 2 or text_ids.shape[0] != images.shape[0] or text_ids.shape[1] < 1:
+            raise ValueError(f"VLM text_ids: expected long [B={images.shape[0]}, L>=1] starting with BOS, "
+                             f"got {tuple(text_ids.shape)}")
+        if text_mask.shape != text_ids.shape or text_mask.dtype != torch.bool:
+            raise ValueError(f"VLM text_mask: expected bool {tuple(text_ids.shape)} like text_ids, "
+                             f"got {text_mask.dtype} {tuple(text_mask.shape)}")
+        if text_ids.min() < 0 or text_ids.max() >= c.vocab_size:
+            raise ValueError(f"VLM text_ids: ids must lie in 0..{c.vocab_size - 1} (VLMConfig.vocab_size; "
+                             f"set it to tokenizer.vocab_size), got {text_ids.min().item()}..{text_ids.max().item()}")
+
+
+def vlm_contexts(out: VLMOutput) -> list:
+    """VLMOutput -> contexts_per_layer (contract 5): layer l -> [(k_l, v_l, mask)]."""
+    return [[(k, v, out.mask)] for k, v in out.kv]
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def param_table(vocab_size: int = 1024, sizes=tuple(SIZES)) -> list[tuple[str, str, int]]:
+    """(size, part, params) rows for the backbone parts, built on the meta device (no memory, instant).
+
+    Parts: vision_vit, vision_conv, projector (with the per-image embeddings), decoder (with the tied
+    token embedding), total.
+    """
+    rows = []
+    for size in sizes:
+        with torch.device("meta"):
+            vlm = VLM(VLMConfig.for_size(size, vocab_size=vocab_size))
+        rows += [(size, "vision_vit", count_parameters(vlm.vit)), (size, "vision_conv", count_parameters(vlm.conv)),
+                 (size, "projector", count_parameters(vlm.projector) + vlm.image_embed.numel()),
+                 (size, "decoder", count_parameters(vlm.decoder))]
+        rows.append((size, "total", count_parameters(vlm)))
+    return rows
+
+
+def save_vlm(vlm: VLM, path, **extra) -> None:
+    """Atomically write {"config", "state_dict", **extra} (temp file in the same folder, then os.replace)."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".vlm-", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save({"config": vlm.cfg.to_dict(), "state_dict": vlm.state_dict(), **extra}, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def load_vlm(path, map_location="cpu") -> tuple[VLM, dict]:
+    """-> (VLM with the saved weights, the whole saved dict)."""
+    saved = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(saved, dict) or "config" not in saved or "state_dict" not in saved:
+        raise ValueError(f"{path}: not a VLM file written by save_vlm (expected keys 'config' and 'state_dict')")
+    vlm = VLM(VLMConfig.from_dict(saved["config"]))
+    vlm.load_state_dict(saved["state_dict"])
+    return vlm, saved
