@@ -1,0 +1,473 @@
+"""TabletopEnv: a dm_env.Environment around one task's MuJoCo scene.
+
+Actions are float32 [5] in [-1, 1]: dx, dy, dz, dyaw (scaled by `action_scale` and added to the
+controller's absolute end-effector target) and gripper (+1 close, -1 open; thresholded at 0). Control runs at
+10 Hz: each step holds the target for 50 physics steps of 2 ms.
+"""
+from dataclasses import asdict, dataclass, field
+
+import dm_env
+import mujoco
+import numpy as np
+from dm_env import specs
+
+from . import perturb, scene
+from .tasks import Task
+
+CAMERAS = ("agentview", "eye_in_hand")
+PHYSICS_STEPS_PER_CONTROL = 50
+SETTLE_PHYSICS_STEPS = 25
+ACTION_SCALE = np.array([0.05, 0.05, 0.05, 0.3])          # metres / radians per step at action = 1
+WORKSPACE_LOW = np.array([-0.32, -0.3, 0.012, -np.pi / 2])  # TCP target bounds (x, y, z, yaw)
+WORKSPACE_HIGH = np.array([0.32, 0.32, 0.30, np.pi / 2])
+GRIPPER_START = np.array([0.0, -0.12, 0.2])
+# Extra state entries stored before MuJoCo's own state (see get_state).
+_HEADER = ("seed", "step", "subtasks_done", "target_x", "target_y", "target_z", "target_yaw", "gripper_cmd",
+           "episode_over")
+_MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+@dataclass
+class EnvConfig:
+    image_size: int = 64
+    cameras: tuple = CAMERAS
+    depth: bool = False
+    segmentation: bool = False
+    perturbations: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.cameras = tuple(self.cameras)
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if unknown or not self.cameras:
+            raise ValueError(f"EnvConfig.cameras={self.cameras!r}: expected a non-empty subset of {CAMERAS}")
+        if not isinstance(self.image_size, int) or not 16 <= self.image_size <= 1024:
+            raise ValueError(f"EnvConfig.image_size={self.image_size!r}: expected an int in [16, 1024]")
+        self.perturbations = perturb.validate(dict(self.perturbations))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["cameras"] = list(self.cameras)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EnvConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        extra = sorted(set(d) - known)
+        if extra:
+            raise ValueError(f"EnvConfig.from_dict: unknown keys {extra}; expected keys from {sorted(known)}")
+        return cls(**d)
+
+
+def yaw_of_quat(q) -> float:
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+class TabletopEnv(dm_env.Environment):
+    def __init__(self, task: Task, config: EnvConfig | None = None):
+        self.task = task
+        self.config = config or EnvConfig()
+        self.render_observations = True
+        self.action_scale = ACTION_SCALE.copy()
+        distractors = [(f"distractor {i + 1}", "cube" if i % 2 == 0 else "can", "gray")
+                       for i in range(perturb.num_distractors(self.config.perturbations))]
+        self._prop_specs = [(p.name, p.kind, p.color) for p in task.props] + distractors
+        root = scene.build_scene(self._prop_specs, self.config.image_size)
+        self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+        self.data = mujoco.MjData(self.model)
+        self._cache_ids()
+        self.perturber = perturb.Perturber(self.model, self._prop_geoms, self._graspable,
+                                           [self._id("geom", "table"), self._id("geom", "floor")])
+        self._renderer = None
+        self.seed = None
+        self._episode_over = True
+        self._reset_rng = np.random.default_rng(0)   # seeds for reset() without an explicit seed
+        self._applied_seed = None
+
+    # ------------------------------------------------------------------ ids, cached once
+    def _id(self, kind: str, name: str) -> int:
+        obj = {"geom": mujoco.mjtObj.mjOBJ_GEOM, "body": mujoco.mjtObj.mjOBJ_BODY,
+               "joint": mujoco.mjtObj.mjOBJ_JOINT, "site": mujoco.mjtObj.mjOBJ_SITE,
+               "camera": mujoco.mjtObj.mjOBJ_CAMERA, "actuator": mujoco.mjtObj.mjOBJ_ACTUATOR}[kind]
+        i = mujoco.mj_name2id(self.model, obj, name)
+        if i < 0:
+            raise KeyError(f"scene has no {kind} named {name!r}")
+        return i
+
+    def _cache_ids(self):
+        m = self.model
+        self.object_names = [name for name, _, _ in self._prop_specs]
+        self.object_ids = {name: i for i, name in enumerate(self.object_names)}
+        self._kind = {name: kind for name, kind, _ in self._prop_specs}
+        self._graspable = [n for n in self.object_names if self._kind[n] in scene.GRASPABLE_KINDS]
+        self._body = {n: self._id("body", n) for n in self.object_names}
+        self._prop_geoms = {}
+        geom_to_prop = np.full(m.ngeom + 1, -1, np.int32)   # last slot: "no geom" in segmentation
+        for name in self.object_names:
+            bodies = {self._body[name]}
+            if self._kind[name] == "cabinet":
+                bodies.add(self._id("body", "drawer"))
+            geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies]
+            self._prop_geoms[name] = geoms
+            geom_to_prop[geoms] = self.object_ids[name]
+        self._geom_to_prop = geom_to_prop
+        self._qpos_adr = {n: m.jnt_qposadr[self._id("joint", n)] for n in self._graspable}
+        self._mocap = {n: m.body_mocapid[self._body[n]] for n in self.object_names if n not in self._graspable}
+        self._ee_qpos = np.array([m.jnt_qposadr[self._id("joint", j)] for j in ("ee_x", "ee_y", "ee_z", "ee_yaw")])
+        self._finger_qpos = np.array([m.jnt_qposadr[self._id("joint", f"finger_{s}")] for s in ("left", "right")])
+        self._arm_act = np.array([self._id("actuator", f"act_{a}") for a in ("x", "y", "z", "yaw")])
+        self._finger_act = np.array([self._id("actuator", f"act_finger_{s}") for s in ("left", "right")])
+        self._pads = np.array([self._id("geom", "pad_left"), self._id("geom", "pad_right")])
+        self._cabinet = next((n for n in self.object_names if self._kind[n] == "cabinet"), None)
+        if self._cabinet:
+            self._drawer_qpos = m.jnt_qposadr[self._id("joint", "drawer")]
+            self._handle_site = self._id("site", "handle")
+            self._interior_site = self._id("site", "drawer_interior")
+        self._cam = {c: self._id("camera", c) for c in CAMERAS}
+
+    # ------------------------------------------------------------------ dm_env API
+    def action_spec(self):
+        return specs.BoundedArray((5,), np.float32, -1.0, 1.0, name="action")
+
+    def observation_spec(self):
+        s, obs = self.config.image_size, {}
+        for cam in self.config.cameras:
+            obs[f"{cam}_rgb"] = specs.Array((s, s, 3), np.uint8, f"{cam}_rgb")
+        if self.config.depth:
+            obs["agentview_depth"] = specs.Array((s, s), np.float32, "agentview_depth")
+        if self.config.segmentation:
+            obs["agentview_seg"] = specs.Array((s, s), np.int32, "agentview_seg")
+        for key, n in (("ee_pos", 3), ("ee_yaw", 1), ("gripper_states", 2), ("ee_states", 4)):
+            obs[key] = specs.Array((n,), np.float32, key)
+        return obs
+
+    def reset(self, seed: int | None = None) -> dm_env.TimeStep:
+        if seed is None:
+            seed = int(self._reset_rng.integers(2**31))
+        if not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"reset(seed={seed!r}): expected a non-negative int")
+        self.seed = int(seed)
+        self._apply_perturbations(self.seed)
+        rng = np.random.default_rng([self.seed, 1])
+        d = self.data
+        mujoco.mj_resetData(self.model, d)
+        self._place_props(rng)
+        start = GRIPPER_START + rng.uniform(-0.03, 0.03, 3)
+        d.qpos[self._ee_qpos] = [*start, 0.0]
+        d.qpos[self._finger_qpos] = scene.FINGER_MAX_OPENING
+        self._target = np.array([*start, 0.0])
+        self._gripper_cmd = -1.0
+        self._write_ctrl()
+        mujoco.mj_forward(self.model, d)
+        mujoco.mj_step(self.model, d, nstep=SETTLE_PHYSICS_STEPS)   # let resting contacts settle
+        d.time = 0.0
+        self._step_count = 0
+        self._subtasks_done = 0
+        self._episode_over = False
+        return dm_env.restart(self._observation())
+
+    def step(self, action) -> dm_env.TimeStep:
+        if self._episode_over:
+            return self.reset()
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (5,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be a finite float array of shape (5,) (dx, dy, dz, dyaw, gripper); "
+                             f"got shape {action.shape} {action!r}")
+        action = np.clip(action, -1.0, 1.0)
+        self._target = np.clip(self._target + action[:4] * self.action_scale, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self._gripper_cmd = 1.0 if action[4] > 0 else -1.0
+        self._write_ctrl()
+        mujoco.mj_step(self.model, self.data, nstep=PHYSICS_STEPS_PER_CONTROL)
+        self._step_count += 1
+        plan = self.task.plan
+        if self._subtasks_done < len(plan) and self.subtask_done(plan[self._subtasks_done]):
+            self._subtasks_done += 1
+        obs = self._observation()
+        if self.success():
+            self._episode_over = True
+            return dm_env.termination(1.0, obs)
+        if self._step_count >= self.task.max_steps:
+            self._episode_over = True
+            return dm_env.truncation(0.0, obs)
+        return dm_env.transition(0.0, obs)
+
+    def _write_ctrl(self):
+        self.data.ctrl[self._arm_act] = self._target
+        # Closing aims past the closed joint limit so the squeeze force (kp x error, capped by forcerange)
+        # is about the same for a 4 cm cube and a 1.4 cm handle bar.
+        self.data.ctrl[self._finger_act] = -0.02 if self._gripper_cmd > 0 else scene.FINGER_MAX_OPENING
+
+    # ------------------------------------------------------------------ initial state distribution
+    def _apply_perturbations(self, seed: int):
+        if seed != self._applied_seed:
+            self.perturber.apply(self.config.perturbations, seed)
+            self._applied_seed = seed
+
+    def _place_props(self, rng):
+        placed = []   # (xy, radius)
+        distractor_rng = np.random.default_rng([self.seed, 2])
+        for name, kind, _ in self._prop_specs:
+            radius = scene.prop_geometry(kind).radius * self.perturber.size_scale.get(name, 1.0)
+            if name.startswith("distractor"):
+                xy = self._free_spot(distractor_rng, placed, radius)
+            else:
+                p = self.task.prop(name)
+                xy = np.asarray(p.xy) + rng.uniform(-p.jitter, p.jitter, 2)
+            placed.append((xy, radius))
+            if name in self._graspable:
+                half_height = scene.prop_geometry(kind).half_height * self.perturber.size_scale[name]
+                yaw = rng.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range) if kind == "cube" else 0.0
+                adr = self._qpos_adr[name]
+                self.data.qpos[adr:adr + 3] = [xy[0], xy[1], half_height]
+                self.data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+            else:
+                self.data.mocap_pos[self._mocap[name]] = [xy[0], xy[1], 0.0]
+        if self._cabinet:
+            lo, hi = self.task.drawer_open_init
+            self.data.qpos[self._drawer_qpos] = rng.uniform(lo, hi) * scene.DRAWER_TRAVEL
+
+    def _free_spot(self, rng, placed, radius):
+        """A table spot clear of the task's props (and the drawer's sweep), for a distractor."""
+        for _ in range(500):
+            xy = rng.uniform([-0.24, -0.16], [0.24, 0.2])
+            clear = all(np.linalg.norm(xy - other) > radius + r + 0.03 for other, r in placed)
+            if clear and not self._in_drawer_sweep(xy, radius):
+                return xy
+        raise RuntimeError(f"task {self.task.name}: no free table spot for a distractor; use fewer distractors")
+
+    def _in_drawer_sweep(self, xy, radius):
+        if not self._cabinet:
+            return False
+        cab = self.task.prop(self._cabinet).xy
+        half_x, half_y = scene.CABINET_HALF[0] + 0.05, scene.CABINET_HALF[1]
+        return (abs(xy[0] - cab[0]) < half_x + radius
+                and cab[1] - half_y - scene.DRAWER_TRAVEL - 0.06 - radius < xy[1] < cab[1] + half_y + radius)
+
+    # ------------------------------------------------------------------ observations and rendering
+    def _renderer_for_size(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            s = self.config.image_size
+            self._renderer = mujoco.Renderer(self.model, s, s)
+        return self._renderer
+
+    def render(self, camera: str = "agentview") -> np.ndarray:
+        if camera not in CAMERAS:
+            raise ValueError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        r = self._renderer_for_size()
+        r.update_scene(self.data, camera=self._cam[camera])
+        return r.render()
+
+    def depth(self, camera: str = "agentview") -> np.ndarray:
+        r = self._renderer_for_size()
+        r.enable_depth_rendering()
+        try:
+            r.update_scene(self.data, camera=self._cam[camera])
+            return r.render().astype(np.float32)
+        finally:
+            r.disable_depth_rendering()
+
+    def segmentation(self, camera: str = "agentview") -> np.ndarray:
+        r = self._renderer_for_size()
+        r.enable_segmentation_rendering()
+        try:
+            r.update_scene(self.data, camera=self._cam[camera])
+            seg = r.render()
+        finally:
+            r.disable_segmentation_rendering()
+        geom_ids = np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
+        return self._geom_to_prop[geom_ids]     # -1 indexes the "no prop" slot
+
+    def _observation(self) -> dict:
+        d = self.data
+        ee_pos = d.qpos[self._ee_qpos[:3]].astype(np.float32)
+        ee_yaw = d.qpos[self._ee_qpos[3:]].astype(np.float32)
+        obs = {"ee_pos": ee_pos, "ee_yaw": ee_yaw,
+               "gripper_states": d.qpos[self._finger_qpos].astype(np.float32),
+               "ee_states": np.concatenate([ee_pos, ee_yaw])}
+        if self.render_observations:
+            obs.update(self._images())
+        return obs
+
+    def _images(self) -> dict:
+        images = {f"{cam}_rgb": self.render(cam) for cam in self.config.cameras}
+        if self.config.depth:
+            images["agentview_depth"] = self.depth("agentview")
+        if self.config.segmentation:
+            images["agentview_seg"] = self.segmentation("agentview")
+        return images
+
+    def observe(self) -> dict:
+        obs = self._observation()
+        if not self.render_observations:
+            obs.update(self._images())
+        return obs
+
+    # ------------------------------------------------------------------ state save / restore
+    def get_state(self) -> np.ndarray:
+        if self.seed is None:
+            raise RuntimeError("get_state() before reset(): there is no state yet")
+        header = [self.seed, self._step_count, self._subtasks_done, *self._target, self._gripper_cmd,
+                  float(self._episode_over)]
+        mj = np.empty(mujoco.mj_stateSize(self.model, _MJ_STATE))
+        mujoco.mj_getState(self.model, self.data, mj, _MJ_STATE)
+        return np.concatenate([np.asarray(header, np.float64), mj])
+
+    @property
+    def state_size(self) -> int:
+        return len(_HEADER) + mujoco.mj_stateSize(self.model, _MJ_STATE)
+
+    def set_state(self, state) -> None:
+        state = np.asarray(state, np.float64)
+        if state.shape != (self.state_size,):
+            raise ValueError(f"set_state: expected a float64 array of shape ({self.state_size},) from get_state() "
+                             f"of an env for task {self.task.name}; got shape {state.shape}")
+        self.seed = int(state[0])
+        self._apply_perturbations(self.seed)    # perturbations are a function of the seed
+        self._step_count, self._subtasks_done = int(state[1]), int(state[2])
+        self._target = state[3:7].copy()
+        self._gripper_cmd = float(state[7])
+        self._episode_over = bool(state[8])
+        mujoco.mj_setState(self.model, self.data, state[len(_HEADER):], _MJ_STATE)
+        mujoco.mj_forward(self.model, self.data)
+
+    # ------------------------------------------------------------------ task progress
+    def subtask_index(self) -> int:
+        return min(self._subtasks_done, len(self.task.plan) - 1)
+
+    def subtasks_completed(self) -> int:
+        return self._subtasks_done
+
+    def success(self) -> bool:
+        return self._subtasks_done == len(self.task.plan)
+
+    def subtask_done(self, sub) -> bool:
+        """Success predicate of one subtask in the current state."""
+        if sub.primitive in ("open_drawer", "close_drawer"):
+            fraction = self.drawer_open()
+            if sub.primitive == "open_drawer":
+                return fraction > 0.9 and not self.touching_both_pads(sub.obj)
+            return fraction < 0.08
+        pos = self.object_pos(sub.obj)
+        released = not self.touching_both_pads(sub.obj)
+        if sub.primitive == "push":
+            return np.linalg.norm(pos[:2] - self.object_pos(sub.target)[:2]) < scene.ZONE_RADIUS - 0.01
+        if sub.primitive == "stack":
+            below = self.object_pos(sub.target)
+            half = self.prop_half_height(sub.obj) + self.prop_half_height(sub.target)
+            return (released and np.linalg.norm(pos[:2] - below[:2]) < 0.025
+                    and abs(pos[2] - below[2] - half) < 0.012)
+        if sub.primitive == "put_in_drawer":
+            local = self.drawer_local(pos)
+            ix, iy = scene.DRAWER_INNER_HALF
+            return released and abs(local[0]) < ix and abs(local[1]) < iy and local[2] < 0.06
+        return released and self.inside_container(pos, sub.target)
+
+    def inside_container(self, pos, container: str) -> bool:
+        c = self.object_pos(container)
+        kind = self._kind[container]
+        offset = pos[:2] - c[:2]
+        if kind == "bowl":
+            return np.linalg.norm(offset) < scene.BOWL_RADIUS - 0.01 and pos[2] < scene.BOWL_WALL_HEIGHT + 0.01
+        if kind == "plate":
+            return np.linalg.norm(offset) < scene.PLATE_RADIUS - 0.01 and pos[2] < scene.PLATE_TOP + 0.05
+        if kind == "basket":
+            return np.all(np.abs(offset) < scene.BASKET_HALF - 0.01) and pos[2] < scene.BASKET_WALL_HEIGHT
+        raise ValueError(f"{container!r} is a {kind}, not a container (bowl, plate, basket)")
+
+    # ------------------------------------------------------------------ privileged state
+    def object_pos(self, name: str) -> np.ndarray:
+        return self.data.xpos[self._body[name]].copy()
+
+    def object_yaw(self, name: str) -> float:
+        return yaw_of_quat(self.data.xquat[self._body[name]])
+
+    def prop_half_height(self, name: str) -> float:
+        return scene.prop_geometry(self._kind[name]).half_height * self.perturber.size_scale.get(name, 1.0)
+
+    def kind(self, name: str) -> str:
+        return self._kind[name]
+
+    def drawer_open(self) -> float:
+        return float(self.data.qpos[self._drawer_qpos] / scene.DRAWER_TRAVEL)
+
+    def drawer_local(self, pos) -> np.ndarray:
+        """pos relative to the drawer interior's floor centre (the cabinet is never rotated)."""
+        return pos - self.data.site_xpos[self._interior_site]
+
+    def handle_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self._handle_site].copy()
+
+    def touching_both_pads(self, name: str) -> bool:
+        d = self.data
+        if d.ncon == 0:
+            return False
+        pairs = d.contact.geom[: d.ncon]
+        geoms = self._prop_geoms[name]
+        touches = [np.any(np.isin(pairs[:, 0], geoms) & (pairs[:, 1] == pad)
+                          | np.isin(pairs[:, 1], geoms) & (pairs[:, 0] == pad)) for pad in self._pads]
+        return bool(touches[0] and touches[1])
+
+    def grasped_object(self) -> str | None:
+        for name in self.object_names:
+            if self._kind[name] in scene.GRASPABLE_KINDS + ("cabinet",) and self.touching_both_pads(name):
+                return name
+        return None
+
+    @property
+    def controller_target(self) -> np.ndarray:
+        """Absolute TCP target (x, y, z, yaw) the position servos track."""
+        return self._target.copy()
+
+    @property
+    def gripper_command(self) -> float:
+        return self._gripper_cmd
+
+    def privileged(self) -> dict:
+        d = self.data
+        objects = {n: {"pos": d.xpos[self._body[n]].copy(), "quat": d.xquat[self._body[n]].copy()}
+                   for n in self.object_names}
+        out = {"objects": objects, "ee_pos": d.qpos[self._ee_qpos[:3]].copy(),
+               "ee_yaw": float(d.qpos[self._ee_qpos[3]]),
+               "gripper_opening": float(d.qpos[self._finger_qpos].sum()), "grasped": self.grasped_object()}
+        if self._cabinet:
+            out["drawer_open"] = self.drawer_open()
+        return out
+
+    def grasp_point(self, subtask_index: int) -> np.ndarray:
+        sub = self.task.plan[subtask_index]
+        if sub.primitive in ("open_drawer", "close_drawer"):
+            return self.handle_pos()
+        return self.object_pos(sub.obj)
+
+    def target_object(self, subtask_index: int) -> str:
+        return self.task.plan[subtask_index].obj
+
+    # ------------------------------------------------------------------ camera geometry
+    def camera_matrix(self, camera: str = "agentview") -> np.ndarray:
+        """[3, 4] world (homogeneous) -> pixel (homogeneous), u = column, v = row, origin top-left,
+        pixel (i, j) covering [j, j+1) x [i, i+1)."""
+        cid = self._cam[camera]
+        size = self.config.image_size
+        focal = 0.5 * size / np.tan(np.deg2rad(self.model.cam_fovy[cid]) / 2)
+        intrinsics = np.array([[focal, 0, size / 2], [0, focal, size / 2], [0, 0, 1.0]])
+        rotation = self.data.cam_xmat[cid].reshape(3, 3)       # columns: camera x, y, z in world
+        world_to_cam = np.hstack([rotation.T, -rotation.T @ self.data.cam_xpos[cid][:, None]])
+        flip = np.diag([1.0, -1.0, -1.0])                      # camera looks along -z, image rows go down
+        return intrinsics @ flip @ world_to_cam
+
+    def project(self, points_world, camera: str = "agentview") -> np.ndarray:
+        points = np.atleast_2d(np.asarray(points_world, np.float64))
+        homogeneous = np.hstack([points, np.ones((len(points), 1))]) @ self.camera_matrix(camera).T
+        return homogeneous[:, :2] / homogeneous[:, 2:3]
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def make_env(task, config: EnvConfig | None = None) -> TabletopEnv:
+    from .tasks import get_task
+    if isinstance(task, str):
+        task = get_task(task)
+    return TabletopEnv(task, config)

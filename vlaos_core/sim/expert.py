@@ -1,0 +1,232 @@
+"""Scripted expert: a closed-loop waypoint machine per primitive.
+
+Each step it picks the current waypoint (an absolute TCP pose + gripper command) from the privileged state
+and moves the controller target towards it with a proportional step (gain 0.3, floor 4 mm, cap 0.7 of the
+action range), so the deltas shrink as the gripper nears its goal: a policy can read "how far" from them.
+Failed grasps (the object not between both pads while lifting or carrying) restart the subtask.
+"""
+import numpy as np
+
+from . import scene
+from .env import TabletopEnv
+
+Z_TRAVEL = 0.16         # TCP height for moves between waypoints, above every prop
+GAIN, MIN_STEP = 0.3, 0.004
+MAX_STEP = 0.7          # fraction of the action range the expert ever uses per step
+YAW_GAIN, MIN_YAW_STEP = 0.35, 0.02
+CLOSE_STEPS, OPEN_STEPS = 4, 3
+
+
+def wrap_half_pi(angle: float) -> float:
+    """Angle folded into [-pi/2, pi/2) (a parallel-jaw grasp is symmetric under a half turn)."""
+    return (angle + np.pi / 2) % np.pi - np.pi / 2
+
+
+class ScriptedExpert:
+    def __init__(self, env: TabletopEnv):
+        self.env = env
+        self.abs_target = np.zeros(5, np.float32)
+        self.reset()
+
+    def reset(self):
+        self._subtask = None
+        self._waypoints = []
+        self._wait = 0
+
+    # ------------------------------------------------------------------ public
+    def act(self, ts=None) -> np.ndarray:
+        env = self.env
+        index = env.subtasks_completed()
+        if index >= len(env.task.plan):
+            index = len(env.task.plan) - 1
+        if index != self._subtask or not self._waypoints:
+            self._subtask = index
+            self._waypoints = self._plan(env.task.plan[index])
+        pose, grip, check = self._current_waypoint()
+        target = env.controller_target
+        new_target = self._move_towards(target, pose)
+        delta = (new_target - target) / env.action_scale
+        action = np.concatenate([delta, [grip]]).astype(np.float32)
+        self.abs_target = np.concatenate([target + delta * env.action_scale, [grip]]).astype(np.float32)
+        return np.clip(action, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ waypoint machine
+    def _current_waypoint(self):
+        """Pop reached waypoints; a waypoint is (pose fn, gripper, tolerance, wait steps, guard)."""
+        env = self.env
+        while True:
+            fn, grip, tol, wait, guard = self._waypoints[0]
+            if guard is not None and not guard():
+                self._waypoints = self._plan(env.task.plan[self._subtask])   # lost the object: start over
+                continue
+            pose = fn()
+            reached = (np.abs(env.controller_target - pose).max() < 1e-3 and
+                       np.abs(self._ee_pose() - pose)[:3].max() < tol and
+                       env.gripper_command == grip)
+            if reached and self._wait >= wait and len(self._waypoints) > 1:
+                self._waypoints.pop(0)
+                self._wait = 0
+                continue
+            self._wait = self._wait + 1 if reached else 0
+            return pose, grip, guard
+
+    def _ee_pose(self):
+        obs = self.env.data.qpos[self.env._ee_qpos]
+        return np.asarray(obs, np.float64)
+
+    def _move_towards(self, target, pose):
+        scale = self.env.action_scale
+        new = target.copy()
+        error = pose[:3] - target[:3]
+        dist = np.linalg.norm(error)
+        if dist > 0:
+            step = min(dist, np.clip(GAIN * dist, MIN_STEP, MAX_STEP * scale[0]))
+            new[:3] += error * (step / dist)
+        yaw_error = pose[3] - target[3]
+        yaw_step = min(abs(yaw_error), np.clip(YAW_GAIN * abs(yaw_error), MIN_YAW_STEP, MAX_STEP * scale[3]))
+        new[3] += np.sign(yaw_error) * yaw_step
+        return new
+
+    # ------------------------------------------------------------------ plans per primitive
+    def _plan(self, sub):
+        env = self.env
+        here = self._ee_pose().copy()
+        rise = (lambda: np.array([here[0], here[1], max(Z_TRAVEL, here[2]), here[3]]), self._grip_now(), 0.03, 0,
+                None)
+        if sub.primitive in ("pick_place", "stack", "put_in_drawer"):
+            return [rise] + self._pick(sub.obj) + self._place(sub)
+        if sub.primitive == "push":
+            return [rise] + self._push(sub.obj, sub.target)
+        if sub.primitive == "open_drawer":
+            return [rise] + self._open_drawer()
+        return [rise] + self._close_drawer()
+
+    def _grip_now(self):
+        return self.env.gripper_command
+
+    def _grasp_yaw(self, name, preferred=0.0):
+        if self.env.kind(name) == "can":
+            return preferred
+        yaw = self.env.object_yaw(name)
+        candidates = [wrap_half_pi(yaw + k * np.pi / 2) for k in range(4)]
+        return min(candidates, key=lambda c: abs(wrap_half_pi(c - preferred)))
+
+    def _pick(self, name):
+        env = self.env
+        preferred = np.pi / 2 if any(s.primitive == "put_in_drawer" and s.obj == name for s in env.task.plan) else 0.0
+        yaw = self._grasp_yaw(name, preferred)
+        grasp_z = lambda: max(env.object_pos(name)[2], 0.02)
+        above = lambda: np.array([*env.object_pos(name)[:2], Z_TRAVEL, yaw])
+        at = lambda: np.array([*env.object_pos(name)[:2], grasp_z(), yaw])
+        held = lambda: env.touching_both_pads(name)
+        self._lift_from = None
+
+        def lift():
+            if self._lift_from is None:
+                self._lift_from = at()
+            return np.array([*self._lift_from[:2], Z_TRAVEL, yaw])
+        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
+                (lift, 1.0, 0.02, 0, held)]
+
+    def _place(self, sub):
+        env = self.env
+        name = sub.obj
+        yaw = self._grasp_yaw(name, np.pi / 2 if sub.primitive == "put_in_drawer" else 0.0)
+        held = lambda: env.touching_both_pads(name)
+        spot = lambda: self._place_spot(sub)
+
+        def release_z():
+            # TCP height that puts the object's bottom 8 mm above the surface it goes on.
+            offset = env.object_pos(name)[2] - self._ee_pose()[2]
+            return spot()[2] + env.prop_half_height(name) + 0.008 - offset
+        carry = lambda: np.array([*spot()[:2], Z_TRAVEL, yaw])
+        lower = lambda: np.array([*spot()[:2], release_z(), yaw])
+        self._release_pose = None
+
+        def release():
+            if self._release_pose is None:
+                self._release_pose = self._ee_pose().copy()
+                self._release_pose[3] = yaw
+            return self._release_pose
+        retreat = lambda: np.array([*self._release_pose[:2], Z_TRAVEL, yaw])
+        return [(carry, 1.0, 0.015, 0, held), (lower, 1.0, 0.006, 1, held), (release, -1.0, 0.02, OPEN_STEPS, None),
+                (retreat, -1.0, 0.03, 0, None)]
+
+    def _place_spot(self, sub) -> np.ndarray:
+        """Where the object's bottom should go: container floor, top of the lower cube, or drawer floor."""
+        env = self.env
+        if sub.primitive == "stack":
+            below = env.object_pos(sub.target)
+            return np.array([below[0], below[1], below[2] + env.prop_half_height(sub.target)])
+        if sub.primitive == "put_in_drawer":
+            interior = env.drawer_local(np.zeros(3)) * -1.0       # interior floor centre, world frame
+            cabinet_front = env.object_pos(env._cabinet)[1] - scene.CABINET_HALF[1]
+            drawer_front = interior[1] - scene.DRAWER_INNER_HALF[1]
+            return np.array([interior[0], (drawer_front + cabinet_front) / 2, interior[2]])
+        centre = env.object_pos(sub.target)
+        floor = {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008}[env.kind(sub.target)]
+        # In a basket or on a plate, pick the free spot farthest from objects already there.
+        reach = {"bowl": 0.0, "plate": 0.025, "basket": 0.04}[env.kind(sub.target)]
+        others = [env.object_pos(n)[:2] for n in env._graspable if n != sub.obj]
+        candidates = [centre[:2] + np.array(o) for o in
+                      ((0, 0), (reach, reach), (-reach, reach), (reach, -reach), (-reach, -reach))]
+        best = max(candidates, key=lambda c: min([np.linalg.norm(c - o) for o in others] or [1.0]))
+        return np.array([best[0], best[1], floor])
+
+    def _push(self, name, zone):
+        env = self.env
+        contact = scene.CUBE_HALF + scene.PAD_HALF[1] * 2 + 0.006
+        self._push_dir = None
+
+        def direction():
+            to_goal = env.object_pos(zone)[:2] - env.object_pos(name)[:2]
+            return to_goal / max(np.linalg.norm(to_goal), 1e-6)
+
+        def yaw():
+            if self._push_dir is None:
+                self._push_dir = direction()
+            d = self._push_dir
+            return wrap_half_pi(np.arctan2(d[1], d[0]) - np.pi / 2)   # pads' closing axis along the push
+        behind = lambda: env.object_pos(name)[:2] - direction() * (contact + 0.02)
+        pre_above = lambda: np.array([*behind(), Z_TRAVEL, yaw()])
+        pre_low = lambda: np.array([*behind(), 0.02, yaw()])
+        goal = lambda: np.array([*(env.object_pos(zone)[:2] - direction() * contact), 0.02, yaw()])
+
+        def aligned():
+            # The pusher must stay on the line through the object towards the zone.
+            rel = self._ee_pose()[:2] - env.object_pos(name)[:2]
+            d = direction()
+            lateral = abs(rel[0] * d[1] - rel[1] * d[0])
+            return lateral < 0.012 and rel @ d < 0
+        return [(pre_above, 1.0, 0.01, 0, None), (pre_low, 1.0, 0.005, 0, None), (goal, 1.0, 0.005, 0, aligned)]
+
+    def _open_drawer(self):
+        env = self.env
+        yaw = np.pi / 2 - 1e-3          # pads close along x on the vertical handle bar
+        handle = env.handle_pos
+        above = lambda: np.array([*handle()[:2], Z_TRAVEL, yaw])
+        at = lambda: np.array([*handle(), yaw])
+        held = lambda: env.touching_both_pads("cabinet")
+        closed_y = env.handle_pos()[1] + env.drawer_open() * scene.DRAWER_TRAVEL
+        pulled = lambda: np.array([handle()[0], closed_y - scene.DRAWER_TRAVEL + 0.004, handle()[2], yaw])
+        self._pulled_pose = None
+
+        def release():
+            if self._pulled_pose is None:
+                self._pulled_pose = self._ee_pose().copy()
+                self._pulled_pose[3] = yaw
+            return self._pulled_pose
+        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
+                (pulled, 1.0, 0.01, 0, held), (release, -1.0, 0.02, OPEN_STEPS, None),
+                (lambda: np.array([*self._pulled_pose[:2], Z_TRAVEL, yaw]), -1.0, 0.03, 0, None)]
+
+    def _close_drawer(self):
+        env = self.env
+        yaw = np.pi / 2 - 1e-3
+        standoff = 0.007 + scene.PAD_HALF[0] + 0.03
+        handle = env.handle_pos
+        closed_y = env.handle_pos()[1] + env.drawer_open() * scene.DRAWER_TRAVEL
+        front = lambda: np.array([handle()[0], handle()[1] - standoff, Z_TRAVEL, yaw])
+        low = lambda: np.array([handle()[0], handle()[1] - standoff, handle()[2], yaw])
+        pushed = lambda: np.array([handle()[0], closed_y - standoff + 0.03 + 0.004, handle()[2], yaw])
+        return [(front, 1.0, 0.01, 0, None), (low, 1.0, 0.006, 0, None), (pushed, 1.0, 0.005, 0, None)]

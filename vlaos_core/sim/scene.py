@@ -1,0 +1,234 @@
+"""The tabletop scene, built with dm_control.mjcf: a table, a floating parallel-jaw gripper, the props a
+task's layout needs, an `agentview` camera and an `eye_in_hand` wrist camera.
+
+World frame: the table top is z=0, +x is to the right and +y away from the agentview camera (so "left" in
+the image is -x and "in front" is -y). The gripper's joint origin is its tool centre point (TCP, between the
+finger pads), so its x/y/z slide positions are the TCP's world position.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from dm_control import mjcf
+
+# Physical sizes (metres). Graspable props are small enough for the 8 cm finger gap.
+CUBE_HALF = 0.02
+CAN_RADIUS, CAN_HALF_HEIGHT = 0.02, 0.035
+BOWL_RADIUS, BOWL_WALL_HEIGHT = 0.062, 0.044
+PLATE_RADIUS, PLATE_TOP = 0.07, 0.01
+BASKET_HALF, BASKET_WALL_HEIGHT = 0.08, 0.064
+ZONE_RADIUS = 0.05
+FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
+PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
+PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
+
+# Cabinet: a housing with one drawer sliding out towards -y. Offsets are in the cabinet body frame.
+CABINET_HALF = (0.11, 0.09, 0.055)       # outer half extents x, y, z
+DRAWER_INNER_HALF = (0.09, 0.075)        # inner half extents x, y
+DRAWER_BOTTOM_Z, DRAWER_WALL_TOP_Z = 0.012, 0.075
+DRAWER_TRAVEL = 0.13                     # slide range: 0 closed .. DRAWER_TRAVEL fully open
+HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer front
+
+GRASPABLE_KINDS = ("cube", "can")
+CONTAINER_KINDS = ("bowl", "plate", "basket")
+KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone")
+
+COLORS = {
+    "red": (0.85, 0.12, 0.1), "green": (0.15, 0.7, 0.2), "blue": (0.12, 0.3, 0.9),
+    "yellow": (0.95, 0.85, 0.1), "purple": (0.55, 0.2, 0.75), "orange": (1.0, 0.5, 0.05),
+    "white": (0.92, 0.92, 0.9), "pink": (1.0, 0.45, 0.7), "cyan": (0.1, 0.8, 0.85),
+    "brown": (0.5, 0.3, 0.15), "gray": (0.55, 0.55, 0.58), "black": (0.12, 0.12, 0.12),
+}
+
+
+@dataclass(frozen=True)
+class PropGeometry:
+    """What the env needs to know about a prop's shape without looking it up in the model."""
+    kind: str
+    half_height: float     # centre height above the table when resting (graspables), 0 for fixed props
+    radius: float          # footprint radius used to keep props apart at init
+
+
+def prop_geometry(kind: str) -> PropGeometry:
+    return {
+        "cube": PropGeometry("cube", CUBE_HALF, CUBE_HALF * 1.42),
+        "can": PropGeometry("can", CAN_HALF_HEIGHT, CAN_RADIUS),
+        "bowl": PropGeometry("bowl", 0.0, BOWL_RADIUS + 0.004),
+        "plate": PropGeometry("plate", 0.0, PLATE_RADIUS),
+        "basket": PropGeometry("basket", 0.0, BASKET_HALF * 1.3),
+        "zone": PropGeometry("zone", 0.0, ZONE_RADIUS),
+        "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
+    }[kind]
+
+
+def _rgba(color: str, alpha: float = 1.0) -> tuple:
+    return (*COLORS[color], alpha)
+
+
+def look_at_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> list:
+    """MuJoCo camera `xyaxes` for a camera at pos looking at target (cameras look along their -z)."""
+    forward = np.asarray(target, float) - np.asarray(pos, float)
+    forward /= np.linalg.norm(forward)
+    x_axis = np.cross(forward, up)
+    x_axis /= np.linalg.norm(x_axis)
+    y_axis = np.cross(x_axis, forward)
+    return list(np.round(np.concatenate([x_axis, y_axis]), 6))
+
+
+AGENTVIEW_POS = (0.0, -0.62, 0.52)
+AGENTVIEW_TARGET = (0.0, 0.04, 0.0)
+
+
+def _add_gripper(root: mjcf.RootElement) -> None:
+    # gravcomp=1 cancels gravity on the gripper so the position servos only fight contacts and payloads.
+    grip = root.worldbody.add("body", name="gripper", pos=[0, 0, 0], gravcomp=1)
+    for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1])):
+        grip.add("joint", name=f"ee_{axis_name}", type="slide", axis=axis, damping=60, range=[-1, 1])
+    grip.add("joint", name="ee_yaw", type="hinge", axis=[0, 0, 1], damping=0.5, armature=0.01,
+             range=[-3.2, 3.2])
+    grip.add("geom", name="palm", type="box", size=[0.02, 0.052, 0.012], pos=[0, 0, 0.06], mass=0.3,
+             rgba=[0.25, 0.25, 0.28, 1])
+    grip.add("geom", name="wrist", type="cylinder", size=[0.015, 0.03], pos=[0, 0, 0.1], mass=0.05,
+             rgba=[0.35, 0.35, 0.38, 1], contype=0, conaffinity=0)
+    grip.add("site", name="tcp", pos=[0, 0, 0], size=[0.004], rgba=[1, 0, 0, 0], group=4)
+    # Wrist camera: above the TCP, tilted forward, so the pads and the object below are both in view.
+    grip.add("camera", name="eye_in_hand", pos=[0, -0.05, 0.11], fovy=75,
+             xyaxes=look_at_xyaxes([0, -0.05, 0.11], [0, 0.02, 0.0], up=[0, 1, 0]))
+    for side, sign in (("left", 1), ("right", -1)):
+        finger = grip.add("body", name=f"finger_{side}", pos=[0, sign * PAD_HALF[1], 0], gravcomp=1)
+        finger.add("joint", name=f"finger_{side}", type="slide", axis=[0, sign, 0], damping=8,
+                   range=[0, FINGER_MAX_OPENING])
+        finger.add("geom", name=f"pad_{side}", type="box", size=list(PAD_HALF), pos=[0, 0, PAD_CENTER_Z],
+                   mass=0.05, rgba=[0.8, 0.8, 0.82, 1])
+        finger.add("geom", name=f"link_{side}", type="box", size=[0.008, 0.004, 0.013],
+                   pos=[0, sign * 0.001, 0.042], mass=0.01, rgba=[0.6, 0.6, 0.62, 1],
+                   contype=0, conaffinity=0)
+    for axis_name in ("x", "y", "z"):
+        root.actuator.add("position", name=f"act_{axis_name}", joint=f"ee_{axis_name}", kp=2000,
+                          forcerange=[-40, 40], forcelimited=True)
+    root.actuator.add("position", name="act_yaw", joint="ee_yaw", kp=5, forcerange=[-3, 3],
+                      forcelimited=True)
+    for side in ("left", "right"):
+        root.actuator.add("position", name=f"act_finger_{side}", joint=f"finger_{side}", kp=300,
+                          forcerange=[-8, 8], forcelimited=True)
+
+
+def _add_graspable(root, name, kind, color):
+    body = root.worldbody.add("body", name=name)
+    body.add("freejoint", name=name)
+    if kind == "cube":
+        body.add("geom", name=name, type="box", size=[CUBE_HALF] * 3, mass=0.05, rgba=_rgba(color))
+    else:
+        body.add("geom", name=name, type="cylinder", size=[CAN_RADIUS, CAN_HALF_HEIGHT], mass=0.05,
+                 rgba=_rgba(color))
+
+
+def _add_fixed_prop(root, name, kind, color):
+    """Containers, zones and the cabinet are mocap bodies: immovable, but placed anew at every reset."""
+    body = root.worldbody.add("body", name=name, mocap=True)
+    rgba = _rgba(color)
+    if kind == "bowl":
+        body.add("geom", name=f"{name}:bottom", type="cylinder", size=[BOWL_RADIUS, 0.004],
+                 pos=[0, 0, 0.004], rgba=rgba)
+        n_segments = 12
+        for i in range(n_segments):
+            angle = 2 * np.pi * i / n_segments
+            body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, 0.0175, BOWL_WALL_HEIGHT / 2],
+                     pos=[BOWL_RADIUS * np.cos(angle), BOWL_RADIUS * np.sin(angle), BOWL_WALL_HEIGHT / 2],
+                     euler=[0, 0, angle], rgba=rgba)
+    elif kind == "plate":
+        body.add("geom", name=f"{name}:top", type="cylinder", size=[PLATE_RADIUS, PLATE_TOP / 2],
+                 pos=[0, 0, PLATE_TOP / 2], rgba=rgba)
+    elif kind == "basket":
+        h, t, wall = BASKET_HALF, 0.004, BASKET_WALL_HEIGHT / 2
+        body.add("geom", name=f"{name}:bottom", type="box", size=[h, h, t], pos=[0, 0, t], rgba=rgba)
+        for i, (x, y, sx, sy) in enumerate(((h, 0, t, h), (-h, 0, t, h), (0, h, h, t), (0, -h, h, t))):
+            body.add("geom", name=f"{name}:wall{i}", type="box", size=[sx, sy, wall], pos=[x, y, wall],
+                     rgba=rgba)
+    elif kind == "zone":
+        # Visual only: a flat disc that marks the push target region.
+        body.add("geom", name=f"{name}:disc", type="cylinder", size=[ZONE_RADIUS, 0.0008],
+                 pos=[0, 0, 0.0008], rgba=_rgba(color, 0.9), contype=0, conaffinity=0)
+    elif kind == "cabinet":
+        _add_cabinet_geoms(body, name, rgba)
+    else:
+        raise ValueError(f"unknown prop kind {kind!r}; expected one of {KINDS}")
+
+
+def _add_cabinet_geoms(body, name, rgba):
+    hx, hy, hz = CABINET_HALF
+    t = 0.006
+    for part, size, pos in (
+            ("top", [hx, hy, t], [0, 0, 2 * hz - t]),
+            ("bottom", [hx, hy, t], [0, 0, t]),
+            ("back", [hx, t, hz], [0, hy - t, hz]),
+            ("side_l", [t, hy, hz], [-hx + t, 0, hz]),
+            ("side_r", [t, hy, hz], [hx - t, 0, hz])):
+        body.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=rgba)
+    # The drawer is a child of the cabinet: MuJoCo skips parent-child contacts, so it slides freely on its
+    # joint and only collides with the gripper and the objects.
+    ix, iy = DRAWER_INNER_HALF
+    front_y = -hy + t               # centre of the drawer front plate when closed
+    centre_y = front_y + t + iy     # centre of the drawer interior
+    drawer = body.add("body", name="drawer", pos=[0, 0, 0])
+    drawer.add("joint", name="drawer", type="slide", axis=[0, -1, 0], range=[0, DRAWER_TRAVEL],
+               damping=4, frictionloss=0.3)
+    wall_half_z = (DRAWER_WALL_TOP_Z - DRAWER_BOTTOM_Z) / 2
+    wall_z = DRAWER_BOTTOM_Z + wall_half_z
+    drawer_rgba = [min(1.0, c * 1.15) for c in rgba[:3]] + [1]
+    for part, size, pos in (
+            ("drawer_bottom", [ix + t, iy + t, 0.004], [0, centre_y, DRAWER_BOTTOM_Z - 0.004]),
+            ("drawer_front", [hx - 2 * t, t, hz - 2 * t], [0, front_y, hz]),
+            ("drawer_back", [ix, t, wall_half_z], [0, centre_y + iy + t, wall_z]),
+            ("drawer_side_l", [t, iy, wall_half_z], [-ix - t, centre_y, wall_z]),
+            ("drawer_side_r", [t, iy, wall_half_z], [ix + t, centre_y, wall_z])):
+        drawer.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=drawer_rgba, mass=0.1)
+    handle_y = front_y - t - HANDLE_STANDOFF
+    drawer.add("geom", name=f"{name}:handle", type="capsule", size=[0.007, 0.02], pos=[0, handle_y, HANDLE_Z],
+               rgba=[0.2, 0.2, 0.22, 1], mass=0.02)
+    for i, dz in enumerate((-0.018, 0.018)):
+        drawer.add("geom", name=f"{name}:handle_post{i}", type="box", size=[0.004, HANDLE_STANDOFF / 2, 0.004],
+                   pos=[0, front_y - t - HANDLE_STANDOFF / 2, HANDLE_Z + dz], rgba=[0.2, 0.2, 0.22, 1],
+                   mass=0.01, contype=0, conaffinity=0)
+    drawer.add("site", name="handle", pos=[0, handle_y, HANDLE_Z], size=[0.004], group=4)
+    drawer.add("site", name="drawer_interior", pos=[0, centre_y, DRAWER_BOTTOM_Z], size=[0.004], group=4)
+
+
+def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.RootElement:
+    """props: (name, kind, colour) for each prop the task's layout needs (distractors included)."""
+    root = mjcf.RootElement(model="vlaos_tabletop")
+    root.compiler.angle = "radian"
+    root.option.timestep = 0.002
+    root.option.integrator = "implicitfast"
+    root.option.cone = "elliptic"
+    root.option.impratio = 10
+    # Shadow maps and multisampling dominate offscreen render time at small resolutions.
+    root.visual.quality.shadowsize = 0
+    root.visual.quality.offsamples = 0
+    root.visual.map.znear = 0.01
+    root.visual.headlight.ambient = [0.35, 0.35, 0.35]
+    root.visual.headlight.diffuse = [0.35, 0.35, 0.35]
+    size = max(256, int(image_size))
+    getattr(root.visual, "global").offwidth = size
+    getattr(root.visual, "global").offheight = size
+    root.default.geom.condim = 4
+    root.default.geom.friction = [1.5, 0.005, 0.0001]
+    root.default.geom.solref = [0.01, 1]
+
+    root.asset.add("texture", name="floor_tex", type="2d", builtin="checker", width=64, height=64,
+                   rgb1=[0.3, 0.32, 0.35], rgb2=[0.25, 0.27, 0.3])
+    root.asset.add("material", name="floor_mat", texture="floor_tex", texrepeat=[8, 8])
+    root.worldbody.add("light", name="main_light", pos=[0.3, -0.4, 1.2], dir=[-0.25, 0.35, -1],
+                       directional=True, castshadow=False, diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1])
+    root.worldbody.add("geom", name="floor", type="plane", size=[2, 2, 0.05], pos=[0, 0, -0.75],
+                       material="floor_mat", contype=0, conaffinity=0)
+    root.worldbody.add("geom", name="table", type="box", size=[0.45, 0.4, 0.02], pos=[0, 0.05, -0.02],
+                       rgba=[0.62, 0.5, 0.38, 1])
+    root.worldbody.add("camera", name="agentview", pos=list(AGENTVIEW_POS), fovy=50,
+                       xyaxes=look_at_xyaxes(AGENTVIEW_POS, AGENTVIEW_TARGET))
+    _add_gripper(root)
+    for name, kind, color in props:
+        if kind in GRASPABLE_KINDS:
+            _add_graspable(root, name, kind, color)
+        else:
+            _add_fixed_prop(root, name, kind, color)
+    return root

@@ -1,0 +1,314 @@
+"""Tasks are data: an instruction, a layout (which props, where, how much they vary at reset), a canonical
+plan of subtasks, and per-primitive success predicates. Five suites mirror LIBERO's: spatial, object, goal,
+long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long).
+
+Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
+"""
+import difflib
+import re
+from dataclasses import asdict, dataclass, field
+
+from .scene import KINDS
+
+PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer")
+
+
+class UnknownTaskError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Subtask:
+    primitive: str
+    obj: str            # the prop it moves ("cabinet" for drawer primitives)
+    target: str = ""    # container / bottom cube / zone; "" for drawer primitives
+    description: str = ""
+
+    def __post_init__(self):
+        if self.primitive not in PRIMITIVES:
+            raise ValueError(f"unknown primitive {self.primitive!r}; expected one of {PRIMITIVES}")
+        if not self.description:
+            object.__setattr__(self, "description", describe(self.primitive, self.obj, self.target))
+
+
+@dataclass(frozen=True)
+class Prop:
+    name: str
+    kind: str
+    color: str
+    xy: tuple[float, float]     # nominal position
+    jitter: float = 0.025       # uniform +-jitter on x and y at every reset
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"prop {self.name!r}: unknown kind {self.kind!r}; expected one of {KINDS}")
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str                           # "<suite>/<slug>"
+    suite: str
+    instruction: str
+    plan: tuple[Subtask, ...]
+    max_steps: int
+    props: tuple[Prop, ...]
+    drawer_open_init: tuple[float, float] = (0.0, 0.0)   # range of the drawer's initial open fraction
+    cube_yaw_range: float = 0.6                           # cubes start at a uniform yaw in +-this (rad)
+
+    def prop(self, name: str) -> Prop:
+        for p in self.props:
+            if p.name == name:
+                return p
+        raise KeyError(f"task {self.name}: no prop {name!r}; props are {[p.name for p in self.props]}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def describe(primitive: str, obj: str, target: str) -> str:
+    preposition = "on" if target.startswith("plate") or " plate" in target else "in"
+    return {
+        "pick_place": f"pick up the {obj} and place it {preposition} the {target}",
+        "stack": f"stack the {obj} on the {target}",
+        "push": f"push the {obj} to the {target}",
+        "open_drawer": "open the drawer of the cabinet",
+        "close_drawer": "close the drawer of the cabinet",
+        "put_in_drawer": f"put the {obj} in the drawer",
+    }[primitive]
+
+
+def short_name(s: Subtask) -> str:
+    """Compact slug part of a subtask, e.g. put_red_cube_in_bowl, open_drawer."""
+    preposition = "on" if "plate" in s.target else "in"
+    return slugify({"pick_place": f"put {s.obj} {preposition} {s.target}", "stack": f"stack {s.obj} on {s.target}",
+                    "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
+                    "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer"}[s.primitive])
+
+
+def slugify(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")
+
+
+# Per-subtask step budgets; a task's max_steps is their sum (the expert needs roughly half).
+STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
+               "put_in_drawer": 120}
+
+
+def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
+              **kwargs) -> Task:
+    instruction = instruction or " then ".join(s.description for s in plan)
+    names = {p.name for p in props}
+    for s in plan:
+        for needed in (s.obj, s.target):
+            if needed and needed not in names:
+                raise ValueError(f"task {instruction!r}: plan uses {needed!r} but the layout has {sorted(names)}")
+    slug = slug or "_then_".join(short_name(s) for s in plan)
+    return Task(name=f"{suite}/{slug}", suite=suite, instruction=instruction,
+                plan=tuple(plan), max_steps=sum(STEP_BUDGET[s.primitive] for s in plan), props=tuple(props),
+                **kwargs)
+
+
+def cube(color, xy, jitter=0.025, name=""):
+    return Prop(name or f"{color} cube", "cube", color, xy, jitter)
+
+
+def can(color, xy, jitter=0.025):
+    return Prop(f"{color} can", "can", color, xy, jitter)
+
+
+def fixed(kind, xy, color, jitter=0.02, name=""):
+    return Prop(name or kind, kind, color, xy, jitter)
+
+
+def pick(obj, target):
+    return Subtask("pick_place", obj, target)
+
+
+# ---------------------------------------------------------------- spatial: same objects, target by relation
+def _spatial_suite() -> list[Task]:
+    # (relation, container to place in, bowl xy, plate xy, target cube xy, other cube xy)
+    rows = [
+        ("left of the bowl", "plate", (0.0, 0.10), (0.12, -0.08), (-0.13, 0.10), (0.13, 0.10)),
+        ("right of the bowl", "plate", (0.0, 0.10), (-0.12, -0.08), (0.13, 0.10), (-0.13, 0.10)),
+        ("in front of the bowl", "plate", (-0.06, 0.15), (0.14, -0.02), (-0.06, 0.01), (0.09, 0.16)),
+        ("behind the bowl", "plate", (-0.06, 0.0), (0.13, 0.14), (-0.06, 0.14), (0.09, -0.03)),
+        ("left of the plate", "bowl", (0.0, -0.09), (0.0, 0.09), (-0.15, 0.09), (0.15, 0.09)),
+        ("right of the plate", "bowl", (0.0, -0.09), (0.0, 0.09), (0.15, 0.09), (-0.15, 0.09)),
+        ("in front of the plate", "bowl", (-0.13, -0.03), (0.06, 0.15), (0.06, 0.0), (-0.10, 0.15)),
+        ("behind the plate", "bowl", (-0.13, 0.15), (0.06, 0.0), (0.06, 0.15), (-0.10, -0.03)),
+        ("between the bowl and the plate", "plate", (-0.16, 0.06), (0.16, 0.06), (0.0, 0.06), (0.0, -0.09)),
+        ("next to the plate", "bowl", (-0.08, -0.07), (0.13, 0.10), (0.13, -0.05), (-0.15, 0.11)),
+    ]
+    tasks = []
+    for relation, container, bowl_xy, plate_xy, target_xy, other_xy in rows:
+        # Both cubes look the same; only the relation tells them apart, so jitter stays small.
+        props = [fixed("bowl", bowl_xy, "white", 0.012), fixed("plate", plate_xy, "gray", 0.012),
+                 cube("red", target_xy, 0.012), cube("red", other_xy, 0.012, name="red cube 2")]
+        where = "on" if container == "plate" else "in"
+        sentence = f"pick up the red cube {relation} and place it {where} the {container}"
+        plan = [Subtask("pick_place", "red cube", container, sentence)]
+        tasks.append(make_task("spatial", plan, props, instruction=sentence, slug=slugify(sentence)))
+    return tasks
+
+
+# ---------------------------------------------------------------- object: different target objects
+OBJECT_SUITE_ITEMS = [("cube", c) for c in ("red", "green", "blue", "yellow", "purple", "orange")] + \
+                     [("can", c) for c in ("white", "red", "green", "blue")]
+
+
+def _object_suite() -> list[Task]:
+    slots = [(-0.16, 0.10), (-0.04, -0.07), (0.15, -0.08)]
+    tasks = []
+    n = len(OBJECT_SUITE_ITEMS)
+    for i in range(n):
+        chosen = [OBJECT_SUITE_ITEMS[(i + k * 3) % n] for k in range(3)]
+        order = [(i + k) % 3 for k in range(3)]   # the target visits every slot across the suite
+        props = [fixed("basket", (0.10, 0.12), "brown", 0.015)]
+        for (kind, color), slot in zip(chosen, order):
+            props.append(cube(color, slots[slot], 0.02) if kind == "cube" else can(color, slots[slot], 0.02))
+        target = props[1].name
+        tasks.append(make_task("object", [pick(target, "basket")], props))
+    return tasks
+
+
+# ---------------------------------------------------------------- goal: one layout, different goals
+def _goal_layout() -> list[Prop]:
+    return [fixed("cabinet", (0.13, 0.21), "brown", 0.01), fixed("bowl", (-0.17, 0.13), "white"),
+            fixed("plate", (-0.15, -0.08), "gray"), fixed("zone", (0.08, -0.16), "green", name="green zone"),
+            cube("red", (-0.04, 0.08), 0.02), cube("blue", (-0.03, -0.07), 0.02)]
+
+
+def _goal_suite() -> list[Task]:
+    plans = [[pick("red cube", "bowl")], [pick("red cube", "plate")], [pick("blue cube", "bowl")],
+             [pick("blue cube", "plate")], [Subtask("stack", "red cube", "blue cube")],
+             [Subtask("stack", "blue cube", "red cube")], [Subtask("open_drawer", "cabinet")],
+             [Subtask("close_drawer", "cabinet")], [Subtask("push", "blue cube", "green zone")],
+             [Subtask("push", "red cube", "green zone")]]
+    # The drawer starts half open so that both opening and closing it are goals of the same layout.
+    return [make_task("goal", plan, _goal_layout(), drawer_open_init=(0.4, 0.6)) for plan in plans]
+
+
+# ---------------------------------------------------------------- long: two or three subtasks
+def _long_suite() -> list[Task]:
+    open_, close = Subtask("open_drawer", "cabinet"), Subtask("close_drawer", "cabinet")
+    specs = [
+        ([pick("red cube", "bowl"), close],
+         [fixed("cabinet", (0.12, 0.21), "brown", 0.01), fixed("bowl", (-0.15, 0.1), "white"),
+          cube("red", (-0.1, -0.08))], (0.9, 1.0)),
+        ([open_, Subtask("put_in_drawer", "yellow cube", "")],
+         [fixed("cabinet", (0.1, 0.21), "brown", 0.01), cube("yellow", (-0.12, -0.06)),
+          cube("green", (-0.16, 0.12))], (0.0, 0.0)),
+        ([pick("red cube", "bowl"), pick("blue cube", "plate")],
+         [cube("red", (-0.15, -0.06)), cube("blue", (0.15, -0.06)), fixed("bowl", (-0.08, 0.13), "white"),
+          fixed("plate", (0.1, 0.13), "gray")], (0.0, 0.0)),
+        ([Subtask("stack", "red cube", "blue cube"), pick("green cube", "bowl")],
+         [cube("red", (-0.14, -0.07)), cube("blue", (-0.06, 0.12)), cube("green", (0.14, -0.07)),
+          fixed("bowl", (0.1, 0.12), "white")], (0.0, 0.0)),
+        ([open_, Subtask("put_in_drawer", "red cube", ""), close],
+         [fixed("cabinet", (-0.08, 0.21), "brown", 0.01), cube("red", (0.14, -0.06))], (0.0, 0.0)),
+        ([pick("green cube", "plate"), pick("red cube", "basket")],
+         [cube("green", (-0.17, -0.08)), cube("red", (0.0, -0.1)), fixed("plate", (-0.12, 0.12), "gray"),
+          fixed("basket", (0.14, 0.1), "brown")], (0.0, 0.0)),
+        ([Subtask("push", "blue cube", "green zone"), pick("red cube", "bowl")],
+         [cube("blue", (-0.1, 0.02)), fixed("zone", (-0.1, -0.13), "green", name="green zone"),
+          cube("red", (0.13, -0.07)), fixed("bowl", (0.1, 0.13), "white")], (0.0, 0.0)),
+        ([pick("white can", "basket"), close],
+         [fixed("cabinet", (-0.1, 0.21), "brown", 0.01), can("white", (0.15, -0.1)),
+          fixed("basket", (0.13, 0.11), "brown")], (0.9, 1.0)),
+        ([pick("red cube", "basket"), pick("blue cube", "basket")],
+         [cube("red", (-0.15, -0.07)), cube("blue", (0.15, -0.07)), fixed("basket", (0.0, 0.12), "brown")],
+         (0.0, 0.0)),
+        ([pick("yellow cube", "bowl"), pick("green cube", "plate"), pick("red cube", "basket")],
+         [cube("yellow", (-0.19, -0.08)), cube("green", (0.0, -0.1)), cube("red", (0.19, -0.08)),
+          fixed("bowl", (-0.19, 0.1), "white"), fixed("plate", (-0.02, 0.13), "gray"),
+          fixed("basket", (0.18, 0.11), "brown")], (0.0, 0.0)),
+    ]
+    return [make_task("long", plan, props, drawer_open_init=drawer) for plan, props, drawer in specs]
+
+
+# ---------------------------------------------------------------- pretrain: other layouts and combinations
+def _pretrain_suite() -> list[Task]:
+    open_, close = Subtask("open_drawer", "cabinet"), Subtask("close_drawer", "cabinet")
+    closed, opened = (0.0, 0.0), (0.9, 1.0)
+    scenes = {
+        "scene_a": ([cube("red", (-0.16, -0.06)), cube("blue", (0.0, -0.1)), cube("yellow", (0.16, -0.06)),
+                     fixed("bowl", (-0.1, 0.13), "white"), fixed("plate", (0.1, 0.13), "gray")],
+                    [([pick(c, t)], closed) for c in ("red cube", "blue cube", "yellow cube")
+                     for t in ("bowl", "plate")]
+                    + [([Subtask("stack", a, b)], closed) for a, b in
+                       (("red cube", "blue cube"), ("blue cube", "yellow cube"), ("yellow cube", "red cube"))]),
+        "scene_b": ([cube("green", (-0.14, 0.0)), can("white", (0.0, -0.1)), cube("purple", (0.15, 0.0)),
+                     fixed("basket", (-0.1, 0.15), "brown"), fixed("zone", (0.12, 0.15), "blue",
+                                                                     name="blue zone")],
+                    [([pick(o, "basket")], closed) for o in ("green cube", "white can", "purple cube")]
+                    + [([Subtask("push", o, "blue zone")], closed) for o in ("green cube", "purple cube")]
+                    + [([Subtask("stack", "purple cube", "green cube")], closed),
+                       ([pick("green cube", "basket"), pick("purple cube", "basket")], closed)]),
+        "scene_c": ([fixed("cabinet", (0.11, 0.21), "gray", 0.01), cube("orange", (-0.14, -0.05)),
+                     can("red", (-0.03, -0.12)), fixed("plate", (-0.15, 0.12), "white")],
+                    [([open_], closed), ([close], opened), ([Subtask("put_in_drawer", "orange cube")], opened),
+                     ([Subtask("put_in_drawer", "red can")], opened), ([pick("orange cube", "plate")], closed),
+                     ([pick("red can", "plate")], closed),
+                     ([open_, Subtask("put_in_drawer", "orange cube")], closed)]),
+        "scene_d": ([cube("blue", (-0.15, -0.08)), cube("green", (0.15, -0.08)), fixed("bowl", (-0.12, 0.12), "white"),
+                     fixed("basket", (0.12, 0.12), "brown"),
+                     fixed("zone", (0.0, -0.17), "yellow", 0.015, name="yellow zone")],
+                    [([pick(c, t)], closed) for c in ("blue cube", "green cube") for t in ("bowl", "basket")]
+                    + [([Subtask("push", c, "yellow zone")], closed) for c in ("blue cube", "green cube")]
+                    + [([Subtask("stack", "green cube", "blue cube")], closed),
+                       ([pick("blue cube", "bowl"), pick("green cube", "basket")], closed)]),
+        "scene_e": ([fixed("cabinet", (-0.1, 0.21), "brown", 0.01), cube("yellow", (0.16, -0.04)),
+                     can("white", (0.04, -0.12)), fixed("bowl", (0.14, 0.13), "white")],
+                    [([open_], closed), ([close], opened), ([Subtask("put_in_drawer", "yellow cube")], opened),
+                     ([Subtask("put_in_drawer", "white can")], opened), ([pick("yellow cube", "bowl")], closed),
+                     ([pick("white can", "bowl")], closed), ([pick("yellow cube", "bowl"), close], opened)]),
+        "scene_f": ([cube("pink", (-0.15, 0.02)), cube("cyan", (0.0, -0.09)), cube("red", (0.15, 0.02)),
+                     fixed("plate", (0.0, 0.14), "white"),
+                     fixed("zone", (-0.14, -0.15), "purple", 0.015, name="purple zone")],
+                    [([pick(c, "plate")], closed) for c in ("pink cube", "cyan cube", "red cube")]
+                    + [([Subtask("push", c, "purple zone")], closed) for c in ("pink cube", "cyan cube")]
+                    + [([Subtask("stack", "cyan cube", "pink cube")], closed)]),
+    }
+    tasks = []
+    for scene_name, (props, plans) in scenes.items():
+        for plan, drawer in plans:
+            slug = f"{scene_name}_" + "_then_".join(short_name(s) for s in plan)
+            tasks.append(make_task("pretrain", plan, props, slug=slug, drawer_open_init=drawer))
+    return tasks
+
+
+_SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
+                   "long": _long_suite, "pretrain": _pretrain_suite}
+_SUITES: dict[str, list[Task]] = {}
+
+
+def list_suites() -> list[str]:
+    return list(_SUITE_BUILDERS)
+
+
+def get_suite(name: str) -> list[Task]:
+    if name not in _SUITE_BUILDERS:
+        close_matches = difflib.get_close_matches(name, list_suites(), n=3)
+        hint = f" (did you mean {', '.join(close_matches)}?)" if close_matches else ""
+        raise UnknownTaskError(f"unknown suite {name!r}{hint}; valid suites: {', '.join(list_suites())}")
+    if name not in _SUITES:
+        _SUITES[name] = _SUITE_BUILDERS[name]()
+    return list(_SUITES[name])
+
+
+def all_tasks() -> list[Task]:
+    return [t for s in list_suites() for t in get_suite(s)]
+
+
+def get_task(name: str) -> Task:
+    suite = name.split("/", 1)[0] if "/" in name else ""
+    if suite not in _SUITE_BUILDERS:
+        raise UnknownTaskError(f"unknown task {name!r}: task names are '<suite>/<slug>' with suite one of "
+                               f"{', '.join(list_suites())}")
+    by_name = {t.name: t for t in get_suite(suite)}
+    if name in by_name:
+        return by_name[name]
+    close_matches = difflib.get_close_matches(name, list(by_name), n=3, cutoff=0.4)
+    hint = f"; close matches: {', '.join(close_matches)}" if close_matches else ""
+    raise UnknownTaskError(f"unknown task {name!r}{hint}; suite {suite!r} has {len(by_name)} tasks "
+                           f"(get_suite({suite!r}) lists them)")
