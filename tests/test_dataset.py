@@ -1,0 +1,188 @@
+"""DemoDataset: items as contract 3, history and chunk padding, q01/q99 normalisation, plan targets, errors.
+
+The demo files are small synthetic ones written here in the contract-2 layout (h5py + the annotator's own
+writer), with values that encode (demo, step) so every slice can be checked exactly.
+"""
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from vlaos_core.annotate import draw_visual_plan, format_visual_plan, parse_visual_plan, write_annotations
+from vlaos_core.dataset import (DatasetConfig, DatasetError, DemoDataset, NormStats, collate, observation_batch,
+                                text_corpus)
+from vlaos_core.model.tokenizer import Tokenizer
+
+IMAGE, P, K = 16, 4, 3
+
+
+def pixel_code(demo: int, step: int) -> int:
+    return (step * 7 + demo * 31) % 251
+
+
+def write_demo_file(path, tasks=("suite/a", "suite/b"), demos_per_task=2, length=10, annotate=True):
+    """A contract-2 demo file: frame (d, t) is filled with pixel_code(d, t) (eye_in_hand with 255 minus it);
+    action dim 0 is the step, dim 1 the demo, dim 4 the gripper (-1 open / +1 closed); ee_states encode t."""
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs.update({"format": "vlaos-kit/1", "env_args": json.dumps({"image_size": IMAGE}), "suite": "suite",
+                           "tasks": json.dumps(list(tasks)), "seed": 0, "num_demos": len(tasks) * demos_per_task,
+                           "total": len(tasks) * demos_per_task * length,
+                           "problem_info": json.dumps({"language_instruction": "pick up a"})})
+        for d in range(len(tasks) * demos_per_task):
+            task = tasks[d // demos_per_task]
+            t = np.arange(length)
+            g = data.create_group(f"demo_{d}")
+            actions = np.stack([t, np.full(length, d), np.sin(t), np.cos(d + t), np.where(t < 5, -1, 1)], 1)
+            g["actions"] = actions.astype(np.float32)
+            g["abs_actions"] = (actions * 0.1).astype(np.float32)
+            g["states"] = np.zeros((length, 6))
+            g["dones"] = (t == length - 1).astype(np.uint8)
+            g["rewards"] = (t == length - 1).astype(np.float32)
+            g["subtask_index"] = (t >= length // 2).astype(np.int32)
+            codes = np.array([pixel_code(d, s) for s in t], dtype=np.uint8)
+            g["obs/agentview_rgb"] = np.broadcast_to(codes[:, None, None, None], (length, IMAGE, IMAGE, 3)).copy()
+            g["obs/eye_in_hand_rgb"] = 255 - g["obs/agentview_rgb"][()]
+            ee = np.stack([t * 0.01, np.full(length, d * 0.01), 0.1 + 0.001 * t, 0.05 * t], 1).astype(np.float32)
+            g["obs/ee_states"], g["obs/ee_pos"], g["obs/ee_ori"] = ee, ee[:, :3], ee[:, 3:]
+            g["obs/gripper_states"] = np.stack([0.04 - 0.004 * t, 0.04 - 0.004 * t], 1).astype(np.float32)
+            g.attrs.update({"task": task, "language_instruction": f"pick up {task[-1]}", "seed": d,
+                            "task_spec": "{}", "num_samples": length})
+            if annotate:
+                plans = [{"bboxes": {"cube": (s % (P * P), P * P - 1)}, "flow": [s % (P * P)], "affordance": [d]}
+                         for s in t]
+                write_annotations(g, {
+                    "language": [f"TASK: pick up {task[-1]}. MOVE: move left {s}" for s in t],
+                    "visual": [format_visual_plan(p) for p in plans],
+                    "foresight_index": np.minimum(t + K, length - 1).astype(np.int32),
+                    "bboxes_px": np.zeros((length, 1, 4), np.float32), "flow_px": np.zeros((length, 16, 2), np.float32),
+                    "affordance_mask": np.zeros((length, P, P), np.uint8),
+                    "attrs": {"P": P, "image_size": IMAGE, "K": K, "object_names": json.dumps(["cube"]), "seed": 0}})
+    return path
+
+
+@pytest.fixture(scope="module")
+def demo_path(tmp_path_factory):
+    return write_demo_file(tmp_path_factory.mktemp("demos") / "suite.hdf5")
+
+
+@pytest.fixture(scope="module")
+def tokenizer(demo_path):
+    texts, grid = text_corpus(demo_path)
+    return Tokenizer.fit(texts, loc_grid=grid)
+
+
+def test_items_have_contract_shapes_history_and_chunk_padding(demo_path, tokenizer):
+    ds = DemoDataset(demo_path, DatasetConfig(chunk=4, n_hist=3), tokenizer)
+    assert len(ds) == 4 * 10 and ds.num_demos == 4 and ds.tasks == ["suite/a", "suite/b"]
+    item = ds[0]
+    assert item["images"].shape == (3, 2, 3, IMAGE, IMAGE) and item["images"].dtype == torch.float32
+    assert item["proprio"].shape == (3, 5) and item["actions"].shape == (4, 5)
+    assert item["text_ids"].dtype == torch.long and item["text_mask"].dtype == torch.bool
+    assert tokenizer.decode(item["text_ids"][item["text_mask"]].tolist()) == "what action should the robot take to pick up a?"
+
+    def codes(images):  # [n_hist, V, 3, H, W] -> the (demo, step) code of each history frame's first view
+        return (images[:, 0, 0, 0, 0] * 255).round().long().tolist()
+
+    # demo 1 occupies samples 10..19; its step 1 has history (0, 0, 1): the first frame repeats.
+    assert codes(ds[11]["images"]) == [pixel_code(1, 0), pixel_code(1, 0), pixel_code(1, 1)]
+    assert codes(ds[15]["images"]) == [pixel_code(1, 3), pixel_code(1, 4), pixel_code(1, 5)]
+    assert torch.allclose(ds[15]["images"][:, 1], 1 - ds[15]["images"][:, 0])  # eye_in_hand is 255 - agentview
+    # demo 1 step 8: chunk steps 8, 9 are real, then two pads repeating the last action.
+    last = ds[18]
+    assert last["action_is_pad"].tolist() == [False, False, True, True]
+    assert torch.equal(last["actions"][2], last["actions"][1]) and torch.equal(last["actions"][3], last["actions"][1])
+    steps = ds.unnormalize_actions(last["actions"])[:2, 0]
+    assert torch.allclose(steps, torch.tensor([8.0, 9.0]), atol=1e-4)
+    assert torch.equal(collate([ds[i] for i in (3, 18, 7)])["actions"], ds.get_batch([3, 18, 7])["actions"])
+
+
+def test_normalisation_maps_q01_q99_to_unit_range_and_round_trips(demo_path, tokenizer):
+    ds = DemoDataset(demo_path, DatasetConfig(chunk=1), tokenizer)
+    raw = np.concatenate([np.asarray(h5py.File(demo_path)["data"][f"demo_{d}/actions"]) for d in range(4)])
+    low, high = np.quantile(raw, 0.01, axis=0), np.quantile(raw, 0.99, axis=0)
+    assert np.allclose(ds.stats.action_low, low) and np.allclose(ds.stats.action_high, high)
+    normed = ds.actions
+    assert normed.min() >= -1 and normed.max() <= 1
+    assert np.allclose(ds.unnormalize_actions(normed), np.clip(raw, low, high), atol=1e-5)
+    # torch and numpy agree, and stats survive a JSON round trip
+    stats = NormStats.from_dict(json.loads(json.dumps(ds.stats.to_dict())))
+    assert torch.allclose(stats.unnormalize_actions(torch.from_numpy(normed)), torch.from_numpy(ds.unnormalize_actions(normed)))
+    # a constant dimension maps to 0 and back to its value (no division by a zero range)
+    const = NormStats([1.0, 2.0], [1.0, 4.0], [0.0], [1.0])
+    assert np.allclose(const.normalize_actions(np.array([[1.0, 3.0]])), [[0.0, 0.0]])
+    assert np.allclose(const.unnormalize_actions(np.array([[0.0, 0.0]])), [[1.0, 3.0]])
+    with pytest.raises(DatasetError, match="last dimension is 3, expected 2"):
+        const.normalize_actions(np.zeros((1, 3)))
+    # given stats are used as they are (an evaluation set normalised like its training set)
+    other = DemoDataset(demo_path, DatasetConfig(chunk=1, tasks=("suite/b",)), tokenizer, stats=ds.stats)
+    assert other.stats is ds.stats and np.allclose(other.actions, ds.actions[20:])
+
+
+def test_plan_targets_come_from_the_annotations(demo_path, tokenizer):
+    cfg = DatasetConfig(chunk=2, plans=("L", "V", "IF"), visual_plan_image=True)
+    ds = DemoDataset(demo_path, cfg, tokenizer)
+    batch = ds.get_batch([12, 19])  # demo 1, steps 2 and 9
+    with h5py.File(demo_path) as f:
+        ann = f["data/demo_1/annotations"]
+        language, visual = ann["language"].asstr()[()], ann["visual"].asstr()[()]
+    ids = batch["lang_ids"][0][batch["lang_mask"][0]].tolist()
+    assert ids[0] == tokenizer.bos_id and ids[-1] == tokenizer.eos_id
+    assert tokenizer.decode(ids[1:-1]) == language[2].lower()
+    ids = batch["visual_ids"][1][batch["visual_mask"][1]].tolist()
+    assert tokenizer.decode(ids[1:-1]) == visual[9].lower()
+    goal_codes = (batch["goal_image"][:, 0, 0, 0] * 255).round().long().tolist()
+    assert goal_codes == [pixel_code(1, 2 + K), pixel_code(1, 9)]  # K ahead, clipped at the episode end
+    expected = draw_visual_plan(parse_visual_plan(visual[2], P), IMAGE, P).transpose(2, 0, 1) / 255.0
+    assert batch["visual_plan_image"].shape == (2, 3, IMAGE, IMAGE)
+    assert np.allclose(batch["visual_plan_image"][0].numpy(), expected)
+
+
+def test_missing_annotations_fail_at_construction_naming_the_plan_and_the_fix(tmp_path, tokenizer):
+    bare = write_demo_file(tmp_path / "bare.hdf5", annotate=False)
+    DemoDataset(bare, DatasetConfig(), tokenizer)  # action-only training needs no annotations
+    with pytest.raises(DatasetError) as error:
+        DemoDataset(bare, DatasetConfig(plans=("V",)), tokenizer)
+    message = str(error.value)
+    assert "plan 'V' needs data/demo_0/annotations/visual" in message
+    assert f"python -m vlaos_core annotate {bare}" in message
+
+
+def test_bad_configs_name_the_field(demo_path, tokenizer):
+    cases = [(DatasetConfig(plans=("L", "X")), "plans contains \\['X'\\]"),
+             (DatasetConfig(action_key="delta"), "action_key='delta'"),
+             (DatasetConfig(data_fraction=0.0), "data_fraction=0.0"),
+             (DatasetConfig(visual_plan_image=True), "plans must include 'V'"),
+             (DatasetConfig(tasks=("suite/zzz",)), "tasks \\['suite/zzz'\\] are not in .* available: \\['suite/a', 'suite/b'\\]"),
+             (DatasetConfig(views=("agentview", "wrist")), "obs has no \\['wrist_rgb'\\]")]
+    for cfg, message in cases:
+        with pytest.raises(DatasetError, match=message):
+            DemoDataset(demo_path, cfg, tokenizer)
+    with pytest.raises(DatasetError, match="not found"):
+        DemoDataset(demo_path.with_name("absent.hdf5"), DatasetConfig(), tokenizer)
+
+
+def test_task_subset_data_fraction_and_resizing(tmp_path, tokenizer):
+    path = write_demo_file(tmp_path / "many.hdf5", demos_per_task=6, length=4, annotate=False)
+    half = [DemoDataset(path, DatasetConfig(data_fraction=0.5, seed=s), tokenizer) for s in (0, 0, 1)]
+    assert half[0].num_demos == 6 and half[0].demo_task.count("suite/a") == 3  # half of each task
+    demo_ids = [(h.actions[h.demo_start, 1]).tolist() for h in half]  # action dim 1 encodes the demo index
+    assert demo_ids[0] == demo_ids[1] and demo_ids[0] != demo_ids[2]  # deterministic per seed
+    one = DemoDataset(path, DatasetConfig(tasks=("suite/b",), image_size=8), tokenizer)
+    assert one.tasks == ["suite/b"] and one[0]["images"].shape[-2:] == (8, 8)
+    assert one.instructions == {"suite/b": "pick up b"}
+
+
+def test_observation_batch_matches_training_items(demo_path, tokenizer):
+    ds = DemoDataset(demo_path, DatasetConfig(chunk=2), tokenizer)
+    with h5py.File(demo_path) as f:
+        obs = {k: f[f"data/demo_2/obs/{k}"][4][None] for k in ("agentview_rgb", "eye_in_hand_rgb", "ee_states",
+                                                               "gripper_states")}
+    live = observation_batch(obs, ["pick up b"], tokenizer, ds.stats)
+    item = ds.get_batch([24])  # demo 2, step 4
+    for key in ("images", "proprio", "text_ids", "text_mask"):
+        assert torch.allclose(live[key].to(item[key].dtype), item[key]), key
+    with pytest.raises(DatasetError, match="observation keys \\['ee_states'\\] are missing"):
+        observation_batch({k: v for k, v in obs.items() if k != "ee_states"}, ["pick up b"], tokenizer, ds.stats)
