@@ -113,18 +113,20 @@ def replayed():
 
 def test_projected_object_centre_lies_in_its_bbox(replayed):
     env, demo, cfg, ann = replayed
+    boxes = ann["bboxes_px"]
+    area = (boxes[..., 2] - boxes[..., 0] + 1) * (boxes[..., 3] - boxes[..., 1] + 1)
     checked = 0
-    for t in (0, len(demo["states"]) // 2, len(demo["states"]) - 1):
+    for t in range(0, len(demo["states"]), 5):
         env.set_state(demo["states"][t])
         objects = env.privileged()["objects"]
         for j, name in enumerate(env.object_names):
-            x1, y1, x2, y2 = ann["bboxes_px"][t, j]
-            if x1 < 0 or name not in objects:
-                continue
-            u, v = env.project(np.array([objects[name]["pos"]]), cfg.camera)[0]
+            if boxes[t, j, 0] < 0 or area[t, j] < 0.8 * area[0, j]:
+                continue  # hidden or partly hidden (behind the gripper): the true centre may lie outside
+            x1, y1, x2, y2 = boxes[t, j]
+            u, v = env.project(objects[name]["pos"][None], cfg.camera)[0]
             assert x1 <= u < x2 + 1 and y1 <= v < y2 + 1, (t, name, (u, v), (x1, y1, x2, y2))
             checked += 1
-    assert checked >= 3
+    assert checked >= 2 * len(env.object_names)
 
 
 def test_first_flow_point_is_the_projected_gripper(replayed):

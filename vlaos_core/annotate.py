@@ -245,8 +245,6 @@ SUBTASK_REASONS = {
     "contact": ("Next the robot needs to {desc}.",
                 "The current step is to {desc}; the gripper has to act on the {part}.",
                 "Nothing needs to be held: the robot uses the gripper to {desc}."),
-    "done": ("Every step of the plan is complete, so the robot stops.",
-             "The task is finished; nothing is left to do."),
 }
 PROGRESS = ("", "Step {done} of the plan is done. ", "{done} of {n} steps are complete. ")
 MOVE_REASONS = {
@@ -270,24 +268,21 @@ def canonical_plan(task) -> str:
 
 
 def reasoning(task, k: int, target_name: str, grasped, move: str, rng: np.random.Generator) -> tuple[str, str]:
-    """SUBTASK REASONING and MOVE REASONING for subtask k (k == len(plan): all done)."""
+    """SUBTASK REASONING and MOVE REASONING for step k of the plan."""
     def pick(options, **fields):
         return options[rng.integers(len(options))].format(**fields)
 
-    if k >= len(task.plan):
-        phase, fields = "done", {"obj": "object", "target": "goal", "desc": "stop", "part": "object"}
-        dest = "rest position"
+    sub = task.plan[k]
+    part = "drawer handle" if sub.primitive in ("open_drawer", "close_drawer") else target_name
+    destination = sub.target or "drawer"  # put_in_drawer names no target prop
+    fields = {"obj": target_name, "target": destination, "desc": sub.description.rstrip("."), "part": part}
+    if sub.primitive in CONTACT_PRIMITIVES:
+        phase, dest = "contact", part
+    elif grasped == target_name:
+        phase, dest = "carry", destination
     else:
-        sub = task.plan[k]
-        part = "drawer handle" if "drawer" in sub.primitive else target_name
-        fields = {"obj": target_name, "target": sub.target, "desc": sub.description.rstrip("."), "part": part}
-        if sub.primitive in CONTACT_PRIMITIVES:
-            phase, dest = "contact", part
-        elif grasped == target_name:
-            phase, dest = "carry", sub.target
-        else:
-            phase, dest = "reach", target_name
-    progress = "" if phase == "done" or k == 0 else pick(PROGRESS, done=k, n=len(task.plan))
+        phase, dest = "reach", target_name
+    progress = "" if k == 0 else pick(PROGRESS, done=k, n=len(task.plan))
     subtask_reason = progress + pick(SUBTASK_REASONS[phase], **fields)
     kind = "close" if "close gripper" in move else "open" if "open gripper" in move else \
         "stop" if move == "stop" else "move"
@@ -310,9 +305,7 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
     subtask = demo["subtask_index"]
     T, names, task = len(states), list(env.object_names), env.task
 
-    rendering = env.render_observations
-    env.render_observations = False
-    env.reset(seed=seed)  # seeded perturbations (camera pose, colours) must match the recording
+    env.set_state(states[0])  # restores the recording's seeded perturbations (camera pose too) before projecting
     steps = np.arange(T)
     gripper_px = env.project(ee_pos, cfg.camera)
     flow_px = gripper_px[np.minimum(steps[:, None] + np.arange(cfg.flow_len), T - 1)].astype(np.float32)
@@ -328,15 +321,14 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
         env.set_state(states[t])
         seg = env.segmentation(cfg.camera)
         bboxes[t] = object_bboxes(seg, env.object_ids, names)
-        k = min(int(subtask[t]), len(task.plan) - 1)
+        k = int(subtask[t])
         target = env.target_object(k)
         grasp_uv = env.project(np.asarray(env.grasp_point(k), dtype=np.float64)[None], cfg.camera)[0]
         affordance[t] = affordance_bins(seg == env.object_ids[target], grasp_uv, cfg)
 
         dyaw = float(np.angle(np.exp(1j * (yaw[ahead[t]] - yaw[t]))))  # wrapped to [-pi, pi]
         move = move_primitive(ee_pos[ahead[t]] - ee_pos[t], dyaw, grip[t], grip[ahead[t]], right, forward, cfg)
-        subtask_reason, move_reason = reasoning(task, int(subtask[t]), target, env.privileged()["grasped"],
-                                                move, rng)
+        subtask_reason, move_reason = reasoning(task, k, target, env.privileged()["grasped"], move, rng)
         visible = [j for j in range(len(names)) if bboxes[t, j, 0] >= 0]
         pixels = np.clip(np.floor(flow_px[t]), 0, image_size - 1).astype(int)
         fields = {
@@ -345,7 +337,7 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
             "VISIBLE OBJECTS": ", ".join(f"{names[j]} [{', '.join(str(int(x)) for x in bboxes[t, j])}]"
                                          for j in visible) or "none",
             "SUBTASK REASONING": subtask_reason,
-            "SUBTASK": sentence(task.plan[subtask[t]].description) if subtask[t] < len(task.plan) else "Stop.",
+            "SUBTASK": sentence(task.plan[k].description),
             "MOVE REASONING": move_reason,
             "MOVE": move,
             "GRIPPER POSITION": "[" + ", ".join(str(x) for x in pixels.ravel()) + "]",
@@ -356,7 +348,6 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
         visual.append(format_visual_plan({"bboxes": box_tokens,
                                           "flow": loc_tokens(flow_px[t], image_size, cfg.P).tolist(),
                                           "affordance": np.flatnonzero(affordance[t]).tolist()}))
-    env.render_observations = rendering
     return {"language": language, "visual": visual,
             "foresight_index": np.minimum(steps + cfg.K, T - 1).astype(np.int32),
             "bboxes_px": bboxes, "flow_px": flow_px, "affordance_mask": affordance,
