@@ -28,6 +28,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from vlaos_core.demos import DemoFile, store
+
 LANGUAGE_KEYS = ("TASK", "PLAN", "VISIBLE OBJECTS", "SUBTASK REASONING", "SUBTASK", "MOVE REASONING", "MOVE",
                  "GRIPPER POSITION")
 VISUAL_KEYS = ("VISUAL OBJECT BBOXES", "VISUAL EE FLOW", "VISUAL AFFORDANCE")
@@ -343,8 +345,8 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
             "GRIPPER POSITION": "[" + ", ".join(str(x) for x in pixels.ravel()) + "]",
         }
         language.append(" ".join(f"{key}: {fields[key]}" for key in LANGUAGE_KEYS))
-        box_tokens = {names[j]: (loc_token(bboxes[t, j, 0], bboxes[t, j, 1], image_size, cfg.P),
-                                 loc_token(bboxes[t, j, 2], bboxes[t, j, 3], image_size, cfg.P)) for j in visible}
+        corners = loc_tokens(bboxes[t].reshape(-1, 2, 2), image_size, cfg.P).tolist()  # [n_obj, (tl, br)]
+        box_tokens = {names[j]: tuple(corners[j]) for j in visible}
         visual.append(format_visual_plan({"bboxes": box_tokens,
                                           "flow": loc_tokens(flow_px[t], image_size, cfg.P).tolist(),
                                           "affordance": np.flatnonzero(affordance[t]).tolist()}))
@@ -364,7 +366,7 @@ def write_annotations(demo_group: h5py.Group, annotations: dict) -> None:
     for key in ("language", "visual"):
         group.create_dataset(key, data=np.array(annotations[key], dtype=object), dtype=text)
     for key in ("foresight_index", "bboxes_px", "flow_px", "affordance_mask"):
-        group.create_dataset(key, data=annotations[key])
+        store(group, key, annotations[key])
     group.attrs.update(annotations["attrs"])
 
 
@@ -374,7 +376,6 @@ def annotate_file(path: str | os.PathLike, cfg: AnnotationConfig, progress: bool
     """Add or replace the annotations of every demo in a kit file, atomically. Returns the demo count."""
     from tqdm import tqdm
 
-    from vlaos_core.demos import DemoFile  # demos imports this module for collection
     from vlaos_core.sim import make_env, get_task
 
     path = Path(path)

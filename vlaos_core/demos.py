@@ -9,7 +9,8 @@ Layout of a kit file (format "vlaos-kit/1"), one file per suite:
   data/demo_i/annotations/...  (vlaos_core.annotate)
   demo attrs: task, language_instruction, task_spec (JSON), seed, num_samples
 states[t] is the simulator state in which obs[t] was seen and actions[t] chosen; rewards[t] and dones[t] follow
-actions[t]. Images are stored with LZF compression (fast to decode; ~5x smaller on rendered frames).
+actions[t]. Large arrays are gzip-compressed (level 4), images in chunks of 16 frames: measured here, that is
+both the smallest and the fastest to read of lzf / gzip 1 / gzip 4 with automatic or frame chunks.
 
 Collection: demo j of a task tries episode seeds seed, seed+1, ... until demos_per_task successes (at most
 2 * demos_per_task tries); failed episodes are dropped and counted. No-op steps (delta norm below noop_tol with
@@ -266,13 +267,22 @@ def record_demo(env, expert, seed: int, noop_tol: float = 1e-4) -> dict | None:
     return demo
 
 
+def store(group: h5py.Group, key: str, array: np.ndarray) -> None:
+    """One dataset; arrays over 16 KB are compressed (images chunked by frames, the unit a loader reads)."""
+    if array.nbytes <= 1 << 14:
+        group.create_dataset(key, data=array)
+        return
+    chunks = (min(len(array), 16),) + array.shape[1:] if array.ndim == 4 else True
+    group.create_dataset(key, data=array, compression="gzip", compression_opts=4, chunks=chunks)
+
+
 def write_demo(data: h5py.Group, name: str, demo: dict, task, seed: int) -> h5py.Group:
     group = data.create_group(name)
     for key in STEP_KEYS:
-        group.create_dataset(key, data=demo[key])
+        store(group, key, demo[key])
     obs = group.create_group("obs")
     for key, array in demo["obs"].items():
-        obs.create_dataset(key, data=array, compression="lzf" if array.ndim == 4 else None)
+        store(obs, key, array)
     group.attrs.update({"task": task.name, "language_instruction": task.instruction,
                         "task_spec": json.dumps(task.to_dict()), "seed": seed, "num_samples": len(demo["actions"])})
     return group
@@ -287,7 +297,7 @@ def _atomic_h5(path: Path):
 def _collect_task(task, index: int, config, demos_per_task: int, seed: int, annotation_cfg, noop_tol: float,
                   part: Path, run_key: str, bar) -> dict:
     """Collect one task into its part file (atomic), or reuse the part a previous run left."""
-    from vlaos_core import annotate
+    from vlaos_core import annotate  # imported here: annotate imports this module
     from vlaos_core.sim import ScriptedExpert, make_env
 
     if part.exists():
@@ -331,7 +341,7 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
     into one HDF5 file. Returns a summary dict (counts, dropped failures, removed no-ops, speed, size)."""
     from tqdm import tqdm
 
-    from vlaos_core.annotate import AnnotationConfig
+    from vlaos_core.annotate import AnnotationConfig  # see _collect_task
     from vlaos_core.sim import EnvConfig, get_suite, get_task
 
     if demos_per_task < 1:
