@@ -383,6 +383,12 @@ def atomic_write_text(path, text: str) -> Path:
     return path
 
 
+def records_table(records) -> pd.DataFrame:
+    """Tidy table of records: one row per run x task (the layout findings and notebooks read)."""
+    rows = [row for record in records for row in record.rows()]
+    return pd.DataFrame(rows, columns=None if rows else list(RUN_COLUMNS + TASK_COLUMNS))
+
+
 class ResultsWarning(UserWarning):
     """Some record files were left out of a table (their names and reasons are in the message)."""
 
@@ -451,8 +457,7 @@ class ResultStore:
         if problems:
             warnings.warn(f"{len(problems)} record file(s) in {self.root} left out of the table:\n  "
                           + "\n  ".join(problems), ResultsWarning, stacklevel=2)
-        table = pd.DataFrame([row for record in records for row in record.rows()],
-                             columns=None if records else list(RUN_COLUMNS + TASK_COLUMNS))
+        table = records_table(records)
         table.attrs["problems"] = problems
         return table
 

@@ -65,15 +65,20 @@ def t_quantile(q: float, df: float) -> float:
     low, high = 0.0, 1.0
     while _t_cdf(high, df) < q:  # the t tails are heavy (df=1: q=0.9995 -> 636.6); grow the bracket
         high *= 2
-    for _ in range(200):  # bisection to machine precision
+    while high - low > 1e-12 * high:  # bisection to ~machine precision
         mid = (low + high) / 2
         low, high = (mid, high) if _t_cdf(mid, df) < q else (low, mid)
     return (low + high) / 2
 
 
 def _t_cdf(t: float, df: float) -> float:
-    tail = 0.5 * _regularised_beta(df / (df + t * t), df / 2, 0.5)
-    return 1 - tail if t >= 0 else tail
+    # P(|T| < |t|), from whichever incomplete-beta argument is not close to 1 (1 - x would lose digits)
+    t2 = t * t
+    if t2 < df:
+        central = _regularised_beta(t2 / (df + t2), 0.5, df / 2)
+    else:
+        central = 1 - _regularised_beta(df / (df + t2), df / 2, 0.5)
+    return 0.5 + 0.5 * central if t >= 0 else 0.5 - 0.5 * central
 
 
 def _regularised_beta(x: float, a: float, b: float) -> float:

@@ -1,0 +1,421 @@
+"""The paper's fourteen findings as functions of the results table (ResultStore.table()).
+
+    verdicts = evaluate_findings(store.table(), numbers=[2, 3, 4, 10])
+    write_findings_md(verdicts, "figures/quick/findings.md")
+
+Each finding rests on one or more claims, each a paired difference between two sets of runs with an
+expected direction:
+  ">0" / "<0"  agrees when the interval excludes 0 on the expected side, contradicts when it excludes 0 on
+               the other side, and is unclear otherwise;
+  "~0"         (the paper's "comparable", "similar") agrees when the whole interval lies within +-margin,
+               contradicts when it lies wholly outside, unclear otherwise;
+  ">=0"        (the paper's "no better") agrees when the interval's lower end is above -margin, contradicts
+               when the interval lies below 0, unclear otherwise.
+The verdict: "reproduced" if every claim agrees, "not reproduced" if any contradicts, "inconclusive"
+otherwise, and "not testable" when the kit cannot run the experiment (Finding 1) or the table lacks the
+runs a claim needs (the detail names them).
+
+Pairing. Two sets of runs are compared over the units they share: by default a unit is a
+(suite, size, action_loss, seed, task) cell, so variants meet the same tasks, seeds and evaluation
+episodes (the evaluator seeds episodes identically). When one side pools several planning sets (e.g. "V or
+IF"), their cells are averaged per unit first. Run-level values (latency, training cost, FWT/NBT) pair by
+(suite, size, action_loss, seed, ...) without the task, so a value repeated on each task row counts once.
+Success rows come from the main condition unless a finding varies it: eval_perturbations "none", no
+planning pretraining, protocol "multitask", data_fraction 1.
+
+The paper calls its integrated paradigm "VLA-OS-I"; the findings use I-I (the better integrated variant
+in Table 2) for it unless a function's `integrated` argument says otherwise.
+"""
+from dataclasses import dataclass
+
+import pandas as pd
+
+from vlaos_core.results import atomic_write_text
+from vlaos_core.stats import Difference, compare_units, unit_values
+
+STATUSES = ("reproduced", "not reproduced", "inconclusive", "not testable")
+EXPECTATIONS = (">0", "<0", "~0", ">=0")
+UNIT = ("suite", "size", "action_loss", "seed", "task")
+RUN_UNIT = ("suite", "size", "action_loss", "seed")
+MAIN = dict(eval_perturbations="none", planning_pretrain=False, protocol="multitask", data_fraction=1.0)
+VISUAL = ("V", "IF")
+REQUIRED_COLUMNS = ("suite", "paradigm", "plans", "size", "action_loss", "seed", "task", "rate",
+                    "data_fraction", "eval_perturbations", "planning_pretrain", "protocol")
+
+CLAIMS = {
+    1: "Larger VLA models trained on large-scale datasets do not necessarily outperform smaller models trained "
+       "from scratch.",
+    2: "For Integrated-VLA, implicit planning yields a gain, explicit planning a significant degradation "
+       "when trained from scratch.",
+    3: "Visually grounded planning representations work better than language planning, with faster "
+       "inference and smaller training cost.",
+    4: "With multiple planning representations together, Hierarchical-VLA outperforms Integrated-VLA.",
+    5: "Integrated-VLA and Hierarchical-VLA outperform ActionOnly-VLA across tasks, and are largely comparable.",
+    6: "Integrated-VLA and Hierarchical-VLA benefit similarly from task-planning pretraining.",
+    7: "Hierarchical-VLA demonstrates the best generalization ability.",
+    8: "Hierarchical-VLA performs better than Integrated-VLA in task planning.",
+    9: "Visually grounded planning representations are easier for the low-level policy to follow.",
+    10: "The autoregressive language-planning head is the principal cause of its higher training cost and "
+        "slower inference.",
+    11: "Every VLA paradigm improves with more action-labelled demonstrations (data scalability).",
+    12: "Trained from scratch on ~5,000 demonstrations, a larger LLM backbone does not help (keep it at 0.5B).",
+    13: "Planning paradigms (I, H) have higher forward transfer than ActionOnly but forget faster.",
+    14: "Visually grounded representations give higher forward transfer and slower forgetting than language.",
+}
+
+PAPER = {
+    2: "Table 2: I-I - A from +0.7 to +7.3 points over the seven planning sets; I-E - A from -23.3 to +1.5",
+    3: "Table 2: V/IF vs L: +5.75 vs +2.0 (I-I), +4.35 vs -2.5 (H); Fig. representation_time: L slowest, costliest",
+    4: "Table 2, multi-representation sets: H 71.5-74.2 vs I-I 66.7-73.3 and I-E 42.7-56.7",
+    5: "Table 3: I +1.3..+7.3 and H +0.9..+8.2 over A on six benchmarks; I and H within ~2 points",
+    6: "Table 3: planning-head pretraining +5.8 (I), +5.6 (H)",
+    7: "Table 3, COLOSSEUM all-perturbation: A 6.1, I 6.2, H 7.4",
+    8: "Table 4: DCS of H 0.81/0.86/0.94 vs I-I 0.79/0.83/0.92 (L/V/IF)",
+    9: "Table 4: IFS of H: L 0.84, V 0.93, IF 0.90",
+    10: "Fig. representation_time: the language head has the largest training cost and inference time",
+    11: "Fig. data scalability: success rises from 10% to 100% of LIBERO-Long for every paradigm",
+    12: "Fig. model scalability: 0.5B best on LIBERO-90; 1.5B-7B lower",
+    13: "Table 5: FWT A 0.71, I 0.75, H 0.80; NBT A 0.32, I 0.43, H 0.45",
+    14: "Table 6 (I): FWT L 0.72, V 0.74, IF 0.75; NBT L 0.47, V 0.40, IF 0.39",
+}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    finding: int
+    status: str
+    statistic: str
+    detail: str
+
+    def __post_init__(self):
+        if self.status not in STATUSES:
+            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
+
+    @property
+    def claim(self) -> str:
+        return CLAIMS[self.finding]
+
+    def __str__(self) -> str:
+        return f"Finding {self.finding}: {self.status.upper()}  {self.statistic}"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One comparison a finding rests on: `diff` = mean(a) - mean(b) over shared units, or None (`missing`)."""
+    label: str
+    expected: str
+    diff: Difference | None
+    missing: str = ""
+
+    def outcome(self, margin: float) -> str:
+        if self.diff is None:
+            return "missing"
+        low, high = self.diff.low, self.diff.high
+        if self.expected == "~0":
+            return "agrees" if -margin <= low and high <= margin else \
+                "contradicts" if low > margin or high < -margin else "unclear"
+        if self.expected == ">=0":
+            return "agrees" if low > -margin else "contradicts" if high < 0 else "unclear"
+        sign = 1 if self.expected == ">0" else -1
+        return "agrees" if self.diff.sign == sign else "contradicts" if self.diff.sign == -sign else "unclear"
+
+
+@dataclass(frozen=True)
+class Options:
+    confidence: float = 0.95
+    method: str = "t"       # "t" or "bootstrap" (stats.paired_difference)
+    margin: float = 0.10    # half-width of "comparable" on the success scale (0.10 = 10 points)
+    seed: int = 0           # bootstrap resampling seed
+
+
+def judge(finding: int, claims: list[Claim], options: Options, note: str = "") -> Verdict:
+    """Combine the claims' outcomes into a verdict (rules in the module docstring)."""
+    outcomes = [c.outcome(options.margin) for c in claims]
+    statistic = "; ".join(f"{c.label} = {c.diff}" for c in claims if c.diff is not None) or "no data"
+    lines = [f"{c.label} (expected {c.expected}): {o}" + (f" - {c.missing}" if c.missing else "")
+             for c, o in zip(claims, outcomes)]
+    if "missing" in outcomes:
+        status = "not testable"
+    elif all(o == "agrees" for o in outcomes):
+        status = "reproduced"
+    elif "contradicts" in outcomes:
+        status = "not reproduced"
+    else:
+        status = "inconclusive"
+    detail = "; ".join(lines)
+    if finding in PAPER:
+        detail += f". Paper: {PAPER[finding]}"
+    if note:
+        detail += f". {note}"
+    return Verdict(finding, status, statistic, detail)
+
+
+def select(table: pd.DataFrame, **filters) -> pd.DataFrame:
+    """Rows matching every filter; a tuple or list value means "any of these"."""
+    mask = pd.Series(True, index=table.index)
+    for column, value in filters.items():
+        wanted = list(value) if isinstance(value, (tuple, list)) else [value]
+        mask &= table[column].isin(wanted)
+    return table[mask]
+
+
+def _describe(filters: dict) -> str:
+    return ", ".join(f"{k}={'|'.join(map(str, v)) if isinstance(v, (tuple, list)) else v}"
+                     for k, v in filters.items() if k not in MAIN or MAIN[k] != v)
+
+
+def _series(table, value, unit, filters) -> tuple[pd.Series | None, str]:
+    rows = select(table, **filters)
+    if value not in rows.columns or pd.to_numeric(rows[value], errors="coerce").isna().all():
+        return None, f"no runs with {value} for {_describe(filters)}"
+    return unit_values(rows.assign(**{value: pd.to_numeric(rows[value], errors="coerce")}), value, unit), ""
+
+
+def compare(table, label: str, expected: str, a: dict, b: dict, options: Options, value: str = "rate",
+            unit=UNIT, base: dict = MAIN) -> Claim:
+    """Claim that mean(value | a) - mean(value | b) over shared units is `expected`."""
+    if expected not in EXPECTATIONS:
+        raise ValueError(f"expected must be one of {EXPECTATIONS}, got {expected!r}")
+    series_a, why_a = _series(table, value, unit, {**base, **a})
+    series_b, why_b = _series(table, value, unit, {**base, **b})
+    if series_a is None or series_b is None:
+        return Claim(label, expected, None, why_a or why_b)
+    diff = compare_units(series_a, series_b, options.confidence, options.method, options.seed)
+    return Claim(label, expected, diff, "" if diff is not None else
+                 f"{_describe({**base, **a})} and {_describe({**base, **b})} share no {'/'.join(unit)} unit")
+
+
+def compare_gains(table, label: str, expected: str, a: tuple[dict, dict], b: tuple[dict, dict],
+                  options: Options, value: str = "rate", unit=UNIT, base: dict = MAIN) -> Claim:
+    """Claim on a difference of differences: (a1 - a0) - (b1 - b0), paired over shared units."""
+    gains = []
+    for after, before in (a, b):
+        s1, why1 = _series(table, value, unit, {**base, **after})
+        s0, why0 = _series(table, value, unit, {**base, **before})
+        if s1 is None or s0 is None:
+            return Claim(label, expected, None, why1 or why0)
+        gains.append((s1 - s0).dropna())
+    diff = compare_units(gains[0], gains[1], options.confidence, options.method, options.seed)
+    return Claim(label, expected, diff, "" if diff is not None else "the two gains share no unit")
+
+
+def check_table(table) -> pd.DataFrame:
+    if not isinstance(table, pd.DataFrame):
+        raise TypeError(f"findings need the results table as a pandas DataFrame, got {type(table).__name__}")
+    missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
+    if missing:
+        raise ValueError(f"results table lacks column(s) {missing}; expected ResultStore.table() output")
+    return table
+
+
+def finding_1(table, options: Options = Options()) -> Verdict:
+    check_table(table)
+    return Verdict(1, "not testable", "n/a",
+                   "needs large VLAs pretrained on large-scale robot data (OpenVLA, pi0, CoT-VLA) fine-tuned on "
+                   "the benchmark; the kit is offline and trains every model from scratch. Table 1's sanity "
+                   "check (A-S next to the from-scratch DP baseline) is reported by notebook 00 instead")
+
+
+def finding_2(table, options: Options = Options(), suite: str = "long") -> Verdict:
+    check_table(table)
+    plans = tuple(p for p in table["plans"].unique() if p != "none")
+    return judge(2, [
+        compare(table, "I-I - A", ">0", dict(suite=suite, paradigm="I-I", plans=plans),
+                dict(suite=suite, paradigm="A"), options),
+        compare(table, "I-E - A", "<0", dict(suite=suite, paradigm="I-E", plans=plans),
+                dict(suite=suite, paradigm="A"), options),
+    ], options, f"success on {suite}, each side averaged over its planning sets per (seed, task)")
+
+
+def finding_3(table, options: Options = Options(), suite: str = "long") -> Verdict:
+    check_table(table)
+    unit_p, run_p = UNIT + ("paradigm",), RUN_UNIT + ("paradigm",)
+    visual, language = dict(suite=suite, plans=VISUAL), dict(suite=suite, plans="L")
+    claims = [
+        compare(table, "success: V/IF - L (I-I, H)", ">0", {**visual, "paradigm": ("I-I", "H")},
+                {**language, "paradigm": ("I-I", "H")}, options, unit=unit_p),
+        compare(table, "latency ms: V/IF - L (I-E, H)", "<0", {**visual, "paradigm": ("I-E", "H")},
+                {**language, "paradigm": ("I-E", "H")}, options, value="latency_ms", unit=run_p),
+        compare(table, "training cost s: V/IF - L", "<0", {**visual, "paradigm": ("I-I", "I-E", "H")},
+                {**language, "paradigm": ("I-I", "I-E", "H")}, options, value="training_cost_s", unit=run_p),
+    ]
+    return judge(3, claims, options, "latency only where planning runs at inference (I-E, H); "
+                                     "training cost compares equal step counts in the kit's profiles")
+
+
+def finding_4(table, options: Options = Options(), suite: str = "long") -> Verdict:
+    check_table(table)
+    multi = tuple(p for p in table["plans"].unique() if "+" in p)
+    unit = UNIT + ("plans",)
+    return judge(4, [
+        compare(table, f"H - {other} (multi-plan)", ">0", dict(suite=suite, paradigm="H", plans=multi),
+                dict(suite=suite, paradigm=other, plans=multi), options, unit=unit)
+        for other in ("I-I", "I-E")
+    ], options, f"planning sets with two or more representations, paired per set: {', '.join(multi) or 'none'}")
+
+
+def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integrated: str = "I-I") -> Verdict:
+    check_table(table)
+    suites = sorted(select(table, **MAIN, paradigm="H", plans=plans)["suite"].unique())
+    claims = [
+        compare(table, f"{integrated} - A", ">0", dict(paradigm=integrated, plans=plans), dict(paradigm="A"), options),
+        compare(table, "H - A", ">0", dict(paradigm="H", plans=plans), dict(paradigm="A"), options),
+        compare(table, f"H - {integrated}", "~0", dict(paradigm="H", plans=plans),
+                dict(paradigm=integrated, plans=plans), options),
+    ]
+    if len(suites) < 2:
+        claims.append(Claim("suites covered", ">0", None, f"needs H runs on two or more suites, has {suites}"))
+    return judge(5, claims, options, f"planning set {plans}, pooled over suites {', '.join(suites) or 'none'}; "
+                                     f"comparable = within +-{options.margin:.2f}")
+
+
+def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite: str = "long",
+              integrated: str = "I-I") -> Verdict:
+    check_table(table)
+    base = {k: v for k, v in MAIN.items() if k != "planning_pretrain"}
+
+    def variant(paradigm, pretrain):
+        return dict(suite=suite, paradigm=paradigm, plans=plans, planning_pretrain=pretrain)
+
+    claims = [compare(table, f"{p}: pretrained - scratch", ">0", variant(p, True), variant(p, False), options,
+                      base=base) for p in (integrated, "H")]
+    claims.append(compare_gains(table, f"gain H - gain {integrated}", "~0",
+                                (variant("H", True), variant("H", False)),
+                                (variant(integrated, True), variant(integrated, False)), options, base=base))
+    return judge(6, claims, options, f"planning heads pretrained on the pretrain suite, then fine-tuned on {suite}")
+
+
+def finding_7(table, options: Options = Options(), perturbations: str = "all", plans: str = "L+V+IF",
+              integrated: str = "I-I") -> Verdict:
+    check_table(table)
+    base = {**MAIN, "eval_perturbations": perturbations}
+    return judge(7, [
+        compare(table, f"H - {other} (perturbed)", ">0", dict(paradigm="H", plans=plans),
+                dict(paradigm=other, **({} if other == "A" else {"plans": plans})), options, base=base)
+        for other in ("A", integrated)
+    ], options, f"trained without perturbations, evaluated with eval_perturbations={perturbations!r}")
+
+
+def finding_8(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
+    check_table(table)
+    single = tuple(p for p in table["plans"].unique() if p in ("L", "V", "IF"))
+    return judge(8, [compare(table, f"DCS: H - {integrated}", ">0", dict(suite=suite, paradigm="H", plans=single),
+                             dict(suite=suite, paradigm=integrated, plans=single), options, value="dcs",
+                             unit=UNIT + ("plans",))],
+                 options, "decomposition score from subtask-reset evaluations, paired per planning set")
+
+
+def finding_9(table, options: Options = Options(), suite: str = "long") -> Verdict:
+    check_table(table)
+    return judge(9, [compare(table, "IFS (H): V/IF - L", ">0", dict(suite=suite, paradigm="H", plans=VISUAL),
+                             dict(suite=suite, paradigm="H", plans="L"), options, value="ifs")],
+                 options, "instruction-following score of H's action head given ground-truth plans")
+
+
+def finding_10(table, options: Options = Options(), suite: str = "long") -> Verdict:
+    check_table(table)
+    if {"latency_ms", "planning_ms"} <= set(table.columns):
+        latency, planning = (pd.to_numeric(table[c], errors="coerce") for c in ("latency_ms", "planning_ms"))
+        table = table.assign(non_planning_ms=latency - planning)
+    unit = RUN_UNIT + ("paradigm",)
+    explicit = ("I-E", "H")
+    claims = [
+        compare(table, "latency ms: L - IF", ">0", dict(suite=suite, paradigm=explicit, plans="L"),
+                dict(suite=suite, paradigm=explicit, plans="IF"), options, value="latency_ms", unit=unit),
+        _within_run(table, "L: planning ms - rest ms", dict(suite=suite, paradigm=explicit, plans="L"), unit, options),
+        compare(table, "training cost s: L - IF", ">0", dict(suite=suite, paradigm=("I-I", "I-E", "H"), plans="L"),
+                dict(suite=suite, paradigm=("I-I", "I-E", "H"), plans="IF"), options,
+                value="training_cost_s", unit=unit),
+    ]
+    return judge(10, claims, options, "IF is the non-autoregressive (coarse-to-fine) head; 'planning - rest' "
+                                      "asks whether token-by-token generation dominates L's inference time")
+
+
+def _within_run(table, label, filters, unit, options) -> Claim:
+    """Claim that planning_ms exceeds the rest of the latency within the same runs."""
+    planning, why = _series(table, "planning_ms", unit, {**MAIN, **filters})
+    rest, why_rest = _series(table, "non_planning_ms", unit, {**MAIN, **filters})
+    if planning is None or rest is None:
+        return Claim(label, ">0", None, why or why_rest)
+    return Claim(label, ">0", compare_units(planning, rest, options.confidence, options.method, options.seed))
+
+
+def finding_11(table, options: Options = Options(), suite: str = "long") -> Verdict:
+    check_table(table)
+    base = {k: v for k, v in MAIN.items() if k != "data_fraction"}
+    claims = []
+    for paradigm in sorted(select(table, **base, suite=suite)["paradigm"].unique()):
+        fractions = sorted(select(table, **base, suite=suite, paradigm=paradigm)["data_fraction"].unique())
+        if len(fractions) < 2:
+            continue
+        claims.append(compare(table, f"{paradigm}: {fractions[-1]:g} - {fractions[0]:g} of the data", ">0",
+                              dict(suite=suite, paradigm=paradigm, data_fraction=fractions[-1]),
+                              dict(suite=suite, paradigm=paradigm, data_fraction=fractions[0]),
+                              options, unit=UNIT + ("plans",), base=base))
+    if not claims:
+        claims.append(Claim("data fractions", ">0", None, f"no paradigm on {suite} has runs at two data fractions"))
+    return judge(11, claims, options, "largest minus smallest data fraction, per paradigm")
+
+
+def finding_12(table, options: Options = Options(), suite: str = "pretrain", smallest: str = "S") -> Verdict:
+    check_table(table)
+    unit = ("suite", "action_loss", "seed", "task", "paradigm", "plans")
+    larger = sorted(s for s in select(table, **MAIN, suite=suite)["size"].unique() if s != smallest)
+    claims = [compare(table, f"{smallest} - {size}", ">=0", dict(suite=suite, size=smallest),
+                      dict(suite=suite, size=size), options, unit=unit) for size in larger]
+    if not claims:
+        claims.append(Claim("model sizes", ">=0", None, f"no runs on {suite} at a size other than {smallest}"))
+    return judge(12, claims, options, f"sizes from scratch on {suite}, paired per paradigm and planning set; "
+                                      f"'no better' = the larger size is not ahead by more than "
+                                      f"{options.margin:.2f}. The kit's sizes are tiny, so this tests the shape "
+                                      "of the claim, not the 0.5B threshold")
+
+
+def finding_13(table, options: Options = Options(), suite: str = "long", plans: str = "L+V+IF",
+               integrated: str = "I-I") -> Verdict:
+    check_table(table)
+    base = {**MAIN, "protocol": "continual"}
+    claims = [compare(table, f"{metric.upper()}: {p} - A", ">0", dict(suite=suite, paradigm=p, plans=plans),
+                      dict(suite=suite, paradigm="A"), options, value=metric, unit=RUN_UNIT, base=base)
+              for metric in ("fwt", "nbt") for p in (integrated, "H")]
+    return judge(13, claims, options, "sequential fine-tuning over the suite's tasks; higher NBT = more forgetting")
+
+
+def finding_14(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
+    check_table(table)
+    base = {**MAIN, "protocol": "continual"}
+    visual, language = dict(suite=suite, paradigm=integrated, plans=VISUAL), dict(suite=suite, paradigm=integrated,
+                                                                                   plans="L")
+    return judge(14, [
+        compare(table, "FWT: V/IF - L", ">0", visual, language, options, value="fwt", unit=RUN_UNIT, base=base),
+        compare(table, "NBT: V/IF - L", "<0", visual, language, options, value="nbt", unit=RUN_UNIT, base=base),
+    ], options, f"continual learning with {integrated}; lower NBT = slower forgetting")
+
+
+FINDINGS = {n: globals()[f"finding_{n}"] for n in range(1, 15)}
+
+
+def evaluate_findings(table: pd.DataFrame, numbers=None, options: Options = Options()) -> list[Verdict]:
+    """Verdicts of the chosen findings (all fourteen by default), each with its default arguments."""
+    numbers = list(FINDINGS) if numbers is None else list(numbers)
+    unknown = [n for n in numbers if n not in FINDINGS]
+    if unknown:
+        raise ValueError(f"unknown finding number(s) {unknown}; the paper has findings 1-14")
+    return [FINDINGS[n](table, options) for n in numbers]
+
+
+def findings_markdown(verdicts: list[Verdict], title: str = "Findings") -> str:
+    lines = [f"# {title}", "", "| Finding | Verdict | Statistic (mean difference [95% interval]) |",
+             "| --- | --- | --- |"]
+    lines += [f"| {v.finding} | {v.status} | {v.statistic} |" for v in verdicts]
+    lines.append("")
+    for v in verdicts:
+        lines += [f"## Finding {v.finding}: {v.status}", "", f"> {v.claim}", "", v.detail, ""]
+    return "\n".join(lines)
+
+
+def write_findings_md(verdicts: list[Verdict], path, title: str = "Findings"):
+    """Write the verdicts as Markdown (a summary table, then each finding's claim and detail), atomically."""
+    if not verdicts or not all(isinstance(v, Verdict) for v in verdicts):
+        raise ValueError("write_findings_md needs a non-empty list of Verdict")
+    return atomic_write_text(path, findings_markdown(verdicts, title))
