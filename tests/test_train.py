@@ -1,0 +1,318 @@
+"""The trainer: LR schedule, data order, exact resume (in process and after SIGKILL), refusal of a foreign
+checkpoint, atomic checkpoint writes, DDP with two gloo processes == one process, and the CLI.
+
+Most tests train `TinyPolicy`, a small real network (conv + MLP with dropout) on a real DemoDataset, so a
+test takes seconds; the CLI test builds the real VLA-OS model through build_vla. This file is also the
+worker script the subprocess tests launch (`python tests/test_train.py OUT [options]`, or under torchrun).
+"""
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn as nn
+
+from vlaos_core import train as trainer
+from vlaos_core.dataset import DatasetConfig, DemoDataset, text_corpus
+from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.train import TrainConfig, epoch_order, lr_at, signature_diff, train
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_dataset import write_demo_file  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+CHUNK = 4
+
+
+@dataclass
+class TinyPolicyConfig:
+    hidden: int = 32
+    dropout: float = 0.1
+    chunk: int = CHUNK
+
+
+class TinyPolicy(nn.Module):
+    """Conv over the stacked views + proprio -> MLP -> an action chunk; a plain mean L1 loss plus a small
+    action-magnitude term (so the output dict carries loss parts, as VLA models' does)."""
+
+    def __init__(self, cfg: TinyPolicyConfig, n_views: int = 2, image_size: int = 16, dims: int = 5):
+        super().__init__()
+        self.cfg = cfg
+        self.conv = nn.Conv2d(3 * n_views, 8, kernel_size=4, stride=4)
+        self.mlp = nn.Sequential(nn.Linear(8 * (image_size // 4) ** 2 + dims, cfg.hidden), nn.GELU(),
+                                 nn.Dropout(cfg.dropout), nn.Linear(cfg.hidden, cfg.chunk * dims))
+
+    def forward(self, batch):
+        images = batch["images"][:, -1].flatten(1, 2)  # current frame, views stacked as channels
+        features = torch.cat([self.conv(images).flatten(1), batch["proprio"][:, -1]], dim=1)
+        pred = self.mlp(features).view_as(batch["actions"])
+        action = (pred - batch["actions"]).abs().mean()
+        magnitude = pred.pow(2).mean()
+        return {"loss": action + 0.01 * magnitude, "action": action, "magnitude": magnitude}
+
+
+def make_dataset(data_path) -> DemoDataset:
+    texts, grid = text_corpus(data_path)
+    return DemoDataset(data_path, DatasetConfig(chunk=CHUNK), Tokenizer.fit(texts, loc_grid=grid or 4))
+
+
+def make_model(dropout: float = 0.1, hidden: int = 32) -> TinyPolicy:
+    torch.manual_seed(1234)
+    return TinyPolicy(TinyPolicyConfig(hidden=hidden, dropout=dropout))
+
+
+def run(data_path, out_dir, dropout=0.1, **overrides):
+    """One training invocation as the worker and the in-process tests do it (one thread: bitwise comparable)."""
+    torch.set_num_threads(1)
+    cfg = TrainConfig(**{"steps": 24, "batch_size": 8, "lr": 3e-3, "min_lr": 1e-4, "warmup_steps": 4,
+                         "ema": 0.9, "log_every": 2, "ckpt_every": 6, "out_dir": str(out_dir), "progress": False,
+                         **overrides})
+    return train(make_model(dropout), make_dataset(data_path), cfg)
+
+
+def weights(out_dir, key="model") -> dict:
+    return torch.load(Path(out_dir) / "checkpoint.pt", weights_only=False)[key]
+
+
+def assert_same_state(a: dict, b: dict, atol=0.0):
+    assert a.keys() == b.keys()
+    for k in a:
+        same = torch.equal(a[k], b[k]) if atol == 0 else torch.allclose(a[k], b[k], atol=atol, rtol=0)
+        assert same, f"{k} differs (max abs diff {(a[k] - b[k]).abs().max().item():.3g})"
+
+
+def metric_lines(out_dir) -> list[dict]:
+    lines = [json.loads(line) for line in (Path(out_dir) / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in line.items() if k != "samples_per_s"} for line in lines]
+
+
+@pytest.fixture(scope="module")
+def data_path(tmp_path_factory):
+    return write_demo_file(tmp_path_factory.mktemp("train") / "suite.hdf5", demos_per_task=3, length=12,
+                           annotate=False)
+
+
+@pytest.fixture(scope="module")
+def reference(data_path, tmp_path_factory):
+    """An uninterrupted 24-step run; resumed runs must end bitwise equal to it."""
+    out = tmp_path_factory.mktemp("reference")
+    result = run(data_path, out)
+    return out, result
+
+
+def test_lr_schedule_warms_up_linearly_then_follows_a_cosine_to_min_lr():
+    cfg = TrainConfig(steps=110, lr=1.0, min_lr=0.1, warmup_steps=10)
+    assert [lr_at(s, cfg) for s in (0, 4, 9)] == pytest.approx([0.1, 0.5, 1.0])
+    assert lr_at(10, cfg) == pytest.approx(1.0)
+    assert lr_at(60, cfg) == pytest.approx(0.55)  # halfway through the cosine: (lr + min_lr) / 2
+    assert lr_at(110, cfg) == pytest.approx(0.1)
+    lrs = [lr_at(s, cfg) for s in range(10, 110)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+    assert lr_at(0, TrainConfig(steps=5, warmup_steps=0, lr=2.0, min_lr=0.0)) == pytest.approx(2.0)
+    for bad, message in [({"steps": 0}, "steps=0"), ({"min_lr": 1.0, "lr": 0.1}, "min_lr=1.0"),
+                         ({"ema": 1.5}, "ema=1.5"), ({"device": "tpu"}, "device='tpu'"),
+                         ({"stop_at": 2000}, "stop_at=2000")]:
+        with pytest.raises(ValueError, match=f"TrainConfig.{message}"):
+            TrainConfig(**bad).validate()
+
+
+def test_epoch_order_is_seeded_and_ranks_partition_the_global_batch():
+    one = epoch_order(50, epoch=3, seed=7)
+    assert np.array_equal(one, epoch_order(50, epoch=3, seed=7)) and sorted(one) == list(range(50))
+    assert not np.array_equal(one, epoch_order(50, epoch=4, seed=7))
+    ranks = [epoch_order(50, epoch=3, seed=7, rank=r, world=2) for r in (0, 1)]
+    for step in range(50 // 8):  # per-rank batch 4 x 2 ranks == one process with batch 8
+        merged = np.concatenate([r[step * 4:(step + 1) * 4] for r in ranks])
+        assert sorted(merged) == sorted(one[step * 8:(step + 1) * 8])
+
+
+def test_outputs_config_metrics_and_result(reference):
+    out, result = reference
+    assert result.step == 24 and result.start_step == 0 and result.samples_per_s > 0
+    lines = metric_lines(out)
+    assert [line["step"] for line in lines] == list(range(2, 25, 2))
+    assert {"loss", "action", "magnitude", "lr", "epoch"} <= lines[0].keys()
+    assert lines[-1]["loss"] < lines[0]["loss"]  # it learns
+    config = json.loads((out / "config.json").read_text())
+    assert config["train"]["steps"] == 24 and config["model"] == {"hidden": 32, "dropout": 0.1, "chunk": CHUNK}
+    assert config["data"]["chunk"] == CHUNK and config["world_size"] == 1
+    stats = json.loads((out / "norm_stats.json").read_text())
+    assert len(stats["action_low"]) == 5
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert ckpt["step"] == 24 and ckpt["norm_stats"] == stats and ckpt["ema"] is not None
+    assert not torch.equal(ckpt["ema"]["mlp.0.weight"], ckpt["model"]["mlp.0.weight"])
+    model = make_model()
+    trainer.load_weights(model, out / "checkpoint.pt", ema=True)
+    assert torch.equal(model.state_dict()["mlp.0.weight"], ckpt["ema"]["mlp.0.weight"])
+
+
+def test_stop_and_resume_in_process_equals_an_uninterrupted_run(data_path, reference, tmp_path):
+    ref_out, _ = reference
+    first = run(data_path, tmp_path, stop_at=9)  # stops between checkpoints 6 and 12: 9 is checkpointed too
+    assert first.step == 9 and torch.load(tmp_path / "checkpoint.pt", weights_only=False)["step"] == 9
+    resumed = run(data_path, tmp_path)           # a fresh model and dataset; everything comes from the checkpoint
+    assert resumed.start_step == 9 and resumed.step == 24
+    for key in ("model", "ema"):
+        assert_same_state(weights(tmp_path, key), weights(ref_out, key))
+    assert metric_lines(tmp_path) == metric_lines(ref_out)
+
+
+def test_a_checkpoint_from_another_config_refuses_to_load(data_path, tmp_path):
+    run(data_path, tmp_path, steps=6, stop_at=2)
+    with pytest.raises(ValueError) as error:
+        run(data_path, tmp_path, steps=6, lr=1e-3)
+    assert "differing fields: train.lr: 0.003 -> 0.001" in str(error.value)
+    with pytest.raises(ValueError, match="model.dropout: 0.1 -> 0.0"):
+        run(data_path, tmp_path, steps=6, dropout=0.0)
+    assert signature_diff({"a": {"b": 1}}, {"a": {"b": 1, "c": 2}}) == ["a.c: '<absent>' -> 2"]
+
+
+def test_a_failing_checkpoint_write_leaves_the_previous_checkpoint_intact(data_path, tmp_path, monkeypatch):
+    run(data_path, tmp_path, steps=6, stop_at=3)
+    before = weights(tmp_path)
+
+    def crash_mid_write(obj, f):
+        f.write(b"half a checkpoint")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(trainer.torch, "save", crash_mid_write)
+    with pytest.raises(OSError, match="disk full"):
+        run(data_path, tmp_path, steps=6)  # trains on, then fails at its next checkpoint (step 6)
+    monkeypatch.undo()
+    assert_same_state(weights(tmp_path), before)
+    assert torch.load(tmp_path / "checkpoint.pt", weights_only=False)["step"] == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint.pt", "config.json", "metrics.jsonl",
+                                                          "norm_stats.json"]  # no temp file left behind
+
+
+def worker_command(data_path, out_dir, *extra) -> list[str]:
+    return [sys.executable, str(Path(__file__).resolve()), str(data_path), str(out_dir), *map(str, extra)]
+
+
+def worker_env() -> dict:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+            "OMP_NUM_THREADS": "1"}
+
+
+def test_sigkill_mid_run_then_resume_loses_nothing(data_path, reference, tmp_path):
+    ref_out, _ = reference
+    # --slow sleeps in each forward (not in the maths) so the kill lands mid-run on a busy machine.
+    proc = subprocess.Popen(worker_command(data_path, tmp_path, "--slow", 0.15), env=worker_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    ckpt = tmp_path / "checkpoint.pt"
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            metrics = tmp_path / "metrics.jsonl"
+            if ckpt.exists() and metrics.exists() and len(metrics.read_text().splitlines()) >= 4:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, f"the worker ended before it could be killed: {proc.stdout.read().decode()}"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    killed_at = torch.load(ckpt, weights_only=False)["step"]
+    assert 0 < killed_at < 24
+    done = subprocess.run(worker_command(data_path, tmp_path), env=worker_env(), capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.splitlines()[-1])["start_step"] == killed_at
+    for key in ("model", "ema"):
+        assert_same_state(weights(tmp_path, key), weights(ref_out, key))
+    assert metric_lines(tmp_path) == metric_lines(ref_out)  # no step lost, none logged twice
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_gloo_processes_match_one_process_on_the_same_global_batch(data_path, tmp_path):
+    settings = {"steps": 8, "batch_size": 4, "ema": None, "dropout": 0.0}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(free_port()), *worker_command(data_path, tmp_path / "ddp")[1:],
+           *[f"--{k}={v}" for k, v in settings.items()]]
+    done = subprocess.run(cmd, env=worker_env(), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    single = run(data_path, tmp_path / "single", steps=8, batch_size=8, ema=None, dropout=0.0)
+    assert single.step == 8
+    assert json.loads((tmp_path / "ddp" / "config.json").read_text())["world_size"] == 2
+    assert_same_state(weights(tmp_path / "ddp"), weights(tmp_path / "single"), atol=1e-6)
+    ddp_loss = [line["loss"] for line in metric_lines(tmp_path / "ddp")]
+    assert ddp_loss == pytest.approx([line["loss"] for line in metric_lines(tmp_path / "single")], abs=1e-6)
+
+
+def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
+    data = write_demo_file(tmp_path / "annotated.hdf5", length=8)
+    tiny_vlm = json.dumps({"n_layers": 1, "d_model": 32, "n_heads": 2, "n_kv_heads": 1, "mlp_hidden": 64,
+                           "vit_dim": 32, "vit_layers": 1, "conv_dim": 32})
+    common = ["--data", str(data), "--size", "S", "--vlm", tiny_vlm, "--chunk", "2", "--steps", "4",
+              "--batch-size", "4", "--warmup-steps", "1", "--log-every", "2", "--no-progress"]
+    torch.set_num_threads(1)
+    assert trainer.main([*common, "--out", str(tmp_path / "ie"), "--paradigm", "I-E", "--plan", "L,V"]) == 0
+    summary = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert summary["step"] == 4 and {"lang", "visual", "action"} <= summary["metrics"].keys()
+    assert Tokenizer.load(tmp_path / "ie" / "tokenizer.json").loc_grid == 4
+    config = json.loads((tmp_path / "ie" / "config.json").read_text())
+    assert config["model"]["paradigm"] == "I-E" and config["data"]["plans"] == ["L", "V"]
+
+    bad = [(["--paradigm", "A", "--plan", "L"], "VLAConfig.plans=('L',)"),
+           (["--paradigm", "X"], "VLAConfig.paradigm='X'"),
+           (["--paradigm", "I-I", "--plan", "L,Q"], "unknown 'Q'"),
+           (["--image-size", "10"], "VLAConfig.image_size=10: expected a multiple of loc_grid=4"),
+           (["--steps", "0"], "TrainConfig.steps=0")]
+    for args, message in bad:
+        assert trainer.main([*common, "--out", str(tmp_path / "bad"), *args]) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "bad" / "checkpoint.pt").exists()
+    bare = write_demo_file(tmp_path / "bare.hdf5", length=8, annotate=False)
+    assert trainer.main([*common, "--data", str(bare), "--out", str(tmp_path / "bad"), "--paradigm", "I-I",
+                         "--plan", "V"]) == 2
+    assert "plan 'V' needs data/demo_0/annotations/visual" in capsys.readouterr().err
+
+
+def worker(argv: list[str]) -> None:
+    """Train TinyPolicy as `run` does; under torchrun, join the gloo group first."""
+    p = argparse.ArgumentParser()
+    p.add_argument("data")
+    p.add_argument("out")
+    p.add_argument("--slow", type=float, default=0.0, help="seconds to sleep per forward pass")
+    p.add_argument("--steps", type=int, default=24)
+    p.add_argument("--batch_size", type=int, default=8)
+    p.add_argument("--ema", type=lambda s: None if s == "None" else float(s), default=0.9)
+    p.add_argument("--dropout", type=float, default=0.1)
+    args = p.parse_args(argv)
+    trainer.init_distributed("cpu")
+    if args.slow:
+        TinyPolicy.forward = _slowed(TinyPolicy.forward, args.slow)
+    result = run(args.data, args.out, dropout=args.dropout, steps=args.steps, batch_size=args.batch_size,
+                 ema=args.ema)
+    if not torch.distributed.is_initialized() or torch.distributed.get_rank() == 0:
+        print(json.dumps({"step": result.step, "start_step": result.start_step}))
+    if torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
+
+
+def _slowed(forward, seconds):
+    def slow_forward(self, batch):
+        time.sleep(seconds)
+        return forward(self, batch)
+    return slow_forward
+
+
+if __name__ == "__main__":
+    worker(sys.argv[1:])

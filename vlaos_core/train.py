@@ -1,0 +1,500 @@
+"""One trainer for every paradigm: AdamW, warmup + cosine, gradient clipping, optional EMA and bf16 autocast,
+exact resume, torchrun DDP.
+
+The trainer needs only `model(batch)["loss"]` (other scalar entries of the output dict, e.g. "action",
+"lang", are logged as loss parts) and `model.cfg` (recorded and compared on resume). Loss weights between
+planning and action are the model's business.
+
+Data order. Epoch e shuffles the sample indices with a generator seeded by `seed + e` (DistributedSampler
+semantics); rank r of W takes positions r, r+W, r+2W, ... and each epoch has len // (W * batch_size)
+steps, so W processes with per-process batch b see, step for step, exactly the samples one process sees
+with batch W*b. The data position is therefore just (epoch, batch within the epoch).
+
+Resume. `<out_dir>/checkpoint.pt` holds the model, optimiser, EMA, every rank's RNG states (python, numpy,
+torch, CUDA), the data position, the step and the run's signature (train config without run-control
+fields, model config, data config, world size, dataset length). The learning-rate schedule is a pure
+function of the step (`lr_at`), so the step is the scheduler's whole state. Training 2N steps equals
+training N, stopping (`stop_at`, a crash, SIGKILL) and resuming to 2N, bitwise on CPU. A checkpoint whose
+signature differs refuses to load and names the differing fields. Checkpoints are written to a temp file
+and renamed into place, so a crash mid-write leaves the previous one intact.
+
+Outputs in out_dir: checkpoint.pt, config.json (resolved configs), norm_stats.json (the dataset's action
+and proprio bounds, when it has them), metrics.jsonl (one JSON line per log step: step, epoch, loss and its
+parts, lr, samples/s).
+"""
+import argparse
+import json
+import math
+import os
+import random
+import sys
+import time
+from dataclasses import asdict, dataclass, is_dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+# Fields that say how a run is driven, not what it computes: they may differ between a run and its resume.
+RUN_CONTROL_FIELDS = ("device", "log_every", "ckpt_every", "out_dir", "stop_at", "progress")
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 1000
+    batch_size: int = 32                  # per process; the global batch is batch_size * world size
+    lr: float = 3e-4
+    min_lr: float = 3e-5                  # the cosine decays to this
+    warmup_steps: int = 50                # linear warmup from lr/warmup_steps to lr
+    weight_decay: float = 0.01            # on matrices only (not biases, norms, embeddings of size 1-D)
+    betas: tuple[float, float] = (0.9, 0.95)
+    grad_clip: float | None = 1.0         # max global gradient norm; None disables
+    ema: float | None = None              # EMA decay (e.g. 0.999), None disables
+    bf16: bool = False                    # bf16 autocast; off by default: slower than fp32 on CPU for small widths
+    device: str = "auto"                  # "auto": CUDA when available, else CPU
+    seed: int = 0
+    log_every: int = 10
+    ckpt_every: int = 200
+    out_dir: str = "runs/train"
+    stop_at: int | None = None            # end this invocation at this step (checkpointed); the schedule still spans `steps`
+    progress: bool = True                 # tqdm bar on rank 0
+
+    def validate(self) -> "TrainConfig":
+        checks = [("steps", self.steps >= 1, ">= 1"), ("batch_size", self.batch_size >= 1, ">= 1"),
+                  ("lr", self.lr > 0, "> 0"), ("min_lr", 0 <= self.min_lr <= self.lr, "in [0, lr]"),
+                  ("warmup_steps", 0 <= self.warmup_steps <= self.steps, "in [0, steps]"),
+                  ("weight_decay", self.weight_decay >= 0, ">= 0"),
+                  ("grad_clip", self.grad_clip is None or self.grad_clip > 0, "None or > 0"),
+                  ("ema", self.ema is None or 0 < self.ema < 1, "None or in (0, 1)"),
+                  ("log_every", self.log_every >= 1, ">= 1"), ("ckpt_every", self.ckpt_every >= 1, ">= 1"),
+                  ("stop_at", self.stop_at is None or 1 <= self.stop_at <= self.steps, "None or in [1, steps]"),
+                  ("device", self.device == "auto" or self.device.split(":")[0] in ("cpu", "cuda"),
+                   "'auto', 'cpu' or 'cuda[:i]'")]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ValueError(f"TrainConfig.{name}={getattr(self, name)!r}; expected {expected}")
+        return self
+
+
+@dataclass
+class TrainResult:
+    step: int                 # the step training ended at (== cfg.steps unless stop_at)
+    start_step: int           # > 0 when this invocation resumed a checkpoint
+    wall_time_s: float        # this invocation, setup included
+    samples_per_s: float      # global samples per second of training in this invocation
+    final_loss: float         # mean loss over the last log window
+    metrics: dict             # the last metrics.jsonl record
+    checkpoint: str
+    out_dir: str
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Learning rate of optimiser step `step` (0-based): linear warmup, then cosine from lr to min_lr."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
+def epoch_order(n: int, epoch: int, seed: int, rank: int = 0, world: int = 1) -> np.ndarray:
+    """This rank's sample indices for one epoch (see the module docstring)."""
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed + epoch)).numpy()
+    return perm[rank::world]
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    """AdamW with weight decay on matrices only (nanoGPT's split): decaying gains and biases only hurts."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": cfg.weight_decay},
+              {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=cfg.betas)
+
+
+class EMA:
+    """Exponential moving average of the model's floating-point state (integer buffers are copied)."""
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        self.decay = decay
+        self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module):
+        for key, value in model.state_dict().items():
+            if value.dtype.is_floating_point:
+                self.shadow[key].lerp_(value, 1.0 - self.decay)
+            else:
+                self.shadow[key].copy_(value)
+
+    def state_dict(self) -> dict:
+        return self.shadow
+
+
+def as_plain(obj):
+    """A config (dataclass, object with to_dict, dict, or None) as JSON-plain data (tuples become lists)."""
+    if obj is None:
+        return None
+    if is_dataclass(obj):
+        obj = asdict(obj)
+    elif hasattr(obj, "to_dict"):
+        obj = obj.to_dict()
+    return json.loads(json.dumps(obj, default=str))
+
+
+def _flatten(d, prefix=""):
+    if not isinstance(d, dict):
+        return {prefix.rstrip("."): d}
+    out = {}
+    for key, value in d.items():
+        out.update(_flatten(value, f"{prefix}{key}."))
+    return out
+
+
+def signature_diff(saved: dict, current: dict) -> list[str]:
+    """'field: saved -> current' for every differing leaf of two run signatures."""
+    a, b = _flatten(saved), _flatten(current)
+    return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}" for k in sorted(set(a) | set(b))
+            if a.get(k, "<absent>") != b.get(k, "<absent>")]
+
+
+def _atomic_write(path: Path, write) -> None:
+    """write(file) into a temp file beside `path`, fsync, then rename over it; the temp file never lingers."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def save_checkpoint(path, payload: dict) -> None:
+    _atomic_write(Path(path), lambda f: torch.save(payload, f))
+
+
+def _write_json(path: Path, obj) -> None:
+    _atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
+
+
+def load_weights(model: torch.nn.Module, checkpoint_path, ema: bool = True) -> dict:
+    """Load a checkpoint's weights into `model` for inference (its EMA weights when it has them and `ema`).
+    Returns the checkpoint (for its norm_stats, signature, step)."""
+    ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
+    model.load_state_dict(ckpt["ema"] if ema and ckpt.get("ema") is not None else ckpt["model"])
+    return ckpt
+
+
+def _rng_state() -> dict:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None}
+
+
+def _set_rng_state(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and dist.is_initialized():
+        name = f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}"
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"TrainConfig.device={name!r} but CUDA is not available; use 'auto' or 'cpu'")
+    return torch.device(name)
+
+
+def _fetcher(dataset):
+    """indices -> batch dict: the dataset's vectorised get_batch when it has one, else stacked items."""
+    if hasattr(dataset, "get_batch"):
+        return dataset.get_batch
+    from vlaos_core.dataset import collate
+    return lambda indices: collate([dataset[int(i)] for i in indices])
+
+
+def _scalar_parts(out: dict) -> dict[str, torch.Tensor]:
+    """The loss and every other one-element tensor in the model's output (its loss parts), detached."""
+    return {k: v.detach().float().reshape(()) for k, v in out.items()
+            if isinstance(v, torch.Tensor) and v.numel() == 1}
+
+
+def _trim_metrics(path: Path, last_step: int) -> None:
+    """Drop metrics lines past the checkpoint being resumed: those steps are about to be redone."""
+    if path.exists():
+        keep = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= last_step]
+        _atomic_write(path, lambda f: f.write("".join(line + "\n" for line in keep).encode()))
+
+
+def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
+    """Train `model` on `dataset` (len() and get_batch(indices) or items) until cfg.steps (or cfg.stop_at),
+    resuming `<out_dir>/checkpoint.pt` when it exists. Under torchrun, call after init_process_group."""
+    started = time.perf_counter()
+    cfg.validate()
+    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    device = _resolve_device(cfg.device)
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path, metrics_path = out_dir / CHECKPOINT, out_dir / "metrics.jsonl"
+    steps_per_epoch = len(dataset) // (world * cfg.batch_size)
+    if steps_per_epoch == 0:
+        raise ValueError(f"the dataset has {len(dataset)} samples, fewer than one global batch "
+                         f"(batch_size {cfg.batch_size} x {world} processes); lower batch_size")
+
+    data_cfg = getattr(dataset, "cfg", None)
+    signature = {"train": {k: v for k, v in as_plain(cfg).items() if k not in RUN_CONTROL_FIELDS},
+                 "model": as_plain(getattr(model, "cfg", None)), "data": as_plain(data_cfg),
+                 "world_size": world, "dataset_len": len(dataset)}
+    stats = getattr(dataset, "stats", None)
+
+    model.to(device)
+    optimizer = make_optimizer(model, cfg)
+    ema = EMA(model, cfg.ema) if cfg.ema is not None else None
+    _seed_everything(cfg.seed + rank)  # per-rank streams: dropout and noise differ between ranks, as they should
+    step, epoch, batch_in_epoch = 0, 0, 0
+    window, window_steps = {}, 0  # loss sums since the last log line: checkpointed, so logs resume exactly too
+    if ckpt_path.exists():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        diff = signature_diff(ckpt["signature"], signature)
+        if diff:
+            raise ValueError(f"{ckpt_path} was written by another run configuration; differing fields: "
+                             f"{'; '.join(diff)}. Use another out_dir or the original configuration.")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        if ema is not None:
+            ema.shadow = {k: v.to(device) for k, v in ckpt["ema"].items()}
+        _set_rng_state(ckpt["rng"][rank])
+        step, epoch, batch_in_epoch = ckpt["step"], ckpt["data"]["epoch"], ckpt["data"]["batch"]
+        window = {k: v.to(device) for k, v in ckpt["log_window"]["sums"].items()}
+        window_steps = ckpt["log_window"]["steps"]
+    start_step = step
+
+    if rank == 0:
+        _write_json(out_dir / "config.json", {**signature, "train": as_plain(cfg)})
+        if stats is not None:
+            _write_json(out_dir / "norm_stats.json", as_plain(stats))
+        if start_step:
+            _trim_metrics(metrics_path, start_step)
+        elif metrics_path.exists():
+            metrics_path.unlink()
+
+    def checkpoint():
+        rng = [None] * world
+        if world > 1:
+            dist.all_gather_object(rng, _rng_state())
+        else:
+            rng = [_rng_state()]
+        if rank == 0:
+            save_checkpoint(ckpt_path, {
+                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                "ema": ema.state_dict() if ema is not None else None, "rng": rng,
+                "schedule": {"step": step, "lr": lr_at(max(step - 1, 0), cfg)},
+                "data": {"epoch": epoch, "batch": batch_in_epoch}, "step": step, "signature": signature,
+                "log_window": {"sums": {k: v.cpu() for k, v in window.items()}, "steps": window_steps},
+                "norm_stats": as_plain(stats), "train_config": as_plain(cfg)})
+        if world > 1:
+            dist.barrier()
+
+    net = model
+    if world > 1:
+        # find_unused_parameters: a paradigm may leave some parameters out of a given loss (e.g. H's frozen parts).
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+    fetch = _fetcher(dataset)
+    end_step = cfg.stop_at or cfg.steps
+    order = epoch_order(len(dataset), epoch, cfg.seed, rank, world)
+    bar = tqdm(total=cfg.steps, initial=step, disable=not (cfg.progress and rank == 0), dynamic_ncols=True,
+               desc="train")
+    window_start = loop_start = time.perf_counter()
+    record = {}
+    model.train()
+    while step < end_step:
+        if batch_in_epoch == steps_per_epoch:
+            epoch, batch_in_epoch = epoch + 1, 0
+            order = epoch_order(len(dataset), epoch, cfg.seed, rank, world)
+        indices = order[batch_in_epoch * cfg.batch_size:(batch_in_epoch + 1) * cfg.batch_size]
+        batch = {k: v.to(device, non_blocking=True) for k, v in fetch(indices).items()}
+        lr = lr_at(step, cfg)
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+            out = net(batch)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss is {loss.item()} at step {step}; the last good checkpoint is "
+                                     f"{ckpt_path if ckpt_path.exists() else 'not written yet'}")
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        optimizer.step()
+        if ema is not None:
+            ema.update(model)
+        step, batch_in_epoch = step + 1, batch_in_epoch + 1
+        for key, value in _scalar_parts(out).items():
+            window[key] = window.get(key, 0.0) + value
+        window_steps += 1
+        bar.update(1)
+
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            keys = sorted(window)
+            means = torch.stack([window[k] for k in keys]) / window_steps
+            if world > 1:
+                dist.all_reduce(means)
+                means /= world
+            elapsed = time.perf_counter() - window_start
+            record = {"step": step, "epoch": epoch, **dict(zip(keys, means.tolist())), "lr": lr,
+                      "samples_per_s": window_steps * cfg.batch_size * world / max(elapsed, 1e-9)}
+            if rank == 0:
+                with open(metrics_path, "a") as f:
+                    f.write(json.dumps(record) + "\n")
+                bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['samples_per_s']:.0f}")
+            window, window_steps, window_start = {}, 0, time.perf_counter()
+        if step % cfg.ckpt_every == 0 or step == end_step:
+            checkpoint()
+    bar.close()
+    trained = (step - start_step) * cfg.batch_size * world
+    return TrainResult(step=step, start_step=start_step, wall_time_s=time.perf_counter() - started,
+                       samples_per_s=trained / max(time.perf_counter() - loop_start, 1e-9),
+                       final_loss=record.get("loss", float("nan")), metrics=record, checkpoint=str(ckpt_path),
+                       out_dir=str(out_dir))
+
+
+def init_distributed(device: str = "auto") -> tuple[int, int]:
+    """Join torchrun's process group when launched by torchrun (WORLD_SIZE > 1): NCCL for CUDA, gloo for CPU.
+    Returns (rank, world size); (0, 1) for a plain single process."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
+        if cuda:
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
+        dist.init_process_group("nccl" if cuda else "gloo")
+    return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m vlaos_core train", description="Train a VLA-OS model on demo files. "
+                                "Under `torchrun --nproc_per_node N -m vlaos_core train ...` it trains with DDP.")
+    p.add_argument("--data", nargs="+", required=True, help="demo HDF5 file(s) (contract 2)")
+    p.add_argument("--out", required=True, help="output folder: checkpoint, metrics.jsonl, config.json, tokenizer")
+    model = p.add_argument_group("model (VLAConfig)")
+    model.add_argument("--paradigm", default="A", help="A, I-I, I-E or H")
+    model.add_argument("--plan", default="", help="planning heads, comma separated: L,V,IF (none for A)")
+    model.add_argument("--size", default="S", help="VLM size S, B, M or L")
+    model.add_argument("--action-loss", default="l1", help="l1 or flow")
+    model.add_argument("--chunk", type=int, default=8)
+    model.add_argument("--n-hist", type=int, default=1)
+    model.add_argument("--dropout", type=float, default=0.1)
+    model.add_argument("--plan-weight", type=float, default=1.0)
+    model.add_argument("--action-weight", type=float, default=1.0)
+    model.add_argument("--vlm", default="{}", help='JSON overrides of VLMConfig, e.g. \'{"n_layers": 2}\'')
+    model.add_argument("--init-from", help="checkpoint whose weights initialise the model (H: its high level, "
+                                           "from an integrated model trained with the same plans and size)")
+    model.add_argument("--image-tokenizer-steps", type=int, default=300, help="training steps of the IF tokenizer")
+    data = p.add_argument_group("data (DatasetConfig)")
+    data.add_argument("--views", default="agentview,eye_in_hand")
+    data.add_argument("--image-size", type=int, help="resize frames to this size (default: the file's)")
+    data.add_argument("--action-key", default="actions", help="actions (deltas) or abs_actions")
+    data.add_argument("--tasks", help="comma-separated task names (default: every task in the files)")
+    data.add_argument("--data-fraction", type=float, default=1.0)
+    run = p.add_argument_group("training (TrainConfig)")
+    d = TrainConfig()
+    run.add_argument("--steps", type=int, default=d.steps)
+    run.add_argument("--batch-size", type=int, default=d.batch_size, help="per process")
+    run.add_argument("--lr", type=float, default=d.lr)
+    run.add_argument("--min-lr", type=float, default=d.min_lr)
+    run.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
+    run.add_argument("--weight-decay", type=float, default=d.weight_decay)
+    run.add_argument("--grad-clip", type=float, default=d.grad_clip, help="max gradient norm; 0 disables")
+    run.add_argument("--ema", type=float, help="EMA decay, e.g. 0.999 (default: no EMA)")
+    run.add_argument("--bf16", action="store_true", help="bf16 autocast (measure first: slower on CPU at small width)")
+    run.add_argument("--device", default=d.device)
+    run.add_argument("--seed", type=int, default=d.seed)
+    run.add_argument("--log-every", type=int, default=d.log_every)
+    run.add_argument("--ckpt-every", type=int, default=d.ckpt_every)
+    run.add_argument("--stop-at", type=int, help="end this run at this step (checkpointed); rerun to resume")
+    run.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _first_image_size(path: str, view: str) -> int:
+    from vlaos_core.demos import DemoFile
+    with DemoFile(path) as demos:
+        return int(demos.demo(demos.demo_names[0])["obs"][f"{view}_rgb"].shape[1])
+
+
+def main(argv: list[str]) -> int:
+    from vlaos_core.dataset import DatasetConfig, DemoDataset, text_corpus
+    from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
+    from vlaos_core.model.tokenizer import Tokenizer
+    from vlaos_core.model.vla import VLAConfig, build_vla
+
+    args = _parser().parse_args(argv)
+    rank = 0
+    try:
+        cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, min_lr=args.min_lr,
+                          warmup_steps=args.warmup_steps, weight_decay=args.weight_decay,
+                          grad_clip=args.grad_clip or None, ema=args.ema, bf16=args.bf16, device=args.device,
+                          seed=args.seed, log_every=args.log_every, ckpt_every=args.ckpt_every, out_dir=args.out,
+                          stop_at=args.stop_at, progress=not args.no_progress).validate()
+        rank, world = init_distributed(cfg.device)
+        views = tuple(v for v in args.views.split(",") if v)
+        data_cfg = DatasetConfig(chunk=args.chunk, n_hist=args.n_hist, views=views, image_size=args.image_size,
+                                 action_key=args.action_key, data_fraction=args.data_fraction, seed=cfg.seed,
+                                 tasks=tuple(args.tasks.split(",")) if args.tasks else None).validate()
+        texts, loc_grid = text_corpus(args.data, data_cfg)
+        model_cfg = VLAConfig(paradigm=args.paradigm, plans=args.plan, size=args.size, action_loss=args.action_loss,
+                              chunk=args.chunk, n_hist=args.n_hist, n_views=len(views),
+                              image_size=args.image_size or _first_image_size(args.data[0], views[0]),
+                              loc_grid=loc_grid or VLAConfig.loc_grid, dropout=args.dropout,
+                              plan_weight=args.plan_weight, action_weight=args.action_weight,
+                              vlm=json.loads(args.vlm)).validate()
+        data_cfg = replace(data_cfg, plans=model_cfg.plans,
+                           visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans)
+        out_dir = Path(args.out)
+        tokenizer_path = Path(args.init_from).parent / "tokenizer.json" if args.init_from else None
+        tokenizer = (Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists()
+                     else Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid))
+        dataset = DemoDataset(args.data, data_cfg, tokenizer)
+        image_tokenizer = None
+        if "IF" in model_cfg.plans:
+            # Trained once on the training frames (rank 0 first, the others then read its cache), then frozen.
+            frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
+            tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
+            for turn in range(world):
+                if turn == rank:
+                    image_tokenizer = cached_image_tokenizer(str(out_dir / "image_tokenizer.pt"), frames, tok_cfg,
+                                                             args.image_tokenizer_steps, seed=cfg.seed)
+                if world > 1:
+                    dist.barrier()
+        torch.manual_seed(cfg.seed)  # identical initial weights on every rank and on every resume
+        model = build_vla(model_cfg, tokenizer, image_tokenizer)
+        if args.init_from:
+            state = torch.load(args.init_from, map_location="cpu", weights_only=False)
+            state = state["ema"] if state.get("ema") is not None else state["model"]
+            model.from_integrated(state) if model_cfg.paradigm == "H" else model.load_state_dict(state)
+        if rank == 0:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            tokenizer.save(out_dir / "tokenizer.json")
+        result = train(model, dataset, cfg)
+    except ValueError as error:  # ConfigError, DatasetError, DemoFormatError, a mismatched checkpoint
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()
+    if rank == 0:
+        print(json.dumps(asdict(result)))
+    return 0
