@@ -1,0 +1,250 @@
+"""The results store: spec hashing, record round-trips, atomic writes, cache hits, problem reporting,
+and an experiment killed mid-way (a real subprocess, SIGKILL) that resumes without rerunning finished runs."""
+import json
+import os
+import re
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from vlaos_core.results import (SCHEMA_VERSION, RecordError, ResultRecord, ResultStore, ResultsWarning, RunSpec,
+                                SpecError, TaskResult, run_experiment)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def make_record(spec: RunSpec, successes=(8, 3), **fields) -> ResultRecord:
+    tasks = [TaskResult(f"{spec.suite}/task{i}", 10, k, {"dcs": 0.5}) for i, k in enumerate(successes)]
+    defaults = dict(profile="test", phase_seconds={"train": 2.0, "eval": 1.0}, steps_trained=spec.train_steps,
+                    seconds_per_step=0.05, latency_ms=12.0, planning_ms=3.0, metrics={"fwt": 0.4},
+                    commit="test", machine={"test": True})
+    return ResultRecord(spec, tasks, **{**defaults, **fields})
+
+
+def spec(**fields) -> RunSpec:
+    return RunSpec(**{"suite": "long", "paradigm": "I-E", "plans": ("L", "IF"), "train_steps": 10, **fields})
+
+
+# ---- RunSpec -----------------------------------------------------------------------------------------
+
+def test_config_hash_is_stable_over_dict_order_and_canonical_plans():
+    a = spec(plans="IF+L", extra={"lr": 1e-3, "image_size": 64})
+    b = spec(plans=["L", "IF"], extra={"image_size": 64, "lr": 1e-3})
+    assert a.plans == ("L", "IF") and a == b and a.config_hash() == b.config_hash() and len({a, b}) == 1
+    assert re.fullmatch(r"[0-9a-f]{16}", a.config_hash())
+    assert spec(seed=1).config_hash() != a.config_hash()
+    assert spec(data_fraction=1).config_hash() == spec(data_fraction=1.0).config_hash()
+    assert RunSpec.from_dict(json.loads(json.dumps(a.to_dict()))) == a
+    assert a.label() == "long I-E L+IF S seed0"
+
+
+@pytest.mark.parametrize("fields,match", [
+    (dict(paradigm="I"), "paradigm must be one of"),
+    (dict(paradigm="A"), "plans must be empty"),
+    (dict(plans=()), "needs at least one planning representation"),
+    (dict(plans=("L", "X")), "unknown planning representation"),
+    (dict(plans=("L", "L")), "twice"),
+    (dict(size="XL"), "size must be one of"),
+    (dict(action_loss="mse"), "action_loss must be one of"),
+    (dict(data_fraction=0), r"data_fraction must be a number in \(0, 1\]"),
+    (dict(seed=True), "seed must be an integer"),
+    (dict(train_steps=0), "train_steps must be an integer >= 1"),
+    (dict(suite=""), "suite must be a non-empty string"),
+    (dict(protocol="lifelong"), "protocol must be one of"),
+    (dict(extra={"fn": print}), "JSON-serialisable"),
+    (dict(paradigm="A", plans=(), planning_pretrain=True), "planning_pretrain"),
+])
+def test_bad_specs_name_the_field(fields, match):
+    with pytest.raises(SpecError, match=match):
+        spec(**fields)
+
+
+def test_from_dict_rejects_unknown_and_missing_fields():
+    with pytest.raises(SpecError, match=r"unknown run spec field\(s\) \['lr'\]"):
+        RunSpec.from_dict({**spec().to_dict(), "lr": 1e-3})
+    with pytest.raises(SpecError, match=r"missing required field\(s\) \['paradigm'\]"):
+        RunSpec.from_dict({"suite": "long"})
+
+
+# ---- ResultRecord ------------------------------------------------------------------------------------
+
+def test_record_round_trip_and_derived_values():
+    record = make_record(spec())
+    again = ResultRecord.from_dict(json.loads(json.dumps(record.to_dict())))
+    assert again == record
+    data = record.to_dict()
+    assert data["schema_version"] == SCHEMA_VERSION and data["config_hash"] == spec().config_hash()
+    assert data["training"]["cost_s"] == pytest.approx(10 * 0.05)
+    assert data["tasks"][0]["ci_low"] == pytest.approx(0.4902, abs=1e-4)  # Wilson(8, 10)
+    rows = record.rows()
+    assert len(rows) == 2 and rows[0]["plans"] == "L+IF" and rows[0]["planning_share"] == pytest.approx(0.25)
+    assert rows[1]["rate"] == 0.3 and rows[1]["dcs"] == 0.5 and rows[1]["fwt"] == 0.4
+
+
+def test_record_defaults_fill_commit_machine_and_time():
+    record = ResultRecord(spec(), [TaskResult("long/t", 5, 1)], "test", {}, 10, 0.1)
+    assert record.commit == "unknown" or re.fullmatch(r"[0-9a-f]{40}", record.commit)
+    assert record.machine["cpu_count"] >= 1 and "platform" in record.machine and "torch" in record.machine
+    assert re.match(r"\d{4}-\d\d-\d\dT", record.created)
+
+
+@pytest.mark.parametrize("fields,match", [
+    (dict(successes=(11,)), "successes <= episodes"),
+    (dict(planning_ms=20.0), "must not exceed"),
+    (dict(latency_ms=None), "must not exceed"),
+    (dict(metrics={"rate": 0.1}), "clash"),
+    (dict(metrics={"dcs": 0.1}), "clash"),
+    (dict(metrics={"fwt": float("nan")}), "finite number"),
+    (dict(phase_seconds={"train": -1.0}), ">= 0"),
+    (dict(profile=""), "profile must be"),
+])
+def test_bad_records_name_the_problem(fields, match):
+    with pytest.raises(RecordError, match=match):
+        make_record(spec(), **fields)
+
+
+# ---- ResultStore -------------------------------------------------------------------------------------
+
+def test_write_then_cache_hit(tmp_path):
+    store = ResultStore(tmp_path / "runs")
+    assert not store.has(spec())
+    path = store.write(make_record(spec()))
+    assert path == store.path_for(spec()) and path.name.endswith(f"-{spec().config_hash()}.json")
+    assert store.has(spec()) and not store.has(spec(seed=1))
+    assert store.load(spec()) == make_record(spec())
+
+
+def test_write_is_atomic_when_replace_fails(tmp_path, monkeypatch):
+    store = ResultStore(tmp_path)
+    path = store.write(make_record(spec()))
+    before = path.read_bytes()
+
+    def broken_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OSError, match="disk full"):
+        store.write(make_record(spec(), successes=(1, 1)))
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # the temp file is gone too
+
+
+def test_problems_are_reported_by_name_and_kept_out_of_the_table(tmp_path):
+    store = ResultStore(tmp_path)
+    good = store.write(make_record(spec()))
+    truncated = store.write(make_record(spec(seed=1)))
+    truncated.write_text(truncated.read_text()[:100])
+    old = store.write(make_record(spec(seed=2)))
+    old.write_text(json.dumps({**json.loads(old.read_text()), "schema_version": 0}))
+    edited = store.write(make_record(spec(seed=3)))
+    data = json.loads(edited.read_text())
+    data["config"]["train_steps"] = 99999
+    edited.write_text(json.dumps(data))
+    (tmp_path / "copy.json").write_text(good.read_text())
+    (tmp_path / "missing.json").write_text(json.dumps({"schema_version": SCHEMA_VERSION, "config": spec(seed=4).to_dict()}))
+
+    records, problems = store.load_all()
+    assert [r.spec for r in records] == [spec()]
+    reasons = dict(p.split(": ", 1) for p in problems)
+    duplicate, kept = ("copy.json", good.name) if "copy.json" in reasons else (good.name, "copy.json")
+    assert set(reasons) == {truncated.name, old.name, edited.name, duplicate, "missing.json"}
+    assert "invalid JSON" in reasons[truncated.name]
+    assert "schema_version 0" in reasons[old.name]
+    assert "does not match" in reasons[edited.name]
+    assert reasons[duplicate].startswith(f"same config as {kept}")
+    assert "missing field 'tasks'" in reasons["missing.json"]
+    assert not store.has(spec(seed=1)) and not store.has(spec(seed=2))
+
+    with pytest.warns(ResultsWarning, match=re.escape(truncated.name)):
+        table = store.table()
+    assert len(table) == 2 and set(table["seed"]) == {0} and len(table.attrs["problems"]) == 5
+
+
+def test_empty_store_gives_an_empty_table_with_columns(tmp_path):
+    table = ResultStore(tmp_path / "nothing").table()
+    assert table.empty and {"paradigm", "plans", "task", "rate"} <= set(table.columns)
+
+
+def test_export_csv(tmp_path):
+    store = ResultStore(tmp_path / "runs")
+    store.write(make_record(spec()))
+    path = store.export_csv(tmp_path / "figures" / "results.csv")
+    lines = path.read_text().splitlines()
+    assert len(lines) == 3 and "config_hash" in lines[0] and "long/task0" in lines[1]
+
+
+# ---- run_experiment ----------------------------------------------------------------------------------
+
+def test_run_experiment_runs_only_missing_specs_once(tmp_path):
+    store, calls = ResultStore(tmp_path), []
+    specs = [spec(seed=s) for s in (0, 1, 2)]
+    store.write(make_record(specs[1]))
+
+    def run_fn(s):
+        calls.append(s.seed)
+        return make_record(s, phase_seconds={"train": 1.0})
+
+    records = run_experiment(specs + [specs[0]], run_fn, store, progress=False)
+    assert calls == [0, 2]
+    assert [r.spec.seed for r in records] == [0, 1, 2, 0]
+    assert "total" in records[0].phase_seconds and "total" in store.load(specs[2]).phase_seconds
+    assert run_experiment(specs, run_fn, store, progress=False) and calls == [0, 2]
+
+
+def test_run_experiment_rejects_a_record_of_another_spec(tmp_path):
+    with pytest.raises(RecordError, match="returned a record of long I-E L\\+IF S seed9"):
+        run_experiment([spec()], lambda s: make_record(spec(seed=9)), ResultStore(tmp_path), progress=False)
+    with pytest.raises(RecordError, match="expected a ResultRecord"):
+        run_experiment([spec()], lambda s: {"rate": 1.0}, ResultStore(tmp_path), progress=False)
+    with pytest.raises(SpecError, match="expects RunSpecs"):
+        run_experiment([{"suite": "long"}], make_record, ResultStore(tmp_path), progress=False)
+
+
+EXPERIMENT = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from vlaos_core.results import ResultRecord, ResultStore, RunSpec, TaskResult, run_experiment
+
+    root, log, hang_on = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+
+    def run_fn(spec):
+        with log.open("a") as f:
+            f.write(f"{spec.seed}\\n")
+        if spec.seed == hang_on:
+            time.sleep(300)  # the test kills the process here, mid-experiment
+        return ResultRecord(spec, [TaskResult("long/t", 4, spec.seed % 5)], "test", {"train": 0.1}, 1, 0.1,
+                            commit="test", machine={})
+
+    specs = [RunSpec("long", "A", seed=s, train_steps=1) for s in range(5)]
+    run_experiment(specs, run_fn, ResultStore(root), progress=False)
+""")
+
+
+def test_experiment_killed_midway_resumes_where_it_stopped(tmp_path):
+    script, log, root = tmp_path / "experiment.py", tmp_path / "calls.log", tmp_path / "runs"
+    script.write_text(EXPERIMENT)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, str(script), str(root), str(log), "2"], env=env, cwd=REPO)
+    try:
+        deadline = time.monotonic() + 120
+        while not (log.exists() and "2" in log.read_text().split()):
+            assert proc.poll() is None, "the experiment exited before reaching the run it should hang in"
+            assert time.monotonic() < deadline, "the experiment never reached its third run"
+            time.sleep(0.05)
+    finally:
+        proc.kill()
+        proc.wait()
+    store = ResultStore(root)
+    records, problems = store.load_all()
+    assert sorted(r.spec.seed for r in records) == [0, 1] and problems == []
+
+    log.unlink()
+    subprocess.run([sys.executable, str(script), str(root), str(log), "-1"], env=env, cwd=REPO, check=True)
+    assert log.read_text().split() == ["2", "3", "4"]  # finished runs were not repeated
+    records, problems = store.load_all()
+    assert sorted(r.spec.seed for r in records) == [0, 1, 2, 3, 4] and problems == []
+    assert not [p for p in root.iterdir() if p.suffix != ".json"]  # no temp files left
