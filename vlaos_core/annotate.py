@@ -379,7 +379,7 @@ def annotate_file(path: str | os.PathLike, cfg: AnnotationConfig, progress: bool
     from vlaos_core.sim import make_env, get_task
 
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.annotate-{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.annotate.tmp")  # fixed name: a killed run's leftover gets overwritten
     with DemoFile(path) as demos:
         if demos.is_libero:
             raise ValueError(f"{path}: annotations need the kit's saved simulator states; this is a LIBERO file")

@@ -289,8 +289,9 @@ def write_demo(data: h5py.Group, name: str, demo: dict, task, seed: int) -> h5py
 
 
 def _atomic_h5(path: Path):
-    """A temp file beside `path`; the caller writes it, then _commit moves it into place."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    """A temp file beside `path` for the caller to write and os.replace into place. Its name is fixed, so the
+    leftover of a killed run is simply overwritten by the next one."""
+    tmp = path.with_name(f".{path.name}.tmp")
     return tmp, h5py.File(tmp, "w")
 
 
@@ -331,6 +332,7 @@ def _collect_task(task, index: int, config, demos_per_task: int, seed: int, anno
         os.replace(tmp, part)
     finally:
         tmp.unlink(missing_ok=True)
+        env.close()  # frees its renderer's GL context before the next task makes one
     return summary
 
 
@@ -351,6 +353,9 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
     if missing:
         raise ValueError(f"demos record both cameras; EnvConfig.cameras={config.cameras} lacks {missing}")
     tasks = get_suite(suite) if tasks is None else [get_task(t) if isinstance(t, str) else t for t in tasks]
+    foreign = [t.name for t in tasks if t.suite != suite]
+    if foreign:
+        raise ValueError(f"tasks {foreign} are not in suite {suite!r}; a file holds one suite")
     annotation_cfg = (annotation_config or AnnotationConfig()) if annotate else None
     if annotation_cfg is not None:
         annotation_cfg.check(config.image_size)
