@@ -166,3 +166,24 @@ def test_bad_inputs_give_clear_errors():
         ev.evaluate(ConstantPolicy(), [task], 1, until="forever", progress=False)
     with pytest.raises(ValueError, match="episodes_per_task"):
         ev.evaluate(ConstantPolicy(), [task], 0, progress=False)
+
+
+def test_envs_are_reused_across_waves_and_closed(monkeypatch):
+    built, closed = [], []
+    real_make_env = ev.make_env
+
+    def make_env_counting(task, config):
+        env = real_make_env(task, config)
+        real_close = env.close
+        env.close = lambda: (closed.append(env), real_close())
+        built.append(env)
+        return env
+
+    monkeypatch.setattr(ev, "make_env", make_env_counting)
+    tasks = get_suite("goal")[:3]
+    results = ev.evaluate(ConstantPolicy(needs_images=False), tasks, 3, n_envs=4, config=CFG, max_steps=2,
+                          progress=False)
+    assert [r.seed for r in results] == [0, 1, 2] * 3
+    # Waves [t0 t0 t0 t1] [t1 t1 t2 t2] [t2]: at most as many envs per task as it runs at once.
+    assert len(built) == 3 + 2 + 2
+    assert sorted(map(id, closed)) == sorted(map(id, built))

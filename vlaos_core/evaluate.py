@@ -35,7 +35,7 @@ is part of a saved state, so a restored episode keeps the budget the original ep
 subtask has its own budget of about twice what the expert needs, so that is a fair share).
 """
 import sys
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import dm_env
@@ -135,17 +135,21 @@ def evaluate(policy, tasks=None, episodes_per_task: int = 1, *, n_envs: int = 8,
     if until == "subtask" and init_states is None:
         raise ValueError("until='subtask' judges the subtask an InitState starts at; pass init_states")
     config = config or EnvConfig()
-    pool: list = []   # one env per wave slot, rebuilt only when the slot's task changes
+    # Building an env compiles its scene (~0.2-0.5 s), so envs are kept per task across waves and closed
+    # once the task has no episodes left.
+    pool: dict[str, list] = {}
+    left = Counter(ep.task.name for ep in episodes)
     results = []
     with tqdm(total=len(episodes), desc="evaluate", disable=not progress, file=sys.stderr) as bar:
         for first in range(0, len(episodes), n_envs):
             wave = episodes[first:first + n_envs]
-            envs = [_env_for(pool, slot, ep.task, config) for slot, ep in enumerate(wave)]
-            results += _run_wave(policy, wave, envs, max_steps, history, until)
+            results += _run_wave(policy, wave, _envs_for(pool, wave, config), max_steps, history, until)
+            left.subtract(ep.task.name for ep in wave)
+            for name in [name for name in pool if left[name] == 0]:
+                for env in pool.pop(name):
+                    env.close()
             bar.update(len(wave))
             bar.set_postfix(success=f"{np.mean([r.success for r in results]):.2f}")
-    for env in pool:
-        env.close()
     return results
 
 
@@ -187,16 +191,16 @@ def _as_init_state(item) -> InitState:
     return InitState(name, np.asarray(state, dtype=np.float64), int(subtask_start), int(rest[0]) if rest else 0)
 
 
-def _env_for(pool: list, slot: int, task: Task, config: EnvConfig):
-    if slot < len(pool) and pool[slot].task.name == task.name:
-        return pool[slot]
-    env = make_env(task, config)
-    if slot < len(pool):
-        pool[slot].close()
-        pool[slot] = env
-    else:
-        pool.append(env)
-    return env
+def _envs_for(pool: dict, wave: list[_Episode], config: EnvConfig) -> list:
+    """One env per episode of the wave, reusing the pool's envs of the same task before building new ones."""
+    envs, used = [], Counter()
+    for ep in wave:
+        free = pool.setdefault(ep.task.name, [])
+        if used[ep.task.name] == len(free):
+            free.append(make_env(ep.task, config))
+        envs.append(free[used[ep.task.name]])
+        used[ep.task.name] += 1
+    return envs
 
 
 def _start(env, episode: _Episode) -> dm_env.TimeStep:
