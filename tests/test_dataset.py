@@ -186,3 +186,33 @@ def test_observation_batch_matches_training_items(demo_path, tokenizer):
         assert torch.allclose(live[key].to(item[key].dtype), item[key]), key
     with pytest.raises(DatasetError, match="observation keys \\['ee_states'\\] are missing"):
         observation_batch({k: v for k, v in obs.items() if k != "ee_states"}, ["pick up b"], tokenizer, ds.stats)
+
+
+def test_a_real_collected_and_annotated_file_gives_consistent_batches(tmp_path):
+    """One scripted demo from the real simulator, annotated by the real annotator, through every plan."""
+    from vlaos_core.annotate import AnnotationConfig
+    from vlaos_core.demos import collect
+    from vlaos_core.sim import EnvConfig, get_suite
+
+    task = get_suite("spatial")[0]
+    path = tmp_path / "real.hdf5"
+    collect("spatial", 1, path, config=EnvConfig(image_size=32), tasks=[task.name], progress=False,
+            annotation_config=AnnotationConfig(P=8, K=4))
+    texts, grid = text_corpus(path)
+    assert grid == 8
+    cfg = DatasetConfig(chunk=8, n_hist=2, plans=("L", "V", "IF"), visual_plan_image=True)
+    ds = DemoDataset(path, cfg, Tokenizer.fit(texts, loc_grid=grid))
+    with h5py.File(path) as f:
+        demo = f["data/demo_0"]
+        raw_actions, frames = demo["actions"][()], demo["obs/agentview_rgb"][()]
+        foresight = demo["annotations/foresight_index"][()]
+    assert len(ds) == len(raw_actions) and ds.instructions == {task.name: task.instruction}
+    batch = ds.get_batch(np.arange(len(ds)))
+    assert batch["images"].shape == (len(ds), 2, 2, 3, 32, 32)
+    assert torch.equal(batch["images"][:, -1, 0], torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255)
+    assert torch.equal(batch["goal_image"], torch.from_numpy(frames[foresight]).permute(0, 3, 1, 2).float() / 255)
+    low, high = np.asarray(ds.stats.action_low), np.asarray(ds.stats.action_high)
+    first = ds.unnormalize_actions(batch["actions"][:, 0].numpy())
+    assert np.allclose(first, np.clip(raw_actions, low, high), atol=1e-5)
+    assert batch["action_is_pad"][-1].tolist() == [False] + [True] * 7
+    assert batch["visual_plan_image"].amax() == 1.0 and batch["lang_mask"].sum(1).min() > 2
