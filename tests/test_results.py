@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from vlaos_core.profiles import UnknownProfileError, get_profile
 from vlaos_core.results import (SCHEMA_VERSION, RecordError, ResultRecord, ResultStore, ResultsWarning, RunSpec,
                                 SpecError, TaskResult, run_experiment)
 
@@ -248,3 +249,34 @@ def test_experiment_killed_midway_resumes_where_it_stopped(tmp_path):
     records, problems = store.load_all()
     assert sorted(r.spec.seed for r in records) == [0, 1, 2, 3, 4] and problems == []
     assert not [p for p in root.iterdir() if p.suffix != ".json"]  # no temp files left
+
+
+# ---- profiles (they produce the RunSpecs an experiment is made of) --------------------------------------
+
+def test_profiles_are_data_with_growing_budgets():
+    smoke, quick, full = (get_profile(name) for name in ("smoke", "quick", "full"))
+    for field in ("episodes_per_task", "demos_per_task", "train_steps"):
+        assert getattr(smoke, field) < getattr(quick, field) < getattr(full, field), field
+    assert len(full.seeds) >= 3 and len(quick.seeds) >= 2
+    assert set(quick.plan_sets) >= {"L", "V", "IF", "L+V+IF"} and len(full.plan_sets) == 7
+    assert full.data_fractions == (0.1, 0.4, 0.7, 1.0) and full.model_sizes == ("S", "B", "M", "L")
+    with pytest.raises(UnknownProfileError, match=r"unknown profile 'quik'; expected one of \['full', 'quick'"):
+        get_profile("quik")
+
+
+def test_profile_grids_are_paired_run_specs():
+    quick = get_profile("quick")
+    grid = quick.representation_grid()
+    assert len(grid) == len(quick.seeds) * (1 + 3 * len(quick.plan_sets))
+    assert len({s.config_hash() for s in grid}) == len(grid)
+    assert {(s.paradigm, s.plans) for s in grid if s.seed == quick.seeds[0]} == \
+        {(s.paradigm, s.plans) for s in grid if s.seed == quick.seeds[1]}
+    assert all(s.suite == "long" and s.train_steps == quick.train_steps and s.extra == quick.run_extra
+               for s in grid)
+    sanity = quick.sanity_grid()
+    assert {(s.suite, s.paradigm) for s in sanity} == {(x, p) for x in quick.suites for p in ("A", "DP")}
+    one = quick.spec("goal", "H", "IF+L", seed=5, data_fraction=0.4, extra={"lr": 1e-3})
+    assert (one.plans, one.seed, one.data_fraction, one.extra["lr"]) == (("L", "IF"), 5, 0.4, 1e-3)
+    assert one.extra["image_size"] == quick.run_extra["image_size"]
+    smoke_spec = get_profile("smoke").spec("long", "A")
+    assert smoke_spec.config_hash() != quick.spec("long", "A").config_hash()

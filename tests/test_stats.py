@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from vlaos_core.stats import (compare_units, paired_difference, success_summary, t_quantile, unit_values,
+from vlaos_core.stats import (compare_units, differences_from, paired_difference, success_summary, t_quantile, unit_values,
                               wilson_interval, z_for)
 
 
@@ -118,3 +118,16 @@ def test_success_summary_pools_episodes_and_reports_seed_spread():
     assert summary.loc["A", "seed_std"] == pytest.approx(np.std([0.3, 0.4], ddof=1))
     with pytest.raises(KeyError, match="no column"):
         success_summary(_table(), by=["suite"])
+
+
+def test_differences_from_a_baseline():
+    table = _table()
+    table = pd.concat([table, table[table.variant == "B"].assign(variant="C", rate=lambda t: t.rate - 0.1)])
+    diffs = differences_from(table, {"variant": "A"}, ["variant"]).set_index("variant")
+    assert list(diffs.index) == ["B", "C"]
+    assert diffs.loc["B", "diff"] == pytest.approx(0.35) and diffs.loc["C", "diff"] == pytest.approx(0.25)
+    assert diffs.loc["B", "baseline_mean"] == pytest.approx(0.35) and diffs.loc["B", "n"] == 4
+    expected = paired_difference([0.6, 0.8, 0.5, 0.9], [0.2, 0.4, 0.3, 0.5])
+    assert (diffs.loc["B", "low"], diffs.loc["B", "high"]) == pytest.approx((expected.low, expected.high))
+    with pytest.raises(ValueError, match="no baseline rows"):
+        differences_from(table, {"variant": "Z"}, ["variant"])

@@ -180,6 +180,37 @@ def compare_units(a: pd.Series, b: pd.Series, confidence: float = 0.95, method: 
     return paired_difference(a.loc[common].to_numpy(), b.loc[common].to_numpy(), confidence, method, seed=seed)
 
 
+def differences_from(table: pd.DataFrame, baseline: dict, by: list[str], value: str = "rate",
+                     unit: tuple[str, ...] = ("seed", "task"), confidence: float = 0.95,
+                     method: str = "t") -> pd.DataFrame:
+    """Every group of `by` (e.g. paradigm x plans) as a paired difference from the baseline rows.
+
+    `baseline` selects the reference rows by column values (e.g. {"paradigm": "A"}); the baseline group
+    itself is left out. Columns: *by, mean, baseline_mean, diff, low, high, n (units paired). Table 2 of
+    the paper is differences_from(long_rows, {"paradigm": "A"}, ["paradigm", "plans"]).
+    """
+    missing = [c for c in (*baseline, *by) if c not in table.columns]
+    if missing:
+        raise KeyError(f"results table has no column(s) {missing}; it has {sorted(table.columns)}")
+    is_baseline = pd.Series(True, index=table.index)
+    for column, wanted in baseline.items():
+        is_baseline &= table[column] == wanted
+    if not is_baseline.any():
+        raise ValueError(f"no baseline rows with {baseline} in the results table")
+    reference = unit_values(table[is_baseline], value, unit)
+    rows = []
+    for key, group in table[~is_baseline].groupby(by, sort=True):
+        values = unit_values(group, value, unit)
+        diff = compare_units(values, reference, confidence, method)
+        if diff is None:
+            continue
+        common = values.index.intersection(reference.index)
+        rows.append({**dict(zip(by, key)), "mean": float(values.loc[common].mean()),
+                     "baseline_mean": float(reference.loc[common].mean()), "diff": diff.mean,
+                     "low": diff.low, "high": diff.high, "n": diff.n})
+    return pd.DataFrame(rows, columns=[*by, "mean", "baseline_mean", "diff", "low", "high", "n"])
+
+
 def success_summary(table: pd.DataFrame, by: list[str], confidence: float = 0.95) -> pd.DataFrame:
     """Per group: episodes, successes, rate, a Wilson interval over the pooled episodes, the number of
     seeds and the spread of the per-seed rates (the Wilson interval alone ignores seed-to-seed variance)."""
