@@ -26,8 +26,9 @@ Restoring a saved state (the bottleneck study's DCS / IFS: "start at subtask k")
 state was recorded under (re-applying its seeded perturbations) and then `env.set_state(state)`. Success is
 then judged on the remaining subtasks: with `until="task"` the episode succeeds when the whole task is done
 (subtasks subtask_start..end); with `until="subtask"` it succeeds, and ends, as soon as subtask
-`subtask_start` is completed (the per-subtask execution success S of the paper's IFS). `subtasks_completed`
-and `n_subtasks` count only the subtasks this episode was asked to do.
+`subtask_start` is completed (the per-subtask execution success S of the paper's IFS; from a fresh reset
+that is subtask 0). `subtasks_completed` and `n_subtasks` count only the subtasks this episode was asked to
+do. `subtask_start_states` records such states from the scripted expert.
 
 Step budget. An episode ends at success, at `max_steps` control steps of this evaluation (if given), or
 when the environment truncates at `task.max_steps`, whichever comes first. The environment's step counter
@@ -83,11 +84,7 @@ class ExpertPolicy:
         self.experts: list[ScriptedExpert] = []
 
     def bind_envs(self, envs):
-        self.experts = [ScriptedExpert(env) for env in envs]
-
-    def reset(self, n: int):
-        for expert in self.experts[:n]:
-            expert.reset()
+        self.experts = [ScriptedExpert(env) for env in envs]   # fresh experts: nothing left from a last wave
 
     def __call__(self, batch_obs: dict, instructions: list[str]) -> np.ndarray:
         actions = []
@@ -132,8 +129,6 @@ def evaluate(policy, tasks=None, episodes_per_task: int = 1, *, n_envs: int = 8,
         raise ValueError(f"history must be None or >= 1, got {history}")
     if until not in UNTIL:
         raise ValueError(f"until must be one of {UNTIL}, got {until!r}")
-    if until == "subtask" and init_states is None:
-        raise ValueError("until='subtask' judges the subtask an InitState starts at; pass init_states")
     config = config or EnvConfig()
     # Building an env compiles its scene (~0.2-0.5 s), so envs are kept per task across waves and closed
     # once the task has no episodes left.
