@@ -1,10 +1,11 @@
 """Benchmark figures: the contact sheet of every task, an annotated frame, and an expert rollout strip.
 
 `python -m vlaos_core figures --out figures/benchmark [--image-size 128] [--suites spatial long ...]` writes
-`contact_sheet_<suite>.png` per suite, `annotation_overlay.png` and `expert_rollout.png`. Each PNG is
-written to a temporary file in the same folder and renamed into place, so a killed run leaves either the
-old figure or the new one. Figure sizes are fixed by the grid (no tight bounding box), so the pixel size of
-a sheet is `figure_size(...) * DPI`.
+`contact_sheet_<suite>.png` per suite, and, for the first task of the `long` suite, `annotation_overlay.png`
+(the step whose gripper flow travels farthest) and `expert_rollout.png`. Each PNG is written to a temporary
+file in the same folder and renamed into place, so a killed run leaves either the old figure or the new one.
+Figure sizes are fixed by the layout (no tight bounding box): a contact sheet is
+`contact_sheet_size(n_tasks) * DPI` pixels.
 """
 import argparse
 import json
