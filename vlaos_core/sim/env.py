@@ -204,27 +204,44 @@ class TabletopEnv(dm_env.Environment):
             self._applied_seed = seed
 
     def _place_props(self, rng):
-        placed = []   # (xy, radius)
+        xy = self._sample_layout(rng)
         distractor_rng = np.random.default_rng([self.seed, 2])
+        placed = [(xy[name], self._radius(name)) for name in xy]
         for name, kind, _ in self._prop_specs:
-            radius = scene.prop_geometry(kind).radius * self.perturber.size_scale.get(name, 1.0)
-            if name.startswith("distractor"):
-                xy = self._free_spot(distractor_rng, placed, radius)
-            else:
-                p = self.task.prop(name)
-                xy = np.asarray(p.xy) + rng.uniform(-p.jitter, p.jitter, 2)
-            placed.append((xy, radius))
+            if name not in xy:     # a distractor
+                xy[name] = self._free_spot(distractor_rng, placed, self._radius(name))
+                placed.append((xy[name], self._radius(name)))
+            x, y = xy[name]
             if name in self._graspable:
-                half_height = scene.prop_geometry(kind).half_height * self.perturber.size_scale[name]
                 yaw = rng.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range) if kind == "cube" else 0.0
                 adr = self._qpos_adr[name]
-                self.data.qpos[adr:adr + 3] = [xy[0], xy[1], half_height]
+                self.data.qpos[adr:adr + 3] = [x, y, self.prop_half_height(name)]
                 self.data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
             else:
-                self.data.mocap_pos[self._mocap[name]] = [xy[0], xy[1], 0.0]
+                self.data.mocap_pos[self._mocap[name]] = [x, y, 0.0]
         if self._cabinet:
             lo, hi = self.task.drawer_open_init
             self.data.qpos[self._drawer_qpos] = rng.uniform(lo, hi) * scene.DRAWER_TRAVEL
+
+    def _radius(self, name: str) -> float:
+        return scene.prop_geometry(self._kind[name]).radius * self.perturber.size_scale.get(name, 1.0)
+
+    def min_separation(self, a: str, b: str) -> float:
+        """Closest centre distance allowed at reset: footprints plus room for the open fingers (3 cm) next
+        to a graspable object, 1.5 cm between fixed props."""
+        gap = 0.03 if a in self._graspable or b in self._graspable else 0.015
+        return self._radius(a) + self._radius(b) + gap
+
+    def _sample_layout(self, rng) -> dict:
+        """Nominal positions plus jitter, redrawn until every pair keeps its minimum separation."""
+        props = self.task.props
+        for _ in range(200):
+            xy = {p.name: np.asarray(p.xy) + rng.uniform(-p.jitter, p.jitter, 2) for p in props}
+            if all(np.linalg.norm(xy[a.name] - xy[b.name]) >= self.min_separation(a.name, b.name)
+                   for i, a in enumerate(props) for b in props[i + 1:]):
+                return xy
+        raise RuntimeError(f"task {self.task.name}: its layout leaves no room between props at this jitter; "
+                           f"move the nominal positions apart")
 
     def _free_spot(self, rng, placed, radius):
         """A table spot clear of the task's props (and the drawer's sweep), for a distractor."""

@@ -15,6 +15,7 @@ GAIN, MIN_STEP = 0.3, 0.004
 MAX_STEP = 0.7          # fraction of the action range the expert ever uses per step
 YAW_GAIN, MIN_YAW_STEP = 0.35, 0.02
 CLOSE_STEPS, OPEN_STEPS = 4, 3
+DRAWER_YAW = np.pi / 2 - 1e-3   # just inside the yaw limit
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -104,17 +105,29 @@ class ScriptedExpert:
     def _grip_now(self):
         return self.env.gripper_command
 
-    def _grasp_yaw(self, name, preferred=0.0):
-        if self.env.kind(name) == "can":
-            return preferred
-        yaw = self.env.object_yaw(name)
-        candidates = [wrap_half_pi(yaw + k * np.pi / 2) for k in range(4)]
-        return min(candidates, key=lambda c: abs(wrap_half_pi(c - preferred)))
+    def _grasp_yaw(self, name):
+        """Of the two grasp yaws that fit a cube's faces (any yaw fits a can), the one whose open fingers
+        (along the gripper's local y) point most away from nearby props."""
+        env = self.env
+        base = env.object_yaw(name) if env.kind(name) == "cube" else 0.0
+        here = env.object_pos(name)[:2]
+
+        def crowding(yaw):
+            finger_axis = np.array([-np.sin(yaw), np.cos(yaw)])
+            cost = 0.0
+            for other in env.object_names:
+                if other == name or env.kind(other) == "zone":
+                    continue
+                offset = env.object_pos(other)[:2] - here
+                free = max(np.linalg.norm(offset) - env._radius(other), 1e-3)
+                cost = max(cost, abs(finger_axis @ offset) / np.linalg.norm(offset) / free)
+            return cost
+        return min((wrap_half_pi(base), wrap_half_pi(base + np.pi / 2)), key=crowding)
 
     def _pick(self, name):
         env = self.env
-        preferred = np.pi / 2 if any(s.primitive == "put_in_drawer" and s.obj == name for s in env.task.plan) else 0.0
-        yaw = self._grasp_yaw(name, preferred)
+        yaw = self._grasp_yaw(name)
+        self._carry_yaw = yaw
         grasp_z = lambda: max(env.object_pos(name)[2], 0.02)
         above = lambda: np.array([*env.object_pos(name)[:2], Z_TRAVEL, yaw])
         at = lambda: np.array([*env.object_pos(name)[:2], grasp_z(), yaw])
@@ -131,7 +144,8 @@ class ScriptedExpert:
     def _place(self, sub):
         env = self.env
         name = sub.obj
-        yaw = self._grasp_yaw(name, np.pi / 2 if sub.primitive == "put_in_drawer" else 0.0)
+        # Into the drawer, turn the palm (5 cm long along local y) to lie along x, clear of the cabinet front.
+        yaw = DRAWER_YAW if sub.primitive == "put_in_drawer" else self._carry_yaw
         held = lambda: env.touching_both_pads(name)
         spot = lambda: self._place_spot(sub)
 
@@ -175,7 +189,9 @@ class ScriptedExpert:
 
     def _push(self, name, zone):
         env = self.env
-        contact = scene.CUBE_HALF + scene.PAD_HALF[1] * 2 + 0.006
+        # Push along the gripper's local x: the palm reaches only 2 cm along x (5 cm along y), so the gripper
+        # fits behind an object near the cabinet.
+        contact = scene.CUBE_HALF + scene.PAD_HALF[0] + 0.006
         self._push_dir = None
 
         def direction():
@@ -186,7 +202,7 @@ class ScriptedExpert:
             if self._push_dir is None:
                 self._push_dir = direction()
             d = self._push_dir
-            return wrap_half_pi(np.arctan2(d[1], d[0]) - np.pi / 2)   # pads' closing axis along the push
+            return wrap_half_pi(np.arctan2(d[1], d[0]))
         behind = lambda: env.object_pos(name)[:2] - direction() * (contact + 0.02)
         pre_above = lambda: np.array([*behind(), Z_TRAVEL, yaw()])
         pre_low = lambda: np.array([*behind(), 0.02, yaw()])
@@ -202,7 +218,7 @@ class ScriptedExpert:
 
     def _open_drawer(self):
         env = self.env
-        yaw = np.pi / 2 - 1e-3          # pads close along x on the vertical handle bar
+        yaw = DRAWER_YAW                # pads close along x on the vertical handle bar
         handle = env.handle_pos
         above = lambda: np.array([*handle()[:2], Z_TRAVEL, yaw])
         at = lambda: np.array([*handle(), yaw])
@@ -222,7 +238,7 @@ class ScriptedExpert:
 
     def _close_drawer(self):
         env = self.env
-        yaw = np.pi / 2 - 1e-3
+        yaw = DRAWER_YAW
         standoff = 0.007 + scene.PAD_HALF[0] + 0.03
         handle = env.handle_pos
         closed_y = env.handle_pos()[1] + env.drawer_open() * scene.DRAWER_TRAVEL

@@ -74,8 +74,10 @@ def look_at_xyaxes(pos, target, up=(0.0, 0.0, 1.0)) -> list:
     return list(np.round(np.concatenate([x_axis, y_axis]), 6))
 
 
-AGENTVIEW_POS = (0.0, -0.62, 0.52)
+AGENTVIEW_POS = (0.0, -0.46, 0.44)
 AGENTVIEW_TARGET = (0.0, 0.04, 0.0)
+AGENTVIEW_FOVY = 45
+WRIST_CAMERA_POS = (0.0, -0.01, 0.044)
 
 
 def _add_gripper(root: mjcf.RootElement) -> None:
@@ -87,12 +89,11 @@ def _add_gripper(root: mjcf.RootElement) -> None:
              range=[-3.2, 3.2])
     grip.add("geom", name="palm", type="box", size=[0.02, 0.052, 0.012], pos=[0, 0, 0.06], mass=0.3,
              rgba=[0.25, 0.25, 0.28, 1])
-    grip.add("geom", name="wrist", type="cylinder", size=[0.015, 0.03], pos=[0, 0, 0.1], mass=0.05,
-             rgba=[0.35, 0.35, 0.38, 1], contype=0, conaffinity=0)
     grip.add("site", name="tcp", pos=[0, 0, 0], size=[0.004], rgba=[1, 0, 0, 0], group=4)
-    # Wrist camera: above the TCP, tilted forward, so the pads and the object below are both in view.
-    grip.add("camera", name="eye_in_hand", pos=[0, -0.05, 0.11], fovy=75,
-             xyaxes=look_at_xyaxes([0, -0.05, 0.11], [0, 0.02, 0.0], up=[0, 1, 0]))
+    # Wrist camera: under the palm between the fingers, tilted slightly forward: pads at the sides, the object
+    # being grasped in the middle.
+    grip.add("camera", name="eye_in_hand", pos=list(WRIST_CAMERA_POS), fovy=85,
+             xyaxes=look_at_xyaxes(WRIST_CAMERA_POS, [0, 0.03, 0.0], up=[0, 1, 0]))
     for side, sign in (("left", 1), ("right", -1)):
         finger = grip.add("body", name=f"finger_{side}", pos=[0, sign * PAD_HALF[1], 0], gravcomp=1)
         finger.add("joint", name=f"finger_{side}", type="slide", axis=[0, sign, 0], damping=8,
@@ -107,6 +108,8 @@ def _add_gripper(root: mjcf.RootElement) -> None:
                           forcerange=[-40, 40], forcelimited=True)
     root.actuator.add("position", name="act_yaw", joint="ee_yaw", kp=5, forcerange=[-3, 3],
                       forcelimited=True)
+    # Closed pads press on each other; that contact does nothing useful and costs solver time.
+    root.contact.add("exclude", body1="finger_left", body2="finger_right")
     for side in ("left", "right"):
         root.actuator.add("position", name=f"act_finger_{side}", joint=f"finger_{side}", kp=300,
                           forcerange=[-8, 8], forcelimited=True)
@@ -129,10 +132,10 @@ def _add_fixed_prop(root, name, kind, color):
     if kind == "bowl":
         body.add("geom", name=f"{name}:bottom", type="cylinder", size=[BOWL_RADIUS, 0.004],
                  pos=[0, 0, 0.004], rgba=rgba)
-        n_segments = 12
+        n_segments = 10   # each wall segment costs render time; 10 leave no gap a cube could pass
         for i in range(n_segments):
             angle = 2 * np.pi * i / n_segments
-            body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, 0.0175, BOWL_WALL_HEIGHT / 2],
+            body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, 0.0205, BOWL_WALL_HEIGHT / 2],
                      pos=[BOWL_RADIUS * np.cos(angle), BOWL_RADIUS * np.sin(angle), BOWL_WALL_HEIGHT / 2],
                      euler=[0, 0, angle], rgba=rgba)
     elif kind == "plate":
@@ -207,9 +210,9 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
     root.visual.map.znear = 0.01
     root.visual.headlight.ambient = [0.35, 0.35, 0.35]
     root.visual.headlight.diffuse = [0.35, 0.35, 0.35]
-    size = max(256, int(image_size))
-    getattr(root.visual, "global").offwidth = size
-    getattr(root.visual, "global").offheight = size
+    # An offscreen buffer larger than the images costs time on every frame (measured: 0.85 -> 0.59 ms).
+    getattr(root.visual, "global").offwidth = int(image_size)
+    getattr(root.visual, "global").offheight = int(image_size)
     root.default.geom.condim = 4
     root.default.geom.friction = [1.5, 0.005, 0.0001]
     root.default.geom.solref = [0.01, 1]
@@ -221,9 +224,12 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
                        directional=True, castshadow=False, diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1])
     root.worldbody.add("geom", name="floor", type="plane", size=[2, 2, 0.05], pos=[0, 0, -0.75],
                        material="floor_mat", contype=0, conaffinity=0)
+    # The table collides as a plane (cheaper than box-box contacts); the box is only what the cameras see.
     root.worldbody.add("geom", name="table", type="box", size=[0.45, 0.4, 0.02], pos=[0, 0.05, -0.02],
-                       rgba=[0.62, 0.5, 0.38, 1])
-    root.worldbody.add("camera", name="agentview", pos=list(AGENTVIEW_POS), fovy=50,
+                       rgba=[0.62, 0.5, 0.38, 1], contype=0, conaffinity=0)
+    root.worldbody.add("geom", name="table_surface", type="plane", size=[0.45, 0.4, 0.01], pos=[0, 0.05, 0],
+                       group=3)
+    root.worldbody.add("camera", name="agentview", pos=list(AGENTVIEW_POS), fovy=AGENTVIEW_FOVY,
                        xyaxes=look_at_xyaxes(AGENTVIEW_POS, AGENTVIEW_TARGET))
     _add_gripper(root)
     for name, kind, color in props:

@@ -173,9 +173,10 @@ def _object_suite() -> list[Task]:
 
 # ---------------------------------------------------------------- goal: one layout, different goals
 def _goal_layout() -> list[Prop]:
+    # The drawer sweeps x in [0.01, 0.25], y < 0.11; push paths (cube -> zone) cross no other prop.
     return [fixed("cabinet", (0.13, 0.21), "brown", 0.01), fixed("bowl", (-0.17, 0.13), "white"),
-            fixed("plate", (-0.15, -0.08), "gray"), fixed("zone", (0.08, -0.16), "green", name="green zone"),
-            cube("red", (-0.04, 0.08), 0.02), cube("blue", (-0.03, -0.07), 0.02)]
+            fixed("plate", (0.16, -0.15), "gray"), fixed("zone", (-0.15, -0.11), "green", name="green zone"),
+            cube("red", (-0.08, 0.04), 0.02), cube("blue", (0.02, -0.08), 0.02)]
 
 
 def _goal_suite() -> list[Task]:
