@@ -167,3 +167,15 @@ def test_annotations_are_deterministic_for_a_seed(replayed):
         np.testing.assert_array_equal(again[key], ann[key])
     reworded = annotate_demo(env, demo, 3, AnnotationConfig(P=8, K=4, seed=1))
     assert reworded["language"] != ann["language"] and reworded["visual"] == ann["visual"]
+
+
+def test_move_axes_follow_the_camera_image(replayed):
+    from vlaos_core.annotate import camera_axes
+    env, demo, cfg, _ = replayed
+    env.set_state(demo["states"][0])
+    point = demo["obs"]["ee_pos"][0].astype(np.float64)
+    right, forward = camera_axes(env, cfg.camera, point)
+    base, to_right, ahead = env.project(np.stack([point, point + 0.05 * right, point + 0.05 * forward]), cfg.camera)
+    assert to_right[0] - base[0] > 1.0 and abs(to_right[1] - base[1]) < 0.5   # right: along the image rows
+    assert ahead[1] - base[1] < -1.0                                          # forward: up the picture
+    assert abs(right @ forward) < 1e-9 and right[2] == forward[2] == 0.0

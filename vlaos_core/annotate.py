@@ -246,9 +246,9 @@ SUBTASK_REASONS = {
               "The robot holds the {obj}, so it should carry it to the {target}."),
     "contact": ("Next the robot needs to {desc}.",
                 "The current step is to {desc}; the gripper has to act on the {part}.",
-                "Nothing needs to be held: the robot uses the gripper to {desc}."),
+                "Nothing needs to be carried: the gripper works on the {part} to {desc}."),
 }
-PROGRESS = ("", "Step {done} of the plan is done. ", "{done} of {n} steps are complete. ")
+PROGRESS = ("", "Step {done} of the plan is done. ", "Progress: {done} of {n} steps complete. ")
 MOVE_REASONS = {
     "stop": ("The gripper holds still for a moment.", "No motion is needed right now."),
     "close": ("Closing the gripper secures the {part}.", "The fingers are around the {part}, so the gripper closes."),
