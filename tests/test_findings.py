@@ -233,3 +233,11 @@ def test_findings_read_a_table_back_from_csv(tmp_path):
     path = tmp_path / "table.csv"
     f3().to_csv(path, index=False)
     assert FINDINGS[3](pd.read_csv(path)).status == "reproduced"
+
+
+def test_options_are_checked():
+    with pytest.raises(ValueError, match="margin > 0"):
+        Options(margin=0)
+    with pytest.raises(ValueError, match="method must be one of"):
+        FINDINGS[2](f2(), Options(method="wald"))
+    assert FINDINGS[2](f2(), Options(method="bootstrap", seed=1)).status == "reproduced"

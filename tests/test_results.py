@@ -102,6 +102,7 @@ def test_record_defaults_fill_commit_machine_and_time():
     (dict(metrics={"fwt": float("nan")}), "finite number"),
     (dict(phase_seconds={"train": -1.0}), ">= 0"),
     (dict(profile=""), "profile must be"),
+    (dict(resolved_config={"dtype": object()}), "resolved_config must be JSON-serialisable"),
 ])
 def test_bad_records_name_the_problem(fields, match):
     with pytest.raises(RecordError, match=match):

@@ -127,6 +127,10 @@ class Options:
     margin: float = 0.10    # half-width of "comparable" on the success scale (0.10 = 10 points)
     seed: int = 0           # bootstrap resampling seed
 
+    def __post_init__(self):
+        if not 0 < self.confidence < 1 or self.margin <= 0:
+            raise ValueError(f"Options need 0 < confidence < 1 and margin > 0, got {self}")
+
 
 def judge(finding: int, claims: list[Claim], options: Options, note: str = "") -> Verdict:
     """Combine the claims' outcomes into a verdict (rules in the module docstring)."""
@@ -266,7 +270,9 @@ def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integr
     if len(suites) < 2:
         claims.append(Claim("suites covered", ">0", None, f"needs H runs on two or more suites, has {suites}"))
     return judge(5, claims, options, f"planning set {plans}, pooled over suites {', '.join(suites) or 'none'}; "
-                                     f"comparable = within +-{options.margin:.2f}")
+                                     f"comparable = within +-{options.margin:.2f}. The paper's 3D, real-world, "
+                                     "furniture, dexterous and dual-arm benchmarks are outside the kit; this "
+                                     "tests the claim on the kit's tabletop suites only")
 
 
 def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite: str = "long",
@@ -293,7 +299,8 @@ def finding_7(table, options: Options = Options(), perturbations: str = "all", p
         compare(table, f"H - {other} (perturbed)", ">0", dict(paradigm="H", plans=plans),
                 dict(paradigm=other, **({} if other == "A" else {"plans": plans})), options, base=base)
         for other in ("A", integrated)
-    ], options, f"trained without perturbations, evaluated with eval_perturbations={perturbations!r}")
+    ], options, f"trained without perturbations, evaluated with eval_perturbations={perturbations!r} (the "
+                "kit's seeded COLOSSEUM-style factors)")
 
 
 def finding_8(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
@@ -405,7 +412,7 @@ def evaluate_findings(table: pd.DataFrame, numbers=None, options: Options = Opti
 
 
 def findings_markdown(verdicts: list[Verdict], title: str = "Findings") -> str:
-    lines = [f"# {title}", "", "| Finding | Verdict | Statistic (mean difference [95% interval]) |",
+    lines = [f"# {title}", "", "| Finding | Verdict | Statistic (mean paired difference [interval]) |",
              "| --- | --- | --- |"]
     lines += [f"| {v.finding} | {v.status} | {v.statistic} |" for v in verdicts]
     lines.append("")

@@ -212,9 +212,13 @@ def git_commit() -> str:
     return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
 
 
-@lru_cache(maxsize=1)
 def machine_info() -> dict:
-    """Platform, CPU count, Python, and torch / CUDA when torch is importable."""
+    """Platform, CPU count, Python, and torch / CUDA when torch is importable (a fresh dict per call)."""
+    return dict(_machine_info())
+
+
+@lru_cache(maxsize=1)
+def _machine_info() -> dict:  # cached: importing torch takes seconds
     info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(), "python": platform.python_version()}
     try:
@@ -277,6 +281,11 @@ class ResultRecord:
         if self.planning_ms is not None and (self.latency_ms is None or self.planning_ms > self.latency_ms):
             raise RecordError(f"planning_ms ({self.planning_ms}) is part of latency_ms ({self.latency_ms}); "
                               "it must not exceed it")
+        for name in ("resolved_config", "machine"):
+            try:
+                json.dumps(getattr(self, name), allow_nan=False)
+            except (TypeError, ValueError) as error:
+                raise RecordError(f"{name} must be JSON-serialisable: {error}") from None
         clashes = sorted((set(self.metrics) | {k for t in tasks for k in t.metrics})
                          & set(RUN_COLUMNS + TASK_COLUMNS))
         clashes += sorted(set(self.metrics) & {k for t in tasks for k in t.metrics})
