@@ -1,5 +1,7 @@
 """Closed-loop evaluator against the real simulator: the scripted expert succeeds, do-nothing and random
 policies fail, chunks render only when requested, restored states start where they say."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -145,6 +147,8 @@ def test_restore_from_subtask_start_state():
                         progress=False)[0]
     assert first.success and (first.n_subtasks, first.subtasks_completed) == (1, 1)
     assert first.length < full.length
+    frame = ev.episodes_frame([first, rest])
+    assert frame.to_dict("records") == [dataclasses.asdict(first), dataclasses.asdict(rest)]
 
 
 def test_bad_inputs_give_clear_errors():

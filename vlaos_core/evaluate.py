@@ -37,7 +37,7 @@ subtask has its own budget of about twice what the expert needs, so that is a fa
 """
 import sys
 from collections import Counter, deque
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 
 import dm_env
 import numpy as np
@@ -148,11 +148,16 @@ def evaluate(policy, tasks=None, episodes_per_task: int = 1, *, n_envs: int = 8,
     return results
 
 
+def episodes_frame(results: list[EpisodeResult]) -> pd.DataFrame:
+    """One row per episode, one column per EpisodeResult field (the tidy form, e.g. for IFS per subtask)."""
+    return pd.DataFrame([asdict(r) for r in results], columns=[f.name for f in fields(EpisodeResult)])
+
+
 def success_table(results: list[EpisodeResult]) -> pd.DataFrame:
     """Per-task successes: columns task, episodes, successes, rate (tasks in first-seen order)."""
     if not results:
         raise ValueError("success_table needs at least one EpisodeResult")
-    frame = pd.DataFrame({"task": [r.task for r in results], "success": [bool(r.success) for r in results]})
+    frame = episodes_frame(results)
     table = frame.groupby("task", sort=False)["success"].agg(episodes="count", successes="sum").reset_index()
     table["rate"] = table["successes"] / table["episodes"]
     return table
