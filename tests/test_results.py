@@ -197,6 +197,22 @@ def test_run_experiment_runs_only_missing_specs_once(tmp_path):
     assert run_experiment(specs, run_fn, store, progress=False) and calls == [0, 2]
 
 
+def test_run_experiment_reruns_a_corrupt_record_by_name_and_on_request(tmp_path):
+    store, calls = ResultStore(tmp_path), []
+
+    def run_fn(s):
+        calls.append(s.seed)
+        return make_record(s)
+
+    run_experiment([spec()], run_fn, store, progress=False)
+    store.path_for(spec()).write_text("{not json")
+    with pytest.warns(ResultsWarning, match="invalid JSON.*rerunning long I-E"):
+        run_experiment([spec()], run_fn, store, progress=False)
+    assert calls == [0, 0] and store.has(spec())
+    run_experiment([spec()], run_fn, store, progress=False, use_cache=False)
+    assert calls == [0, 0, 0] and store.load_all()[1] == []
+
+
 def test_run_experiment_rejects_a_record_of_another_spec(tmp_path):
     with pytest.raises(RecordError, match="returned a record of long I-E L\\+IF S seed9"):
         run_experiment([spec()], lambda s: make_record(spec(seed=9)), ResultStore(tmp_path), progress=False)

@@ -475,12 +475,15 @@ class ResultStore:
         return atomic_write_text(path, self.table().to_csv(index=False))
 
 
-def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True) -> list[ResultRecord]:
+def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
+                   use_cache: bool = True) -> list[ResultRecord]:
     """Run every spec that has no valid record yet; return the records of all specs, in order.
 
     `run_fn(spec) -> ResultRecord` trains and evaluates one spec. Each record is written atomically as soon
     as its run returns, so a killed experiment resumes where it stopped. Specs with the same config run
-    once. A phase "total" (the run_fn's wall time) is added unless the run_fn reported one.
+    once. A phase "total" (the run_fn's wall time) is added unless the run_fn reported one. A record file
+    that exists but cannot be used is named in a ResultsWarning and rerun; use_cache=False reruns every
+    spec and replaces its record.
     """
     specs = list(specs)
     bad = [s for s in specs if not isinstance(s, RunSpec)]
@@ -491,23 +494,38 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True) -> 
     with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:
         for spec in unique:
             bar.set_postfix_str(spec.label())
-            if store.has(spec):
-                done[spec.config_hash()] = store.load(spec)
-            else:
-                start = time.perf_counter()
-                record = run_fn(spec)
-                if not isinstance(record, ResultRecord):
-                    raise RecordError(f"run_fn returned {type(record).__name__} for {spec.label()}; "
-                                      "expected a ResultRecord")
-                if record.config_hash != spec.config_hash():
-                    raise RecordError(f"run_fn returned a record of {record.spec.label()} for {spec.label()}")
-                if "total" not in record.phase_seconds:
-                    phases = {**record.phase_seconds, "total": time.perf_counter() - start}
-                    record = dataclasses.replace(record, phase_seconds=phases)
+            record = _cached(store, spec) if use_cache else None
+            if record is None:
+                record = _run_one(spec, run_fn)
                 store.write(record)
-                done[spec.config_hash()] = record
                 ran += 1
+            done[spec.config_hash()] = record
             bar.update(1)
     if progress:
         print(f"experiment: {ran} run(s), {len(unique) - ran} from cache in {store.root}", file=sys.stderr)
     return [done[s.config_hash()] for s in specs]
+
+
+def _cached(store: ResultStore, spec: RunSpec) -> ResultRecord | None:
+    path = store.path_for(spec)
+    if not path.is_file():
+        return None
+    try:
+        record = store.read(path)
+    except RecordError as error:
+        warnings.warn(f"{path.name}: {error}; rerunning {spec.label()}", ResultsWarning, stacklevel=3)
+        return None
+    return record if record.config_hash == spec.config_hash() else None
+
+
+def _run_one(spec: RunSpec, run_fn) -> ResultRecord:
+    start = time.perf_counter()
+    record = run_fn(spec)
+    if not isinstance(record, ResultRecord):
+        raise RecordError(f"run_fn returned {type(record).__name__} for {spec.label()}; expected a ResultRecord")
+    if record.config_hash != spec.config_hash():
+        raise RecordError(f"run_fn returned a record of {record.spec.label()} for {spec.label()}")
+    if "total" not in record.phase_seconds:
+        record = dataclasses.replace(record, phase_seconds={**record.phase_seconds,
+                                                            "total": time.perf_counter() - start})
+    return record
