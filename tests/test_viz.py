@@ -54,3 +54,12 @@ def test_wrap_tokens_never_cuts_a_token():
     assert wrapped.replace("\n", "").replace(" ", "") == text.replace(" ", "")
     assert all(re.fullmatch(r"(<loc_\d+>|[A-Z :])*", line) for line in wrapped.splitlines())
     assert all(len(line) <= 30 for line in wrapped.splitlines())
+
+
+def test_cli_rejects_bad_arguments(tmp_path, capsys):
+    for argv, message in ((["--suites", "nope"], "unknown suite(s) ['nope']"),
+                          (["--image-size", "8"], "--image-size must be at least 16")):
+        with pytest.raises(SystemExit) as exit_info:
+            viz.main(argv + ["--out", str(tmp_path)])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

@@ -150,7 +150,8 @@ def annotation_overlay(task, seed: int, step: int | None, out_png, image_size: i
     goal frame, and the language reasoning beside them. step=None picks the step whose 16-point
     end-effector flow travels farthest (the most telling frame of the episode)."""
     task = get_task(task) if isinstance(task, str) else task
-    cfg = annotation_config or AnnotationConfig(P=16 if image_size % 16 == 0 else image_size // 4)
+    # The kit's default grid (P=16), or the largest smaller one that divides the image size.
+    cfg = annotation_config or AnnotationConfig(P=max(p for p in range(1, 17) if image_size % p == 0))
     env = make_env(task, EnvConfig(image_size=image_size))
     demo = record_demo(env, ScriptedExpert(env), seed)
     if demo is None:
@@ -243,9 +244,11 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m vlaos_core figures", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="figures/benchmark", help="output folder")
     parser.add_argument("--image-size", type=int, default=128, help="rendered frame size in pixels")
-    parser.add_argument("--suites", nargs="+", default=None, help=f"suites to sheet (default: all)")
+    parser.add_argument("--suites", nargs="+", default=None, help="suites to sheet (default: all)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.image_size < 16:
+        parser.error(f"--image-size must be at least 16 pixels to show anything, got {args.image_size}")
     suites = args.suites or list_suites()
     unknown = sorted(set(suites) - set(list_suites()))
     if unknown:
