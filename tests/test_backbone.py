@@ -1,8 +1,12 @@
+import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
-from vlaos_core.model.backbone import (SIZES, VLM, VLMConfig, load_vlm, param_table, save_vlm, vlm_contexts)
+from vlaos_core.model import pretrain as pretrain_module
+from vlaos_core.model.backbone import SIZES, VLM, VLMConfig, load_vlm, param_table, save_vlm, vlm_contexts
+from vlaos_core.model.pretrain import (CaptionSet, PretrainConfig, adapt_vocabulary, caption_loss, describe_frame,
+                                       pretrained_vlm, scene_captions)
+from vlaos_core.model.tokenizer import Tokenizer
 
 VOCAB = 60
 TINY = dict(image_size=32, patch=8, vit_dim=32, vit_layers=1, vit_heads=2, conv_dim=32, n_layers=2, d_model=64,
@@ -15,6 +19,15 @@ def batch(b=2, n=2, length=7, image_size=64, seed=0):
     ids = torch.randint(4, VOCAB, (b, length), generator=g)
     ids[:, 0] = 1  # BOS
     return images, ids, torch.ones(b, length, dtype=torch.bool)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    # The CI box has 2 cores shared by many processes; more threads only spin. Restored afterwards.
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -103,19 +116,14 @@ def test_overfits_a_tiny_caption_batch_through_both_encoders():
     images, ids, mask = batch(b=4, n=1, length=12, image_size=32, seed=1)
     opt = torch.optim.AdamW(vlm.parameters(), lr=3e-3)
 
-    def caption_loss():
-        out = vlm(images, ids, mask)
-        logits = vlm.lm_logits(out.hidden[:, out.image_tokens:-1])  # last image token predicts text token 1
-        return F.cross_entropy(logits.reshape(-1, VOCAB), ids[:, 1:].reshape(-1))
-
-    first = caption_loss()
+    first = caption_loss(vlm, images, ids, mask)
     first.backward()
     for part in (vlm.vit, vlm.conv, vlm.projector):  # the ensemble and projector are really in the graph
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
     for _ in range(120):
         opt.step()
         opt.zero_grad()
-        loss = caption_loss()
+        loss = caption_loss(vlm, images, ids, mask)
         loss.backward()
     assert loss.item() < first.item() / 10
     # Every caption's first word follows the same BOS: only the image can tell which caption it is.
@@ -183,3 +191,86 @@ def test_missing_transformers_gives_install_hint():
         pass
     with pytest.raises(ImportError, match="pip install transformers to use decoder='hf'"):
         VLM(VLMConfig(**TINY, decoder="hf"))
+
+
+def test_caption_words_and_loc_tokens_match_the_boxes():
+    names = ["red cube", "bowl", "plate"]
+    boxes = np.array([[8, 24, 15, 31], [40, 20, 55, 35], [-1, -1, -1, -1]], dtype=np.float32)  # plate hidden
+    text = describe_frame(names, boxes, (33.0, 5.0), image_size=64, P=16, rng=np.random.default_rng(0))
+    # red cube centre (12, 28) -> bin (col 3, row 7) = 115; bowl centre (48, 28) -> 7 * 16 + 12 = 124
+    assert "the red cube is at <loc_115> in <loc_98><loc_115>" in text
+    assert "the bowl is at <loc_124> in <loc_90><loc_141>" in text  # corners (40, 20), (55, 35)
+    assert ("left of the bowl" in text) != ("right of the red cube" in text)  # one relation, the right way round
+    assert "plate" not in text and text.endswith("the gripper is at <loc_24>.")
+    off_image = describe_frame(names, boxes, (70.0, 5.0), image_size=64, P=16, rng=np.random.default_rng(0))
+    assert "gripper" not in off_image
+
+
+@pytest.fixture(scope="module")
+def demo_file(tmp_path_factory):
+    from vlaos_core.demos import collect
+    from vlaos_core.sim import EnvConfig, get_suite
+
+    path = tmp_path_factory.mktemp("demos") / "spatial.hdf5"
+    collect("spatial", 1, path, config=EnvConfig(image_size=32), progress=False, tasks=get_suite("spatial")[:1])
+    return path
+
+
+def test_scene_captions_from_a_real_demo_file(demo_file):
+    from vlaos_core.demos import DemoFile
+
+    data = scene_captions(demo_file, frame_stride=4)
+    with DemoFile(demo_file) as f:
+        name = f.demo_names[0]
+        frames = f.demo(name)["obs"]["agentview_rgb"]
+        ann = f.annotations(name)
+    assert data.loc_grid == int(ann["P"]) and np.array_equal(data.frames, frames[::4])
+    assert len(data.captions) == len(data.frames)
+    for t, caption in zip(range(0, len(frames), 4), data.captions):
+        for j, obj in enumerate(ann["object_names"]):
+            assert (f"the {obj} is at <loc_" in caption) == (ann["bboxes_px"][t, j, 0] >= 0)
+    assert scene_captions(demo_file, frame_stride=4).captions == data.captions  # seeded: deterministic
+
+
+def test_pretrained_vlm_learns_is_cached_and_takes_any_tokenizer(demo_file, tmp_path, monkeypatch):
+    data = scene_captions(demo_file)
+    cfg = VLMConfig(**TINY)
+    pcfg = PretrainConfig(steps=40, batch_size=8, lr=3e-3)
+    vlm = pretrained_vlm(cfg, data, pcfg=pcfg, cache_dir=tmp_path, progress=False)
+    (cached,) = tmp_path.iterdir()
+    _, saved = load_vlm(cached)
+    assert saved["losses"][-1] < saved["losses"][0] / 2
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("the cached VLM should have been loaded, not trained again")
+    monkeypatch.setattr(pretrain_module, "pretrain", no_training)
+    again = pretrained_vlm(cfg, demo_file, pcfg=pcfg, cache_dir=tmp_path, progress=False)
+    assert all(torch.equal(a, b) for a, b in zip(vlm.state_dict().values(), again.state_dict().values()))
+
+    # A downstream tokenizer (other corpus, other ids): shared pieces keep their pretrained meaning.
+    caption_tok = Tokenizer.from_dict(saved["tokenizer"])
+    downstream = Tokenizer.fit(["pick up the red cube and place it in the bowl"], loc_grid=data.loc_grid)
+    adapted = pretrained_vlm(cfg, data, pcfg=pcfg, cache_dir=tmp_path, tokenizer=downstream, progress=False)
+    assert adapted.cfg.vocab_size == downstream.vocab_size != caption_tok.vocab_size
+    text = "the red cube in the bowl <loc_3>."  # pieces both tokenizers know
+    images = torch.from_numpy(data.frames[:1]).permute(0, 3, 1, 2)[:, None].float() / 255
+    with torch.no_grad():
+        outs = [model(images, *tok.encode_batch([text])) for model, tok in ((vlm, caption_tok), (adapted, downstream))]
+    assert caption_tok.encode(text) != downstream.encode(text)  # different ids ...
+    torch.testing.assert_close(outs[0].hidden, outs[1].hidden)  # ... same model
+    with pytest.raises(ValueError, match="loc grid"):
+        adapt_vocabulary(vlm, caption_tok, Tokenizer.fit(["x"], loc_grid=8))
+
+
+def test_pretraining_needs_annotations_and_matching_frames(tmp_path, demo_file):
+    from vlaos_core.demos import DemoFormatError, collect
+    from vlaos_core.sim import EnvConfig, get_suite
+
+    bare = tmp_path / "bare.hdf5"
+    collect("spatial", 1, bare, config=EnvConfig(image_size=32), annotate=False, progress=False,
+            tasks=get_suite("spatial")[:1])
+    with pytest.raises(DemoFormatError, match="annotate"):
+        scene_captions(bare)
+    data = CaptionSet(np.zeros((2, 48, 48, 3), np.uint8), ["a", "b"], 16)
+    with pytest.raises(ValueError, match=r"uint8 \[N, 32, 32, 3\]"):
+        pretrained_vlm(VLMConfig(**TINY), data, steps=1, cache_dir=tmp_path, progress=False)

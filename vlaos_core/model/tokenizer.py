@@ -133,19 +133,23 @@ class Tokenizer:
             raise
 
     @classmethod
+    def from_dict(cls, data: dict, where: str = "tokenizer") -> "Tokenizer":
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            found = data.get("format") if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"{where}: expected a tokenizer with format {FORMAT!r}, found {found!r}")
+        for key, kind in (("loc_grid", int), ("pieces", list)):
+            if not isinstance(data.get(key), kind):
+                raise ValueError(f"{where}: key {key!r} missing or not a {kind.__name__}")
+        tok = cls(data["pieces"], data["loc_grid"])
+        if tok.to_dict()["pieces"] != data["pieces"]:
+            raise ValueError(f"{where}: pieces are not in the order this tokenizer writes them (edited file?)")
+        return tok
+
+    @classmethod
     def load(cls, path) -> "Tokenizer":
         try:
             with open(path, encoding="utf-8") as f:
                 data = json.load(f)
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not a tokenizer JSON file ({e})") from None
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
-            found = data.get("format") if isinstance(data, dict) else type(data).__name__
-            raise ValueError(f"{path}: expected a tokenizer file with format {FORMAT!r}, found {found!r}")
-        for key, kind in (("loc_grid", int), ("pieces", list)):
-            if not isinstance(data.get(key), kind):
-                raise ValueError(f"{path}: key {key!r} missing or not a {kind.__name__}")
-        tok = cls(data["pieces"], data["loc_grid"])
-        if tok.to_dict()["pieces"] != data["pieces"]:
-            raise ValueError(f"{path}: pieces are not in the order this tokenizer writes them (edited file?)")
-        return tok
+        return cls.from_dict(data, where=str(path))
