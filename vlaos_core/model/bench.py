@@ -3,17 +3,16 @@
 For every paradigm (A, I-I, I-E, H) and planning set (L, V, IF, L+V+IF) at one size, on synthetic batches
 shaped like the kit's data (contract 3; plan texts shaped like the annotator's, so sequence lengths are real):
   - trainable parameters per part and each head's ratio to the VLM (the paper keeps each head near 5%);
-  - training samples/s over a few AdamW steps, and the FLOPs of one step (torch's FlopCounterMode), hence the
+  - training samples/s over a few AdamW steps (the fastest step: the machine may be shared), and the FLOPs of one step (torch's FlopCounterMode), hence the
     achieved GFLOP/s and its fraction of the machine's peak, measured in the same run by timed large fp32 and
     bf16 matmuls;
-  - inference ms per action chunk at batch 1 with the backbone / planning / action split. Untrained planning
+  - inference ms per action chunk at batch 1 (fastest call) with the backbone / planning / action split. Untrained planning
     heads would stop at a random EOS, so generation here runs to the full plan length (what a trained model
     emits for these texts): the planning share is that of real plans.
 A readable table first; the last line is one JSON object.
 """
 import argparse
 import json
-import statistics
 import time
 
 import torch
@@ -126,12 +125,14 @@ def bench_variant(paradigm, plans, args, tokenizer, device) -> dict:
     model.train()
     train_flops = count_flops(lambda: model(batch)["loss"].backward())
     train_step()                                    # warm-up: allocator, optimiser state
-    _sync(device)
-    start = time.perf_counter()
+    step_times = []
     for _ in range(args.train_steps):
+        _sync(device)
+        start = time.perf_counter()
         train_step()
-    _sync(device)
-    step_s = (time.perf_counter() - start) / args.train_steps
+        _sync(device)
+        step_times.append(time.perf_counter() - start)
+    step_s = min(step_times)
 
     model.eval()
     obs = observation_batch(to_device(synthetic_batch(cfg, tokenizer, 1), device))
@@ -141,15 +142,14 @@ def bench_variant(paradigm, plans, args, tokenizer, device) -> dict:
     for _ in range(args.infer_reps + 1):
         model.predict_chunk(obs, **full_length)
         timings.append(dict(model.last_timing))
-    timings = timings[1:]                           # the first call warms up
-    med = {k: statistics.median(t[k] for t in timings) for k in timings[0]}
-    total_ms = sum(med.values())
+    best = min(timings[1:], key=lambda t: sum(t.values()))   # the first call warms up; fastest of the rest
+    total_ms = sum(best.values())
     return {"paradigm": paradigm, "plans": list(plans), "params": counts,
             "head_ratio_to_vlm": {k: round(v, 4) for k, v in head_ratios(counts).items()},
             "train_samples_per_s": args.batch_size / step_s, "train_step_ms": 1000 * step_s,
             "train_gflop_per_step": train_flops / 1e9, "train_gflops": train_flops / step_s / 1e9,
-            "infer_ms_per_chunk": total_ms, **{f"infer_{k}": v for k, v in med.items()},
-            "planning_share": med["planning_ms"] / total_ms if total_ms else 0.0,
+            "infer_ms_per_chunk": total_ms, **{f"infer_{k}": v for k, v in best.items()},
+            "planning_share": best["planning_ms"] / total_ms if total_ms else 0.0,
             "infer_gflop_per_chunk": infer_flops / 1e9, "infer_gflops": infer_flops / (total_ms / 1000) / 1e9}
 
 

@@ -14,8 +14,10 @@ Losses: plan_weight * sum(plan losses) + action_weight * action loss; `forward` 
 Actions are in the dataset's normalised space ([-1, 1]); `Policy` converts raw observations and actions.
 """
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field, fields, replace
 
+import numpy as np
 import torch
 import torch.nn as nn
 
@@ -332,7 +334,7 @@ class HierarchicalVLA(nn.Module):
         backbone_done = _now(device)
         if plans is None:
             plans = self.high.generate_plans(contexts, stop_at_eos)
-        self.last_plans = plans = dict(plans)
+        self.last_plans, plans = plans, dict(plans)   # last_plans keeps the tokens, plans gets the drawing
         if "V" in plans:
             plans["V"] = self.draw_visual_plans(*plans["V"], device)
         planning_done = _now(device)
@@ -393,3 +395,47 @@ def param_counts(model: nn.Module) -> dict:
 def head_ratios(counts: dict) -> dict:
     """Each head's trainable parameters as a fraction of the VLM's (the paper keeps each near 5%)."""
     return {name: n / counts["vlm"] for name, n in counts.items() if name not in ("vlm", "frozen", "total")}
+
+
+class Policy:
+    """A trained VLA behind the evaluator's protocol, and a LeRobot-style `select_action` with an action queue.
+
+    `policy(batch_obs, instructions) -> np.ndarray [n, chunk, A]` (raw action units): observations are turned
+    into a batch exactly as in training (`vlaos_core.dataset.observation_batch` with the dataset's NormStats)
+    and the predicted chunk is clipped to the training range [-1, 1] and unnormalised. `select_action(obs, instruction)` drives one environment: it keeps
+    the last n_hist observations and a queue of actions, refilled with a new chunk when empty.
+    """
+
+    needs_images = True
+
+    def __init__(self, model: nn.Module, tokenizer, stats, views=("agentview", "eye_in_hand"), device=None):
+        if len(views) != model.cfg.n_views:
+            raise ConfigError(f"Policy views={views}: expected {model.cfg.n_views} views (VLAConfig.n_views)")
+        self.model, self.tokenizer, self.stats, self.views = model.eval(), tokenizer, stats, tuple(views)
+        self.device = torch.device(device) if device else next(model.parameters()).device
+        self.reset(1)
+
+    def reset(self, n: int = 1):
+        self.queue = deque()
+        self.history = deque(maxlen=self.model.cfg.n_hist)
+
+    def __call__(self, batch_obs: dict, instructions: list[str]) -> np.ndarray:
+        from vlaos_core.dataset import observation_batch
+
+        batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.views)
+        if batch["images"].shape[1] != self.model.cfg.n_hist:
+            raise ConfigError(f"Policy: observations carry a history of {batch['images'].shape[1]} steps, the "
+                              f"model expects n_hist={self.model.cfg.n_hist} (evaluate(..., history=n_hist))")
+        chunk = self.model.predict_chunk({k: v.to(self.device) for k, v in batch.items()})
+        chunk = chunk.float().clamp(-1, 1).cpu().numpy()   # training targets live in [-1, 1]
+        return np.asarray(self.stats.unnormalize_actions(chunk), dtype=np.float32)
+
+    def select_action(self, obs: dict, instruction: str) -> np.ndarray:
+        """One environment's next action [A]; a new chunk is predicted only when the queue is empty."""
+        self.history.append(obs)
+        if not self.queue:
+            window = [self.history[0]] * (self.history.maxlen - len(self.history)) + list(self.history)
+            keys = [f"{v}_rgb" for v in self.views] + ["ee_states", "gripper_states"]
+            stacked = {k: np.stack([np.asarray(o[k]) for o in window])[None] for k in keys}
+            self.queue.extend(self(stacked, [instruction])[0])
+        return self.queue.popleft()
