@@ -16,6 +16,7 @@ MAX_STEP = 0.7          # fraction of the action range the expert ever uses per 
 YAW_GAIN, MIN_YAW_STEP = 0.35, 0.02
 CLOSE_STEPS, OPEN_STEPS = 4, 3
 DRAWER_YAW = np.pi / 2 - 1e-3   # just inside the yaw limit
+PUSH_LEAD = 0.03                # how far ahead of the object's contact point the pusher aims
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -199,22 +200,33 @@ class ScriptedExpert:
             return to_goal / max(np.linalg.norm(to_goal), 1e-6)
 
         def yaw():
+            # Pads flush with the cube face most nearly facing the zone: the face is at most 45 degrees off
+            # the push direction, inside the friction cone, so the cube translates instead of spinning.
             if self._push_dir is None:
                 self._push_dir = direction()
-            d = self._push_dir
-            return wrap_half_pi(np.arctan2(d[1], d[0]))
+                heading = np.arctan2(self._push_dir[1], self._push_dir[0])
+                cube_yaw = env.object_yaw(name) if env.kind(name) == "cube" else heading
+                faces = [cube_yaw + k * np.pi / 2 for k in range(4)]
+                self._push_yaw = wrap_half_pi(min(faces, key=lambda f: abs(wrap_half_pi(f - heading))))
+            return self._push_yaw
         behind = lambda: env.object_pos(name)[:2] - direction() * (contact + 0.02)
         pre_above = lambda: np.array([*behind(), Z_TRAVEL, yaw()])
         pre_low = lambda: np.array([*behind(), 0.02, yaw()])
-        goal = lambda: np.array([*(env.object_pos(zone)[:2] - direction() * contact), 0.02, yaw()])
+
+        def push():
+            # Aim a little past the contact point on the line object -> zone, re-aimed every step, so the
+            # pusher steers the object back onto the line when it drifts sideways.
+            obj = env.object_pos(name)[:2]
+            remaining = np.linalg.norm(env.object_pos(zone)[:2] - obj)
+            return np.array([*(obj + direction() * (min(PUSH_LEAD, remaining) - contact)), 0.02, yaw()])
 
         def aligned():
             # The pusher must stay on the line through the object towards the zone.
             rel = self._ee_pose()[:2] - env.object_pos(name)[:2]
             d = direction()
             lateral = abs(rel[0] * d[1] - rel[1] * d[0])
-            return lateral < 0.012 and rel @ d < 0
-        return [(pre_above, 1.0, 0.01, 0, None), (pre_low, 1.0, 0.005, 0, None), (goal, 1.0, 0.005, 0, aligned)]
+            return lateral < 0.02 and rel @ d < 0
+        return [(pre_above, 1.0, 0.01, 0, None), (pre_low, 1.0, 0.005, 0, None), (push, 1.0, 0.005, 0, aligned)]
 
     def _open_drawer(self):
         env = self.env

@@ -238,9 +238,8 @@ def _pretrain_suite() -> list[Task]:
                      for t in ("bowl", "plate")]
                     + [([Subtask("stack", a, b)], closed) for a, b in
                        (("red cube", "blue cube"), ("blue cube", "yellow cube"), ("yellow cube", "red cube"))]),
-        "scene_b": ([cube("green", (-0.14, 0.0)), can("white", (0.0, -0.1)), cube("purple", (0.15, 0.0)),
-                     fixed("basket", (-0.1, 0.15), "brown"), fixed("zone", (0.12, 0.15), "blue",
-                                                                     name="blue zone")],
+        "scene_b": ([cube("green", (-0.14, 0.02)), can("white", (-0.17, -0.12)), cube("purple", (0.14, 0.02)),
+                     fixed("basket", (0.01, -0.12), "brown"), fixed("zone", (0.0, 0.16), "blue", name="blue zone")],
                     [([pick(o, "basket")], closed) for o in ("green cube", "white can", "purple cube")]
                     + [([Subtask("push", o, "blue zone")], closed) for o in ("green cube", "purple cube")]
                     + [([Subtask("stack", "purple cube", "green cube")], closed),
