@@ -5,7 +5,7 @@ import torch
 from vlaos_core.model import pretrain as pretrain_module
 from vlaos_core.model.backbone import SIZES, VLM, VLMConfig, load_vlm, param_table, save_vlm, vlm_contexts
 from vlaos_core.model.pretrain import (CaptionSet, PretrainConfig, adapt_vocabulary, caption_loss, describe_frame,
-                                       pretrained_vlm, scene_captions)
+                                       init_from_pretrained, pretrained_vlm, scene_captions)
 from vlaos_core.model.tokenizer import Tokenizer
 
 VOCAB = 60
@@ -260,6 +260,20 @@ def test_pretrained_vlm_learns_is_cached_and_takes_any_tokenizer(demo_file, tmp_
     torch.testing.assert_close(outs[0].hidden, outs[1].hidden)  # ... same model
     with pytest.raises(ValueError, match="loc grid"):
         adapt_vocabulary(vlm, caption_tok, Tokenizer.fit(["x"], loc_grid=8))
+
+    # What a VLA does with it: its own VLM (vocab = its tokenizer) initialised in place, from the cache.
+    fresh = VLM(VLMConfig(**{**TINY, "vocab_size": downstream.vocab_size}))
+    own_rows = fresh.decoder.embed_tokens.weight.detach().clone()
+    init_from_pretrained(fresh, downstream, data, pcfg=pcfg, cache_dir=tmp_path, progress=False)
+    for key, value in fresh.state_dict().items():
+        if key != "decoder.embed_tokens.weight":
+            assert torch.equal(value, adapted.state_dict()[key]), key
+    known = torch.tensor([p in caption_tok.piece_to_id for p in downstream.id_to_piece])
+    rows = fresh.decoder.embed_tokens.weight.detach()
+    assert torch.equal(rows[known], adapted.decoder.embed_tokens.weight[known])
+    assert torch.equal(rows[~known], own_rows[~known])
+    with pytest.raises(ValueError, match="vocab_size=tokenizer.vocab_size"):
+        init_from_pretrained(VLM(cfg), downstream, data, pcfg=pcfg, cache_dir=tmp_path, progress=False)
 
 
 def test_pretraining_needs_annotations_and_matching_frames(tmp_path, demo_file):

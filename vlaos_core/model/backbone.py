@@ -291,6 +291,14 @@ class VLM(nn.Module):
     def lm_logits(self, hidden):
         return self.decoder.logits(hidden)
 
+    def vocabulary_keys(self) -> list[str]:
+        """State-dict keys of the tensors indexed by token id (embedding, an untied LM head)."""
+        if self.cfg.decoder == "kit":
+            return ["decoder.embed_tokens.weight"]
+        hf = self.decoder.model
+        tables = {id(hf.get_input_embeddings().weight), id(hf.get_output_embeddings().weight)}
+        return [name for name, p in self.named_parameters(remove_duplicate=False) if id(p) in tables]
+
     def _check_inputs(self, images, text_ids, text_mask):
         c = self.cfg
         expected = f"float images [B, N, 3, {c.image_size}, {c.image_size}] in [0, 1] with N <= {c.max_images}"

@@ -165,25 +165,26 @@ def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None
     return vlm.cpu().eval(), tokenizer, losses
 
 
-def adapt_vocabulary(vlm: VLM, src: Tokenizer, dst: Tokenizer) -> VLM:
-    """A copy of `vlm` indexed by `dst`'s ids: every vocabulary-sized tensor (embedding, untied LM head) keeps
-    the rows of pieces both tokenizers know; pieces only `dst` has keep their fresh initialisation."""
+def adapt_vocabulary(vlm: VLM, src: Tokenizer, dst: Tokenizer, into: VLM | None = None) -> VLM:
+    """`vlm`'s weights indexed by `dst`'s ids, written into `into` (or a new VLM): every vocabulary-sized
+    tensor (embedding, an untied LM head) takes the rows of pieces both tokenizers know; pieces only `dst`
+    has keep `into`'s initialisation."""
     if src.loc_grid != dst.loc_grid:
         raise ValueError(f"tokenizers disagree on the loc grid: {src.loc_grid} vs {dst.loc_grid}")
-    out = VLM(dataclasses.replace(vlm.cfg, vocab_size=dst.vocab_size))
+    out = into if into is not None else VLM(dataclasses.replace(vlm.cfg, vocab_size=dst.vocab_size))
     shared = [(i, src.piece_to_id[p]) for i, p in enumerate(dst.id_to_piece) if p in src.piece_to_id]
     dst_rows, src_rows = (torch.tensor(x) for x in zip(*shared))
-    state = out.state_dict()
+    state = {key: value.clone() for key, value in out.state_dict().items()}
+    vocabulary = set(vlm.vocabulary_keys())
     for key, value in vlm.state_dict().items():
-        if value.shape == state[key].shape:
-            state[key] = value
-        elif value.shape[0] == src.vocab_size and state[key].shape[0] == dst.vocab_size:
-            state[key] = state[key].clone()
+        if key in vocabulary:
             state[key][dst_rows] = value[src_rows]
+        elif value.shape == state[key].shape:
+            state[key] = value
         else:
             raise ValueError(f"{key}: shape {list(value.shape)} does not fit {list(state[key].shape)}")
     out.load_state_dict(state)
-    return out.eval()
+    return out.eval() if into is None else out
 
 
 def cache_path(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, cache_dir=None) -> Path:
@@ -192,30 +193,44 @@ def cache_path(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, cache_dir
     return Path(cache_dir or DEFAULT_CACHE) / f"{cfg.size}-{hashlib.sha256(key.encode()).hexdigest()[:12]}.pt"
 
 
-def pretrained_vlm(cfg: VLMConfig, source, steps: int | None = None, tokenizer: Tokenizer | None = None,
-                   pcfg: PretrainConfig | None = None, cache_dir=None, device=None, progress: bool = True) -> VLM:
-    """The pretrained VLM for `cfg`: loaded from the cache if this (config, data, steps) was trained before,
-    else pretrained now and cached. `source`: a demo HDF5 path (with annotations) or a CaptionSet.
-    With `tokenizer`, the result takes its ids (vocab_size = tokenizer.vocab_size)."""
-    pcfg = pcfg or PretrainConfig()
-    if steps is not None:
-        pcfg = dataclasses.replace(pcfg, steps=steps)
+def _load_or_pretrain(cfg: VLMConfig, source, pcfg: PretrainConfig, cache_dir, device, progress):
+    """-> (the pretrained VLM in the caption vocabulary, the caption tokenizer), from the cache when present."""
     data = source if isinstance(source, CaptionSet) else scene_captions(source, pcfg.frame_stride, pcfg.seed)
     path = cache_path(cfg, data, pcfg, cache_dir)
     if path.exists():
         vlm, saved = load_vlm(path)
-        caption_tokenizer = Tokenizer.from_dict(saved["tokenizer"], where=str(path))
         if progress:
             print(f"pretrained VLM-{cfg.size}: loaded {path}", file=sys.stderr)
-    else:
-        start = time.perf_counter()
-        vlm, caption_tokenizer, losses = pretrain(cfg, data, pcfg, device, progress)
-        save_vlm(vlm, path, tokenizer=caption_tokenizer.to_dict(), losses=losses, pretrain=pcfg.to_dict(),
-                 data=data.fingerprint(), seconds=time.perf_counter() - start)
-        if progress:
-            print(f"pretrained VLM-{cfg.size}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, saved {path}",
-                  file=sys.stderr)
+        return vlm, Tokenizer.from_dict(saved["tokenizer"], where=str(path))
+    start = time.perf_counter()
+    vlm, caption_tokenizer, losses = pretrain(cfg, data, pcfg, device, progress)
+    save_vlm(vlm, path, tokenizer=caption_tokenizer.to_dict(), losses=losses, pretrain=pcfg.to_dict(),
+             data=data.fingerprint(), seconds=time.perf_counter() - start)
+    if progress:
+        print(f"pretrained VLM-{cfg.size}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, saved {path}", file=sys.stderr)
+    return vlm, caption_tokenizer
+
+
+def pretrained_vlm(cfg: VLMConfig, source, steps: int | None = None, tokenizer: Tokenizer | None = None,
+                   pcfg: PretrainConfig | None = None, cache_dir=None, device=None, progress: bool = True) -> VLM:
+    """The pretrained VLM for `cfg`: loaded from the cache if this (config, data, pretraining config) was
+    trained before, else pretrained now and cached. `source`: a demo HDF5 path (with annotations) or a
+    CaptionSet. With `tokenizer`, the result takes its ids (vocab_size = tokenizer.vocab_size)."""
+    pcfg = dataclasses.replace(pcfg or PretrainConfig(), **({} if steps is None else {"steps": steps}))
+    vlm, caption_tokenizer = _load_or_pretrain(cfg, source, pcfg, cache_dir, device, progress)
     return vlm if tokenizer is None else adapt_vocabulary(vlm, caption_tokenizer, tokenizer)
+
+
+def init_from_pretrained(vlm: VLM, tokenizer: Tokenizer, source, steps: int | None = None,
+                         pcfg: PretrainConfig | None = None, cache_dir=None, device=None, progress: bool = True) -> VLM:
+    """Initialise `vlm` (e.g. a VLA's `model.vlm`, built with vocab_size = tokenizer.vocab_size) in place from
+    the pretrained VLM of its config; token rows the captions never used keep `vlm`'s own initialisation."""
+    if vlm.cfg.vocab_size != tokenizer.vocab_size:
+        raise ValueError(f"vlm.cfg.vocab_size = {vlm.cfg.vocab_size} but the tokenizer has {tokenizer.vocab_size} "
+                         f"ids; build the VLM with vocab_size=tokenizer.vocab_size")
+    pcfg = dataclasses.replace(pcfg or PretrainConfig(), **({} if steps is None else {"steps": steps}))
+    pretrained, caption_tokenizer = _load_or_pretrain(vlm.cfg, source, pcfg, cache_dir, device, progress)
+    return adapt_vocabulary(pretrained, caption_tokenizer, tokenizer, into=vlm)
 
 
 def main(argv: list[str]) -> int:
