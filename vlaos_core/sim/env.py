@@ -79,6 +79,7 @@ class TabletopEnv(dm_env.Environment):
         self.perturber = perturb.Perturber(self.model, self._prop_geoms, self._graspable,
                                            [self._id("geom", "table"), self._id("geom", "floor")])
         self._renderer = None
+        self._physics_version, self._pad_cache_key, self._pad_cache = 0, -1, set()
         self.seed = None
         self._episode_over = True
         self._reset_rng = np.random.default_rng(0)   # seeds for reset() without an explicit seed
@@ -161,6 +162,7 @@ class TabletopEnv(dm_env.Environment):
         mujoco.mj_forward(self.model, d)
         mujoco.mj_step(self.model, d, nstep=SETTLE_PHYSICS_STEPS)   # let resting contacts settle
         d.time = 0.0
+        self._physics_version += 1
         self._step_count = 0
         self._subtasks_done = 0
         self._episode_over = False
@@ -178,6 +180,7 @@ class TabletopEnv(dm_env.Environment):
         self._gripper_cmd = 1.0 if action[4] > 0 else -1.0
         self._write_ctrl()
         mujoco.mj_step(self.model, self.data, nstep=PHYSICS_STEPS_PER_CONTROL)
+        self._physics_version += 1
         self._step_count += 1
         plan = self.task.plan
         if self._subtasks_done < len(plan) and self.subtask_done(plan[self._subtasks_done]):
@@ -246,8 +249,8 @@ class TabletopEnv(dm_env.Environment):
     def _free_spot(self, rng, placed, radius):
         """A table spot clear of the task's props (and the drawer's sweep), for a distractor."""
         for _ in range(500):
-            xy = rng.uniform([-0.24, -0.16], [0.24, 0.2])
-            clear = all(np.linalg.norm(xy - other) > radius + r + 0.03 for other, r in placed)
+            xy = rng.uniform([-0.27, -0.2], [0.27, 0.27])
+            clear = all(np.linalg.norm(xy - other) > radius + r + 0.02 for other, r in placed)
             if clear and not self._in_drawer_sweep(xy, radius):
                 return xy
         raise RuntimeError(f"task {self.task.name}: no free table spot for a distractor; use fewer distractors")
@@ -346,6 +349,7 @@ class TabletopEnv(dm_env.Environment):
         self._episode_over = bool(state[8])
         mujoco.mj_setState(self.model, self.data, state[len(_HEADER):], _MJ_STATE)
         mujoco.mj_forward(self.model, self.data)
+        self._physics_version += 1
 
     # ------------------------------------------------------------------ task progress
     def subtask_index(self) -> int:
@@ -414,21 +418,26 @@ class TabletopEnv(dm_env.Environment):
     def handle_pos(self) -> np.ndarray:
         return self.data.site_xpos[self._handle_site].copy()
 
+    def _props_between_pads(self) -> set:
+        """Ids of props in contact with both finger pads, computed once per physics state."""
+        if self._pad_cache_key != self._physics_version:
+            d = self.data
+            pairs = d.contact.geom[: d.ncon]
+            props = self._geom_to_prop[pairs]
+            touching = []
+            for pad in self._pads:
+                hits = np.concatenate([props[pairs[:, 1] == pad, 0], props[pairs[:, 0] == pad, 1]])
+                touching.append(set(hits.tolist()))
+            self._pad_cache = (touching[0] & touching[1]) - {-1}
+            self._pad_cache_key = self._physics_version
+        return self._pad_cache
+
     def touching_both_pads(self, name: str) -> bool:
-        d = self.data
-        if d.ncon == 0:
-            return False
-        pairs = d.contact.geom[: d.ncon]
-        geoms = self._prop_geoms[name]
-        touches = [np.any(np.isin(pairs[:, 0], geoms) & (pairs[:, 1] == pad)
-                          | np.isin(pairs[:, 1], geoms) & (pairs[:, 0] == pad)) for pad in self._pads]
-        return bool(touches[0] and touches[1])
+        return self.object_ids[name] in self._props_between_pads()
 
     def grasped_object(self) -> str | None:
-        for name in self.object_names:
-            if self._kind[name] in scene.GRASPABLE_KINDS + ("cabinet",) and self.touching_both_pads(name):
-                return name
-        return None
+        held = sorted(self._props_between_pads())
+        return self.object_names[held[0]] if held else None
 
     @property
     def controller_target(self) -> np.ndarray:

@@ -1,0 +1,113 @@
+"""`python -m vlaos_core bench sim`: scripted-expert success per task and suite, and simulator throughput.
+
+Expert success runs with rendering off (the expert reads privileged state); throughput is timed on one
+process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
+whole scripted demonstrations (reset + expert + both cameras every step).
+"""
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from . import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
+
+
+def run_expert(env, expert, seed: int) -> tuple[bool, int, float]:
+    """One scripted episode; returns (success, steps, seconds spent inside env.step)."""
+    ts = env.reset(seed=seed)
+    expert.reset()
+    steps, step_time = 0, 0.0
+    while not ts.last():
+        action = expert.act(ts)
+        start = time.perf_counter()
+        ts = env.step(action)
+        step_time += time.perf_counter() - start
+        steps += 1
+    return env.success(), steps, step_time
+
+
+def expert_success(suites, episodes: int, progress) -> tuple[dict, float]:
+    report, total_steps, total_time = {}, 0, 0.0
+    for suite in suites:
+        per_task = {}
+        for task in get_suite(suite):
+            env = make_env(task, EnvConfig())
+            env.render_observations = False
+            expert = ScriptedExpert(env)
+            successes = 0
+            for seed in range(episodes):
+                ok, steps, seconds = run_expert(env, expert, seed)
+                successes += ok
+                total_steps += steps
+                total_time += seconds
+                progress.update(1)
+            env.close()
+            per_task[task.name] = successes / episodes
+        rates = list(per_task.values())
+        report[suite] = {"tasks": len(per_task), "expert_success": float(np.mean(rates)),
+                         "min_task_success": float(np.min(rates)), "per_task": per_task}
+    return report, total_steps / max(total_time, 1e-9)
+
+
+def throughput(episodes: int) -> dict:
+    """Rendered throughput on a long-horizon task (the heaviest scenes)."""
+    task = get_suite("long")[-1]
+    env = make_env(task, EnvConfig(image_size=64, cameras=("agentview", "eye_in_hand")))
+    expert = ScriptedExpert(env)
+    run_expert(env, expert, seed=10_000)             # warm up the GL context and caches
+    steps, step_time = 0, 0.0
+    start = time.perf_counter()
+    for i in range(episodes):
+        _, n, seconds = run_expert(env, expert, seed=10_001 + i)
+        steps += n
+        step_time += seconds
+    demo_time = time.perf_counter() - start
+    renders = 200
+    start = time.perf_counter()
+    for _ in range(renders):
+        env.render("agentview")
+    render_ms = (time.perf_counter() - start) / renders * 1e3
+    env.close()
+    return {"control_steps_per_s_2cam_64px": steps / step_time, "ms_per_render_64px": render_ms,
+            "demos_per_s": episodes / demo_time}
+
+
+def print_table(result: dict) -> None:
+    print(f"{'suite':<10} {'tasks':>5} {'mean':>7} {'min':>7}")
+    for suite, r in result["suites"].items():
+        print(f"{suite:<10} {r['tasks']:>5} {r['expert_success']:>7.3f} {r['min_task_success']:>7.3f}")
+        for name, rate in r["per_task"].items():
+            if rate < 0.98:
+                print(f"    below 0.98: {name} {rate:.2f}")
+    for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px",
+                "demos_per_s"):
+        print(f"{key:<32} {result[key]:10.2f}")
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="python -m vlaos_core bench sim", description=__doc__)
+    parser.add_argument("--episodes-per-task", type=int, default=10, help="seeds 0..K-1 per task")
+    parser.add_argument("--suites", nargs="+", default=list_suites(), help=f"subset of {list_suites()}")
+    parser.add_argument("--throughput-episodes", type=int, default=5,
+                        help="rendered scripted episodes timed for the throughput numbers")
+    parser.add_argument("--json", action="store_true", help="print the report as one JSON line (last line)")
+    args = parser.parse_args(argv)
+    if args.episodes_per_task < 1 or args.throughput_episodes < 1:
+        parser.error("--episodes-per-task and --throughput-episodes must be >= 1")
+    for suite in args.suites:
+        get_suite(suite)    # unknown names fail here with the list of valid suites
+    n_episodes = sum(len(get_suite(s)) for s in args.suites) * args.episodes_per_task
+    with tqdm(total=n_episodes, desc="expert episodes", file=sys.stderr) as progress:
+        suites, physics_rate = expert_success(args.suites, args.episodes_per_task, progress)
+    result = {"suites": suites, "control_steps_per_s_physics": physics_rate, **throughput(args.throughput_episodes)}
+    if args.json:
+        for suite, r in suites.items():
+            print(f"{suite}: {r['tasks']} tasks, expert success mean {r['expert_success']:.3f}, "
+                  f"min {r['min_task_success']:.3f}")
+        print(json.dumps(result))
+    else:
+        print_table(result)
+    return 0
