@@ -276,6 +276,22 @@ def test_pretrained_vlm_learns_is_cached_and_takes_any_tokenizer(demo_file, tmp_
         init_from_pretrained(VLM(cfg), downstream, data, pcfg=pcfg, cache_dir=tmp_path, progress=False)
 
 
+def test_held_out_episodes_get_a_localisation_report(demo_file, tmp_path):
+    one = scene_captions(demo_file, frame_stride=4)
+    n = len(one.frames)
+    two = CaptionSet(np.concatenate([one.frames, one.frames[::-1]]), one.captions + one.captions[::-1],
+                     one.loc_grid, np.repeat([0, 1], n))
+    pcfg = PretrainConfig(steps=3, batch_size=4, holdout_every=2)
+    _, _, record = pretrain_module.pretrain(VLMConfig(**TINY), two, pcfg, progress=False)
+    report = record["heldout"]
+    assert report["frames"] == n  # episode 1 only
+    for key in ("loc_accuracy", "loc_accuracy_other_image"):
+        assert 0.0 <= report[key] <= 1.0
+    assert 0.0 <= report["loc_cell_error"] <= one.loc_grid - 1
+    _, _, record = pretrain_module.pretrain(VLMConfig(**TINY), one, pcfg, progress=False)
+    assert record["heldout"] is None  # a single episode cannot be held out
+
+
 def test_pretraining_needs_annotations_and_matching_frames(tmp_path, demo_file):
     from vlaos_core.demos import DemoFormatError, collect
     from vlaos_core.sim import EnvConfig, get_suite

@@ -83,7 +83,7 @@ def test_save_load_round_trip_and_bad_files(tok, tmp_path):
         assert loaded.encode(text) == tok.encode(text)
 
     (tmp_path / "other.json").write_text(json.dumps({"format": "something/9"}))
-    with pytest.raises(ValueError, match="expected a tokenizer file"):
+    with pytest.raises(ValueError, match="expected a tokenizer with format"):
         Tokenizer.load(tmp_path / "other.json")
     (tmp_path / "broken.json").write_text("{not json")
     with pytest.raises(ValueError, match="not a tokenizer JSON"):

@@ -45,6 +45,7 @@ class PretrainConfig:
     grad_clip: float = 1.0
     frame_stride: int = 2      # caption every k-th frame of each demo
     max_caption_len: int = 96
+    holdout_every: int = 10    # every k-th episode is held out to measure localisation (0: none)
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -56,9 +57,14 @@ class CaptionSet:
     frames: np.ndarray         # uint8 [N, H, W, 3], upright agentview frames
     captions: list             # N strings
     loc_grid: int              # P of the captions' <loc_i> tokens
+    episode: np.ndarray | None = None  # int [N]: which demo each frame came from (None: all one episode)
+
+    def episodes(self) -> np.ndarray:
+        return np.zeros(len(self.frames), np.int64) if self.episode is None else np.asarray(self.episode)
 
     def fingerprint(self) -> str:
         h = hashlib.sha256(np.ascontiguousarray(self.frames).tobytes())
+        h.update(self.episodes().astype(np.int64).tobytes())
         h.update("\n".join(self.captions).encode())
         h.update(str(self.loc_grid).encode())
         return h.hexdigest()[:16]
@@ -97,9 +103,9 @@ def scene_captions(demo_path, frame_stride: int = 2, seed: int = 0) -> CaptionSe
     if frame_stride < 1:
         raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
     rng = np.random.default_rng(seed)
-    frames, captions, grid = [], [], None
+    frames, captions, episode, grid = [], [], [], None
     with DemoFile(demo_path) as f:
-        for name in f.demo_names:
+        for index, name in enumerate(f.demo_names):
             ann = f.annotations(name)  # a clear DemoFormatError if the file was collected with --no-annotate
             rgb = f.demo(name)["obs"]["agentview_rgb"]
             P, size = int(ann["P"]), int(ann["image_size"])
@@ -108,9 +114,10 @@ def scene_captions(demo_path, frame_stride: int = 2, seed: int = 0) -> CaptionSe
             grid = P
             for t in range(0, len(rgb), frame_stride):
                 frames.append(rgb[t])
+                episode.append(index)
                 captions.append(describe_frame(ann["object_names"], ann["bboxes_px"][t], ann["flow_px"][t, 0],
                                                size, P, rng))
-    return CaptionSet(np.stack(frames), captions, grid)
+    return CaptionSet(np.stack(frames), captions, grid, np.array(episode))
 
 
 def caption_loss(vlm: VLM, images, ids, mask):
@@ -121,6 +128,36 @@ def caption_loss(vlm: VLM, images, ids, mask):
     return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), targets.reshape(-1), ignore_index=-100)
 
 
+@torch.no_grad()
+def localisation_report(vlm: VLM, tokenizer: Tokenizer, frames: np.ndarray, captions: list, batch_size: int = 64):
+    """Teacher-forced reading of the captions' loc tokens: exact-cell accuracy and mean cell error (Chebyshev,
+    in grid cells) of the best loc token, with the true images and with every caption paired with another
+    frame's image (a model that does not look gets the same score both ways)."""
+    P = tokenizer.loc_grid
+    lo, hi = tokenizer.loc_id(0), tokenizer.loc_id(P * P - 1)
+    ids, mask = tokenizer.encode_batch(captions)
+    device = next(vlm.parameters()).device
+    report = {"frames": len(captions)}
+    own = np.arange(len(frames))
+    for label, order in (("", own), ("_other_image", np.roll(own, len(frames) // 2))):
+        hits, errors = [], []
+        for start in range(0, len(captions), batch_size):
+            rows = slice(start, start + batch_size)
+            images = torch.from_numpy(frames[order[rows]]).to(device).permute(0, 3, 1, 2)[:, None].float() / 255
+            out = vlm(images, ids[rows].to(device), mask[rows].to(device))
+            n = out.image_tokens
+            logits = vlm.lm_logits(out.hidden[:, n:n + ids.shape[1] - 1]).cpu()
+            target = ids[rows, 1:]
+            is_loc = (target >= lo) & (target <= hi) & mask[rows, 1:]
+            guess = logits[..., lo:hi + 1].argmax(-1)[is_loc]
+            truth = target[is_loc] - lo
+            hits.append(guess == truth)
+            errors.append(torch.maximum((guess // P - truth // P).abs(), (guess % P - truth % P).abs()))
+        report[f"loc_accuracy{label}"] = torch.cat(hits).float().mean().item()
+        report[f"loc_cell_error{label}"] = torch.cat(errors).float().mean().item()
+    return report
+
+
 def warmup_cosine(step: int, total: int, warmup: int) -> float:
     if step < warmup:
         return (step + 1) / warmup
@@ -128,7 +165,10 @@ def warmup_cosine(step: int, total: int, warmup: int) -> float:
 
 
 def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None, progress: bool = True):
-    """Train a fresh VLM on the captions. -> (VLM on CPU, the caption Tokenizer, per-step losses)."""
+    """Train a fresh VLM on the captions (less every `holdout_every`-th episode).
+
+    -> (VLM on CPU, the caption Tokenizer, record {"losses": per step, "heldout": localisation_report or None}).
+    """
     from tqdm import tqdm
 
     if data.frames.ndim != 4 or data.frames.shape[1:] != (cfg.image_size, cfg.image_size, 3):
@@ -138,8 +178,14 @@ def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None
     torch.manual_seed(pcfg.seed)
     tokenizer = Tokenizer.fit(data.captions, data.loc_grid)
     vlm = VLM(dataclasses.replace(cfg, vocab_size=tokenizer.vocab_size)).to(device).train()
-    ids, mask = tokenizer.encode_batch(data.captions, max_len=pcfg.max_caption_len)
-    frames = torch.from_numpy(data.frames)
+    episode = data.episodes()
+    every = pcfg.holdout_every
+    held = episode % every == every - 1 if every else np.zeros(len(episode), bool)
+    if held.all():
+        held[:] = False  # too few episodes to hold one out: train on all, report nothing
+    train_rows = np.flatnonzero(~held)
+    ids, mask = tokenizer.encode_batch([data.captions[i] for i in train_rows], max_len=pcfg.max_caption_len)
+    frames = torch.from_numpy(data.frames[train_rows])
 
     decay = [p for p in vlm.parameters() if p.dim() >= 2]
     no_decay = [p for p in vlm.parameters() if p.dim() < 2]  # norms and biases, as usual
@@ -162,7 +208,12 @@ def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None
         sched.step()
         losses.append(loss.item())
         bar.set_postfix(loss=f"{losses[-1]:.3f}")
-    return vlm.cpu().eval(), tokenizer, losses
+    vlm.eval()
+    heldout = None
+    if held.any():
+        held_captions = [data.captions[i] for i in np.flatnonzero(held)]
+        heldout = localisation_report(vlm, tokenizer, data.frames[held], held_captions)
+    return vlm.cpu(), tokenizer, {"losses": losses, "heldout": heldout}
 
 
 def adapt_vocabulary(vlm: VLM, src: Tokenizer, dst: Tokenizer, into: VLM | None = None) -> VLM:
@@ -203,11 +254,13 @@ def _load_or_pretrain(cfg: VLMConfig, source, pcfg: PretrainConfig, cache_dir, d
             print(f"pretrained VLM-{cfg.size}: loaded {path}", file=sys.stderr)
         return vlm, Tokenizer.from_dict(saved["tokenizer"], where=str(path))
     start = time.perf_counter()
-    vlm, caption_tokenizer, losses = pretrain(cfg, data, pcfg, device, progress)
-    save_vlm(vlm, path, tokenizer=caption_tokenizer.to_dict(), losses=losses, pretrain=pcfg.to_dict(),
-             data=data.fingerprint(), seconds=time.perf_counter() - start)
+    vlm, caption_tokenizer, record = pretrain(cfg, data, pcfg, device, progress)
+    save_vlm(vlm, path, tokenizer=caption_tokenizer.to_dict(), pretrain=pcfg.to_dict(), data=data.fingerprint(),
+             seconds=time.perf_counter() - start, **record)
     if progress:
-        print(f"pretrained VLM-{cfg.size}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, saved {path}", file=sys.stderr)
+        losses = record["losses"]
+        print(f"pretrained VLM-{cfg.size}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, held out "
+              f"{record['heldout']}, saved {path}", file=sys.stderr)
     return vlm, caption_tokenizer
 
 
@@ -258,9 +311,11 @@ def main(argv: list[str]) -> int:
     checkpoints = sorted({0, len(losses) // 4, len(losses) // 2, 3 * len(losses) // 4, len(losses) - 1})
     print("loss by step: " + ", ".join(f"{s}: {losses[s]:.3f}" for s in checkpoints))
     print(json.dumps({"size": args.size, "steps": len(losses), "batch_size": pcfg.batch_size,
-                      "train_seconds": round(saved["seconds"], 1), "wall_seconds": round(time.perf_counter() - start, 1),
+                      "train_seconds": round(saved["seconds"], 1),
+                      "wall_seconds": round(time.perf_counter() - start, 1),
                       "samples_per_s": round(len(losses) * pcfg.batch_size / saved["seconds"], 1),
-                      "first_loss": losses[0], "last_loss": losses[-1], "cache": str(path)}))
+                      "first_loss": losses[0], "last_loss": losses[-1], "heldout": saved["heldout"],
+                      "cache": str(path)}))
     return 0
 
 
