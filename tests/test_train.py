@@ -266,15 +266,19 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
     assert trainer.main([*common, "--out", str(tmp_path / "ie"), "--paradigm", "I-E", "--plan", "L,V"]) == 0
     summary = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert summary["step"] == 4 and {"lang", "visual", "action"} <= summary["metrics"].keys()
-    assert Tokenizer.load(tmp_path / "ie" / "tokenizer.json").loc_grid == 4
+    tokenizer = Tokenizer.load(tmp_path / "ie" / "tokenizer.json")
+    assert tokenizer.loc_grid == 4
     config = json.loads((tmp_path / "ie" / "config.json").read_text())
     assert config["model"]["paradigm"] == "I-E" and config["data"]["plans"] == ["L", "V"]
+    longest = max(len(tokenizer.encode(text)) for text in text_corpus(data)[0] if text.startswith("TASK"))
+    assert config["model"]["lang_max_len"] == longest  # the plan budget defaults to the longest label
 
     bad = [(["--paradigm", "A", "--plan", "L"], "VLAConfig.plans=('L',)"),
            (["--paradigm", "X"], "VLAConfig.paradigm='X'"),
            (["--paradigm", "I-I", "--plan", "L,Q"], "unknown 'Q'"),
            (["--image-size", "10"], "VLAConfig.image_size=10: expected a multiple of loc_grid=4"),
-           (["--steps", "0"], "TrainConfig.steps=0")]
+           (["--steps", "0"], "TrainConfig.steps=0"),
+           (["--paradigm", "I-I", "--plan", "L", "--lang-max-len", "3"], "--lang-max-len=3 is shorter than")]
     for args, message in bad:
         assert trainer.main([*common, "--out", str(tmp_path / "bad"), *args]) == 2
         assert message in capsys.readouterr().err

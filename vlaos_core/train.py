@@ -11,8 +11,8 @@ steps, so W processes with per-process batch b see, step for step, exactly the s
 with batch W*b. The data position is therefore just (epoch, batch within the epoch).
 
 Resume. `<out_dir>/checkpoint.pt` holds the model, optimiser, EMA, every rank's RNG states (python, numpy,
-torch, CUDA), the data position, the step and the run's signature (train config without run-control
-fields, model config, data config, world size, dataset length). The learning-rate schedule is a pure
+torch, CUDA), the `Position` (step, data position, the unlogged loss sums) and the run's signature (train
+config without run-control fields, model config, data config, data files, dataset length, world size). The learning-rate schedule is a pure
 function of the step (`lr_at`), so the step is the scheduler's whole state. Training 2N steps equals
 training N, stopping (`stop_at`, a crash, SIGKILL) and resuming to 2N, bitwise on CPU. A checkpoint whose
 signature differs refuses to load and names the differing fields. Checkpoints are written to a temp file
@@ -29,7 +29,7 @@ import os
 import random
 import sys
 import time
-from dataclasses import asdict, dataclass, is_dataclass, replace
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -84,6 +84,7 @@ class TrainResult:
     step: int                 # the step training ended at (== cfg.steps unless stop_at)
     start_step: int           # > 0 when this invocation resumed a checkpoint
     wall_time_s: float        # this invocation, setup included
+    cpu_time_s: float         # this process's CPU time in this invocation (robust to a busy shared machine)
     samples_per_s: float      # global samples per second of training in this invocation
     final_loss: float         # mean loss over the last log window
     metrics: dict             # the last metrics.jsonl record
@@ -239,74 +240,94 @@ def _trim_metrics(path: Path, last_step: int) -> None:
         _atomic_write(path, lambda f: f.write("".join(line + "\n" for line in keep).encode()))
 
 
+@dataclass
+class Position:
+    """Where a run is, besides its modules: what a checkpoint restores along with weights and RNG states."""
+    step: int = 0
+    epoch: int = 0
+    batch_in_epoch: int = 0
+    loss_sums: dict = field(default_factory=dict)  # since the last log line, so resumed logs match too
+    window_steps: int = 0
+
+
+def run_signature(model, dataset, cfg: TrainConfig, world: int) -> dict:
+    """What must match for a checkpoint to be resumed: everything that changes the computation."""
+    paths = getattr(dataset, "paths", None)
+    return {"train": {k: v for k, v in as_plain(cfg).items() if k not in RUN_CONTROL_FIELDS},
+            "model": as_plain(getattr(model, "cfg", None)), "data": as_plain(getattr(dataset, "cfg", None)),
+            "data_files": [str(Path(p).resolve()) for p in paths] if paths else None,
+            "dataset_len": len(dataset), "world_size": world}
+
+
+def _resume(ckpt_path: Path, signature: dict, model, optimizer, ema, rank: int, device) -> Position:
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    diff = signature_diff(ckpt["signature"], signature)
+    if diff:
+        raise ValueError(f"{ckpt_path} was written by another run configuration; differing fields: "
+                         f"{'; '.join(diff)}. Use another out_dir or the original configuration.")
+    model.load_state_dict(ckpt["model"])
+    optimizer.load_state_dict(ckpt["optimizer"])
+    if ema is not None:
+        ema.shadow = {k: v.to(device) for k, v in ckpt["ema"].items()}
+    _set_rng_state(ckpt["rng"][rank])
+    position = Position(**ckpt["position"])
+    position.loss_sums = {k: v.to(device) for k, v in position.loss_sums.items()}
+    return position
+
+
+def _save(ckpt_path: Path, model, optimizer, ema, position: Position, signature: dict, stats, cfg, rank, world):
+    """Collective under DDP (every rank's RNG state is gathered); rank 0 writes."""
+    rng = [None] * world
+    if world > 1:
+        dist.all_gather_object(rng, _rng_state())
+    else:
+        rng = [_rng_state()]
+    if rank == 0:
+        save_checkpoint(ckpt_path, {
+            "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+            "ema": ema.state_dict() if ema is not None else None, "rng": rng, "step": position.step,
+            "position": {**asdict(position), "loss_sums": {k: v.cpu() for k, v in position.loss_sums.items()}},
+            "schedule": {"step": position.step, "lr": lr_at(max(position.step - 1, 0), cfg)},
+            "signature": signature, "norm_stats": as_plain(stats), "train_config": as_plain(cfg)})
+    if world > 1:
+        dist.barrier()
+
+
+def _write_run_files(out_dir: Path, signature: dict, cfg: TrainConfig, stats, start_step: int) -> Path:
+    _write_json(out_dir / "config.json", {**signature, "train": as_plain(cfg)})
+    if stats is not None:
+        _write_json(out_dir / "norm_stats.json", as_plain(stats))
+    metrics_path = out_dir / "metrics.jsonl"
+    if start_step:
+        _trim_metrics(metrics_path, start_step)
+    else:
+        metrics_path.unlink(missing_ok=True)
+    return metrics_path
+
+
 def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
     """Train `model` on `dataset` (len() and get_batch(indices) or items) until cfg.steps (or cfg.stop_at),
-    resuming `<out_dir>/checkpoint.pt` when it exists. Under torchrun, call after init_process_group."""
-    started = time.perf_counter()
+    resuming `<out_dir>/checkpoint.pt` when it exists. Under torchrun, call after init_distributed()."""
+    started, cpu_started = time.perf_counter(), time.process_time()
     cfg.validate()
     rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
     device = _resolve_device(cfg.device)
     out_dir = Path(cfg.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path, metrics_path = out_dir / CHECKPOINT, out_dir / "metrics.jsonl"
+    ckpt_path = out_dir / CHECKPOINT
     steps_per_epoch = len(dataset) // (world * cfg.batch_size)
     if steps_per_epoch == 0:
         raise ValueError(f"the dataset has {len(dataset)} samples, fewer than one global batch "
                          f"(batch_size {cfg.batch_size} x {world} processes); lower batch_size")
-
-    data_cfg = getattr(dataset, "cfg", None)
-    signature = {"train": {k: v for k, v in as_plain(cfg).items() if k not in RUN_CONTROL_FIELDS},
-                 "model": as_plain(getattr(model, "cfg", None)), "data": as_plain(data_cfg),
-                 "world_size": world, "dataset_len": len(dataset)}
-    stats = getattr(dataset, "stats", None)
+    signature, stats = run_signature(model, dataset, cfg, world), getattr(dataset, "stats", None)
 
     model.to(device)
     optimizer = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema) if cfg.ema is not None else None
     _seed_everything(cfg.seed + rank)  # per-rank streams: dropout and noise differ between ranks, as they should
-    step, epoch, batch_in_epoch = 0, 0, 0
-    window, window_steps = {}, 0  # loss sums since the last log line: checkpointed, so logs resume exactly too
-    if ckpt_path.exists():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        diff = signature_diff(ckpt["signature"], signature)
-        if diff:
-            raise ValueError(f"{ckpt_path} was written by another run configuration; differing fields: "
-                             f"{'; '.join(diff)}. Use another out_dir or the original configuration.")
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        if ema is not None:
-            ema.shadow = {k: v.to(device) for k, v in ckpt["ema"].items()}
-        _set_rng_state(ckpt["rng"][rank])
-        step, epoch, batch_in_epoch = ckpt["step"], ckpt["data"]["epoch"], ckpt["data"]["batch"]
-        window = {k: v.to(device) for k, v in ckpt["log_window"]["sums"].items()}
-        window_steps = ckpt["log_window"]["steps"]
-    start_step = step
-
-    if rank == 0:
-        _write_json(out_dir / "config.json", {**signature, "train": as_plain(cfg)})
-        if stats is not None:
-            _write_json(out_dir / "norm_stats.json", as_plain(stats))
-        if start_step:
-            _trim_metrics(metrics_path, start_step)
-        elif metrics_path.exists():
-            metrics_path.unlink()
-
-    def checkpoint():
-        rng = [None] * world
-        if world > 1:
-            dist.all_gather_object(rng, _rng_state())
-        else:
-            rng = [_rng_state()]
-        if rank == 0:
-            save_checkpoint(ckpt_path, {
-                "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "ema": ema.state_dict() if ema is not None else None, "rng": rng,
-                "schedule": {"step": step, "lr": lr_at(max(step - 1, 0), cfg)},
-                "data": {"epoch": epoch, "batch": batch_in_epoch}, "step": step, "signature": signature,
-                "log_window": {"sums": {k: v.cpu() for k, v in window.items()}, "steps": window_steps},
-                "norm_stats": as_plain(stats), "train_config": as_plain(cfg)})
-        if world > 1:
-            dist.barrier()
+    pos = _resume(ckpt_path, signature, model, optimizer, ema, rank, device) if ckpt_path.exists() else Position()
+    start_step = pos.step
+    metrics_path = _write_run_files(out_dir, signature, cfg, stats, start_step) if rank == 0 else None
 
     net = model
     if world > 1:
@@ -315,26 +336,26 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
             model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
     fetch = _fetcher(dataset)
     end_step = cfg.stop_at or cfg.steps
-    order = epoch_order(len(dataset), epoch, cfg.seed, rank, world)
-    bar = tqdm(total=cfg.steps, initial=step, disable=not (cfg.progress and rank == 0), dynamic_ncols=True,
+    order = epoch_order(len(dataset), pos.epoch, cfg.seed, rank, world)
+    bar = tqdm(total=cfg.steps, initial=pos.step, disable=not (cfg.progress and rank == 0), dynamic_ncols=True,
                desc="train")
     window_start = loop_start = time.perf_counter()
     record = {}
     model.train()
-    while step < end_step:
-        if batch_in_epoch == steps_per_epoch:
-            epoch, batch_in_epoch = epoch + 1, 0
-            order = epoch_order(len(dataset), epoch, cfg.seed, rank, world)
-        indices = order[batch_in_epoch * cfg.batch_size:(batch_in_epoch + 1) * cfg.batch_size]
+    while pos.step < end_step:
+        if pos.batch_in_epoch == steps_per_epoch:
+            pos.epoch, pos.batch_in_epoch = pos.epoch + 1, 0
+            order = epoch_order(len(dataset), pos.epoch, cfg.seed, rank, world)
+        indices = order[pos.batch_in_epoch * cfg.batch_size:(pos.batch_in_epoch + 1) * cfg.batch_size]
         batch = {k: v.to(device, non_blocking=True) for k, v in fetch(indices).items()}
-        lr = lr_at(step, cfg)
+        lr = lr_at(pos.step, cfg)
         for group in optimizer.param_groups:
             group["lr"] = lr
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
             out = net(batch)
         loss = out["loss"]
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"loss is {loss.item()} at step {step}; the last good checkpoint is "
+            raise FloatingPointError(f"loss is {loss.item()} at step {pos.step}; the last good checkpoint is "
                                      f"{ckpt_path if ckpt_path.exists() else 'not written yet'}")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -343,31 +364,31 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
         optimizer.step()
         if ema is not None:
             ema.update(model)
-        step, batch_in_epoch = step + 1, batch_in_epoch + 1
+        pos.step, pos.batch_in_epoch, pos.window_steps = pos.step + 1, pos.batch_in_epoch + 1, pos.window_steps + 1
         for key, value in _scalar_parts(out).items():
-            window[key] = window.get(key, 0.0) + value
-        window_steps += 1
+            pos.loss_sums[key] = pos.loss_sums.get(key, 0.0) + value
         bar.update(1)
 
-        if step % cfg.log_every == 0 or step == cfg.steps:
-            keys = sorted(window)
-            means = torch.stack([window[k] for k in keys]) / window_steps
+        if pos.step % cfg.log_every == 0 or pos.step == cfg.steps:
+            keys = sorted(pos.loss_sums)
+            means = torch.stack([pos.loss_sums[k] for k in keys]) / pos.window_steps
             if world > 1:
                 dist.all_reduce(means)
                 means /= world
             elapsed = time.perf_counter() - window_start
-            record = {"step": step, "epoch": epoch, **dict(zip(keys, means.tolist())), "lr": lr,
-                      "samples_per_s": window_steps * cfg.batch_size * world / max(elapsed, 1e-9)}
+            record = {"step": pos.step, "epoch": pos.epoch, **dict(zip(keys, means.tolist())), "lr": lr,
+                      "samples_per_s": pos.window_steps * cfg.batch_size * world / max(elapsed, 1e-9)}
             if rank == 0:
                 with open(metrics_path, "a") as f:
                     f.write(json.dumps(record) + "\n")
                 bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['samples_per_s']:.0f}")
-            window, window_steps, window_start = {}, 0, time.perf_counter()
-        if step % cfg.ckpt_every == 0 or step == end_step:
-            checkpoint()
+            pos.loss_sums, pos.window_steps, window_start = {}, 0, time.perf_counter()
+        if pos.step % cfg.ckpt_every == 0 or pos.step == end_step:
+            _save(ckpt_path, model, optimizer, ema, pos, signature, stats, cfg, rank, world)
     bar.close()
-    trained = (step - start_step) * cfg.batch_size * world
-    return TrainResult(step=step, start_step=start_step, wall_time_s=time.perf_counter() - started,
+    trained = (pos.step - start_step) * cfg.batch_size * world
+    return TrainResult(step=pos.step, start_step=start_step, wall_time_s=time.perf_counter() - started,
+                       cpu_time_s=time.process_time() - cpu_started,
                        samples_per_s=trained / max(time.perf_counter() - loop_start, 1e-9),
                        final_loss=record.get("loss", float("nan")), metrics=record, checkpoint=str(ckpt_path),
                        out_dir=str(out_dir))
@@ -399,6 +420,8 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("--dropout", type=float, default=0.1)
     model.add_argument("--plan-weight", type=float, default=1.0)
     model.add_argument("--action-weight", type=float, default=1.0)
+    model.add_argument("--lang-max-len", type=int, help="language plan budget in tokens (default: longest label)")
+    model.add_argument("--visual-max-len", type=int, help="visual plan budget in tokens (default: longest label)")
     model.add_argument("--vlm", default="{}", help='JSON overrides of VLMConfig, e.g. \'{"n_layers": 2}\'')
     model.add_argument("--init-from", help="checkpoint whose weights initialise the model (H: its high level, "
                                            "from an integrated model trained with the same plans and size)")
@@ -468,6 +491,16 @@ def main(argv: list[str]) -> int:
         tokenizer = (Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists()
                      else Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid))
         dataset = DemoDataset(args.data, data_cfg, tokenizer)
+        # Plan budgets default to the longest label: a head must be able to emit its own labels.
+        budgets = {}
+        for name in ("lang", "visual"):
+            given, labels = getattr(args, f"{name}_max_len"), getattr(dataset, f"{name}_ids", None)
+            if labels is not None and given is not None and given < labels.shape[1]:
+                raise ValueError(f"--{name}-max-len={given} is shorter than the longest {name} plan label "
+                                 f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
+            if given is not None or labels is not None:
+                budgets[f"{name}_max_len"] = given or labels.shape[1]
+        model_cfg = replace(model_cfg, **budgets).validate()
         image_tokenizer = None
         if "IF" in model_cfg.plans:
             # Trained once on the training frames (rank 0 first, the others then read its cache), then frozen.
