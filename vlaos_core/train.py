@@ -458,11 +458,76 @@ def _first_image_size(path: str, view: str) -> int:
         return int(demos.demo(demos.demo_names[0])["obs"][f"{view}_rgb"].shape[1])
 
 
-def main(argv: list[str]) -> int:
-    from vlaos_core.dataset import DatasetConfig, DemoDataset, text_corpus
+@dataclass
+class BuiltRun:
+    """What `build_run` returns: a fresh model, its dataset and the configs as resolved from the data."""
+    model: torch.nn.Module
+    dataset: object          # DemoDataset
+    tokenizer: object        # Tokenizer
+    model_cfg: object        # VLAConfig: loc grid, number of views and plan budgets filled in
+    data_cfg: object         # DatasetConfig: the model's chunk, history, image size and plans
+
+
+def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: int | None = None,
+              visual_max_len: int | None = None, tokenizer=None, image_tokenizer_steps: int = 300) -> BuiltRun:
+    """The model and dataset of one training run on demo file(s) `data` (what `python -m vlaos_core train`
+    and `experiment.run_spec` both train).
+
+    The model config is the authority on chunk, n_hist, image_size and plans (copied into the dataset
+    config); the dataset config on views (n_views) and which demos; the annotations on the loc grid. Plan
+    budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
+    the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF
+    image tokenizer is trained once on the training frames and cached in out_dir (under torchrun rank 0
+    first, the others then read its cache). Weights are seeded by `seed`, identical on every rank and
+    every resume. Rank 0 writes out_dir/tokenizer.json. Raises ValueError (ConfigError, DatasetError,
+    DemoFormatError) naming the bad field.
+    """
+    from vlaos_core.dataset import DemoDataset, text_corpus
     from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
     from vlaos_core.model.tokenizer import Tokenizer
-    from vlaos_core.model.vla import VLAConfig, build_vla
+    from vlaos_core.model.vla import build_vla
+
+    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    texts, loc_grid = text_corpus(data, data_cfg.validate())
+    model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
+    data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
+                       plans=model_cfg.plans,
+                       visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans).validate()
+    out_dir = Path(out_dir)
+    tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)
+    dataset = DemoDataset(data, data_cfg, tokenizer)
+    budgets = {}
+    for name, given in (("lang", lang_max_len), ("visual", visual_max_len)):
+        labels = getattr(dataset, f"{name}_ids", None)
+        if labels is not None and given is not None and given < labels.shape[1]:
+            raise ValueError(f"--{name}-max-len={given} is shorter than the longest {name} plan label "
+                             f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
+        if given is not None or labels is not None:
+            budgets[f"{name}_max_len"] = given or labels.shape[1]
+    model_cfg = replace(model_cfg, **budgets).validate()
+    image_tokenizer = None
+    if "IF" in model_cfg.plans:
+        # Trained once on the training frames, then frozen.
+        frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
+        tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
+        for turn in range(world):
+            if turn == rank:
+                image_tokenizer = cached_image_tokenizer(str(out_dir / "image_tokenizer.pt"), frames, tok_cfg,
+                                                         image_tokenizer_steps, seed=seed)
+            if world > 1:
+                dist.barrier()
+    torch.manual_seed(seed)
+    model = build_vla(model_cfg, tokenizer, image_tokenizer)
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        tokenizer.save(out_dir / "tokenizer.json")
+    return BuiltRun(model, dataset, tokenizer, model_cfg, data_cfg)
+
+
+def main(argv: list[str]) -> int:
+    from vlaos_core.dataset import DatasetConfig
+    from vlaos_core.model.tokenizer import Tokenizer
+    from vlaos_core.model.vla import VLAConfig
 
     args = _parser().parse_args(argv)
     rank = 0
@@ -474,54 +539,24 @@ def main(argv: list[str]) -> int:
                           stop_at=args.stop_at, progress=not args.no_progress).validate()
         rank, world = init_distributed(cfg.device)
         views = tuple(v for v in args.views.split(",") if v)
-        data_cfg = DatasetConfig(chunk=args.chunk, n_hist=args.n_hist, views=views, image_size=args.image_size,
-                                 action_key=args.action_key, data_fraction=args.data_fraction, seed=cfg.seed,
-                                 tasks=tuple(args.tasks.split(",")) if args.tasks else None).validate()
-        texts, loc_grid = text_corpus(args.data, data_cfg)
+        data_cfg = DatasetConfig(views=views, action_key=args.action_key, data_fraction=args.data_fraction,
+                                 seed=cfg.seed, tasks=tuple(args.tasks.split(",")) if args.tasks else None)
         model_cfg = VLAConfig(paradigm=args.paradigm, plans=args.plan, size=args.size, action_loss=args.action_loss,
-                              chunk=args.chunk, n_hist=args.n_hist, n_views=len(views),
+                              chunk=args.chunk, n_hist=args.n_hist,
                               image_size=args.image_size or _first_image_size(args.data[0], views[0]),
-                              loc_grid=loc_grid or VLAConfig.loc_grid, dropout=args.dropout,
-                              plan_weight=args.plan_weight, action_weight=args.action_weight,
-                              vlm=json.loads(args.vlm)).validate()
-        data_cfg = replace(data_cfg, plans=model_cfg.plans,
-                           visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans)
-        out_dir = Path(args.out)
+                              dropout=args.dropout, plan_weight=args.plan_weight, action_weight=args.action_weight,
+                              vlm=json.loads(args.vlm))
         tokenizer_path = Path(args.init_from).parent / "tokenizer.json" if args.init_from else None
-        tokenizer = (Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists()
-                     else Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid))
-        dataset = DemoDataset(args.data, data_cfg, tokenizer)
-        # Plan budgets default to the longest label: a head must be able to emit its own labels.
-        budgets = {}
-        for name in ("lang", "visual"):
-            given, labels = getattr(args, f"{name}_max_len"), getattr(dataset, f"{name}_ids", None)
-            if labels is not None and given is not None and given < labels.shape[1]:
-                raise ValueError(f"--{name}-max-len={given} is shorter than the longest {name} plan label "
-                                 f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
-            if given is not None or labels is not None:
-                budgets[f"{name}_max_len"] = given or labels.shape[1]
-        model_cfg = replace(model_cfg, **budgets).validate()
-        image_tokenizer = None
-        if "IF" in model_cfg.plans:
-            # Trained once on the training frames (rank 0 first, the others then read its cache), then frozen.
-            frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
-            tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
-            for turn in range(world):
-                if turn == rank:
-                    image_tokenizer = cached_image_tokenizer(str(out_dir / "image_tokenizer.pt"), frames, tok_cfg,
-                                                             args.image_tokenizer_steps, seed=cfg.seed)
-                if world > 1:
-                    dist.barrier()
-        torch.manual_seed(cfg.seed)  # identical initial weights on every rank and on every resume
-        model = build_vla(model_cfg, tokenizer, image_tokenizer)
+        tokenizer = Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists() else None
+        run = build_run(args.data, model_cfg, data_cfg, args.out, seed=cfg.seed, lang_max_len=args.lang_max_len,
+                        visual_max_len=args.visual_max_len, tokenizer=tokenizer,
+                        image_tokenizer_steps=args.image_tokenizer_steps)
+        model = run.model
         if args.init_from:
             state = torch.load(args.init_from, map_location="cpu", weights_only=False)
             state = state["ema"] if state.get("ema") is not None else state["model"]
-            model.from_integrated(state) if model_cfg.paradigm == "H" else model.load_state_dict(state)
-        if rank == 0:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            tokenizer.save(out_dir / "tokenizer.json")
-        result = train(model, dataset, cfg)
+            model.from_integrated(state) if run.model_cfg.paradigm == "H" else model.load_state_dict(state)
+        result = train(model, run.dataset, cfg)
     except ValueError as error:  # ConfigError, DatasetError, DemoFormatError, a mismatched checkpoint
         print(f"error: {error}", file=sys.stderr)
         return 2
