@@ -12,6 +12,8 @@ Paradigms differ only by composition: `PlannerVLM` (VLM + any subset of the head
 `IntegratedVLA` adds an action head to it (A, I-I, I-E), `HierarchicalVLA` pairs it with a `LowLevelPolicy`.
 Losses: plan_weight * sum(plan losses) + action_weight * action loss; `forward` returns every part.
 Actions are in the dataset's normalised space ([-1, 1]); `Policy` converts raw observations and actions.
+Paradigm "DP" is no VLA: `build_vla` builds the from-scratch Diffusion Policy baseline of Table 1
+(`diffusion_policy.py`) with the config's data shape (chunk, n_hist, n_views, image_size) and dropout.
 """
 import time
 from collections import deque
@@ -26,7 +28,7 @@ from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
 from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
 
-PARADIGMS = ("A", "I-I", "I-E", "H")
+PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
 PLANS = ("L", "V", "IF")              # language, visual, image foresight
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
@@ -78,9 +80,9 @@ class VLAConfig:
                 fail("plans", self.plans, f"planning heads from {PLANS}, got unknown {plan!r}")
         if len(set(self.plans)) != len(self.plans):
             fail("plans", self.plans, "each planning head at most once")
-        if self.paradigm == "A" and self.plans:
-            fail("plans", self.plans, "() for paradigm 'A' (ActionOnly has no planning head)")
-        if self.paradigm != "A" and not self.plans:
+        if self.paradigm in ("A", "DP") and self.plans:
+            fail("plans", self.plans, f"() for paradigm {self.paradigm!r} (it has no planning head)")
+        if self.paradigm not in ("A", "DP") and not self.plans:
             fail("plans", self.plans, f"a non-empty subset of {PLANS} for paradigm {self.paradigm!r}")
         if self.size not in SIZES:
             fail("size", self.size, f"one of {SIZES}")
@@ -374,6 +376,11 @@ def _timing(start, backbone_done, planning_done, end) -> dict:
 def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:
     """The model of cfg.paradigm. Needs a trained, frozen ImageTokenizer when "IF" is planned."""
     cfg.validate()
+    if cfg.paradigm == "DP":
+        from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig   # it imports this module
+
+        return DiffusionPolicy(DPConfig(chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views,
+                                        image_size=cfg.image_size, dropout=cfg.dropout), tokenizer)
     if cfg.paradigm == "H":
         return HierarchicalVLA(cfg, tokenizer, image_tokenizer)
     return IntegratedVLA(cfg, tokenizer, image_tokenizer)
