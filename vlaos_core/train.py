@@ -40,6 +40,7 @@ from tqdm import tqdm
 # Fields that say how a run is driven, not what it computes: they may differ between a run and its resume.
 RUN_CONTROL_FIELDS = ("device", "log_every", "ckpt_every", "out_dir", "stop_at", "progress")
 CHECKPOINT = "checkpoint.pt"
+IMAGE_TOKENIZER_STEPS = 300           # training steps of the frozen IF image tokenizer
 
 
 @dataclass
@@ -425,7 +426,8 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("--vlm", default="{}", help='JSON overrides of VLMConfig, e.g. \'{"n_layers": 2}\'')
     model.add_argument("--init-from", help="checkpoint whose weights initialise the model (H: its high level, "
                                            "from an integrated model trained with the same plans and size)")
-    model.add_argument("--image-tokenizer-steps", type=int, default=300, help="training steps of the IF tokenizer")
+    model.add_argument("--image-tokenizer-steps", type=int, default=IMAGE_TOKENIZER_STEPS,
+                       help="training steps of the IF tokenizer")
     data = p.add_argument_group("data (DatasetConfig)")
     data.add_argument("--views", default="agentview,eye_in_hand")
     data.add_argument("--image-size", type=int, help="resize frames to this size (default: the file's)")
@@ -469,7 +471,9 @@ class BuiltRun:
 
 
 def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: int | None = None,
-              visual_max_len: int | None = None, tokenizer=None, image_tokenizer_steps: int = 300) -> BuiltRun:
+              visual_max_len: int | None = None, tokenizer=None,
+              image_tokenizer_steps: int = IMAGE_TOKENIZER_STEPS,
+              image_tokenizer_path=None) -> BuiltRun:
     """The model and dataset of one training run on demo file(s) `data` (what `python -m vlaos_core train`
     and `experiment.run_spec` both train).
 
@@ -477,10 +481,11 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     config); the dataset config on views (n_views) and which demos; the annotations on the loc grid. Plan
     budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
     the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF
-    image tokenizer is trained once on the training frames and cached in out_dir (under torchrun rank 0
-    first, the others then read its cache). Weights are seeded by `seed`, identical on every rank and
-    every resume. Rank 0 writes out_dir/tokenizer.json. Raises ValueError (ConfigError, DatasetError,
-    DemoFormatError) naming the bad field.
+    image tokenizer is trained once on the training frames and cached at `image_tokenizer_path` (default
+    out_dir/image_tokenizer.pt; runs that pass one path share it while their frames, steps and seed match;
+    under torchrun rank 0 trains it, the others then read its cache). Weights are seeded by `seed`,
+    identical on every rank and every resume. Rank 0 writes out_dir/tokenizer.json. Raises ValueError
+    (ConfigError, DatasetError, DemoFormatError) naming the bad field.
     """
     from vlaos_core.dataset import DemoDataset, text_corpus
     from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
@@ -510,10 +515,10 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
         # Trained once on the training frames, then frozen.
         frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
         tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
+        path = str(image_tokenizer_path or out_dir / "image_tokenizer.pt")
         for turn in range(world):
             if turn == rank:
-                image_tokenizer = cached_image_tokenizer(str(out_dir / "image_tokenizer.pt"), frames, tok_cfg,
-                                                         image_tokenizer_steps, seed=seed)
+                image_tokenizer = cached_image_tokenizer(path, frames, tok_cfg, image_tokenizer_steps, seed=seed)
             if world > 1:
                 dist.barrier()
     torch.manual_seed(seed)

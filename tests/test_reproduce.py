@@ -1,0 +1,64 @@
+"""The main job's runner on two tiny notebooks written here: parameters injected after the `parameters`
+cell, executed copies and the manifest written, a failing cell reported with a non-zero exit while the
+other notebook still runs, unknown notebooks and profiles rejected with the valid ones listed."""
+import json
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_notebook
+
+from vlaos_core import reproduce
+
+DEFAULTS = 'profile = "smoke"\nseeds = None\nuse_cache = True\nruns_dir = "runs"\nfigures_dir = None\n'
+
+
+def write_notebook(path, *sources):
+    cells = [new_code_cell(DEFAULTS, metadata={"tags": ["parameters"]})] + [new_code_cell(s) for s in sources]
+    nbformat.write(new_notebook(cells=cells), path)
+
+
+def test_notebooks_run_with_injected_parameters_and_a_failure_is_reported(tmp_path, capsys):
+    notebooks = tmp_path / "notebooks"
+    notebooks.mkdir()
+    write_notebook(notebooks / "00_params.ipynb",
+                   "import json, pathlib, vlaos_core\n"
+                   "out = pathlib.Path(figures_dir)\nout.mkdir(parents=True, exist_ok=True)\n"
+                   "(out / 'seen.json').write_text(json.dumps(dict(profile=profile, runs_dir=runs_dir, "
+                   "figures_dir=figures_dir, use_cache=use_cache, seeds=seeds)))")
+    write_notebook(notebooks / "01_broken.ipynb", "x = 1", "raise ValueError('boom in the third cell')",
+                   "open('never.txt', 'w')")
+    runs, figures = tmp_path / "runs", tmp_path / "figures"
+    code = reproduce.main(["--notebook-dir", str(notebooks), "--runs", str(runs), "--figures", str(figures),
+                           "--no-cache"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "[01_broken] FAILED in cell 3 `raise ValueError('boom in the third cell')`: ValueError: boom in the " \
+           "third cell" in err
+
+    quick = figures / "quick"   # the default profile
+    seen = json.loads((quick / "seen.json").read_text())
+    assert seen == {"profile": "quick", "runs_dir": str(runs), "figures_dir": str(quick), "use_cache": False,
+                    "seeds": None}
+    executed = nbformat.read(runs / "executed" / "quick" / "00_params.ipynb", as_version=4)
+    assert executed.cells[1].metadata.tags == ["injected-parameters"] and "profile = 'quick'" in executed.cells[1].source
+    broken = nbformat.read(runs / "executed" / "quick" / "01_broken.ipynb", as_version=4)
+    assert broken.cells[3].outputs[0].output_type == "error" and not broken.cells[4].get("outputs")
+
+    manifest = json.loads((quick / "manifest.json").read_text())
+    assert manifest["profile"] == "quick" and manifest["commit"] and "cpu_count" in manifest["machine"]
+    ok, failed = manifest["notebooks"]["00_params"], manifest["notebooks"]["01_broken"]
+    assert ok["status"] == "ok" and ok["wall_seconds"] > 0 and ok["executed"].endswith("00_params.ipynb")
+    assert failed["status"] == "failed" and failed["cell"] == 3
+    assert failed["error"] == "ValueError: boom in the third cell"
+    assert not list(quick.glob(".*.tmp"))   # atomic writes leave no temp files behind
+
+
+def test_unknown_notebook_or_profile_is_rejected_with_the_valid_ones(tmp_path, capsys):
+    write_notebook(tmp_path / "00_tour.ipynb", "pass")
+    write_notebook(tmp_path / "01_representations.ipynb", "pass")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f")]
+    assert reproduce.main([*common, "--notebooks", "00,07"]) == 2
+    assert "unknown notebook(s) ['07']; valid: 00 (00_tour.ipynb), 01 (01_representations.ipynb)" in \
+        capsys.readouterr().err
+    assert reproduce.main([*common, "--profile", "laptop"]) == 2
+    assert "unknown profile 'laptop'; valid: smoke, quick, full" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "f").exists()

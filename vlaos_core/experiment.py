@@ -1,0 +1,271 @@
+"""One RunSpec -> one ResultRecord: demos, model, training, closed-loop evaluation, inference latency.
+
+    from vlaos_core.experiment import run_specs
+    records, table = run_specs(profile.representation_grid(), "quick", root="runs")
+
+Layout under `root`:
+    data/<suite>-<tasks>x<demos per task>-<px>px.hdf5     the demos, shared by every profile and spec
+    data/image_tokenizers/<demos>-f<fraction>-seed<s>.pt  the frozen IF tokenizer, shared by a seed's variants
+    <profile>/runs/<config hash>/                          the trainer's folder (checkpoint.pt, metrics.jsonl, ...)
+    <profile>/results/<label>-<config hash>.json           one record per finished spec (results.ResultStore)
+
+Resume. Demo collection resumes task by task (demos.collect), training from its last checkpoint
+(train.train), and a spec with a record is not run again (results.run_experiment), so an experiment
+killed at any point resumes where it stopped.
+
+Seeds. Demo j of a task comes from episode seed DEMO_SEED + j (collect retries failures on the next
+seeds, at most 2 x demos_per_task of them); evaluation episode i from EVAL_SEED + i. The two ranges never
+meet, and every variant of an experiment meets the same evaluation episodes (paired comparisons). The
+spec's seed drives weight init, data order and the data_fraction subset; the demos are the same for all.
+
+Paradigm H. The paper initialises H's high level from the trained integrated model (its appendix C).
+At this scale both levels are trained together in one run from scratch: nothing the low level reads
+carries a gradient back into the high level (vla.py detaches it), so the high level still learns from
+its planning losses alone and the low level from ground-truth plans, as in the paper's two stages.
+
+`spec.extra` keys read here (all part of the config hash):
+    image_size       camera resolution in pixels (default 64)
+    tasks_per_suite  train and evaluate on the suite's first N tasks (None: all)
+    eval_max_steps   cap on an evaluation episode's control steps (None: the task's own budget)
+    perturbations    {factor: strength} applied at evaluation only; required when eval_perturbations is
+                     not "none" (its label names the set, e.g. "all")
+    image_tokenizer_steps  training steps of the IF image tokenizer (default train.IMAGE_TOKENIZER_STEPS)
+    model            VLAConfig overrides besides the spec's own fields, e.g. {"chunk": 4, "vlm": {"n_layers": 2}}
+    train            TrainConfig overrides, e.g. {"lr": 1e-3, "ema": 0.999}
+"""
+import json
+import shutil
+import statistics
+import sys
+import time
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vlaos_core.profiles import Profile, get_profile
+from vlaos_core.results import ResultRecord, ResultStore, RunSpec, SpecError, TaskResult, records_table, \
+    run_experiment
+from vlaos_core.train import IMAGE_TOKENIZER_STEPS, TrainConfig, as_plain, build_run, load_weights, train
+
+DEMO_SEED = 0
+EVAL_SEED = 10_000
+LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
+DEFAULT_IMAGE_SIZE = 64
+EXTRA_KEYS = ("image_size", "tasks_per_suite", "eval_max_steps", "perturbations", "image_tokenizer_steps", "model",
+              "train")
+SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size")   # set by the spec, not extra
+SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress")
+
+
+def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True):
+    """Run every spec without a record in `root/<profile>/results` (all of them with use_cache=False, which
+    also retrains from scratch); return (records in spec order, their tidy table: one row per run x task)."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    store = ResultStore(Path(root) / profile.name / "results")
+    records = run_experiment(specs, lambda spec: run_spec(spec, profile, root, progress, retrain=not use_cache),
+                             store, progress=progress, use_cache=use_cache)
+    return records, records_table(records)
+
+
+def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain: bool = False) -> ResultRecord:
+    """Collect (or reuse) the demos, train (resuming a checkpoint unless `retrain`), evaluate, time inference."""
+    from vlaos_core.dataset import DatasetConfig
+    from vlaos_core.model.vla import VLAConfig
+    from vlaos_core.sim import EnvConfig
+
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    if not isinstance(profile, Profile):
+        raise TypeError(f"profile must be a Profile or a profile name, got {type(profile).__name__}")
+    root = Path(root)
+    tasks = _tasks(spec)   # before anything is written: an unknown suite fails here
+    extra = spec.extra
+    image_size = extra.get("image_size", DEFAULT_IMAGE_SIZE)
+    eval_env = EnvConfig(image_size=image_size, perturbations=_perturbations(spec))
+    model_cfg = VLAConfig(paradigm=spec.paradigm, plans=spec.plans, size=spec.size, action_loss=spec.action_loss,
+                          image_size=image_size, **_overrides(extra, "model", VLAConfig, SPEC_MODEL_FIELDS))
+    out_dir = root / profile.name / "runs" / spec.config_hash()
+    train_cfg = TrainConfig(**{"warmup_steps": round(0.05 * spec.train_steps),
+                               "ckpt_every": max(1, min(spec.train_steps // 10, 500)),   # a kill loses <= 10%
+                               **_overrides(extra, "train", TrainConfig, SPEC_TRAIN_FIELDS)},
+                            steps=spec.train_steps, batch_size=spec.batch_size, seed=spec.seed,
+                            out_dir=str(out_dir), progress=progress).validate()
+    phases = {}
+
+    start = time.perf_counter()
+    data_path = demo_file(spec.suite, tasks, spec.demos_per_task, image_size, root / "data", progress)
+    phases["data"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    if retrain and out_dir.exists():
+        shutil.rmtree(out_dir)
+    data_cfg = DatasetConfig(data_fraction=spec.data_fraction, seed=spec.seed)
+    # The frozen IF tokenizer depends only on the training frames and seed: one per seed serves every variant.
+    tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
+    run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
+                    image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS))
+    result = train(run.model, run.dataset, train_cfg)
+    load_weights(run.model, result.checkpoint)   # the EMA weights when the run keeps an EMA
+    phases["train"] = time.perf_counter() - start
+    _log(progress, f"{spec.label()}: trained to step {result.step} (from step {result.start_step}) in {out_dir}")
+
+    start = time.perf_counter()
+    task_results = _evaluate(run, spec, tasks, eval_env, profile.n_envs, progress)
+    latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
+    phases["eval"] = time.perf_counter() - start
+
+    log = [json.loads(line) for line in (out_dir / "metrics.jsonl").read_text().splitlines() if line]
+    # Median log window: robust to the first window's warm-up and to a window cut by a resume.
+    seconds_per_step = statistics.median(train_cfg.batch_size / line["samples_per_s"] for line in log)
+    losses = {f"train_{k}": v for k, v in log[-1].items() if k not in ("step", "epoch", "lr", "samples_per_s")}
+    eval_cfg = {"seed": EVAL_SEED, "episodes_per_task": spec.episodes_per_task, "n_envs": profile.n_envs,
+                "max_steps": extra.get("eval_max_steps"), "history": run.model_cfg.n_hist}
+    resolved = {"model": as_plain(run.model.cfg), "train": as_plain(train_cfg), "data": as_plain(run.data_cfg),
+                "env": eval_env.to_dict(), "eval": eval_cfg,
+                "demos": {"file": str(data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
+                          "demos_per_task": spec.demos_per_task, "demos_used": run.dataset.num_demos,
+                          "samples": len(run.dataset)},
+                "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
+                "latency": {"calls": LATENCY_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
+                "profile": profile.to_dict()}
+    return ResultRecord(spec=spec, tasks=task_results, profile=profile.name, phase_seconds=phases,
+                        steps_trained=result.step, seconds_per_step=seconds_per_step, latency_ms=latency_ms,
+                        planning_ms=planning_ms, metrics=losses, resolved_config=resolved)
+
+
+def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True) -> Path:
+    """The annotated demo file of these tasks, collected unless a matching one is already there."""
+    from vlaos_core.demos import DemoFile, DemoFormatError, collect
+    from vlaos_core.sim import EnvConfig
+
+    config = EnvConfig(image_size=image_size)
+    path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px.hdf5"
+    if path.exists():
+        try:
+            with DemoFile(path) as demos:
+                attrs = demos.attrs
+                found = (attrs["suite"], attrs["tasks"], attrs["env_args"], attrs["seed"],
+                         demos.has_annotations(demos.demo_names[0]))
+        except (DemoFormatError, KeyError) as error:
+            found = None
+            _log(progress, f"{path}: unusable ({error}); collecting it again")
+        if found == (suite, [t.name for t in tasks], config.to_dict(), DEMO_SEED, True):
+            _log(progress, f"demos: reusing {path}")
+            return path
+        if found is not None:
+            _log(progress, f"{path}: collected with other settings; collecting it again")
+    _log(progress, f"demos: collecting {demos_per_task} per task of {len(tasks)} {suite} task(s) into {path}")
+    collect(suite, demos_per_task, path, seed=DEMO_SEED, config=config, tasks=tasks, progress=progress)
+    return path
+
+
+@torch.no_grad()
+def chunk_latency(run, task, config) -> tuple[float, float]:
+    """(ms per action chunk, ms of it spent planning) at batch 1 on one real observation of `task`: the
+    median of LATENCY_CALLS predict_chunk calls after a warm-up. Planning time is the model's own timing
+    breakdown (vla.py's last_timing); a model that reports none (DP) does not plan."""
+    from vlaos_core.dataset import observation_batch
+    from vlaos_core.sim import make_env
+
+    env = make_env(task, config)
+    try:
+        obs = env.reset(seed=EVAL_SEED).observation
+    finally:
+        env.close()
+    model, n_hist = run.model.eval(), run.model_cfg.n_hist
+    keys = [f"{view}_rgb" for view in run.data_cfg.views] + ["ee_states", "gripper_states"]
+    batch = observation_batch({k: np.stack([obs[k]] * n_hist)[None] for k in keys}, [task.instruction],
+                              run.tokenizer, run.dataset.stats, run.data_cfg.views)
+    device = next(model.parameters()).device
+    batch = {k: v.to(device) for k, v in batch.items()}
+    totals, planning = [], []
+    for call in range(LATENCY_CALLS + 1):
+        _sync(device)
+        start = time.perf_counter()
+        model.predict_chunk(batch)
+        _sync(device)
+        if call:   # call 0 warms up
+            totals.append(1000 * (time.perf_counter() - start))
+            planning.append(getattr(model, "last_timing", {}).get("planning_ms", 0.0))
+    return statistics.median(totals), statistics.median(planning)
+
+
+def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, progress: bool) -> list[TaskResult]:
+    from vlaos_core.evaluate import episodes_frame, evaluate
+    from vlaos_core.model.vla import Policy
+
+    policy = Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views)
+    episodes = evaluate(policy, tasks, spec.episodes_per_task, n_envs=n_envs, seed=EVAL_SEED, config=config,
+                        max_steps=spec.extra.get("eval_max_steps"), history=run.model_cfg.n_hist,
+                        progress=progress)
+    frame = episodes_frame(episodes)
+    frame["subtask_rate"] = frame["subtasks_completed"] / frame["n_subtasks"]
+    return [TaskResult(task.name, int(len(rows)), int(rows["success"].sum()),
+                       {"subtask_rate": float(rows["subtask_rate"].mean())})
+            for task in tasks for rows in [frame[frame["task"] == task.name]]]
+
+
+def _tasks(spec: RunSpec) -> list:
+    """The spec's tasks; every spec setting this module cannot run is rejected here, before any work."""
+    from vlaos_core.sim import get_suite
+
+    unknown = sorted(set(spec.extra) - set(EXTRA_KEYS))
+    if unknown:
+        raise SpecError(f"{spec.label()}: unknown extra key(s) {unknown}; run_spec reads {list(EXTRA_KEYS)}")
+    if spec.protocol != "multitask":
+        raise NotImplementedError(f"{spec.label()}: protocol {spec.protocol!r} (sequential fine-tuning) is not "
+                                  "run by experiment.run_spec, which trains one multitask model")
+    if spec.planning_pretrain:
+        raise NotImplementedError(f"{spec.label()}: planning_pretrain=True is not run by experiment.run_spec yet")
+    image_size = spec.extra.get("image_size", DEFAULT_IMAGE_SIZE)
+    if isinstance(image_size, bool) or not isinstance(image_size, int):
+        raise SpecError(f"{spec.label()}: extra['image_size'] must be an integer number of pixels, got {image_size!r}")
+    max_steps = spec.extra.get("eval_max_steps")
+    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
+        raise SpecError(f"{spec.label()}: extra['eval_max_steps'] must be None or an integer >= 1, got {max_steps!r}")
+    if 2 * spec.demos_per_task > EVAL_SEED - DEMO_SEED:
+        raise SpecError(f"{spec.label()}: demos_per_task={spec.demos_per_task} would reach the evaluation seeds "
+                        f"(from {EVAL_SEED}); expected at most {(EVAL_SEED - DEMO_SEED) // 2}")
+    tasks = get_suite(spec.suite)   # UnknownTaskError (a ValueError) lists the valid suites
+    n = spec.extra.get("tasks_per_suite")
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(tasks)):
+        raise SpecError(f"{spec.label()}: extra['tasks_per_suite'] must be None or an integer in [1, {len(tasks)}] "
+                        f"(suite {spec.suite!r} has {len(tasks)} tasks), got {n!r}")
+    return tasks[:n]
+
+
+def _perturbations(spec: RunSpec) -> dict:
+    given = spec.extra.get("perturbations")
+    if spec.eval_perturbations == "none":
+        if given:
+            raise SpecError(f"{spec.label()}: extra['perturbations'] is set but eval_perturbations is 'none'; "
+                            "name the set in eval_perturbations (e.g. 'all')")
+        return {}
+    if not isinstance(given, dict) or not given:
+        raise SpecError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} needs "
+                        "extra['perturbations'] = {factor: strength in [0, 1]} (factors: sim.PERTURBATIONS)")
+    return given
+
+
+def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
+    """extra[key] as keyword arguments of config_class, refusing unknown fields and those the spec sets."""
+    given = extra.get(key, {})
+    if not isinstance(given, dict):
+        raise SpecError(f"extra[{key!r}] must be a dict of {config_class.__name__} fields, got {given!r}")
+    known = {f.name for f in fields(config_class)} - set(reserved)
+    bad = sorted(set(given) - known)
+    if bad:
+        raise SpecError(f"extra[{key!r}] has field(s) {bad} that are unknown or set by the spec itself; "
+                        f"expected {config_class.__name__} fields among {sorted(known)}")
+    return given
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _log(progress: bool, message: str) -> None:
+    if progress:
+        print(message, file=sys.stderr)

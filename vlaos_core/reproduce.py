@@ -1,0 +1,175 @@
+"""The main job: `python -m vlaos_core reproduce --profile quick [--notebooks 00,01]`.
+
+Executes `notebooks/NN_*.ipynb` top to bottom with nbclient, papermill-style: right after the cell tagged
+`parameters` (the notebook's defaults) an injected cell, tagged `injected-parameters`, sets
+
+    profile = "<profile>"; runs_dir = "<runs>"; figures_dir = "<figures>/<profile>"; use_cache = True
+
+(absolute paths, so the kernel's working directory does not matter). The executed copies go to
+`<runs>/executed/<profile>/` (outside git); the notebooks write their figures, tables and findings into
+figures_dir. `<figures>/<profile>/manifest.json` records, per notebook, its status ("running", "ok",
+"failed" with the failing cell and error), wall seconds, commit and date, plus the machine; it is
+rewritten atomically before and after each notebook, and entries of notebooks not run this time are kept.
+
+A failing notebook is reported (which cell, which error) and the next one runs; the exit code is then 1.
+Each notebook's own runs are cached in `<runs>/<profile>/`, so rerunning after a kill redoes only what
+was not finished (`--no-cache` recomputes everything).
+"""
+import argparse
+import json
+import os
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from vlaos_core.profiles import PROFILES
+from vlaos_core.results import atomic_write_text, git_commit, machine_info
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_PROFILE = "quick"
+
+
+class ReproduceError(ValueError):
+    """Bad command-line input (an unknown notebook or profile); the message lists the valid ones."""
+
+
+def find_notebooks(notebook_dir) -> dict[str, Path]:
+    """{"00": notebooks/00_tour.ipynb, ...}: every `NN_*.ipynb`, by its two-digit number."""
+    found = {}
+    for path in sorted(Path(notebook_dir).glob("[0-9][0-9]_*.ipynb")):
+        found[path.name[:2]] = path
+    return found
+
+
+def select_notebooks(available: dict[str, Path], wanted: str | None) -> list[Path]:
+    """The notebooks named by "00,01" (all when None), in that order."""
+    if not available:
+        raise ReproduceError("no notebooks found (expected files named NN_*.ipynb)")
+    if wanted is None:
+        return list(available.values())
+    numbers = [n.strip().zfill(2) for n in wanted.split(",") if n.strip()]
+    unknown = [n for n in numbers if n not in available]
+    if unknown or not numbers:
+        valid = ", ".join(f"{n} ({p.name})" for n, p in available.items())
+        raise ReproduceError(f"unknown notebook(s) {unknown or wanted!r}; valid: {valid}")
+    return [available[n] for n in numbers]
+
+
+def inject_parameters(nb, parameters: dict):
+    """Insert a cell assigning `parameters` after the cell tagged `parameters` (at the top if none is)."""
+    import nbformat
+
+    source = "# Parameters injected by `python -m vlaos_core reproduce`\n" + "".join(
+        f"{name} = {value!r}\n" for name, value in parameters.items())
+    cell = nbformat.v4.new_code_cell(source, metadata={"tags": ["injected-parameters"]})
+    tagged = [i for i, c in enumerate(nb.cells) if "parameters" in c.get("metadata", {}).get("tags", [])]
+    if not tagged:
+        print("warning: no cell tagged 'parameters'; injecting the parameters at the top", file=sys.stderr)
+    nb.cells.insert(tagged[0] + 1 if tagged else 0, cell)
+    return nb
+
+
+def execute_notebook(path: Path, out: Path, parameters: dict, cell_timeout: int | None = None) -> dict:
+    """Execute a copy of the notebook at `path` with `parameters` injected, write it to `out` (also when
+    it fails) and return {"status", "wall_seconds"} plus, on failure, {"cell", "error"}."""
+    import nbformat
+    from nbclient import NotebookClient
+    from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
+
+    nb = inject_parameters(nbformat.read(path, as_version=4), parameters)
+    client = NotebookClient(nb, timeout=cell_timeout, kernel_name="python3",
+                            resources={"metadata": {"path": str(REPO)}})
+    # The kernel imports the kit from this checkout whatever the caller's environment.
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+    start = time.perf_counter()
+    outcome = {"status": "ok"}
+    try:
+        client.execute(env=env)
+    except (CellExecutionError, CellTimeoutError, DeadKernelError) as error:
+        outcome = {"status": "failed", **_failure(nb, error)}
+    outcome["wall_seconds"] = round(time.perf_counter() - start, 1)
+    atomic_write_text(out, nbformat.writes(nb))
+    return outcome
+
+
+def _failure(nb, error) -> dict:
+    """The failing cell (index in the executed copy, with the injected cell; first source line) and error."""
+    for index, cell in enumerate(nb.cells):
+        for output in cell.get("outputs", []):
+            if output.get("output_type") == "error":
+                first_line = cell.source.strip().splitlines()[0] if cell.source.strip() else ""
+                return {"cell": index, "cell_source": first_line[:120],
+                        "error": f"{output.get('ename')}: {output.get('evalue')}"}
+    return {"cell": None, "cell_source": "", "error": f"{type(error).__name__}: {str(error).strip()[-500:]}"}
+
+
+class Manifest:
+    """`<figures>/<profile>/manifest.json`, rewritten atomically on every update."""
+
+    def __init__(self, path: Path, profile: str):
+        self.path = path
+        try:
+            old = json.loads(path.read_text()) if path.is_file() else {}
+        except (OSError, json.JSONDecodeError) as error:
+            print(f"warning: {path} is unreadable ({error}); starting a new manifest", file=sys.stderr)
+            old = {}
+        self.data = {"profile": profile, "commit": git_commit(), "date": _now(), "machine": machine_info(),
+                     "notebooks": old.get("notebooks", {}) if old.get("profile") == profile else {}}
+
+    def update(self, name: str, entry: dict) -> None:
+        self.data["notebooks"][name] = {"commit": self.data["commit"], "date": _now(), **entry}
+        atomic_write_text(self.path, json.dumps(self.data, indent=1) + "\n")
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m vlaos_core reproduce", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--profile", default=DEFAULT_PROFILE, help=f"one of {', '.join(PROFILES)} (default "
+                                                              f"{DEFAULT_PROFILE})")
+    p.add_argument("--notebooks", help="comma-separated notebook numbers, e.g. 00,01 (default: all)")
+    p.add_argument("--runs", default="runs", help="results, checkpoints, demos and executed notebooks")
+    p.add_argument("--figures", default="figures", help="figures go to FIGURES/<profile>/")
+    p.add_argument("--notebook-dir", default=str(REPO / "notebooks"), help="where the NN_*.ipynb files are")
+    p.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
+    p.add_argument("--cell-timeout", type=int, help="seconds a cell may run (default: no limit)")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.profile not in PROFILES:
+            raise ReproduceError(f"unknown profile {args.profile!r}; valid: {', '.join(PROFILES)}")
+        notebooks = select_notebooks(find_notebooks(args.notebook_dir), args.notebooks)
+    except ReproduceError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
+    executed_dir = runs / "executed" / args.profile
+    parameters = {"profile": args.profile, "runs_dir": str(runs), "figures_dir": str(figures),
+                  "use_cache": not args.no_cache}
+    manifest = Manifest(figures / "manifest.json", args.profile)
+    failed = []
+    for path in notebooks:
+        out = executed_dir / path.name
+        print(f"[{path.stem}] running (profile {args.profile}) ...", file=sys.stderr, flush=True)
+        manifest.update(path.stem, {"status": "running", "executed": str(out)})
+        outcome = execute_notebook(path, out, parameters, args.cell_timeout)
+        manifest.update(path.stem, {**outcome, "executed": str(out)})
+        if outcome["status"] == "ok":
+            print(f"[{path.stem}] ok in {outcome['wall_seconds']:.0f} s -> {out}", file=sys.stderr)
+        else:
+            failed.append(path.stem)
+            print(f"[{path.stem}] FAILED in cell {outcome['cell']} `{outcome['cell_source']}`: "
+                  f"{outcome['error']}\n  executed copy with the traceback: {out}", file=sys.stderr)
+    print(f"\nexecuted notebooks: {executed_dir}\nfigures and manifest: {figures}\nruns: {runs / args.profile}",
+          file=sys.stderr)
+    if failed:
+        print(f"{len(failed)} of {len(notebooks)} notebook(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
