@@ -55,8 +55,9 @@ LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one war
 DEFAULT_IMAGE_SIZE = 64
 EXTRA_KEYS = ("image_size", "tasks_per_suite", "eval_max_steps", "perturbations", "image_tokenizer_steps", "model",
               "train")
-SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size")   # set by the spec, not extra
-SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress")
+# Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
+SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
+SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at")
 
 
 def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True):
