@@ -216,6 +216,34 @@ def test_evaluate_findings_and_markdown(tmp_path):
     assert [p.name for p in path.parent.iterdir()] == ["findings.md"]  # no temp file left behind
 
 
+def test_findings_md_sections_of_several_notebooks_share_one_file(tmp_path):
+    path = tmp_path / "findings.md"
+    first = evaluate_findings(f2(), numbers=[1])
+    second = evaluate_findings(f2(), numbers=[2])
+    write_findings_md(second, path, title="Notebook 01", section="01_representations")
+    write_findings_md(first, path, title="Notebook 00", section="00_tour", notes="- A-S - DP: +25.0 pp")
+    text = path.read_text()
+    assert text.index("## Notebook 00") < text.index("- A-S - DP: +25.0 pp") < text.index("### Finding 1") \
+        < text.index("## Notebook 01") < text.index("### Finding 2: reproduced")   # sorted by section name
+    rerun = evaluate_findings(f2().assign(rate=0.5), numbers=[2])
+    write_findings_md(rerun, path, title="Notebook 01 again", section="01_representations")
+    text = path.read_text()
+    assert "Notebook 01 again" in text and "## Notebook 01\n" not in text and "### Finding 2: reproduced" not in text
+    assert "## Notebook 00" in text and "- A-S - DP: +25.0 pp" in text and text.count("<!-- section:") == 2
+    assert write_findings_md(rerun, path, title="Notebook 01 again", section="01_representations").read_text() == text
+    assert [p.name for p in tmp_path.iterdir()] == ["findings.md"]   # no lock or temp file left behind
+    with pytest.raises(ValueError, match="section must be a name"):
+        write_findings_md(rerun, path, section="01 -->")
+
+
+def test_verdict_explain_lists_each_statistic():
+    verdict = evaluate_findings(f2(), numbers=[2])[0]
+    lines = verdict.explain(width=200).splitlines()
+    assert lines[0] == "Finding 2: REPRODUCED" and lines[1] == f"  claim: {CLAIMS[2]}"
+    assert lines[2].startswith("  I-I - A = +0.200") and lines[3].startswith("  I-E - A = -0.200")
+    assert lines[4].startswith("  I-I - A (expected >0): agrees")
+
+
 def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="finding number"):
         evaluate_findings(f2(), numbers=[15])

@@ -2,6 +2,7 @@
 
     verdicts = evaluate_findings(store.table(), numbers=[2, 3, 4, 10])
     write_findings_md(verdicts, "figures/quick/findings.md")
+    write_findings_md(verdicts, "figures/quick/findings.md", section="01_representations")  # one part of it
 
 Each finding rests on one or more claims, each a paired difference between two sets of runs with an
 expected direction:
@@ -26,7 +27,12 @@ planning pretraining, protocol "multitask", data_fraction 1.
 The paper calls its integrated paradigm "VLA-OS-I"; the findings use I-I (the better integrated variant
 in Table 2) for it unless a function's `integrated` argument says otherwise.
 """
+import fcntl
+import os
+import re
+import textwrap
 from dataclasses import dataclass
+from pathlib import Path
 
 import pandas as pd
 
@@ -97,6 +103,14 @@ class Verdict:
 
     def __str__(self) -> str:
         return f"Finding {self.finding}: {self.status.upper()}  {self.statistic}"
+
+    def explain(self, width: int = 110) -> str:
+        """The verdict, the paper's claim, each statistic on its own line, and the detail, wrapped."""
+        lines = [f"Finding {self.finding}: {self.status.upper()}",
+                 textwrap.fill(f"claim: {self.claim}", width, initial_indent="  ", subsequent_indent="    ")]
+        lines += [f"  {part}" for part in self.statistic.split("; ")]
+        lines.append(textwrap.fill(self.detail, width, initial_indent="  ", subsequent_indent="    "))
+        return "\n".join(lines)
 
 
 @dataclass(frozen=True)
@@ -411,18 +425,48 @@ def evaluate_findings(table: pd.DataFrame, numbers=None, options: Options = Opti
     return [FINDINGS[n](table, options) for n in numbers]
 
 
-def findings_markdown(verdicts: list[Verdict], title: str = "Findings") -> str:
-    lines = [f"# {title}", "", "| Finding | Verdict | Statistic (mean paired difference [interval]) |",
-             "| --- | --- | --- |"]
+def findings_markdown(verdicts: list[Verdict], title: str = "Findings", level: int = 1, notes: str = "") -> str:
+    """A heading `title` at `level`, optional `notes`, a summary table, then each finding's claim and detail."""
+    lines = [f"{'#' * level} {title}", ""] + ([notes, ""] if notes else [])
+    lines += ["| Finding | Verdict | Statistic (mean paired difference [interval]) |", "| --- | --- | --- |"]
     lines += [f"| {v.finding} | {v.status} | {v.statistic} |" for v in verdicts]
     lines.append("")
     for v in verdicts:
-        lines += [f"## Finding {v.finding}: {v.status}", "", f"> {v.claim}", "", v.detail, ""]
+        lines += [f"{'#' * (level + 1)} Finding {v.finding}: {v.status}", "", f"> {v.claim}", "", v.detail, ""]
     return "\n".join(lines)
 
 
-def write_findings_md(verdicts: list[Verdict], path, title: str = "Findings"):
-    """Write the verdicts as Markdown (a summary table, then each finding's claim and detail), atomically."""
+SECTION = re.compile(r"<!-- section: (?P<name>[^>]+?) -->\n(?P<body>.*?)<!-- end of section: (?P=name) -->\n",
+                     re.DOTALL)
+
+
+def write_findings_md(verdicts: list[Verdict], path, title: str = "Findings", section: str | None = None,
+                      notes: str = ""):
+    """Write the verdicts as Markdown (a summary table, then each finding's claim and detail), atomically.
+
+    With `section` (e.g. "00_tour"), the file is shared: it holds one part per section, sorted by name, and
+    this call replaces its own part (headed `title`, with `notes` under the heading) and keeps the others,
+    so every notebook of a profile writes its verdicts into one findings.md. The read-modify-write holds an
+    exclusive lock on the folder, so two notebooks finishing at once do not lose each other's part. A file
+    without sections is replaced whole.
+    """
     if not verdicts or not all(isinstance(v, Verdict) for v in verdicts):
         raise ValueError("write_findings_md needs a non-empty list of Verdict")
-    return atomic_write_text(path, findings_markdown(verdicts, title))
+    if section is None:
+        return atomic_write_text(path, findings_markdown(verdicts, title, notes=notes))
+    if not isinstance(section, str) or not re.fullmatch(r"[A-Za-z0-9_. -]+", section):
+        raise ValueError(f"section must be a name of letters, digits, '_', '.', '-' or spaces, got {section!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    folder = os.open(path.parent, os.O_RDONLY)
+    try:
+        fcntl.flock(folder, fcntl.LOCK_EX)
+        old = path.read_text(encoding="utf-8") if path.exists() else ""
+        parts = {m["name"]: m["body"] for m in SECTION.finditer(old)}
+        parts[section] = findings_markdown(verdicts, title, level=2, notes=notes)
+        text = "# Findings\n\nOne section per notebook; each notebook rewrites its own section when it runs.\n\n"
+        text += "".join(f"<!-- section: {name} -->\n{body.rstrip()}\n\n<!-- end of section: {name} -->\n"
+                        for name, body in sorted(parts.items()))
+        return atomic_write_text(path, text)
+    finally:
+        os.close(folder)  # releases the lock

@@ -1,0 +1,64 @@
+"""Notebooks 00 and 01 executed top to bottom at profile smoke, as the main job runs them (reproduce's
+parameter injection), with runs and figures in a temporary folder: every figure, table and findings section
+they promise is written. Plus the committed form: no outputs, the parameters cell first."""
+import nbformat
+import pandas as pd
+import pytest
+
+from vlaos_core import reproduce
+
+NOTEBOOKS = reproduce.REPO / "notebooks"
+PARAMETERS = {"profile": "smoke", "seeds": None, "use_cache": True, "runs_dir": "runs", "figures_dir": None}
+EXPECTED = {
+    "00_tour": ["contact_sheet_spatial.png", "contact_sheet_object.png", "contact_sheet_goal.png",
+                "contact_sheet_long.png", "rollout_strip.png", "annotation_overlay.png", "attention_mask.png",
+                "table1_success.png", "table1.csv", "table1_runs.csv"],
+    "01_representations": ["table2_heatmap.png", "representation_time.png", "table2.csv", "table2_runs.csv"],
+}
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    """Both notebooks, in order, sharing one runs folder (01 reuses 00's demos and its A run on long)."""
+    root = tmp_path_factory.mktemp("smoke")
+    parameters = {"profile": "smoke", "runs_dir": str(root / "runs"), "figures_dir": str(root / "figures"),
+                  "use_cache": True}
+    outcomes = {name: reproduce.execute_notebook(NOTEBOOKS / f"{name}.ipynb", root / "executed" / f"{name}.ipynb",
+                                                 parameters) for name in EXPECTED}
+    return root, outcomes
+
+
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
+    root, outcomes = smoke_run
+    assert outcomes[name]["status"] == "ok", outcomes[name]
+    figures = root / "figures"
+    for file in EXPECTED[name]:
+        assert (figures / file).is_file() and (figures / file).stat().st_size > 0, file
+    executed = nbformat.read(root / "executed" / f"{name}.ipynb", as_version=4)
+    text = "".join(o.get("text", "") for c in executed.cells if c.cell_type == "code" for o in c.outputs)
+    findings = (figures / "findings.md").read_text()
+    if name == "00_tour":
+        table1 = pd.read_csv(figures / "table1.csv")
+        assert len(table1) == 10 and set(table1.paradigm) == {"A", "DP"}   # 4 suites + average, x 2
+        assert table1.paper_success_pct.notna().all() and table1.ours_success_pct.between(0, 100).all()
+        assert "A-S - DP, average over suites:" in text and "Finding 1: NOT TESTABLE" in text
+        assert "## Notebook 00: sanity check (Table 1), profile smoke" in findings
+    else:
+        table2 = pd.read_csv(figures / "table2.csv")
+        assert len(table2) == 1 + 3 * 7 and table2.ours_diff_pp.notna().sum() == 3   # smoke runs L+V+IF only
+        for n in (2, 3, 4, 10):
+            assert f"Finding {n}: " in text and f"### Finding {n}: " in findings
+        assert "## Notebook 00" in findings   # 00's section survives 01's write
+
+
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_notebook_is_committed_without_outputs_with_a_parameters_cell(name):
+    nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert all(not c.outputs and c.execution_count is None for c in code)
+    assert code[0].metadata.get("tags") == ["parameters"]
+    defaults = {}
+    exec(code[0].source, {}, defaults)
+    assert defaults == PARAMETERS
+    assert nb.cells[0].cell_type == "markdown"

@@ -1,0 +1,231 @@
+"""The notebooks' tables and figures on hand-made results tables with known answers: our numbers come from
+the table alone, the paper's are labelled "paper" and equal the tex, the heatmap prints the table's
+differences, and the attention-mask picture is the mask the action head really uses."""
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from vlaos_core import plots
+from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
+from vlaos_core.model.blocks import HeadBlock
+from vlaos_core.model.family import head_shares, inference_table, parameter_table
+from vlaos_core.notebook import REPO_ROOT, Notebook
+from vlaos_core.paper_numbers import PAPER
+from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
+from vlaos_core.viz import save_figure
+
+TEX = Path("/work/shared/reference/vla-os-paper.tex")
+
+
+def record(suite, paradigm, plans=(), seed=0, successes=(5, 5), latency_ms=20.0, planning_ms=None,
+           seconds_per_step=0.1):
+    spec = RunSpec(suite=suite, paradigm=paradigm, plans=plans, seed=seed, train_steps=100, episodes_per_task=10)
+    tasks = [TaskResult(f"{suite}/task{k}", 10, n) for k, n in enumerate(successes)]
+    return ResultRecord(spec, tasks, "test", {"train": 1.0}, 100, seconds_per_step, latency_ms, planning_ms,
+                        commit="test", machine={})
+
+
+def sanity_table():
+    """A: 7/10 and 9/10 on each suite's two tasks; DP: 5/10 and 6/10; one seed."""
+    return records_table([record(s, p, successes=(7, 9) if p == "A" else (5, 6))
+                          for s in ("spatial", "object", "goal", "long") for p in ("A", "DP")])
+
+
+def representation_table():
+    """Two seeds x two tasks on long. I-I L is A + 0.2, 0.2, 0.3, 0.1 on the four (seed, task) units."""
+    a = {0: (5, 6), 1: (4, 5)}
+    ii = {0: (7, 8), 1: (7, 6)}
+    records = []
+    for seed in (0, 1):
+        records.append(record("long", "A", seed=seed, successes=a[seed], latency_ms=10.0))
+        records.append(record("long", "I-I", "L", seed=seed, successes=ii[seed], latency_ms=11.0,
+                              seconds_per_step=0.2))
+        records.append(record("long", "H", "IF", seed=seed, successes=(5, 5), latency_ms=30.0 + seed,
+                              planning_ms=12.0 + 2 * seed, seconds_per_step=0.3))
+    return records_table(records)
+
+
+def test_table1_frame_is_ours_beside_the_papers():
+    frame = plots.table1_frame(sanity_table())
+    long_a = frame[(frame.suite == "long") & (frame.paradigm == "A")].iloc[0]
+    assert long_a.ours_success_pct == pytest.approx(80.0) and long_a.episodes == 20
+    assert (long_a.ours_ci_low_pct, long_a.ours_ci_high_pct) == pytest.approx((58.40, 91.93), abs=0.01)  # Wilson 16/20
+    assert long_a.paper_success_pct == 66.0
+    assert list(frame.suite.unique()) == ["spatial", "object", "goal", "long", "average"]
+    average_dp = frame[(frame.suite == "average") & (frame.paradigm == "DP")].iloc[0]
+    assert average_dp.ours_success_pct == pytest.approx(55.0) and average_dp.paper_success_pct == 72.4
+    shown = plots.table1_display(frame)
+    assert list(shown.index) == ["VLA-OS-A-S (ours)", "VLA-OS-A-S (paper)", "Diffusion Policy (ours)",
+                                 "Diffusion Policy (paper)"]
+    assert shown.loc["VLA-OS-A-S (ours)", "long"] == "80.0 [58.4, 91.9]"
+    assert shown.loc["Diffusion Policy (paper)", "goal"] == "68.3"
+
+
+def test_table1_differences_and_figure_label_the_paper(tmp_path):
+    table = sanity_table()
+    diffs = plots.table1_differences(table).set_index("suite")
+    # A - DP per (suite, task): +0.2, +0.3 on every suite
+    assert diffs.loc["long", "ours_diff_pp"] == pytest.approx(25.0) and diffs.loc["long", "n"] == 2
+    assert diffs.loc["average", "n"] == 8 and diffs.loc["average", "paper_diff_pp"] == pytest.approx(13.2)
+    assert diffs.loc["spatial", "paper_diff_pp"] == pytest.approx(8.7)
+    lines = plots.table1_verdicts(table)
+    # 8 units of +0.2 / +0.3: sd 0.0535, t(0.975, 7) = 2.3646, half-width 4.47 pp
+    assert lines[-1].startswith("A-S - DP, average over suites: +25.0 [+20.5, +29.5] pp")
+    assert lines[-1].endswith("paper: +13.2 pp")
+    fig = plots.table1_figure(table)
+    ax = fig.axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels == ["VLA-OS-A-S (ours)", "VLA-OS-A-S (paper)", "Diffusion Policy (ours)", "Diffusion Policy (paper)"]
+    paper_bars = [b.get_height() for c in ax.containers if c.get_label().endswith("(paper)") for b in c]
+    ours_bars = [b.get_height() for c in ax.containers if c.get_label().endswith("(ours)") for b in c]
+    assert paper_bars[:5] == [87.0, 96.5, 92.7, 66.0, 85.6]
+    assert ours_bars == pytest.approx([80.0] * 5 + [55.0] * 5)
+    assert "1 seed" in ax.get_title() and "2 tasks per suite x 10 episodes" in ax.get_title()
+    assert save_figure(fig, tmp_path / "table1.png").stat().st_size > 10_000
+
+
+def test_table2_heatmap_prints_the_tables_differences():
+    table = representation_table()
+    frame = plots.table2_frame(table).set_index(["paradigm", "plans"])
+    cell = frame.loc[("I-I", "L")]
+    # differences +0.2, +0.2, +0.3, +0.1: mean 20 pp, t(0.975, 3) * sd / 2 = 12.99 pp
+    assert (cell.ours_diff_pp, cell.ours_low_pp, cell.ours_high_pp, cell.n) == pytest.approx((20.0, 7.01, 32.99, 4),
+                                                                                            abs=0.01)
+    assert cell.paper_success_pct == 68.0 and cell.paper_diff_pp == pytest.approx(2.0)
+    assert np.isnan(frame.loc[("I-E", "V"), "ours_diff_pp"]) and frame.loc[("I-E", "V"), "paper_diff_pp"] == -13.5
+    assert frame.loc[("A", "none"), "ours_success_pct"] == pytest.approx(50.0)
+    perturbed = records_table([ResultRecord(RunSpec("long", "I-I", ("L",), seed=s, eval_perturbations="all"),
+                                            [TaskResult(f"long/task{k}", 10, 0) for k in range(2)], "test",
+                                            {}, 100, 0.1, commit="test", machine={}) for s in (0, 1)])
+    with_perturbed = plots.table2_frame(pd.concat([table, perturbed], ignore_index=True))
+    assert with_perturbed.equals(plots.table2_frame(table))   # only the main condition enters Table 2
+
+    fig = plots.table2_heatmap(table)
+    ax = fig.axes[0]
+    ours = {(round(t.get_position()[1] + 0.08), round(t.get_position()[0])): t.get_text()
+            for t in ax.texts if t.get_gid() == "ours"}
+    paper = [t.get_text() for t in ax.texts if t.get_gid() == "paper"]
+    rows, cols = ["I-I", "I-E", "H"], [t.get_text() for t in ax.get_xticklabels()]
+    assert cols == ["L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF"]
+    assert ours[(0, 0)] == "+20.0\n[+7.0, +33.0]"
+    h_if = frame.loc[("H", "IF")]
+    assert ours[(rows.index("H"), cols.index("IF"))] == plots.difference_text(h_if.ours_diff_pp, h_if.ours_low_pp,
+                                                                              h_if.ours_high_pp, sep="\n")
+    assert ours[(rows.index("I-E"), 0)] == "not run"
+    assert len(paper) == 21 and all(p.startswith("paper ") for p in paper) and "paper -23.3" in paper
+    shown = plots.table2_display(plots.table2_frame(table))
+    assert shown.loc["I-I", ("L", "ours")] == "+20.0 [+7.0, +33.0]" and shown.loc["I-I", ("L", "paper")] == "+2.0"
+
+
+def test_single_unit_difference_has_no_interval():
+    assert plots.difference_text(5.0, -np.inf, np.inf) == "+5.0 [no interval, n=1]"
+    assert "no conclusion" in plots.explain_difference("x", 5.0, -np.inf, np.inf, 1, "seed")
+    assert "above 0: ahead" in plots.explain_difference("x", 5.0, 1.0, 9.0, 3, "seed", paper=2.0)
+
+
+def test_representation_time_counts_each_run_once_and_stacks_planning():
+    table = representation_table()
+    frame = plots.representation_time_frame(table).set_index(["paradigm", "plans"])
+    h = frame.loc[("H", "IF")]
+    assert (h.latency_ms, h.planning_ms, h.train_ms_per_step, h.n_runs) == pytest.approx((30.5, 13.0, 300.0, 2))
+    assert h.training_cost_s == pytest.approx(30.0)
+    assert frame.loc[("A", "none"), "planning_ms"] == 0.0   # no planning: an empty planning part, not NaN
+    assert list(frame.index.get_level_values("plans")) == ["none", "L", "IF"]
+    fig = plots.representation_time_figure(table)
+    right = fig.axes[1]
+    heights = sorted(round(p.get_height(), 3) for p in right.patches if p.get_height() > 0)
+    assert 13.0 in heights and 17.5 in heights   # H/IF: planning 13 ms stacked under the rest, 30.5 - 13
+    assert "planning part" in [t.get_text() for t in right.get_legend().get_texts()]
+
+
+def test_attention_mask_figure_draws_the_mask_the_action_head_uses():
+    cfg = ActionHeadConfig(n_layers=1, dim=16, n_heads=2, chunk=4, n_hist=2)
+    head = ActionHead(cfg, [8]).eval()
+    seen = []
+    head.blocks[0].register_forward_pre_hook(lambda module, args: seen.append(args[2]))
+    assert isinstance(head.blocks[0], HeadBlock)
+    context = [[(torch.zeros(1, 2, 3, 4), torch.zeros(1, 2, 3, 4), torch.ones(1, 3, dtype=torch.bool))]]
+    head.sample(context, torch.zeros(1, cfg.n_hist, cfg.proprio_dim))
+    assert np.array_equal(plots.action_head_mask(cfg.chunk, cfg.n_hist), seen[0].numpy())
+    fig = plots.attention_mask_figure(chunk=cfg.chunk, n_hist=cfg.n_hist, n_context=3)
+    drawn = fig.axes[0].images[0].get_array()
+    assert drawn.shape == (7, 10) and drawn[:, :3].all()   # every head token sees every context token
+    assert np.array_equal(np.asarray(drawn[:, 3:], dtype=bool), seen[0].numpy())
+    assert not drawn[0, 4] and drawn[3, 4]                  # time cannot see proprio; actions can
+
+
+@pytest.mark.skipif(not TEX.is_file(), reason=f"the paper's source is not at {TEX}")
+def test_paper_numbers_are_the_papers():
+    lines = TEX.read_text().splitlines()
+
+    def cells(prefix):   # the cells after the row's label, up to the row's end (\\)
+        return next(l for l in lines if l.strip().startswith(prefix)).split("\\\\")[0].split("&")[1:]
+
+    def number(cell):
+        return float(re.search(r"\d+\.\d", cell).group())
+
+    suites = ["spatial", "object", "goal", "long", "average"]
+    assert [number(c) for c in cells(r"\name-A-S (scratch, ours)")] == [PAPER["table1"]["A"][s] for s in suites]
+    assert [number(c) for c in cells(r"Diffusion Policy~\cite{dp} (scratch)")] == \
+        [PAPER["table1"]["DP"][s] for s in suites]
+    plan_sets = ["L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF"]
+    for paradigm, prefix in (("I-I", r"\name-I-I "), ("I-E", r"\name-I-E "), ("H", r"\name-H ")):
+        row = cells(prefix)
+        assert [number(c) for c in row] == [PAPER["table2"][paradigm][p] for p in plan_sets]
+        for plans, cell in zip(plan_sets, row):   # the printed change from A: success minus A's 66.0
+            arrow, change = re.search(r"\\(up|down)arrow\$(\d+\.\d)", cell).groups()
+            assert round(PAPER["table2"][paradigm][plans] - PAPER["table2"]["A"], 1) == \
+                (1 if arrow == "up" else -1) * float(change)
+
+
+def test_bad_tables_are_named():
+    with pytest.raises(TypeError, match="DataFrame"):
+        plots.table1_frame([{"suite": "long"}])
+    with pytest.raises(ValueError, match=r"lacks column\(s\) \['paradigm'"):
+        plots.table2_frame(sanity_table().drop(columns="paradigm"))
+    with pytest.raises(ValueError, match="no A runs on 'long'"):
+        plots.table2_frame(representation_table().query("paradigm != 'A'"))
+    with pytest.raises(ValueError, match="empty"):
+        plots.representation_time_frame(sanity_table().iloc[:0])
+
+
+def test_notebook_setup_resolves_parameters(tmp_path):
+    nb = Notebook.setup("smoke", seeds=[3, 4], runs_dir="runs", figures_dir=None)
+    assert nb.profile.seeds == (3, 4) and nb.profile.name == "smoke"
+    assert nb.runs_dir == REPO_ROOT / "runs" and nb.figures_dir == REPO_ROOT / "figures" / "smoke"
+    assert {s.seed for s in nb.profile.sanity_grid()} == {3, 4}
+    nb = Notebook.setup("quick", runs_dir=tmp_path / "r", figures_dir=tmp_path / "f")
+    assert nb.profile.seeds == (0, 1) and nb.runs_dir == tmp_path / "r" and nb.path("x.csv") == tmp_path / "f" / "x.csv"
+    with pytest.raises(ValueError, match="seeds must be a list of integers"):
+        Notebook.setup("smoke", seeds=3)
+
+
+def test_parameter_table_matches_the_models_parts():
+    from vlaos_core.model.bench import sample_tokenizer
+    from vlaos_core.model.vla import VLAConfig, build_vla, param_counts
+
+    params = parameter_table(sizes=("S",))
+    a = param_counts(build_vla(VLAConfig(paradigm="A"), sample_tokenizer()))
+    assert params.loc["VLM", "S"] == a["vlm"] and params.loc["action head (A, I-I)", "S"] == a["action_head"]
+    assert params.loc["action head (I-E)", "S"] > a["action_head"]   # it also projects the planning heads' kv
+    shares = head_shares(params)
+    assert "VLM" not in shares.index
+    assert shares.loc["L head", "S"] == round(100 * params.loc["L head", "S"] / a["vlm"], 1)
+
+
+def test_inference_table_counts_what_each_paradigm_runs():
+    from vlaos_core.model.bench import SAMPLE_LANGUAGE, sample_tokenizer
+
+    table = inference_table(variants=(("A", ()), ("I-I", ("L",)), ("I-E", ("L",)), ("DP", ()))).set_index("paradigm")
+    plan_tokens = len(sample_tokenizer().encode(SAMPLE_LANGUAGE)) - 1   # generated after BOS, to full length
+    runs = table["runs at inference (sequential passes)"]
+    assert runs["A"] == runs["I-I"] == "VLM x1 -> action head x1"
+    assert table.loc["I-I", "trained but not run"] == "L head" and table.loc["A", "trained but not run"] == "-"
+    # one pass per generated token, one more for the finished plan's keys/values the action head reads
+    assert runs["I-E"] == f"VLM x1 -> L head x{plan_tokens + 1} -> action head x1"
+    assert runs["DP"] == "image encoders x1 -> denoiser x10"   # DDIM inference steps
+    assert table.loc["I-E", "planning ms"] > 0 and table.loc["A", "planning ms"] == 0

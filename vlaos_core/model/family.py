@@ -1,0 +1,120 @@
+"""The model family at a glance (notebook 00): parameters per size and part, and what each paradigm runs
+to produce one action chunk.
+
+    params = parameter_table()   # trainable parameters of each part per VLM size
+    head_shares(params)          # each head as a percentage of the VLM
+    inference_table()    # per paradigm: the parts one predict_chunk call runs, and how many sequential passes
+
+Both build real, untrained models (`build_vla`) with the bench's sample vocabulary (model/bench.py); the
+kit's trained vocabulary changes the VLM's embedding count only. Pass counts are counted with forward hooks
+on each part's first transformer layer during `predict_chunk`, so they are what the code does, not what a
+diagram says: an autoregressive head runs once per generated token, the foresight head once per scale, a
+flow-matching or diffusion action head once per integration step.
+"""
+import time
+
+import pandas as pd
+import torch
+import torch.nn as nn
+
+from vlaos_core.model.bench import SAMPLE_LANGUAGE, SAMPLE_VISUAL, observation_batch, sample_tokenizer, \
+    synthetic_batch
+from vlaos_core.model.blocks import HeadBlock
+from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
+from vlaos_core.model.vla import SIZES, HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, param_counts
+
+ALL_PLANS = ("L", "V", "IF")
+PART_NAMES = {"vlm": "VLM", "plan_lang": "L head", "plan_visual": "V head", "plan_foresight": "IF head"}
+INFERENCE_VARIANTS = (("A", ()), ("I-I", ALL_PLANS), ("I-E", ALL_PLANS), ("H", ALL_PLANS), ("DP", ()))
+
+
+def _build(paradigm: str, plans, size: str, image_size: int, tokenizer):
+    cfg = VLAConfig(paradigm=paradigm, plans=plans, size=size, image_size=image_size,
+                    lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
+                    visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)))
+    image_tokenizer = ImageTokenizer(ImageTokenizerConfig(image_size=image_size)).freeze() if "IF" in plans else None
+    torch.manual_seed(0)
+    return cfg, build_vla(cfg, tokenizer, image_tokenizer)
+
+
+def parameter_table(sizes=SIZES, image_size: int = 64) -> pd.DataFrame:
+    """Trainable parameters, one row per part and one column per VLM size: the VLM, each planning head, the
+    action head of A / I-I and of I-E (wider: it also reads the planning heads' keys/values) and H's
+    low-level policy."""
+    tokenizer = sample_tokenizer()
+    columns = {}
+    for size in sizes:
+        counts = {}
+        for paradigm in ("A", "I-E", "H"):
+            _, model = _build(paradigm, () if paradigm == "A" else ALL_PLANS, size, image_size, tokenizer)
+            for part, n in param_counts(model).items():
+                if part in PART_NAMES:
+                    counts[PART_NAMES[part]] = n
+                elif part == "action_head":
+                    counts[f"action head ({'A, I-I' if paradigm == 'A' else 'I-E'})"] = n
+                elif part == "lowlevel":
+                    counts["low-level policy (H)"] = n
+        columns[size] = counts
+    table = pd.DataFrame(columns)
+    table.index.name = "part"
+    return table
+
+
+def head_shares(params: pd.DataFrame) -> pd.DataFrame:
+    """Each head's parameters as a percentage of the VLM's, per size (the paper keeps every head near 5%)."""
+    return (100 * params.drop(index="VLM") / params.loc["VLM"]).round(1)
+
+
+def _passes_to_count(model: nn.Module) -> dict[str, nn.Module]:
+    """Per part, the module whose every call is one sequential pass through that part."""
+    def first_layer(module):
+        return next(m for m in module.modules() if isinstance(m, HeadBlock))
+
+    if isinstance(model, (IntegratedVLA, HierarchicalVLA)):
+        trunk = model.high if isinstance(model, HierarchicalVLA) else model
+        parts = {"VLM": trunk.vlm}
+        parts.update({f"{plan} head": first_layer(head) for plan, head in trunk.heads.items()})
+        if isinstance(model, IntegratedVLA):
+            parts["action head"] = first_layer(model.action_head)
+        else:
+            parts["low-level encoder"] = first_layer(model.low.encoder)
+            parts["low-level action head"] = first_layer(model.low.decoder)
+        return parts
+    return {"image encoders": model.view_encoders[0], "denoiser": first_layer(model.blocks)}
+
+
+def inference_table(size: str = "S", image_size: int = 64, variants=INFERENCE_VARIANTS) -> pd.DataFrame:
+    """Per paradigm (with all three planning heads where it has them): which parts one `predict_chunk` call
+    runs, in order, with the number of sequential passes of each; the planning heads it carries but skips;
+    its parameter count, and the latency of an untrained model on this machine at batch 1 (plans generated
+    to their full length, as trained heads would for the sample texts)."""
+    tokenizer = sample_tokenizer()
+    rows = []
+    for paradigm, plans in variants:
+        cfg, model = _build(paradigm, plans, size, image_size, tokenizer)
+        model.eval()
+        obs = observation_batch(synthetic_batch(cfg, tokenizer, 1))
+        calls, order, hooks = {}, [], []
+        for name, module in _passes_to_count(model).items():
+            def count(*_, name=name):
+                calls[name] = calls.get(name, 0) + 1
+                if name not in order:
+                    order.append(name)
+            hooks.append(module.register_forward_hook(count))
+        kwargs = {} if paradigm == "DP" else {"stop_at_eos": False}
+        model.predict_chunk(obs, **kwargs)            # warm-up; the hooks count this call
+        for hook in hooks:
+            hook.remove()
+        start = time.perf_counter()
+        model.predict_chunk(obs, **kwargs)
+        latency_ms = 1000 * (time.perf_counter() - start)
+        timing = getattr(model, "last_timing", {})
+        skipped = [name for name in _passes_to_count(model) if name not in calls]
+        rows.append({"paradigm": paradigm, "plans": "+".join(plans) or "none",
+                     "runs at inference (sequential passes)": " -> ".join(f"{n} x{calls[n]}" for n in order),
+                     "trained but not run": ", ".join(skipped) or "-",
+                     "parameters": param_counts(model)["total"] if paradigm != "DP" else
+                     sum(p.numel() for p in model.parameters() if p.requires_grad),
+                     "latency ms (untrained)": round(latency_ms, 1),
+                     "planning ms": round(timing.get("planning_ms", 0.0), 1)})
+    return pd.DataFrame(rows)
