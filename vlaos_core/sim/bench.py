@@ -3,6 +3,9 @@
 Expert success runs with rendering off (the expert reads privileged state); throughput is timed on one
 process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
 whole scripted demonstrations (reset + expert + both cameras every step).
+
+Rates are per core: they divide by the CPU time of this process (every thread, the software renderer's
+included), so a busy shared machine does not distort them. The `*_wall` twins divide by wall-clock time.
 """
 import argparse
 import json
@@ -15,18 +18,19 @@ from tqdm import tqdm
 from . import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
 
 
-def run_expert(env, expert, seed: int) -> tuple[bool, int, float]:
-    """One scripted episode; returns (success, steps, seconds spent inside env.step)."""
+def run_expert(env, expert, seed: int) -> tuple[bool, int, float, float]:
+    """One scripted episode; returns (success, steps, CPU seconds and wall seconds spent inside env.step)."""
     ts = env.reset(seed=seed)
     expert.reset()
-    steps, step_time = 0, 0.0
+    steps, cpu_time, wall_time = 0, 0.0, 0.0
     while not ts.last():
         action = expert.act(ts)
-        start = time.perf_counter()
+        cpu, wall = time.process_time(), time.perf_counter()
         ts = env.step(action)
-        step_time += time.perf_counter() - start
+        cpu_time += time.process_time() - cpu
+        wall_time += time.perf_counter() - wall
         steps += 1
-    return env.success(), steps, step_time
+    return env.success(), steps, cpu_time, wall_time
 
 
 def expert_success(suites, episodes: int, progress) -> tuple[dict, float]:
@@ -39,7 +43,7 @@ def expert_success(suites, episodes: int, progress) -> tuple[dict, float]:
             expert = ScriptedExpert(env)
             successes = 0
             for seed in range(episodes):
-                ok, steps, seconds = run_expert(env, expert, seed)
+                ok, steps, seconds, _ = run_expert(env, expert, seed)
                 successes += ok
                 total_steps += steps
                 total_time += seconds
@@ -58,21 +62,21 @@ def throughput(episodes: int) -> dict:
     env = make_env(task, EnvConfig(image_size=64, cameras=("agentview", "eye_in_hand")))
     expert = ScriptedExpert(env)
     run_expert(env, expert, seed=10_000)             # warm up the GL context and caches
-    steps, step_time = 0, 0.0
-    start = time.perf_counter()
+    steps, cpu_time, wall_time = 0, 0.0, 0.0
+    cpu, wall = time.process_time(), time.perf_counter()
     for i in range(episodes):
-        _, n, seconds = run_expert(env, expert, seed=10_001 + i)
-        steps += n
-        step_time += seconds
-    demo_time = time.perf_counter() - start
+        _, n, step_cpu, step_wall = run_expert(env, expert, seed=10_001 + i)
+        steps, cpu_time, wall_time = steps + n, cpu_time + step_cpu, wall_time + step_wall
+    demo_cpu, demo_wall = time.process_time() - cpu, time.perf_counter() - wall
     renders = 200
-    start = time.perf_counter()
+    cpu, wall = time.process_time(), time.perf_counter()
     for _ in range(renders):
         env.render("agentview")
-    render_ms = (time.perf_counter() - start) / renders * 1e3
+    render_cpu, render_wall = time.process_time() - cpu, time.perf_counter() - wall
     env.close()
-    return {"control_steps_per_s_2cam_64px": steps / step_time, "ms_per_render_64px": render_ms,
-            "demos_per_s": episodes / demo_time}
+    return {"control_steps_per_s_2cam_64px": steps / cpu_time, "ms_per_render_64px": render_cpu / renders * 1e3,
+            "demos_per_s": episodes / demo_cpu, "control_steps_per_s_2cam_64px_wall": steps / wall_time,
+            "ms_per_render_64px_wall": render_wall / renders * 1e3, "demos_per_s_wall": episodes / demo_wall}
 
 
 def print_table(result: dict) -> None:
@@ -83,7 +87,7 @@ def print_table(result: dict) -> None:
             if rate < 0.98:
                 print(f"    below 0.98: {name} {rate:.2f}")
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px",
-                "demos_per_s"):
+                "demos_per_s", "control_steps_per_s_2cam_64px_wall", "ms_per_render_64px_wall", "demos_per_s_wall"):
         print(f"{key:<32} {result[key]:10.2f}")
 
 

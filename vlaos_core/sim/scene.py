@@ -132,21 +132,24 @@ def _add_fixed_prop(root, name, kind, color):
     if kind == "bowl":
         body.add("geom", name=f"{name}:bottom", type="cylinder", size=[BOWL_RADIUS, 0.004],
                  pos=[0, 0, 0.004], rgba=rgba)
-        n_segments = 10   # each wall segment costs render time; 10 leave no gap a cube could pass
+        # Ten boxes collide (no gap a cube could pass) but are hidden; one tube mesh is drawn (see _add_mesh).
+        n_segments = 10
         for i in range(n_segments):
             angle = 2 * np.pi * i / n_segments
             body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, 0.0205, BOWL_WALL_HEIGHT / 2],
                      pos=[BOWL_RADIUS * np.cos(angle), BOWL_RADIUS * np.sin(angle), BOWL_WALL_HEIGHT / 2],
-                     euler=[0, 0, angle], rgba=rgba)
+                     euler=[0, 0, angle], rgba=rgba, group=3)
+        _add_mesh(body, f"{name}:wall", "bowl_wall",
+                  tube_mesh(BOWL_RADIUS - 0.004, BOWL_RADIUS + 0.004, BOWL_WALL_HEIGHT), rgba)
     elif kind == "plate":
         body.add("geom", name=f"{name}:top", type="cylinder", size=[PLATE_RADIUS, PLATE_TOP / 2],
                  pos=[0, 0, PLATE_TOP / 2], rgba=rgba)
     elif kind == "basket":
         h, t, wall = BASKET_HALF, 0.004, BASKET_WALL_HEIGHT / 2
-        body.add("geom", name=f"{name}:bottom", type="box", size=[h, h, t], pos=[0, 0, t], rgba=rgba)
-        for i, (x, y, sx, sy) in enumerate(((h, 0, t, h), (-h, 0, t, h), (0, h, h, t), (0, -h, h, t))):
-            body.add("geom", name=f"{name}:wall{i}", type="box", size=[sx, sy, wall], pos=[x, y, wall],
-                     rgba=rgba)
+        parts = [("bottom", [h, h, t], [0, 0, t])]
+        parts += [(f"wall{i}", [sx, sy, wall], [x, y, wall])
+                  for i, (x, y, sx, sy) in enumerate(((h, 0, t, h), (-h, 0, t, h), (0, h, h, t), (0, -h, h, t)))]
+        _add_rigid_boxes(body, name, "basket", parts, rgba)
     elif kind == "zone":
         # Visual only: a flat disc that marks the push target region.
         body.add("geom", name=f"{name}:disc", type="cylinder", size=[ZONE_RADIUS, 0.0008],
@@ -157,16 +160,58 @@ def _add_fixed_prop(root, name, kind, color):
         raise ValueError(f"unknown prop kind {kind!r}; expected one of {KINDS}")
 
 
+def _add_mesh(body, geom_name: str, mesh_name: str, mesh: tuple[list, list], rgba):
+    """A drawn-only mesh geom. Every drawn geom is one draw call, and at 64 px draw calls dominate a software
+    (Mesa) render, so a rigid group of collision boxes is hidden (group 3) and drawn as one mesh instead."""
+    root = body.root
+    if root.asset.find("mesh", mesh_name) is None:
+        vertices, faces = mesh
+        root.asset.add("mesh", name=mesh_name, vertex=vertices, face=faces)
+    body.add("geom", name=geom_name, type="mesh", mesh=mesh_name, rgba=rgba, contype=0, conaffinity=0, mass=0)
+
+
+def _add_rigid_boxes(body, name: str, mesh_name: str, parts, rgba, **box_attrs):
+    """Boxes (part, half-size, pos) of one rigid body: hidden collision boxes plus one drawn mesh."""
+    for part, size, pos in parts:
+        body.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=rgba, group=3, **box_attrs)
+    _add_mesh(body, f"{name}:{mesh_name}_mesh", mesh_name, boxes_mesh([(size, pos) for _, size, pos in parts]), rgba)
+
+
+def boxes_mesh(boxes) -> tuple[list, list]:
+    """The union of axis-aligned boxes (half-size, centre) as one mesh (vertices, outward triangles)."""
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    vertices, faces = [], []
+    for k, (half, centre) in enumerate(boxes):
+        vertices += (np.asarray(centre) + corners * np.asarray(half)).tolist()
+        for a, b, c, d in quads:
+            faces += [[8 * k + a, 8 * k + b, 8 * k + c], [8 * k + a, 8 * k + c, 8 * k + d]]
+    return np.ravel(vertices).tolist(), np.ravel(faces).tolist()
+
+
+def tube_mesh(inner: float, outer: float, height: float, n: int = 24) -> tuple[list, list]:
+    """A closed thick-walled tube (vertices, triangles with outward normals): a bowl wall in one draw call."""
+    angles = 2 * np.pi * np.arange(n) / n
+    rings = [(outer, 0.0), (outer, height), (inner, height), (inner, 0.0)]   # walk around the wall's section
+    vertices = [[r * np.cos(a), r * np.sin(a), z] for r, z in rings for a in angles]
+    faces = []
+    for k in range(4):
+        lo, hi = k * n, ((k + 1) % 4) * n
+        for i in range(n):
+            j = (i + 1) % n
+            faces += [[lo + i, lo + j, hi + j], [lo + i, hi + j, hi + i]]
+    return np.ravel(vertices).tolist(), np.ravel(faces).tolist()
+
+
 def _add_cabinet_geoms(body, name, rgba):
     hx, hy, hz = CABINET_HALF
     t = 0.006
-    for part, size, pos in (
-            ("top", [hx, hy, t], [0, 0, 2 * hz - t]),
-            ("bottom", [hx, hy, t], [0, 0, t]),
-            ("back", [hx, t, hz], [0, hy - t, hz]),
-            ("side_l", [t, hy, hz], [-hx + t, 0, hz]),
-            ("side_r", [t, hy, hz], [hx - t, 0, hz])):
-        body.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=rgba)
+    _add_rigid_boxes(body, name, "cabinet", [
+        ("top", [hx, hy, t], [0, 0, 2 * hz - t]),
+        ("bottom", [hx, hy, t], [0, 0, t]),
+        ("back", [hx, t, hz], [0, hy - t, hz]),
+        ("side_l", [t, hy, hz], [-hx + t, 0, hz]),
+        ("side_r", [t, hy, hz], [hx - t, 0, hz])], rgba)
     # The drawer is a child of the cabinet: MuJoCo skips parent-child contacts, so it slides freely on its
     # joint and only collides with the gripper and the objects.
     ix, iy = DRAWER_INNER_HALF
@@ -178,20 +223,18 @@ def _add_cabinet_geoms(body, name, rgba):
     wall_half_z = (DRAWER_WALL_TOP_Z - DRAWER_BOTTOM_Z) / 2
     wall_z = DRAWER_BOTTOM_Z + wall_half_z
     drawer_rgba = [min(1.0, c * 1.15) for c in rgba[:3]] + [1]
-    for part, size, pos in (
-            ("drawer_bottom", [ix + t, iy + t, 0.004], [0, centre_y, DRAWER_BOTTOM_Z - 0.004]),
-            ("drawer_front", [hx - 2 * t, t, hz - 2 * t], [0, front_y, hz]),
-            ("drawer_back", [ix, t, wall_half_z], [0, centre_y + iy + t, wall_z]),
-            ("drawer_side_l", [t, iy, wall_half_z], [-ix - t, centre_y, wall_z]),
-            ("drawer_side_r", [t, iy, wall_half_z], [ix + t, centre_y, wall_z])):
-        drawer.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=drawer_rgba, mass=0.1)
+    _add_rigid_boxes(drawer, name, "drawer", [
+        ("drawer_bottom", [ix + t, iy + t, 0.004], [0, centre_y, DRAWER_BOTTOM_Z - 0.004]),
+        ("drawer_front", [hx - 2 * t, t, hz - 2 * t], [0, front_y, hz]),
+        ("drawer_back", [ix, t, wall_half_z], [0, centre_y + iy + t, wall_z]),
+        ("drawer_side_l", [t, iy, wall_half_z], [-ix - t, centre_y, wall_z]),
+        ("drawer_side_r", [t, iy, wall_half_z], [ix + t, centre_y, wall_z])], drawer_rgba, mass=0.1)
     handle_y = front_y - t - HANDLE_STANDOFF
     drawer.add("geom", name=f"{name}:handle", type="capsule", size=[0.007, 0.02], pos=[0, handle_y, HANDLE_Z],
                rgba=[0.2, 0.2, 0.22, 1], mass=0.02)
-    for i, dz in enumerate((-0.018, 0.018)):
-        drawer.add("geom", name=f"{name}:handle_post{i}", type="box", size=[0.004, HANDLE_STANDOFF / 2, 0.004],
-                   pos=[0, front_y - t - HANDLE_STANDOFF / 2, HANDLE_Z + dz], rgba=[0.2, 0.2, 0.22, 1],
-                   mass=0.01, contype=0, conaffinity=0)
+    posts = [([0.004, HANDLE_STANDOFF / 2, 0.004], [0, front_y - t - HANDLE_STANDOFF / 2, HANDLE_Z + dz])
+             for dz in (-0.018, 0.018)]
+    _add_mesh(drawer, f"{name}:handle_posts", "handle_posts", boxes_mesh(posts), [0.2, 0.2, 0.22, 1])
     drawer.add("site", name="handle", pos=[0, handle_y, HANDLE_Z], size=[0.004], group=4)
     drawer.add("site", name="drawer_interior", pos=[0, centre_y, DRAWER_BOTTOM_Z], size=[0.004], group=4)
 
@@ -222,7 +265,9 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
     root.asset.add("material", name="floor_mat", texture="floor_tex", texrepeat=[8, 8])
     root.worldbody.add("light", name="main_light", pos=[0.3, -0.4, 1.2], dir=[-0.25, 0.35, -1],
                        directional=True, castshadow=False, diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1])
-    root.worldbody.add("geom", name="floor", type="plane", size=[2, 2, 0.05], pos=[0, 0, -0.75],
+    # A plane is drawn as a grid of quads at its third size (the spacing); at 5 cm that grid cost a quarter
+    # of every 64 px frame.
+    root.worldbody.add("geom", name="floor", type="plane", size=[2, 2, 1.0], pos=[0, 0, -0.75],
                        material="floor_mat", contype=0, conaffinity=0)
     # The table collides as a plane (cheaper than box-box contacts); the box is only what the cameras see.
     root.worldbody.add("geom", name="table", type="box", size=[0.45, 0.4, 0.02], pos=[0, 0.05, -0.02],
