@@ -11,11 +11,15 @@
 - full: the paper's grid (all seven planning sets, four data fractions, four model sizes), three seeds and
   50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
 
-`run_extra` is merged into every spec's `extra` (so into its config hash); the run function reads these
-keys: `tasks_per_suite` (evaluate and train on the first N tasks of a suite; None = all), `eval_max_steps`
-(cap on an episode's control steps; None = the task's own), `image_size` (camera resolution, pixels).
-The quick budgets are first estimates from the design card's measurements; recalibrate them with a timed
-quick run and keep the change here, where it is visible.
+`run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment.py`'s
+docstring lists the keys it reads (tasks_per_suite, eval_max_steps, image_size, image_tokenizer_steps, ...).
+
+Calibration (2-core CPU, 2026-12-12). VLA-OS-A-S trains at about 100 samples/s on one core; on one task
+with 50 demos it needed about 1,500 steps of batch 32 (7 CPU-minutes) to reach 3/20 closed-loop successes.
+A notebook's 30 minutes cannot buy that for every variant of a grid, so `quick` spends them on the whole
+pipeline at real data sizes, two paired seeds and the cost measurements (training cost, inference latency,
+planning share, which Findings 3 and 10 rest on); its success rates are expected to sit near zero and the
+success-based verdicts to come out inconclusive. `full` is the profile whose success rates mean something.
 """
 from dataclasses import dataclass, field
 
@@ -89,12 +93,14 @@ PROFILES = {
         name="smoke", description="CI: every notebook end to end in about two minutes; numbers mean nothing",
         seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
         plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
-        notebook_minutes=2.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": 20, "image_size": 32}),
+        notebook_minutes=2.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": 20, "image_size": 32,
+                                           "image_tokenizer_steps": 20}),
     "quick": Profile(
         name="quick", description="laptop CPU: every notebook in at most 30 minutes",
-        seeds=(0, 1), episodes_per_task=10, demos_per_task=20, train_steps=300, batch_size=16, size="S",
+        seeds=(0, 1), episodes_per_task=10, demos_per_task=10, train_steps=150, batch_size=16, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=30.0, run_extra={"tasks_per_suite": None, "eval_max_steps": None, "image_size": 64}),
+        notebook_minutes=30.0, run_extra={"tasks_per_suite": 3, "eval_max_steps": None, "image_size": 64,
+                                            "image_tokenizer_steps": 100}),
     "full": Profile(
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
         seeds=(0, 1, 2), episodes_per_task=50, demos_per_task=50, train_steps=20_000, batch_size=64, size="S",
