@@ -20,6 +20,9 @@ A notebook's 30 minutes cannot buy that for every variant of a grid, so `quick` 
 pipeline at real data sizes, two paired seeds and the cost measurements (training cost, inference latency,
 planning share, which Findings 3 and 10 rest on); its success rates are expected to sit near zero and the
 success-based verdicts to come out inconclusive. `full` is the profile whose success rates mean something.
+Measured with 3 tasks per suite, 10 episodes and 150 steps: notebook 00 took 13 minutes, notebook 01 was on
+course for 48 (the language head trains at 0.6 s a step against A's 0.13, and I-E / H generate a language
+plan in about 280 ms per chunk), hence 2 tasks, 8 episodes and 100 steps.
 """
 from dataclasses import dataclass, field
 
@@ -97,9 +100,9 @@ PROFILES = {
                                            "image_tokenizer_steps": 20}),
     "quick": Profile(
         name="quick", description="laptop CPU: every notebook in at most 30 minutes",
-        seeds=(0, 1), episodes_per_task=10, demos_per_task=10, train_steps=150, batch_size=16, size="S",
+        seeds=(0, 1), episodes_per_task=8, demos_per_task=10, train_steps=100, batch_size=16, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=30.0, run_extra={"tasks_per_suite": 3, "eval_max_steps": None, "image_size": 64,
+        notebook_minutes=30.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": None, "image_size": 64,
                                             "image_tokenizer_steps": 100}),
     "full": Profile(
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
