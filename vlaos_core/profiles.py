@@ -15,7 +15,7 @@
 docstring lists the keys it reads (tasks_per_suite, eval_max_steps, image_size, image_tokenizer_steps, ...).
 
 Calibration (2-core CPU, 2026-12-12). VLA-OS-A-S trains at about 100 samples/s on one core; on one task
-with 50 demos it needed about 1,500 steps of batch 32 (7 CPU-minutes) to reach 3/20 closed-loop successes.
+with 50 demos it needed about 1,500 steps of batch 32 (7 CPU-minutes) to reach 15/100 closed-loop successes.
 A notebook's 30 minutes cannot buy that for every variant of a grid, so `quick` spends them on the whole
 pipeline at real data sizes, two paired seeds and the cost measurements (training cost, inference latency,
 planning share, which Findings 3 and 10 rest on); its success rates are expected to sit near zero and the
