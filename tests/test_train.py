@@ -320,3 +320,28 @@ def _slowed(forward, seconds):
 
 if __name__ == "__main__":
     worker(sys.argv[1:])
+
+
+def test_cli_starts_the_vlm_from_the_cached_pretrained_vlm(tmp_path, capsys):
+    data = write_demo_file(tmp_path / "annotated.hdf5", length=8)
+    tiny_vlm = json.dumps({"n_layers": 1, "d_model": 32, "n_heads": 2, "n_kv_heads": 1, "mlp_hidden": 64,
+                           "vit_dim": 32, "vit_layers": 1, "conv_dim": 32})
+    common = ["--data", str(data), "--size", "S", "--vlm", tiny_vlm, "--chunk", "2", "--steps", "1",
+              "--batch-size", "4", "--warmup-steps", "1", "--no-progress", "--lr", "1e-9", "--min-lr", "0"]
+    pretrain = ["--vlm-pretrain", str(data), "--vlm-pretrain-steps", "2", "--vlm-pretrain-cache", str(tmp_path / "cache")]
+    torch.set_num_threads(1)
+    assert trainer.main([*common, "--out", str(tmp_path / "scratch")]) == 0
+    assert trainer.main([*common, "--out", str(tmp_path / "pre"), *pretrain]) == 0
+    assert len(list((tmp_path / "cache").glob("S-*.pt"))) == 1   # pretrained once, cached
+    capsys.readouterr()
+
+    def vlm_weights(run):
+        state = torch.load(tmp_path / run / "checkpoint.pt", weights_only=False)["model"]
+        return {k: v for k, v in state.items() if k.startswith("vlm.")}
+
+    scratch, pre = vlm_weights("scratch"), vlm_weights("pre")
+    assert scratch.keys() == pre.keys()
+    assert any(not torch.allclose(scratch[k], pre[k]) for k in scratch)   # a 1e-9 step cannot explain it
+
+    assert trainer.main([*common, "--out", str(tmp_path / "dp"), "--paradigm", "DP", *pretrain]) == 2
+    assert "has no VLM to initialise" in capsys.readouterr().err

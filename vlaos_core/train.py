@@ -426,6 +426,10 @@ def _parser() -> argparse.ArgumentParser:
     model.add_argument("--vlm", default="{}", help='JSON overrides of VLMConfig, e.g. \'{"n_layers": 2}\'')
     model.add_argument("--init-from", help="checkpoint whose weights initialise the model (H: its high level, "
                                            "from an integrated model trained with the same plans and size)")
+    model.add_argument("--vlm-pretrain", help="demo file with annotations (e.g. the pretrain suite's): start the "
+                                              "VLM from the caption-pretrained VLM of its size, trained once, cached")
+    model.add_argument("--vlm-pretrain-steps", type=int, help="pretraining steps (default: PretrainConfig.steps)")
+    model.add_argument("--vlm-pretrain-cache", help="cache folder of pretrained VLMs (default: cache/vlm)")
     model.add_argument("--image-tokenizer-steps", type=int, default=IMAGE_TOKENIZER_STEPS,
                        help="training steps of the IF tokenizer")
     data = p.add_argument_group("data (DatasetConfig)")
@@ -473,7 +477,7 @@ class BuiltRun:
 def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: int | None = None,
               visual_max_len: int | None = None, tokenizer=None,
               image_tokenizer_steps: int = IMAGE_TOKENIZER_STEPS,
-              image_tokenizer_path=None) -> BuiltRun:
+              image_tokenizer_path=None, vlm_pretrain: dict | None = None) -> BuiltRun:
     """The model and dataset of one training run on demo file(s) `data` (what `python -m vlaos_core train`
     and `experiment.run_spec` both train).
 
@@ -484,8 +488,10 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     image tokenizer is trained once on the training frames and cached at `image_tokenizer_path` (default
     out_dir/image_tokenizer.pt; runs that pass one path share it while their frames, steps and seed match;
     under torchrun rank 0 trains it, the others then read its cache). Weights are seeded by `seed`,
-    identical on every rank and every resume. Rank 0 writes out_dir/tokenizer.json. Raises ValueError
-    (ConfigError, DatasetError, DemoFormatError) naming the bad field.
+    identical on every rank and every resume. `vlm_pretrain` = {"source": demo file(s) with annotations,
+    "steps": N, "cache_dir": folder}: the VLM (H: the high level's) starts from the caption-pretrained VLM of
+    its size (the paper's LLaVA stage, `model/pretrain.py`), trained once and cached. Rank 0 writes
+    out_dir/tokenizer.json. Raises ValueError (ConfigError, DatasetError, DemoFormatError) naming the bad field.
     """
     from vlaos_core.dataset import DemoDataset, text_corpus
     from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
@@ -523,10 +529,31 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
                 dist.barrier()
     torch.manual_seed(seed)
     model = build_vla(model_cfg, tokenizer, image_tokenizer)
+    if vlm_pretrain:
+        _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank, world)
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         tokenizer.save(out_dir / "tokenizer.json")
     return BuiltRun(model, dataset, tokenizer, model_cfg, data_cfg)
+
+
+def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int, world: int) -> None:
+    from vlaos_core.model.pretrain import init_from_pretrained
+    from vlaos_core.model.vla import ConfigError
+
+    vlm = getattr(getattr(model, "high", model), "vlm", None)
+    if vlm is None:
+        raise ConfigError(f"VLAConfig.paradigm={model.cfg.paradigm!r}: has no VLM to initialise from the "
+                          "pretrained one; expected one of A, I-I, I-E, H")
+    unknown = sorted(set(settings) - {"source", "steps", "cache_dir"})
+    if unknown or "source" not in settings:
+        raise ValueError(f"vlm_pretrain={settings!r}: expected keys source (demo files), steps, cache_dir")
+    for turn in range(world):   # rank 0 pretrains and caches; the others then load the cache
+        if turn == rank:
+            init_from_pretrained(vlm, tokenizer, settings["source"], steps=settings.get("steps"),
+                                 cache_dir=settings.get("cache_dir"), progress=rank == 0)
+        if world > 1:
+            dist.barrier()
 
 
 def main(argv: list[str]) -> int:
@@ -555,7 +582,9 @@ def main(argv: list[str]) -> int:
         tokenizer = Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists() else None
         run = build_run(args.data, model_cfg, data_cfg, args.out, seed=cfg.seed, lang_max_len=args.lang_max_len,
                         visual_max_len=args.visual_max_len, tokenizer=tokenizer,
-                        image_tokenizer_steps=args.image_tokenizer_steps)
+                        image_tokenizer_steps=args.image_tokenizer_steps,
+                        vlm_pretrain={"source": args.vlm_pretrain, "steps": args.vlm_pretrain_steps,
+                                      "cache_dir": args.vlm_pretrain_cache} if args.vlm_pretrain else None)
         model = run.model
         if args.init_from:
             state = torch.load(args.init_from, map_location="cpu", weights_only=False)
