@@ -31,7 +31,6 @@ import platform
 import re
 import subprocess
 import sys
-import tempfile
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -42,6 +41,7 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
+from vlaos_core.atomic import atomic_write_text  # noqa: F401  (re-exported: the harness's writer)
 from vlaos_core.stats import wilson_interval
 
 SCHEMA_VERSION = 1
@@ -373,23 +373,6 @@ def _check_numbers(what: str, values, non_negative: bool = False, optional: bool
                 or (non_negative and value < 0):
             kind = "a finite number >= 0" if non_negative else "a finite number"
             raise RecordError(f"{what}[{key!r}] must be {kind}, got {value!r}")
-
-
-def atomic_write_text(path, text: str) -> Path:
-    """Write `text` to `path` via a temp file in the same folder and os.replace (never half-written)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def records_table(records) -> pd.DataFrame:

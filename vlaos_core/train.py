@@ -37,6 +37,8 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from vlaos_core.atomic import atomic_write
+
 # Fields that say how a run is driven, not what it computes: they may differ between a run and its resume.
 RUN_CONTROL_FIELDS = ("device", "log_every", "ckpt_every", "out_dir", "stop_at", "progress")
 CHECKPOINT = "checkpoint.pt"
@@ -161,26 +163,12 @@ def signature_diff(saved: dict, current: dict) -> list[str]:
             if a.get(k, "<absent>") != b.get(k, "<absent>")]
 
 
-def _atomic_write(path: Path, write) -> None:
-    """write(file) into a temp file beside `path`, fsync, then rename over it; the temp file never lingers."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def save_checkpoint(path, payload: dict) -> None:
-    _atomic_write(Path(path), lambda f: torch.save(payload, f))
+    atomic_write(Path(path), lambda f: torch.save(payload, f))
 
 
 def _write_json(path: Path, obj) -> None:
-    _atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
+    atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
 
 
 def load_weights(model: torch.nn.Module, checkpoint_path, ema: bool = True) -> dict:
@@ -238,7 +226,7 @@ def _trim_metrics(path: Path, last_step: int) -> None:
     """Drop metrics lines past the checkpoint being resumed: those steps are about to be redone."""
     if path.exists():
         keep = [line for line in path.read_text().splitlines() if line and json.loads(line)["step"] <= last_step]
-        _atomic_write(path, lambda f: f.write("".join(line + "\n" for line in keep).encode()))
+        atomic_write(path, lambda f: f.write("".join(line + "\n" for line in keep).encode()))
 
 
 @dataclass

@@ -9,9 +9,7 @@ Figure sizes are fixed by the layout (no tight bounding box): a contact sheet is
 """
 import argparse
 import json
-import os
 import re
-import tempfile
 import textwrap
 from pathlib import Path
 
@@ -21,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
+from vlaos_core.atomic import atomic_write  # noqa: E402
 from vlaos_core.annotate import (LANGUAGE_KEYS, AnnotationConfig, annotate_demo, draw_visual_plan,  # noqa: E402
                                  parse_visual_plan)
 from vlaos_core.demos import record_demo  # noqa: E402
@@ -34,21 +33,10 @@ WRAP_CHARS = 34        # characters per caption line at the caption font size
 
 def save_figure(fig, out_png) -> Path:
     """Save atomically: write a temp file next to the target, then os.replace it in."""
-    out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)   # mkstemp makes 0600; a figure should be as readable as any file
     try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=DPI)
-        os.replace(tmp, out)
+        return atomic_write(out_png, lambda f: fig.savefig(f, format="png", dpi=DPI))
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return out
 
 
 def contact_sheet_layout(n_tasks: int) -> tuple[int, int]:

@@ -16,13 +16,12 @@ encoders are the same for every size; only the projector's output width follows 
 (Qwen2 by default, any `model_type` transformers knows), built offline; keys/values come from its cache.
 """
 import dataclasses
-import os
-import tempfile
 from dataclasses import dataclass, field
 
 import torch
 import torch.nn as nn
 
+from vlaos_core.atomic import atomic_write
 from vlaos_core.model.blocks import RMSNorm, SwiGLU, apply_rope, attention, merge_heads, rope_tables, split_heads
 
 # size: (n_layers, d_model, n_heads, n_kv_heads, mlp_hidden)
@@ -344,17 +343,7 @@ def param_table(vocab_size: int = 1024, sizes=tuple(SIZES)) -> list[tuple[str, s
 
 def save_vlm(vlm: VLM, path, **extra) -> None:
     """Atomically write {"config", "state_dict", **extra} (temp file in the same folder, then os.replace)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".vlm-", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save({"config": vlm.cfg.to_dict(), "state_dict": vlm.state_dict(), **extra}, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    atomic_write(path, lambda f: torch.save({"config": vlm.cfg.to_dict(), "state_dict": vlm.state_dict(), **extra}, f))
 
 
 def load_vlm(path, map_location="cpu") -> tuple[VLM, dict]:

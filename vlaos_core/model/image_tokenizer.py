@@ -26,6 +26,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vlaos_core.atomic import atomic_write, atomic_write_text
+
 
 @dataclass
 class ImageTokenizerConfig:
@@ -179,9 +181,8 @@ class ImageTokenizer(nn.Module):
         return super().train(mode and not self.frozen)
 
     def save(self, path: str):
-        tmp = f"{path}.tmp{os.getpid()}"
-        torch.save({"config": self.cfg.to_dict(), "state_dict": self.state_dict(), "frozen": self.frozen}, tmp)
-        os.replace(tmp, path)
+        atomic_write(path, lambda f: torch.save({"config": self.cfg.to_dict(), "state_dict": self.state_dict(),
+                                                 "frozen": self.frozen}, f))
 
     @classmethod
     def load(cls, path: str) -> "ImageTokenizer":
@@ -235,10 +236,6 @@ def cached_image_tokenizer(path: str, frames: np.ndarray, cfg: ImageTokenizerCon
             if json.load(fh) == json.loads(json.dumps(key)):
                 return ImageTokenizer.load(path)
     tok = train_image_tokenizer(frames, cfg, steps, seed)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tok.save(path)
-    tmp = f"{key_path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        json.dump(key, fh)
-    os.replace(tmp, key_path)
+    atomic_write_text(key_path, json.dumps(key))
     return tok

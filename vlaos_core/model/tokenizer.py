@@ -14,13 +14,13 @@ is known becomes " " + "word", anything else becomes <unk>.
 """
 import hashlib
 import json
-import os
 import re
 import string
-import tempfile
 from collections import Counter
 
 import torch
+
+from vlaos_core.atomic import atomic_write_text
 
 SPECIALS = ("<pad>", "<bos>", "<eos>", "<unk>")
 FORMAT = "vlaos-kit-tokenizer/1"
@@ -120,17 +120,7 @@ class Tokenizer:
         return {"format": FORMAT, "loc_grid": self.loc_grid, "pieces": self.id_to_piece[first_fitted:]}
 
     def save(self, path) -> None:
-        path = os.fspath(path)
-        folder = os.path.dirname(os.path.abspath(path))
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tokenizer-", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(self.to_dict(), f, ensure_ascii=False)
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
+        atomic_write_text(path, json.dumps(self.to_dict(), ensure_ascii=False))
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "tokenizer") -> "Tokenizer":

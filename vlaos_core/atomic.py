@@ -1,0 +1,32 @@
+"""Atomic file writes, for every file the kit produces: a temp file beside the target, fsync, os.replace.
+
+A crash or a kill mid-write leaves the previous file (or none) and no temp file: a reader never sees half a
+checkpoint, record or figure.
+"""
+import os
+import tempfile
+from pathlib import Path
+
+
+def atomic_write(path, write, binary: bool = True) -> Path:
+    """Call `write(f)` on a temp file in `path`'s folder, then rename it over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)   # mkstemp makes 0600; results should be as readable as any file
+        with os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path, text: str) -> Path:
+    return atomic_write(path, lambda f: f.write(text), binary=False)
