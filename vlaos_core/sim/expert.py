@@ -91,7 +91,6 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------ plans per primitive
     def _plan(self, sub):
-        env = self.env
         here = self._ee_pose().copy()
         rise = (lambda: np.array([here[0], here[1], max(Z_TRAVEL, here[2]), here[3]]), self._grip_now(), 0.03, 0,
                 None)

@@ -6,7 +6,7 @@ Layout coordinates are table-top metres (see scene.py: +x right, +y away from th
 """
 import difflib
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 from .scene import KINDS
 
