@@ -462,6 +462,19 @@ class BuiltRun:
     data_cfg: object         # DatasetConfig: the model's chunk, history, image size and plans
 
 
+def one_rank_at_a_time(make):
+    """make() on rank 0 first, then on each other rank in turn: rank 0 trains and caches what the others then
+    load (the IF tokenizer, the pretrained VLM). A plain call outside torchrun."""
+    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    result = None
+    for turn in range(world):
+        if turn == rank:
+            result = make()
+        if world > 1:
+            dist.barrier()
+    return result
+
+
 def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: int | None = None,
               visual_max_len: int | None = None, tokenizer=None,
               image_tokenizer_steps: int = IMAGE_TOKENIZER_STEPS,
@@ -486,7 +499,7 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     from vlaos_core.model.tokenizer import Tokenizer
     from vlaos_core.model.vla import build_vla
 
-    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    rank = dist.get_rank() if dist.is_initialized() else 0
     texts, loc_grid = text_corpus(data, data_cfg.validate())
     model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
     data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
@@ -510,22 +523,19 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
         frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
         tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
         path = str(image_tokenizer_path or out_dir / "image_tokenizer.pt")
-        for turn in range(world):
-            if turn == rank:
-                image_tokenizer = cached_image_tokenizer(path, frames, tok_cfg, image_tokenizer_steps, seed=seed)
-            if world > 1:
-                dist.barrier()
+        image_tokenizer = one_rank_at_a_time(
+            lambda: cached_image_tokenizer(path, frames, tok_cfg, image_tokenizer_steps, seed=seed))
     torch.manual_seed(seed)
     model = build_vla(model_cfg, tokenizer, image_tokenizer)
     if vlm_pretrain:
-        _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank, world)
+        _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank)
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
         tokenizer.save(out_dir / "tokenizer.json")
     return BuiltRun(model, dataset, tokenizer, model_cfg, data_cfg)
 
 
-def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int, world: int) -> None:
+def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int) -> None:
     from vlaos_core.model.pretrain import init_from_pretrained
     from vlaos_core.model.vla import ConfigError
 
@@ -536,12 +546,8 @@ def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int, world
     unknown = sorted(set(settings) - {"source", "steps", "cache_dir"})
     if unknown or "source" not in settings:
         raise ValueError(f"vlm_pretrain={settings!r}: expected keys source (demo files), steps, cache_dir")
-    for turn in range(world):   # rank 0 pretrains and caches; the others then load the cache
-        if turn == rank:
-            init_from_pretrained(vlm, tokenizer, settings["source"], steps=settings.get("steps"),
-                                 cache_dir=settings.get("cache_dir"), progress=rank == 0)
-        if world > 1:
-            dist.barrier()
+    one_rank_at_a_time(lambda: init_from_pretrained(vlm, tokenizer, settings["source"], steps=settings.get("steps"),
+                                                    cache_dir=settings.get("cache_dir"), progress=rank == 0))
 
 
 def main(argv: list[str]) -> int:
