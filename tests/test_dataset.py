@@ -12,7 +12,7 @@ import torch
 
 from vlaos_core.annotate import draw_visual_plan, format_visual_plan, parse_visual_plan, write_annotations
 from vlaos_core.dataset import (DatasetConfig, DatasetError, DemoDataset, NormStats, collate, observation_batch,
-                                text_corpus)
+                                shift_frames, text_corpus)
 from vlaos_core.model.tokenizer import Tokenizer
 
 IMAGE, P, K = 16, 4, 3
@@ -216,3 +216,88 @@ def test_a_real_collected_and_annotated_file_gives_consistent_batches(tmp_path):
     assert np.allclose(first, np.clip(raw_actions, low, high), atol=1e-5)
     assert batch["action_is_pad"][-1].tolist() == [False] + [True] * 7
     assert batch["visual_plan_image"].amax() == 1.0 and batch["lang_mask"].sum(1).min() > 2
+
+
+# ---------------------------------------------------------------- random-shift augmentation
+
+def test_shift_frames_is_an_edge_padded_translation():
+    frames = torch.randint(0, 256, (3, 2, 3, 12, 12), dtype=torch.uint8)
+    shifts = torch.tensor([[2, -3], [0, 0], [-4, 5]])
+    out = shift_frames(frames, shifts)
+    for i, (dy, dx) in enumerate(shifts.tolist()):
+        padded = np.pad(frames[i].numpy(), [(0, 0)] * 2 + [(4, 4), (5, 5)], mode="edge")
+        expected = padded[..., 4 - dy:4 - dy + 12, 5 - dx:5 - dx + 12]   # out[y, x] = in[y - dy, x - dx]
+        assert np.array_equal(out[i].numpy(), expected)
+    assert out.dtype == torch.uint8
+
+
+def cell_coded_dataset(demo_path, tokenizer, **cfg):
+    """The fixture dataset with agentview frames whose every loc cell holds its own value (cell index + 1)."""
+    ds = DemoDataset(demo_path, DatasetConfig(chunk=2, plans=("V", "IF"), **cfg), tokenizer)
+    cell = IMAGE // P
+    grid = (np.arange(P * P).reshape(P, P) + 1).repeat(cell, 0).repeat(cell, 1).astype(np.uint8)
+    ds.images[:, 0] = grid[None, None]   # every frame, every channel; goal frames are a view into these
+    return ds
+
+
+def loc_cells(ids, first):
+    return [i - first for i in ids.tolist() if first <= i < first + P * P]
+
+
+def test_shift_moves_visual_plan_targets_and_goal_image_with_the_agentview(demo_path, tokenizer):
+    ds = cell_coded_dataset(demo_path, tokenizer)
+    cell, first = IMAGE // P, ds.loc_first
+    steps = [0, 13, 27]
+    plain = ds.get_batch(steps, shifts=torch.zeros(3, 2, 2, dtype=torch.long))
+    assert all(torch.equal(plain[k], v) for k, v in ds.get_batch(steps).items())   # shift 0 changes nothing
+    shifts = torch.tensor([[[-cell, -cell], [3, 1]], [[cell, 0], [0, 0]], [[0, 2 * cell], [-2, -2]]])
+    moved = ds.get_batch(steps, shifts=shifts)
+    for row in range(3):
+        image = (moved["images"][row, 0, 0, 0] * 255).round().long()        # the shifted agentview, channel 0
+        goal = (moved["goal_image"][row, 0] * 255).round().long()
+        assert torch.equal(goal, image)   # goal frames of these cell-coded frames move exactly as the agentview
+        dr, dc = (shifts[row, 0] // cell).tolist()
+        before, after = loc_cells(plain["visual_ids"][row], first), loc_cells(moved["visual_ids"][row], first)
+        assert len(before) == len(after) > 0
+        for old, new in zip(before, after):
+            row_old, col_old = divmod(old, P)
+            expected = min(max(row_old + dr, 0), P - 1) * P + min(max(col_old + dc, 0), P - 1)
+            assert new == expected
+            unclipped = 0 <= row_old + dr < P and 0 <= col_old + dc < P
+            if unclipped:   # the content of the token's old cell is now under the token's new cell
+                r, c = divmod(new, P)
+                assert image[r * cell + cell // 2, c * cell + cell // 2] == old + 1
+    # the eye-in-hand view moved by its own shift, the agentview's targets did not follow it
+    assert torch.equal(moved["images"][0, :, 1], shift_frames(plain["images"][0:1, :, 1], shifts[0:1, 1])[0])
+
+
+def test_shift_within_a_cell_moves_loc_tokens_to_the_nearest_cell(demo_path, tokenizer):
+    ds = cell_coded_dataset(demo_path, tokenizer)
+    cell, first = IMAGE // P, ds.loc_first
+    for d in range(-cell, cell + 1):
+        moved = ds.get_batch([5], shifts=torch.tensor([[[d, -d], [0, 0]]]))
+        plain = ds.get_batch([5])
+        for old, new in zip(loc_cells(plain["visual_ids"][0], first), loc_cells(moved["visual_ids"][0], first)):
+            (r0, c0), (r1, c1) = divmod(old, P), divmod(new, P)
+            centre_moved = np.array([r0 * cell + cell / 2 + d, c0 * cell + cell / 2 - d])
+            if 0 <= centre_moved.min() and centre_moved.max() < IMAGE:
+                assert np.abs(np.array([r1, c1]) * cell + cell / 2 - centre_moved).max() <= cell / 2
+
+
+def test_drawn_shifts_are_seeded_bounded_and_move_the_drawn_visual_plan(demo_path, tokenizer):
+    ds = DemoDataset(demo_path, DatasetConfig(chunk=2, plans=("V",), visual_plan_image=True, shift=2), tokenizer)
+    torch.manual_seed(0)
+    a = ds.get_batch(list(range(16)))
+    torch.manual_seed(0)
+    b = ds.get_batch(list(range(16)))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    torch.manual_seed(0)
+    drawn = torch.randint(-2, 3, (16, 2, 2))    # what get_batch drew
+    assert torch.equal(a["images"], ds.get_batch(list(range(16)), shifts=drawn)["images"])
+    plain = ds.get_batch(list(range(16)), shifts=torch.zeros(16, 2, 2, dtype=torch.long))
+    expected = shift_frames((plain["visual_plan_image"] * 255).round().to(torch.uint8), drawn[:, 0])
+    assert torch.equal((a["visual_plan_image"] * 255).round().to(torch.uint8), expected)
+    with pytest.raises(DatasetError, match="shift=8"):
+        DatasetConfig(shift=8, image_size=16).validate()
+    with pytest.raises(DatasetError, match="shift=-1"):
+        DatasetConfig(shift=-1).validate()

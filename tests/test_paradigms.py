@@ -10,7 +10,8 @@ from vlaos_core.model.bench import VARIANTS, observation_batch, synthetic_batch
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import (ConfigError, HierarchicalVLA, IntegratedVLA, Policy, VLAConfig, build_vla,
-                                  head_ratios, param_counts)
+                                  head_ratios, param_counts, targets_to_deltas)
+from vlaos_core.sim.env import ACTION_SCALE
 
 INSTRUCTION = "pick up the red cube"
 LANGUAGE = "SUBTASK: pick up the red cube. MOVE: move left."
@@ -197,6 +198,26 @@ def test_policy_protocol_and_select_action_queue(tokenizer, image_tokenizer):
     assert calls == [(1, 2, 2, 3, 32, 32)] * 2   # 6 actions from 2 chunks of 4, each with a 2-step history
     with pytest.raises(ConfigError, match="views"):
         Policy(model, tokenizer, stats, views=("agentview",))
+    # execute=k keeps the first k actions of each chunk, so the queue refills sooner
+    short = Policy(model, tokenizer, stats, execute=2)
+    assert np.array_equal(short(stacked, [INSTRUCTION] * 3), policy(stacked, [INSTRUCTION] * 3)[:, :2])
+    with pytest.raises(ConfigError, match="execute=5"):
+        Policy(model, tokenizer, stats, execute=5)
+    with pytest.raises(ConfigError, match="action_key='joints'"):
+        Policy(model, tokenizer, stats, action_key="joints")
+
+
+def test_absolute_targets_become_the_deltas_that_reach_them():
+    pose = np.array([[0.0, 0.1, 0.2, 0.0]])
+    targets = np.array([[[0.02, 0.1, 0.2, 0.0, -1.0], [0.03, 0.05, 0.2, 0.3, 1.0], [0.2, 0.05, 0.2, 0.3, 1.0]]])
+    deltas = targets_to_deltas(targets, pose)
+    scale = ACTION_SCALE
+    assert np.allclose(deltas[0, 0, :4], [0.02 / scale[0], 0, 0, 0])
+    assert np.allclose(deltas[0, 1, :4], [0.01 / scale[0], -0.05 / scale[1], 0, 0.3 / scale[3]])
+    assert deltas[0, 2, 0] == 1.0                      # a jump beyond one step's reach is clipped
+    assert np.array_equal(deltas[..., 4], targets[..., 4])   # the gripper command passes through
+    # following the deltas from the pose replays the targets (while no step is clipped)
+    assert np.allclose(pose[0] + np.cumsum(deltas[0, :2, :4] * scale, axis=0), targets[0, :2, :4])
 
 
 @pytest.mark.parametrize("overrides, field", [

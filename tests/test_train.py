@@ -125,6 +125,24 @@ def test_lr_schedule_warms_up_linearly_then_follows_a_cosine_to_min_lr():
             TrainConfig(**bad).validate()
 
 
+def test_ema_warms_up_then_averages_with_its_decay():
+    model = nn.Linear(3, 2)
+    ema = trainer.EMA(model, decay=0.99)
+    assert [round(ema.decay_at(s), 4) for s in (0, 1, 8, 10_000)] == [0.1, 0.1818, 0.5, 0.99]
+    expected = {k: v.clone() for k, v in model.state_dict().items()}
+    for step in range(300):
+        with torch.no_grad():
+            for p in model.parameters():
+                p.add_(0.01 * (step % 7 - 3))
+        ema.update(model, step)
+        d = min(0.99, (1 + step) / (10 + step))
+        expected = {k: d * expected[k] + (1 - d) * v for k, v in model.state_dict().items()}
+    assert all(torch.allclose(ema.shadow[k], expected[k], atol=1e-6) for k in expected)
+    # warmed up, the average forgets the random initial weights: their share after 300 steps is tiny
+    share = np.prod([1 - (1 - min(0.99, (1 + s) / (10 + s))) for s in range(300)])
+    assert share < 1e-3 < 0.99 ** 300 * 10
+
+
 def test_epoch_order_is_seeded_and_ranks_partition_the_global_batch():
     one = epoch_order(50, epoch=3, seed=7)
     assert np.array_equal(one, epoch_order(50, epoch=3, seed=7)) and sorted(one) == list(range(50))

@@ -13,6 +13,7 @@ COMMANDS = {
     "figures": ("vlaos_core.viz", "main", "contact sheet and annotation overlay PNGs"),
     "bench sim": ("vlaos_core.sim.bench", "main", "expert success and simulator throughput"),
     "bench model": ("vlaos_core.model.bench", "main", "parameter counts, train/infer speed"),
+    "bench learn": ("vlaos_core.bench.learn", "main", "closed-loop success against training CPU-minutes"),
     "train": ("vlaos_core.train", "main", "train a VLA-OS model"),
     "reproduce": ("vlaos_core.reproduce", "main", "the main job"),
 }

@@ -128,6 +128,7 @@ class DatasetConfig:
     tasks: tuple[str, ...] | None = None   # None: every task in the files
     data_fraction: float = 1.0             # fraction of each task's demos, chosen by `seed`
     seed: int = 0
+    shift: int = 0                         # random-shift augmentation: up to this many pixels (0: off)
 
     def validate(self) -> "DatasetConfig":
         if self.chunk < 1 or self.n_hist < 1:
@@ -145,6 +146,9 @@ class DatasetConfig:
             raise DatasetError(f"data_fraction={self.data_fraction}; expected 0 < data_fraction <= 1")
         if self.image_size is not None and self.image_size < 8:
             raise DatasetError(f"image_size={self.image_size}; expected None (the file's) or >= 8 pixels")
+        if not isinstance(self.shift, int) or self.shift < 0 or (self.image_size and 2 * self.shift >= self.image_size):
+            raise DatasetError(f"shift={self.shift!r}; expected an integer number of pixels >= 0 and below half "
+                               f"the image size ({self.image_size})")
         return self
 
     def to_dict(self) -> dict:
@@ -266,6 +270,7 @@ class DemoDataset(torch.utils.data.Dataset):
         demos = _select_demos(self.paths, cfg)
         self.tasks = sorted({task for _, _, task, _ in demos})
         self.loc_grid = None
+        self.loc_first = tokenizer.loc_id(0) if hasattr(tokenizer, "loc_id") else None  # id of <loc_0>
         frames, proprio, actions, goal_frames, prompts = [], [], [], [], []
         lang, visual, goal_index, starts, size = [], [], [], [0], cfg.image_size
         with contextlib.ExitStack() as stack:
@@ -336,8 +341,11 @@ class DemoDataset(torch.utils.data.Dataset):
     def unnormalize_actions(self, actions):
         return self.stats.unnormalize_actions(actions)
 
-    def get_batch(self, indices) -> dict[str, torch.Tensor]:
-        """Samples `indices` stacked into one contract-3 batch, with vectorised numpy indexing."""
+    def get_batch(self, indices, shifts=None) -> dict[str, torch.Tensor]:
+        """Samples `indices` stacked into one contract-3 batch, with vectorised numpy indexing.
+
+        With `cfg.shift > 0` every sample's views are randomly shifted (see `shift_frames`); `shifts`
+        int [B, n_views, 2] (dy, dx pixels) sets the shifts instead of drawing them from torch's generator."""
         steps = np.asarray(indices, dtype=np.int64)
         if steps.ndim != 1 or (len(steps) and (steps.min() < -len(self) or steps.max() >= len(self))):
             raise IndexError(f"indices must be a 1-D list within [0, {len(self)}), got {indices!r}")
@@ -347,7 +355,7 @@ class DemoDataset(torch.utils.data.Dataset):
         hist = np.maximum(steps[:, None] + np.arange(1 - self.cfg.n_hist, 1), start)
         future = steps[:, None] + np.arange(self.cfg.chunk)
         batch = {
-            "images": torch.from_numpy(self.images[hist]).float().div_(255),
+            "images": torch.from_numpy(self.images[hist]),
             "proprio": torch.from_numpy(self.proprio[hist]),
             "text_ids": torch.from_numpy(self.prompt_ids[demo]),
             "text_mask": torch.from_numpy(self.prompt_mask[demo]),
@@ -360,14 +368,62 @@ class DemoDataset(torch.utils.data.Dataset):
             batch["visual_ids"], batch["visual_mask"] = (torch.from_numpy(a[steps])
                                                          for a in (self.visual_ids, self.visual_mask))
         if "IF" in self.cfg.plans:
-            batch["goal_image"] = torch.from_numpy(self.goal_frames[self.goal_index[steps]]).float().div_(255)
+            batch["goal_image"] = torch.from_numpy(self.goal_frames[self.goal_index[steps]])
         if self.cfg.visual_plan_image:
-            canvases = self.plan_canvases[self.plan_canvas_index[steps]]
-            batch["visual_plan_image"] = torch.from_numpy(canvases).float().div_(255)
+            batch["visual_plan_image"] = torch.from_numpy(self.plan_canvases[self.plan_canvas_index[steps]])
+        if shifts is None and self.cfg.shift:
+            s = self.cfg.shift
+            shifts = torch.randint(-s, s + 1, (len(steps), len(self.cfg.views), 2))
+        if shifts is not None:
+            self._shift(batch, torch.as_tensor(shifts, dtype=torch.int64))
+        for key in ("images", "goal_image", "visual_plan_image"):   # uint8 until here: shifting bytes is cheaper
+            if key in batch:
+                batch[key] = batch[key].float().div_(255)
         return batch
+
+    def _shift(self, batch: dict, shifts: torch.Tensor) -> None:
+        """Shift each view by its own (dy, dx); the targets drawn in the agentview frame (goal image, visual
+        plan canvas, visual plan loc tokens) move with the agentview. Language plans keep their pixel numbers."""
+        images = batch["images"].clone()
+        for v in range(images.shape[2]):
+            images[:, :, v] = shift_frames(images[:, :, v], shifts[:, v])
+        batch["images"] = images
+        if "agentview" not in self.cfg.views:
+            return
+        agent = shifts[:, self.cfg.views.index("agentview")]
+        for key in ("goal_image", "visual_plan_image"):
+            if key in batch:
+                batch[key] = shift_frames(batch[key], agent)
+        if "visual_ids" in batch:
+            batch["visual_ids"] = shift_loc_ids(batch["visual_ids"], agent, self.loc_first, self.loc_grid,
+                                                self.image_size // self.loc_grid)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         return {key: value[0] for key, value in self.get_batch([index]).items()}
+
+
+def shift_frames(frames: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
+    """Translate image i by shifts[i] = (dy, dx) pixels, filling with the edge pixels: DrQ's pad-and-random-crop,
+    the augmentation that made learning from pixels work. frames [N, ..., H, W] (any dtype) -> the same shape,
+    out[..., y, x] = frames[..., y - dy, x - dx] with indices clamped to the image."""
+    n, h, w = frames.shape[0], frames.shape[-2], frames.shape[-1]
+    rows = (torch.arange(h) - shifts[:, :1]).clamp(0, h - 1)          # [N, H]
+    cols = (torch.arange(w) - shifts[:, 1:]).clamp(0, w - 1)          # [N, W]
+    index = (rows[:, :, None] * w + cols[:, None, :]).reshape(n, 1, h * w)
+    flat = frames.reshape(n, -1, h * w)
+    return flat.gather(2, index.expand(-1, flat.shape[1], -1)).reshape(frames.shape)
+
+
+def shift_loc_ids(ids: torch.Tensor, shifts: torch.Tensor, first: int, P: int, cell: int) -> torch.Tensor:
+    """Loc token ids (`<loc_i>`, i = row * P + col, ids first .. first + P*P - 1) moved with an image shifted by
+    shifts [N, 2] (dy, dx) pixels: a cell's centre moves to the cell round(d / cell) away, clipped to the grid.
+    Exact for shifts in whole cells, within half a cell otherwise. Other ids are left alone."""
+    is_loc = (ids >= first) & (ids < first + P * P)
+    cells = torch.floor(shifts.float() / cell + 0.5).long()
+    i = (ids - first).clamp(0, P * P - 1)
+    row = (i // P + cells[:, :1]).clamp(0, P - 1)
+    col = (i % P + cells[:, 1:]).clamp(0, P - 1)
+    return torch.where(is_loc, first + row * P + col, ids)
 
 
 def collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -118,17 +118,25 @@ def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Adam
 
 
 class EMA:
-    """Exponential moving average of the model's floating-point state (integer buffers are copied)."""
+    """Exponential moving average of the model's floating-point state (integer buffers are copied).
+
+    The decay warms up as min(decay, (1 + step) / (10 + step)): a constant 0.999 over a run of a few thousand
+    steps would keep a large share of the random initial weights (measured: 0/50 successes where the raw
+    weights gave 3/50); warmed up, the average only spans the recent past early on."""
 
     def __init__(self, model: torch.nn.Module, decay: float):
         self.decay = decay
         self.shadow = {k: v.detach().clone() for k, v in model.state_dict().items()}
 
+    def decay_at(self, step: int) -> float:
+        return min(self.decay, (1 + step) / (10 + step))
+
     @torch.no_grad()
-    def update(self, model: torch.nn.Module):
+    def update(self, model: torch.nn.Module, step: int):
+        decay = self.decay_at(step)
         for key, value in model.state_dict().items():
             if value.dtype.is_floating_point:
-                self.shadow[key].lerp_(value, 1.0 - self.decay)
+                self.shadow[key].lerp_(value, 1.0 - decay)
             else:
                 self.shadow[key].copy_(value)
 
@@ -352,7 +360,7 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         optimizer.step()
         if ema is not None:
-            ema.update(model)
+            ema.update(model, pos.step)
         pos.step, pos.batch_in_epoch, pos.window_steps = pos.step + 1, pos.batch_in_epoch + 1, pos.window_steps + 1
         for key, value in _scalar_parts(out).items():
             pos.loss_sums[key] = pos.loss_sums.get(key, 0.0) + value

@@ -253,10 +253,10 @@ def _load_or_pretrain(cfg: VLMConfig, source, pcfg: PretrainConfig, cache_dir, d
         if progress:
             print(f"pretrained VLM-{cfg.size}: loaded {path}", file=sys.stderr)
         return vlm, Tokenizer.from_dict(saved["tokenizer"], where=str(path))
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     vlm, caption_tokenizer, record = pretrain(cfg, data, pcfg, device, progress)
     save_vlm(vlm, path, tokenizer=caption_tokenizer.to_dict(), pretrain=pcfg.to_dict(), data=data.fingerprint(),
-             seconds=time.perf_counter() - start, **record)
+             seconds=time.perf_counter() - start, cpu_seconds=time.process_time() - cpu_start, **record)
     if progress:
         losses = record["losses"]
         print(f"pretrained VLM-{cfg.size}: loss {losses[0]:.3f} -> {losses[-1]:.3f}, held out "
@@ -272,6 +272,19 @@ def pretrained_vlm(cfg: VLMConfig, source, steps: int | None = None, tokenizer: 
     pcfg = dataclasses.replace(pcfg or PretrainConfig(), **({} if steps is None else {"steps": steps}))
     vlm, caption_tokenizer = _load_or_pretrain(cfg, source, pcfg, cache_dir, device, progress)
     return vlm if tokenizer is None else adapt_vocabulary(vlm, caption_tokenizer, tokenizer)
+
+
+def pretrained_record(cfg: VLMConfig, source, steps: int | None = None, pcfg: PretrainConfig | None = None,
+                      cache_dir=None) -> dict:
+    """What the cache file of this pretrained VLM records besides its weights (seconds, cpu_seconds, losses,
+    heldout localisation, and `path`); {} when it has not been pretrained yet."""
+    pcfg = dataclasses.replace(pcfg or PretrainConfig(), **({} if steps is None else {"steps": steps}))
+    data = source if isinstance(source, CaptionSet) else scene_captions(source, pcfg.frame_stride, pcfg.seed)
+    path = cache_path(cfg, data, pcfg, cache_dir)
+    if not path.exists():
+        return {}
+    saved = torch.load(path, map_location="cpu", weights_only=True)
+    return {"path": str(path), **{k: v for k, v in saved.items() if k not in ("state_dict", "tokenizer")}}
 
 
 def init_from_pretrained(vlm: VLM, tokenizer: Tokenizer, source, steps: int | None = None,

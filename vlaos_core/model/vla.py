@@ -407,18 +407,28 @@ def head_ratios(counts: dict) -> dict:
 class Policy:
     """A trained VLA behind the evaluator's protocol, and a LeRobot-style `select_action` with an action queue.
 
-    `policy(batch_obs, instructions) -> np.ndarray [n, chunk, A]` (raw action units): observations are turned
+    `policy(batch_obs, instructions) -> np.ndarray [n, k, A]` (raw action units): observations are turned
     into a batch exactly as in training (`vlaos_core.dataset.observation_batch` with the dataset's NormStats)
-    and the predicted chunk is clipped to the training range [-1, 1] and unnormalised. `select_action(obs, instruction)` drives one environment: it keeps
-    the last n_hist observations and a queue of actions, refilled with a new chunk when empty.
+    and the predicted chunk is clipped to the training range [-1, 1] and unnormalised. `execute=k` keeps the
+    first k actions of each chunk (None: all), so the policy looks again sooner. A model trained on absolute
+    end-effector targets (`action_key="abs_actions"`) has them turned into the environment's delta actions:
+    each target minus the previous one (the first minus the observed pose), over the env's action scale.
+    `select_action(obs, instruction)` drives one environment: it keeps the last n_hist observations and a
+    queue of actions, refilled with a new chunk when empty.
     """
 
     needs_images = True
 
-    def __init__(self, model: nn.Module, tokenizer, stats, views=("agentview", "eye_in_hand"), device=None):
+    def __init__(self, model: nn.Module, tokenizer, stats, views=("agentview", "eye_in_hand"), device=None,
+                 execute: int | None = None, action_key: str = "actions"):
         if len(views) != model.cfg.n_views:
             raise ConfigError(f"Policy views={views}: expected {model.cfg.n_views} views (VLAConfig.n_views)")
+        if execute is not None and not 1 <= execute <= model.cfg.chunk:
+            raise ConfigError(f"Policy execute={execute}: expected None or 1..chunk ({model.cfg.chunk})")
+        if action_key not in ("actions", "abs_actions"):
+            raise ConfigError(f"Policy action_key={action_key!r}: expected 'actions' or 'abs_actions'")
         self.model, self.tokenizer, self.stats, self.views = model.eval(), tokenizer, stats, tuple(views)
+        self.execute, self.absolute = execute, action_key == "abs_actions"
         self.device = torch.device(device) if device else next(model.parameters()).device
         self.reset(1)
 
@@ -435,7 +445,11 @@ class Policy:
                               f"model expects n_hist={self.model.cfg.n_hist} (evaluate(..., history=n_hist))")
         chunk = self.model.predict_chunk({k: v.to(self.device) for k, v in batch.items()})
         chunk = chunk.float().clamp(-1, 1).cpu().numpy()   # training targets live in [-1, 1]
-        return np.asarray(self.stats.unnormalize_actions(chunk), dtype=np.float32)
+        actions = np.asarray(self.stats.unnormalize_actions(chunk), dtype=np.float32)
+        if self.absolute:
+            pose = np.asarray(batch_obs["ee_states"])
+            actions = targets_to_deltas(actions, pose[:, -1] if pose.ndim == 3 else pose)   # the newest pose
+        return actions[:, :self.execute]
 
     def select_action(self, obs: dict, instruction: str) -> np.ndarray:
         """One environment's next action [A]; a new chunk is predicted only when the queue is empty."""
@@ -446,3 +460,13 @@ class Policy:
             stacked = {k: np.stack([np.asarray(o[k]) for o in window])[None] for k in keys}
             self.queue.extend(self(stacked, [instruction])[0])
         return self.queue.popleft()
+
+
+def targets_to_deltas(targets: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Absolute chunks [n, k, 5] (x, y, z, yaw targets, gripper) from the current pose [n, 4] -> the env's
+    delta actions [n, k, 5] in [-1, 1]: step j moves from target j-1 (the pose for j = 0) to target j."""
+    from vlaos_core.sim.env import ACTION_SCALE
+
+    previous = np.concatenate([pose[:, None, :4], targets[:, :-1, :4]], axis=1)
+    deltas = np.clip((targets[..., :4] - previous) / ACTION_SCALE, -1.0, 1.0)
+    return np.concatenate([deltas, targets[..., 4:]], axis=-1).astype(np.float32)

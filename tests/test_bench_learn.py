@@ -1,0 +1,67 @@
+"""`python -m vlaos_core bench learn` at a tiny budget: the real entry point, its outputs, resume and errors."""
+import csv
+import json
+
+import pytest
+
+from vlaos_core.bench import learn
+
+TINY = ["--suite", "goal", "--tasks", "1", "--demos-per-task", "2", "--image-size", "32", "--evals", "2",
+        "--episodes", "2", "--eval-max-steps", "8", "--n-envs", "2", "--probe-steps", "2"]
+
+
+@pytest.fixture(scope="module")
+def bench_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("learn")
+    args = TINY + ["--budget-min", "0.04", "--root", str(root), "--out", str(root / "out"), "--json", "--compare",
+                   '{"name": "plain", "batch_size": 4}',
+                   '{"name": "shift+ema", "batch_size": 4, "data": {"shift": 2}, "train": {"ema": 0.9}, '
+                   '"policy": {"execute": 4}}']
+    return root, args
+
+
+def test_bench_learn_writes_curves_csv_and_json(bench_run, capsys):
+    root, args = bench_run
+    assert learn.main(args) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    names = [c["name"] for c in report["configs"]]
+    assert names == ["plain", "shift+ema"]
+    for config in report["configs"]:
+        assert len(config["checkpoints"]) == 2 and config["steps"] >= 2
+        first, last = config["checkpoints"]
+        assert first["step"] < last["step"] == config["steps"] and first["cpu_min"] < last["cpu_min"]
+        assert all(c["episodes"] == 2 and c["low"] <= c["rate"] <= c["high"] for c in config["checkpoints"])
+        assert config["samples_per_s"] > 0 and 0 < config["fraction_of_peak"] < 1.5
+    rows = list(csv.DictReader((root / "out" / "learning.csv").open()))
+    assert [(r["config"], r["point"]) for r in rows] == [("plain", "1"), ("plain", "2"), ("shift+ema", "1"),
+                                                         ("shift+ema", "2")]
+    assert (root / "out" / "learning_curves.png").stat().st_size > 10_000
+    saved = json.loads((root / "out" / "configs.json").read_text())
+    assert saved["configs"][1]["data"] == {"shift": 2} and saved["bench"]["episodes"] == 2
+
+
+def test_a_rerun_keeps_finished_points(bench_run, capsys):
+    root, args = bench_run
+    progress = root / "out" / "runs" / "plain" / "progress.json"
+    before = progress.read_text()
+    assert learn.main(args) == 0
+    assert progress.read_text() == before   # nothing retrained or re-evaluated
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--config", '{"name": "x", "learning_rate": 1}'], "unknown key(s) ['learning_rate']"),
+    (["--config", '{"name": "x", "policy": {"chunks": 2}}'], "policy={'chunks': 2}"),
+    (["--config", '{"paradigm": "A"}'], "expected a JSON object with a 'name'"),
+    (["--config", "{not json"], "is not JSON"),
+    (["--config", '{"name": "x", "paradigm": "Z"}'], "paradigm='Z'"),
+    (["--suite", "nosuch", "--config", '{"name": "x"}'], "nosuch"),
+    (["--budget-min", "0", "--config", '{"name": "x"}'], "--budget-min=0.0"),
+    (["--budget-min", "0.00001", "--config", '{"name": "x"}'], "fewer than one per evaluation point"),
+])
+def test_bad_configurations_and_budgets_get_one_clear_error(extra, message, tmp_path, capsys):
+    args = TINY + ["--budget-min", "0.04", "--root", str(tmp_path), "--out", str(tmp_path / "out")] + extra
+    assert learn.main(args) == 2
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]     # after any progress lines (demos collected before timing a step)
+    assert last.startswith("error: ") and message in last and "Traceback" not in err

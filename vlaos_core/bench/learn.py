@@ -1,0 +1,419 @@
+"""`python -m vlaos_core bench learn`: closed-loop success against training CPU-minutes.
+
+    python -m vlaos_core bench learn --suite goal --budget-min 5 --config '{"name": "shift4", "data": {"shift": 4}}'
+    python -m vlaos_core bench learn --suite goal --budget-min 5 --compare @figures/learning/configs.json --json
+
+Each configuration is trained on the suite's first `--tasks` tasks for a budget of training CPU-minutes and
+evaluated in closed loop at `--evals` points along the way, every point on the same evaluation seeds
+(experiment.EVAL_SEED + i), so the curves of one invocation are paired. `--compare` runs several
+configurations in one invocation: their ratios come from one machine in one state.
+
+CPU time, not wall time: a curve's x axis is the process's CPU seconds (all threads) spent in training, so a
+shared machine does not bend it and a 2-thread configuration pays for both threads. The number of steps
+that fits the budget is measured first (a few timed steps on a copy of the model); the learning-rate
+schedule then spans exactly those steps. A configuration that starts from the caption-pretrained VLM adds
+the pretraining's CPU time divided by `--amortise-over` (the runs that share one pretrained VLM) to its axis.
+
+A configuration is a JSON object; every key but `name` is optional:
+    name         label of the curve
+    paradigm, plans, size, action_loss    as in RunSpec (defaults A, "", S, l1)
+    batch_size   per step (default 16, the old quick profile's)
+    threads      torch CPU threads for this configuration (default 1)
+    model        VLAConfig overrides, e.g. {"chunk": 16}
+    train        TrainConfig overrides, e.g. {"lr": 1e-3, "ema": 0.999}
+    data         DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
+    policy       Policy options, e.g. {"execute": 4}
+    vlm_pretrain {"demos_per_task": N, "steps": N}: start from the VLM caption-pretrained on the pretrain suite
+
+Outputs under --out: learning.csv (a row per configuration x evaluation point), learning_curves.png (success
+against CPU-minutes with Wilson 95% bands), configs.json (the bench settings and each resolved
+configuration), and per configuration runs/<name>/ (checkpoint, metrics, progress.json). A killed bench
+resumes: a configuration's finished points are kept and its training resumes from its checkpoint. The last
+line of stdout is one JSON object.
+"""
+import argparse
+import copy
+import csv
+import io
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import torch
+
+from vlaos_core.atomic import atomic_write, atomic_write_text
+from vlaos_core.stats import wilson_interval
+
+POLICY_KEYS = ("execute",)
+PRETRAIN_KEYS = ("demos_per_task", "steps")
+
+
+@dataclass
+class LearnConfig:
+    name: str
+    paradigm: str = "A"
+    plans: str = ""
+    size: str = "S"
+    action_loss: str = "l1"
+    batch_size: int = 16
+    threads: int = 1
+    model: dict = field(default_factory=dict)
+    train: dict = field(default_factory=dict)
+    data: dict = field(default_factory=dict)
+    policy: dict = field(default_factory=dict)
+    vlm_pretrain: dict | None = None
+
+    @classmethod
+    def parse(cls, given) -> "LearnConfig":
+        """A configuration from a JSON object (dict or text), refusing unknown keys by name."""
+        if isinstance(given, str):
+            try:
+                given = json.loads(given)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"bench learn configuration {given!r} is not JSON: {error}") from None
+        known = [f.name for f in fields(cls)]
+        if not isinstance(given, dict) or "name" not in given:
+            raise ValueError(f"bench learn configuration {given!r}: expected a JSON object with a 'name' and "
+                             f"any of {known[1:]}")
+        unknown = sorted(set(given) - set(known))
+        if unknown:
+            raise ValueError(f"bench learn configuration {given['name']!r}: unknown key(s) {unknown}; "
+                             f"expected keys among {known}")
+        cfg = cls(**given)
+        for key, allowed in (("policy", POLICY_KEYS), ("vlm_pretrain", PRETRAIN_KEYS)):
+            value = getattr(cfg, key)
+            if value is not None and (not isinstance(value, dict) or set(value) - set(allowed)):
+                raise ValueError(f"bench learn configuration {cfg.name!r}: {key}={value!r}; expected an object "
+                                 f"with keys among {list(allowed)}")
+        if not isinstance(cfg.threads, int) or cfg.threads < 1 or not isinstance(cfg.batch_size, int) \
+                or cfg.batch_size < 1:
+            raise ValueError(f"bench learn configuration {cfg.name!r}: threads and batch_size must be integers "
+                             f">= 1, got {cfg.threads!r} and {cfg.batch_size!r}")
+        return cfg
+
+
+@dataclass
+class BenchSettings:
+    suite: str = "goal"
+    tasks: int = 2                 # the suite's first N tasks
+    demos_per_task: int = 50
+    image_size: int = 64
+    budget_min: float = 5.0        # training CPU-minutes per configuration
+    evals: int = 5                 # evaluation points along the way (the last at the end of the budget)
+    episodes: int = 20             # per task and evaluation point
+    eval_max_steps: int | None = None
+    n_envs: int = 8
+    seed: int = 0
+    amortise_over: int = 10        # runs sharing one pretrained VLM
+    probe_steps: int = 6           # timed steps that size the budget
+
+
+def _config_list(values: list[str]) -> list[LearnConfig]:
+    """--config / --compare values: JSON objects, or @file holding one object or a list of them."""
+    parsed = []
+    for value in values:
+        if value.startswith("@"):
+            path = Path(value[1:])
+            if not path.is_file():
+                raise ValueError(f"bench learn: configuration file {path} does not exist")
+            loaded = json.loads(path.read_text())
+            parsed += [LearnConfig.parse(c) for c in (loaded if isinstance(loaded, list) else [loaded])]
+        else:
+            parsed.append(LearnConfig.parse(value))
+    names = [c.name for c in parsed]
+    if len(set(names)) != len(names):
+        raise ValueError(f"bench learn: configuration names must be distinct, got {names}")
+    return parsed
+
+
+def _pretrain_settings(cfg: LearnConfig, bench: BenchSettings, root: Path):
+    """The build_run `vlm_pretrain` settings of a configuration (the pretrain suite's demos collected once)."""
+    from vlaos_core.experiment import demo_file
+    from vlaos_core.sim import get_suite
+
+    if cfg.vlm_pretrain is None:
+        return None
+    source = demo_file("pretrain", get_suite("pretrain"), cfg.vlm_pretrain.get("demos_per_task", 5),
+                       bench.image_size, root / "data", progress=True)
+    return {"source": str(source), "steps": cfg.vlm_pretrain.get("steps"), "cache_dir": str(root / "cache" / "vlm")}
+
+
+def resolved_configs(cfg: LearnConfig, bench: BenchSettings):
+    """(VLAConfig, DatasetConfig, TrainConfig without its step count) of a configuration, validated: a field
+    that does not fit is named before any demo is collected."""
+    from vlaos_core.dataset import DatasetConfig
+    from vlaos_core.model.vla import VLAConfig
+    from vlaos_core.train import TrainConfig
+
+    model_cfg = VLAConfig.from_dict({"paradigm": cfg.paradigm, "plans": cfg.plans, "size": cfg.size,
+                                     "action_loss": cfg.action_loss, "image_size": bench.image_size, **cfg.model})
+    data_cfg = DatasetConfig.from_dict({"seed": bench.seed, "image_size": bench.image_size, **cfg.data})
+    train_cfg = TrainConfig(**{"seed": bench.seed, "warmup_steps": 0, **cfg.train, "batch_size": cfg.batch_size,
+                               "progress": False})
+    return model_cfg.validate(), data_cfg.validate(), train_cfg.validate()
+
+
+def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
+    """(built run, train config without its step count, evaluation tasks, pretraining settings)."""
+    from dataclasses import replace
+
+    from vlaos_core.experiment import demo_file
+    from vlaos_core.sim import get_suite
+    from vlaos_core.train import build_run
+
+    model_cfg, data_cfg, train_cfg = resolved_configs(cfg, bench)
+    tasks = get_suite(bench.suite)[:bench.tasks]
+    data_path = demo_file(bench.suite, tasks, bench.demos_per_task, bench.image_size, root / "data", progress=True)
+    pretrain = _pretrain_settings(cfg, bench, root)
+    run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=bench.seed, vlm_pretrain=pretrain,
+                    image_tokenizer_path=root / "data" / "image_tokenizers" / f"{data_path.stem}-learn.pt")
+    return run, replace(train_cfg, out_dir=str(out_dir)), tasks, pretrain
+
+
+def measure_step_cpu(run, train_cfg, steps: int) -> float:
+    """CPU seconds per training step of this configuration: `steps` timed steps (after one warm-up) of the
+    trainer's work (batch, forward, backward, clipping, AdamW, EMA) on a copy of the model."""
+    from vlaos_core.train import EMA, make_optimizer
+
+    probe = copy.deepcopy(run.model).train()
+    optimizer = make_optimizer(probe, train_cfg)
+    ema = EMA(probe, train_cfg.ema) if train_cfg.ema else None
+    generator = torch.Generator().manual_seed(0)
+    for step in range(steps + 1):
+        if step == 1:
+            start = time.process_time()
+        indices = torch.randint(len(run.dataset), (train_cfg.batch_size,), generator=generator).tolist()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=train_cfg.bf16):
+            loss = probe(run.dataset.get_batch(indices))["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if train_cfg.grad_clip:
+            torch.nn.utils.clip_grad_norm_(probe.parameters(), train_cfg.grad_clip)
+        optimizer.step()
+        if ema is not None:
+            ema.update(probe, step)
+    return (time.process_time() - start) / steps
+
+
+def train_flops_per_step(run, batch_size: int) -> int:
+    from vlaos_core.model.bench import count_flops
+
+    probe = copy.deepcopy(run.model).train()
+    batch = run.dataset.get_batch(list(range(batch_size)))
+    return count_flops(lambda: probe(batch)["loss"].backward())
+
+
+def evaluate_point(run, cfg: LearnConfig, tasks, bench: BenchSettings, checkpoint: str) -> dict:
+    """Closed-loop successes of the checkpoint's weights (its EMA when it has one) on the fixed seeds."""
+    from vlaos_core.evaluate import evaluate
+    from vlaos_core.experiment import EVAL_SEED
+    from vlaos_core.model.vla import Policy
+    from vlaos_core.sim import EnvConfig
+    from vlaos_core.train import load_weights
+
+    model = copy.deepcopy(run.model)
+    load_weights(model, checkpoint)
+    policy = Policy(model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views,
+                    action_key=run.data_cfg.action_key, **cfg.policy)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    episodes = evaluate(policy, tasks, bench.episodes, n_envs=bench.n_envs, seed=EVAL_SEED,
+                        config=EnvConfig(image_size=bench.image_size), max_steps=bench.eval_max_steps,
+                        history=run.model_cfg.n_hist, progress=False)
+    successes = sum(e.success for e in episodes)
+    low, high = wilson_interval(successes, len(episodes))
+    per_task = {t.name: sum(e.success for e in episodes if e.task == t.name) for t in tasks}
+    return {"successes": successes, "episodes": len(episodes), "rate": successes / len(episodes), "low": low,
+            "high": high, "per_task": per_task, "eval_wall_s": time.perf_counter() - start,
+            "eval_cpu_s": time.process_time() - cpu_start}
+
+
+def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, peak_gflops) -> dict:
+    """Train one configuration for the budget with evaluations along the way; resumes a killed bench."""
+    from dataclasses import replace
+
+    from vlaos_core.model.pretrain import pretrained_record
+    from vlaos_core.train import train
+
+    out_dir = out / "runs" / cfg.name
+    state_path = out_dir / "progress.json"
+    identity = {"config": asdict(cfg), "bench": asdict(bench)}
+    state = json.loads(state_path.read_text()) if state_path.exists() else {}
+    if state.get("identity") != identity:
+        shutil.rmtree(out_dir, ignore_errors=True)   # another configuration under this name: start over
+        state = {"identity": identity, "points": []}
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        run, train_cfg, tasks, pretrain = build(cfg, bench, root, out_dir)
+        if "steps" not in state:
+            seconds = measure_step_cpu(run, train_cfg, bench.probe_steps)
+            steps = int(60 * bench.budget_min / seconds)
+            if steps < bench.evals:
+                raise ValueError(f"bench learn configuration {cfg.name!r}: a budget of {bench.budget_min} CPU-minutes "
+                                 f"buys {steps} steps at the measured {seconds:.2f} CPU-s per step, fewer than one "
+                                 f"per evaluation point (--evals {bench.evals}); raise --budget-min or lower --evals")
+            state.update(steps=steps, cpu_s_per_step=seconds, flops_per_step=train_flops_per_step(run, cfg.batch_size))
+        steps = state["steps"]
+        train_cfg = replace(train_cfg, steps=steps, ckpt_every=max(1, steps // bench.evals),
+                            log_every=max(1, min(50, steps // bench.evals)),
+                            warmup_steps=train_cfg.warmup_steps if "warmup_steps" in cfg.train
+                            else min(50, steps // 10))
+        pretrain_cpu = 0.0
+        if pretrain:
+            vlm = getattr(run.model, "high", run.model).vlm
+            record = pretrained_record(vlm.cfg, pretrain["source"], pretrain["steps"], cache_dir=pretrain["cache_dir"])
+            pretrain_cpu = float(record.get("cpu_seconds", record.get("seconds", 0.0)))
+        for point in range(len(state["points"]) + 1, bench.evals + 1):
+            stop = steps if point == bench.evals else round(steps * point / bench.evals)
+            result = train(run.model, run.dataset, replace(train_cfg, stop_at=stop))
+            done = state["points"][-1] if state["points"] else {"train_cpu_s": 0.0, "train_wall_s": 0.0}
+            row = {"config": cfg.name, "point": point, "step": result.step, "samples": result.step * cfg.batch_size,
+                   "train_cpu_s": done["train_cpu_s"] + result.cpu_time_s,
+                   "train_wall_s": done["train_wall_s"] + result.wall_time_s,
+                   "pretrain_cpu_s_amortised": pretrain_cpu / bench.amortise_over,
+                   "loss": result.final_loss, "samples_per_s": result.samples_per_s}
+            row["cpu_min"] = (row["train_cpu_s"] + row["pretrain_cpu_s_amortised"]) / 60
+            row.update(evaluate_point(run, cfg, tasks, bench, result.checkpoint))
+            state["points"].append(row)
+            _write_json(state_path, state)
+            print(f"{cfg.name}: step {row['step']}/{steps}, {row['cpu_min']:.1f} CPU-min, success "
+                  f"{row['successes']}/{row['episodes']} [{row['low']:.2f}, {row['high']:.2f}], loss {row['loss']:.4f}",
+                  file=sys.stderr, flush=True)
+        points = state["points"]
+        train_cpu, train_wall = points[-1]["train_cpu_s"], points[-1]["train_wall_s"]
+        samples = points[-1]["samples"]
+        peak = peak_gflops(cfg.threads)
+        return {"name": cfg.name, "config": asdict(cfg), "steps": steps, "samples": samples,
+                "samples_per_s": samples / train_wall, "samples_per_cpu_s": samples / train_cpu,
+                "gflop_per_step": state["flops_per_step"] / 1e9, "peak_gflops_fp32": peak,
+                "fraction_of_peak": state["flops_per_step"] * steps / train_wall / 1e9 / peak,
+                "train_cpu_s": train_cpu, "pretrain_cpu_s": pretrain_cpu,
+                "eval_s_per_episode": sum(p["eval_wall_s"] for p in points) / sum(p["episodes"] for p in points),
+                "checkpoints": [{k: p[k] for k in ("step", "cpu_min", "successes", "episodes", "rate", "low", "high")}
+                                for p in points],
+                "rows": points}
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _write_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2, default=str) + "\n").encode()))
+
+
+CSV_COLUMNS = ("config", "point", "step", "samples", "train_cpu_s", "pretrain_cpu_s_amortised", "cpu_min",
+               "train_wall_s", "samples_per_s", "loss", "successes", "episodes", "rate", "low", "high",
+               "eval_wall_s", "eval_cpu_s")
+
+
+def write_csv(path: Path, results: list[dict]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(row for result in results for row in result["rows"])
+    atomic_write_text(path, buffer.getvalue())
+
+
+def curves_figure(results: list[dict], title: str):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    for result in results:
+        points = result["rows"]
+        x = [0.0] + [p["cpu_min"] for p in points]
+        line, = ax.plot(x, [0.0] + [p["rate"] for p in points], marker="o", label=result["name"])
+        ax.fill_between(x[1:], [p["low"] for p in points], [p["high"] for p in points], color=line.get_color(),
+                        alpha=0.15, linewidth=0)
+    ax.set_xlabel("training CPU-minutes (pretraining amortised where used)")
+    ax.set_ylabel("closed-loop success (Wilson 95%)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
+def _parser() -> argparse.ArgumentParser:
+    d = BenchSettings()
+    p = argparse.ArgumentParser(prog="python -m vlaos_core bench learn", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--config", help="one configuration (JSON object, or @file)")
+    which.add_argument("--compare", nargs="+", help="several configurations (JSON objects, or @file with a list)")
+    p.add_argument("--suite", default=d.suite)
+    p.add_argument("--tasks", type=int, default=d.tasks, help="the suite's first N tasks")
+    p.add_argument("--demos-per-task", type=int, default=d.demos_per_task)
+    p.add_argument("--image-size", type=int, default=d.image_size)
+    p.add_argument("--budget-min", type=float, default=d.budget_min, help="training CPU-minutes per configuration")
+    p.add_argument("--evals", type=int, default=d.evals, help="evaluation points along the way")
+    p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per task and evaluation point")
+    p.add_argument("--eval-max-steps", type=int, help="cap on an episode's control steps (default: the task's)")
+    p.add_argument("--n-envs", type=int, default=d.n_envs)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--amortise-over", type=int, default=d.amortise_over,
+                   help="runs that share one pretrained VLM (its CPU time is divided by this)")
+    p.add_argument("--probe-steps", type=int, default=d.probe_steps, help="timed steps that size the budget")
+    p.add_argument("--root", default="runs/learn", help="demos, pretrained VLMs")
+    p.add_argument("--out", default="runs/learn/bench", help="learning.csv, learning_curves.png, configs.json, runs/")
+    p.add_argument("--json", action="store_true", help="print the report as JSON on the last line")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    from vlaos_core.model.bench import peak_matmul_gflops
+    from vlaos_core.sim import get_suite
+
+    parser = _parser()
+    args = parser.parse_args(argv)
+    bench = BenchSettings(suite=args.suite, tasks=args.tasks, demos_per_task=args.demos_per_task,
+                          image_size=args.image_size, budget_min=args.budget_min, evals=args.evals,
+                          episodes=args.episodes, eval_max_steps=args.eval_max_steps, n_envs=args.n_envs,
+                          seed=args.seed, amortise_over=args.amortise_over, probe_steps=args.probe_steps)
+    try:
+        for name in ("tasks", "demos_per_task", "evals", "episodes", "n_envs", "amortise_over", "probe_steps"):
+            if getattr(bench, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')}={getattr(bench, name)}: expected an integer >= 1")
+        if not bench.budget_min > 0:
+            raise ValueError(f"--budget-min={bench.budget_min}: expected a positive number of CPU-minutes")
+        n_tasks = len(get_suite(bench.suite))   # an unknown suite is named here
+        if bench.tasks > n_tasks:
+            raise ValueError(f"--tasks={bench.tasks}: suite {bench.suite!r} has {n_tasks} tasks")
+        configs = _config_list([args.config] if args.config else args.compare or ['{"name": "default"}'])
+        for cfg in configs:
+            resolved_configs(cfg, bench)
+        out, root = Path(args.out), Path(args.root)
+        peaks = {}
+
+        def peak(threads: int) -> float:
+            if threads not in peaks:
+                before = torch.get_num_threads()
+                torch.set_num_threads(threads)
+                peaks[threads] = peak_matmul_gflops(torch.device("cpu"), torch.float32, 1024)
+                torch.set_num_threads(before)
+            return peaks[threads]
+
+        results = [run_config(cfg, bench, root, out, peak) for cfg in configs]
+    except ValueError as error:   # a bad configuration, ConfigError, DatasetError, UnknownTaskError
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    _write_json(out / "configs.json", {"bench": asdict(bench), "configs": [r["config"] for r in results]})
+    write_csv(out / "learning.csv", results)
+    from vlaos_core.viz import save_figure
+    title = (f"{bench.suite}, first {bench.tasks} task(s), {bench.demos_per_task} demos each, {bench.episodes} "
+             f"episodes per task and point, {bench.budget_min:g} CPU-min per configuration")
+    save_figure(curves_figure(results, title), out / "learning_curves.png")
+    report = {"bench": asdict(bench), "configs": [{k: v for k, v in r.items() if k != "rows"} for r in results]}
+    for r in results:
+        last = r["checkpoints"][-1]
+        print(f"{r['name']:<24} {r['steps']:>6} steps  {r['samples_per_s']:>7.1f} samples/s  "
+              f"{r['samples_per_cpu_s']:>7.1f} per CPU-s  {100 * r['fraction_of_peak']:>5.1f}% of peak  "
+              f"final {last['successes']}/{last['episodes']} [{last['low']:.2f}, {last['high']:.2f}]")
+    if args.json:
+        print(json.dumps(report, default=float))
+    return 0
