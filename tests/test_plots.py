@@ -199,7 +199,7 @@ def test_notebook_setup_resolves_parameters(tmp_path):
     assert nb.runs_dir == REPO_ROOT / "runs" and nb.figures_dir == REPO_ROOT / "figures" / "smoke"
     assert {s.seed for s in nb.profile.sanity_grid()} == {3, 4}
     nb = Notebook.setup("quick", runs_dir=tmp_path / "r", figures_dir=tmp_path / "f")
-    assert nb.profile.seeds == (0, 1) and nb.runs_dir == tmp_path / "r" and nb.path("x.csv") == tmp_path / "f" / "x.csv"
+    assert nb.profile.seeds == (0, 1, 2) and nb.runs_dir == tmp_path / "r" and nb.path("x.csv") == tmp_path / "f" / "x.csv"
     with pytest.raises(ValueError, match="seeds must be a list of integers"):
         Notebook.setup("smoke", seeds=3)
 

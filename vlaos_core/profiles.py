@@ -100,7 +100,7 @@ PROFILES = {
                                            "image_tokenizer_steps": 20}),
     "quick": Profile(
         name="quick", description="laptop CPU: every notebook in at most 30 minutes",
-        seeds=(0, 1), episodes_per_task=8, demos_per_task=10, train_steps=100, batch_size=16, size="S",
+        seeds=(0, 1, 2), episodes_per_task=8, demos_per_task=10, train_steps=100, batch_size=16, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
         notebook_minutes=30.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": None, "image_size": 64,
                                             "image_tokenizer_steps": 100}),
