@@ -1,33 +1,33 @@
-"""Each finding on hand-made results tables that should give each verdict it can give.
+"""Each finding on hand-made results tables that should give each verdict it can give, and the guards.
 
-Tables are built from real ResultRecords (records_table), over 3 seeds x 4 tasks. `wobble` alternates in
-sign over the (seed, task) cells (over seeds for run-level values), so it leaves a variant's mean where it
-is but widens the paired interval: that is how the "inconclusive" tables are made.
+Tables are built from real ResultRecords (records_table), over 3 seeds x 4 tasks x 20 episodes. `wobble`
+moves each seed's values by +wobble, -wobble and 0 (SPREAD), so it leaves a variant's mean over seeds where
+it is but widens the interval, whose unit is the seed: that is how the "inconclusive" tables are made.
 """
 import pandas as pd
 import pytest
 
-from vlaos_core.findings import (CLAIMS, FINDINGS, STATUSES, Claim, Options, Verdict, evaluate_findings,
+from vlaos_core.findings import (CLAIMS, FINDINGS, STATUSES, UNIT, Claim, Options, Verdict, evaluate_findings,
                                  write_findings_md)
 from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
-from vlaos_core.stats import Difference
+from vlaos_core.stats import Difference, compare_units, unit_cells
 
 SEEDS = (0, 1, 2)
+SPREAD = (1, -1, 0)   # wobble's sign per seed
 N_TASKS = 4
 
 
 def runs(paradigm, plans=(), rate=0.5, wobble=0.0, suite="long", latency=None, planning=None,
-         seconds_per_step=0.1, run_metrics=None, task_metrics=None, **spec_fields):
+         seconds_per_step=0.1, run_metrics=None, task_metrics=None, episodes=20, seeds=SEEDS, tasks=N_TASKS,
+         **spec_fields):
     records = []
-    for seed in SEEDS:
-        scale = 1 + wobble * (-1) ** seed
-        tasks = []
-        for i in range(N_TASKS):
-            sign = (-1) ** (i + seed)
-            tasks.append(TaskResult(f"{suite}/task{i}", 20, round((rate + wobble * sign) * 20),
-                                    {k: v + wobble * sign for k, v in (task_metrics or {}).items()}))
+    for seed in seeds:
+        shift = wobble * SPREAD[seed]
+        scale = 1 + shift
+        results = [TaskResult(f"{suite}/task{i}", episodes, round((rate + shift) * episodes),
+                              {k: v + shift for k, v in (task_metrics or {}).items()}) for i in range(tasks)]
         records.append(ResultRecord(
-            RunSpec(suite, paradigm, plans, seed=seed, **spec_fields), tasks, "test", {"train": 1.0}, 100,
+            RunSpec(suite, paradigm, plans, seed=seed, **spec_fields), results, "test", {"train": 1.0}, 100,
             seconds_per_step * scale, None if latency is None else latency * scale,
             None if planning is None else planning * scale,
             {k: v * scale for k, v in (run_metrics or {}).items()}, commit="test", machine={"test": True}))
@@ -62,15 +62,18 @@ def f4(h=0.7, wobble=0.0, plan_sets=("L+V", "L+V+IF")):
 
 
 def f5(ii=0.7, h=0.7, ii_wobble=0.0, suites=("long", "spatial")):
-    return table(*[v for s in suites for v in (runs("A", suite=s), runs("I-I", "L+V+IF", ii, ii_wobble, suite=s),
-                                               runs("H", "L+V+IF", h, suite=s))])
+    # 50 episodes: "comparable" (+-10 points) needs an interval narrower than the 20-episode tables give
+    return table(*[v for s in suites for v in (runs("A", suite=s, episodes=50),
+                                               runs("I-I", "L+V+IF", ii, ii_wobble, suite=s, episodes=50),
+                                               runs("H", "L+V+IF", h, suite=s, episodes=50))])
 
 
 def f6(ii_pre=0.6, h_pre=0.6, wobble=0.0, pretrained=True):
-    parts = [runs("I-I", "L+V+IF"), runs("H", "L+V+IF")]
+    # 50 episodes: a difference of two gains adds the noise of four groups of runs
+    parts = [runs("I-I", "L+V+IF", episodes=50), runs("H", "L+V+IF", episodes=50)]
     if pretrained:
-        parts += [runs("I-I", "L+V+IF", ii_pre, wobble, planning_pretrain=True),
-                  runs("H", "L+V+IF", h_pre, wobble, planning_pretrain=True)]
+        parts += [runs("I-I", "L+V+IF", ii_pre, wobble, planning_pretrain=True, episodes=50),
+                  runs("H", "L+V+IF", h_pre, wobble, planning_pretrain=True, episodes=50)]
     return table(*parts)
 
 
@@ -180,7 +183,8 @@ def test_multi_representation_finding_pairs_per_planning_set():
 
 def test_claim_outcomes_follow_the_documented_rules():
     def claim(expected, low, high):
-        return Claim("x", expected, Difference((low + high) / 2, low, high, 10, "t", 0.95))
+        return Claim("x", expected, Difference((low + high) / 2, low, high, seeds=3, cells=6, means=(0.5, 0.5),
+                                               binomial=True))
 
     margin = 0.1
     assert claim(">0", 0.01, 0.2).outcome(margin) == "agrees"
@@ -194,6 +198,64 @@ def test_claim_outcomes_follow_the_documented_rules():
     assert claim(">=0", -0.3, -0.01).outcome(margin) == "contradicts"
     assert claim(">=0", -0.2, 0.01).outcome(margin) == "unclear"
     assert Claim("x", ">0", None, "no data").outcome(margin) == "missing"
+
+
+@pytest.mark.parametrize("seeds,means,binomial,expected", [
+    (1, (0.5, 0.2), True, "one seed"),
+    (3, (0.05, 0.5), True, "at floor"),       # within 5 points of 0, on either side
+    (3, (0.5, 0.96), True, "at ceiling"),
+    (3, (0.06, 0.94), True, "agrees"),
+    (3, (0.0, 0.01), False, "agrees"),        # measured quantities (latency, DCS) have no floor
+    (1, (10.0, 5.0), False, "one seed"),
+])
+def test_guards_come_before_the_interval(seeds, means, binomial, expected):
+    diff = Difference(0.35, 0.2, 0.5, seeds=seeds, cells=2 * seeds, means=means, binomial=binomial)
+    assert Claim("x", ">0", diff).outcome(0.1) == expected
+    assert Claim("x", "~0", diff).outcome(0.1) == ("contradicts" if expected == "agrees" else expected)
+
+
+# ---- the three tables of the issue that the pooled (seed, task) t called "reproduced" -------------------
+
+def test_a_win_in_one_seed_of_two_is_not_a_finding():
+    # H beats I-I by 3/8 on all ten tasks of seed 0 and ties in seed 1: the 20 (seed, task) units gave
+    # +0.188 [+0.097, +0.278]; the two seeds give +0.188 +- 12.7 * 0.1875, clipped to what rates allow.
+    def variant(paradigm, by_seed):
+        return [ResultRecord(RunSpec("long", paradigm, "L+V", seed=seed), [TaskResult(f"long/task{i}", 8, k)
+                for i in range(10)], "test", {"train": 1.0}, 100, 0.1, commit="test", machine={})
+                for seed, k in by_seed.items()]
+
+    two_seeds = table(variant("H", {0: 5, 1: 2}), variant("I-I", {0: 2, 1: 2}), variant("I-E", {0: 2, 1: 2}))
+    verdict = FINDINGS[4](two_seeds)
+    assert verdict.label == "inconclusive", verdict.explain()
+    assert "H - I-I (multi-plan) = +0.188 [-1.000, +1.000] (paired over 2 seeds x 10 tasks x 8 episodes, " \
+           "t over seeds)" in verdict.statistic
+    assert "H - I-I (multi-plan) (expected >0): unclear (the interval contains 0)" in verdict.detail
+    one_seed = FINDINGS[4](two_seeds[two_seeds.seed == 0])
+    assert one_seed.label == "inconclusive (one seed)" and "+0.375 [no interval: one seed]" in one_seed.statistic
+
+
+def test_identical_seeds_do_not_make_a_zero_width_interval():
+    # A at 1/8 in both seeds, I-I at 2/8, I-E at 0/8 (one task): the units' differences are identical,
+    # which gave +0.125 [+0.125, +0.125]; the episodes' binomial noise keeps the interval open.
+    tie = table(*[runs(paradigm, plans, k / 8, episodes=8, seeds=(0, 1), tasks=1)
+                  for paradigm, plans, k in (("A", (), 1), ("I-I", "L", 2), ("I-E", "L", 0))])
+    verdict = FINDINGS[2](tie)
+    assert verdict.label == "inconclusive (at floor)", verdict.explain()
+    ii = Claim("I-I - A", ">0", compare_units(unit_cells(tie[tie.paradigm == "I-I"], "rate", UNIT),
+                                              unit_cells(tie[tie.paradigm == "A"], "rate", UNIT)))
+    assert ii.diff.mean == pytest.approx(0.125) and ii.diff.low < 0 < ii.diff.high and ii.outcome(0.1) == "unclear"
+    assert "I-I - A (expected >0): unclear (the interval contains 0)" in verdict.detail
+    assert "I-E - A (expected <0): at floor (a side's success is within 5 points of 0)" in verdict.detail
+
+
+def test_all_zeros_is_at_the_floor_not_equal():
+    # every rate 0: S - B = 0 [0, 0] read "no better", so Finding 12 came out reproduced
+    verdict = FINDINGS[12](f12(small=0.0, big=0.0))
+    assert verdict.label == "inconclusive (at floor)", verdict.explain()
+    diff = compare_units(*(unit_cells(f12(0.0, 0.0).query(f"size == '{size}'"), "rate", ("seed", "task"))
+                           for size in ("S", "B")))
+    assert diff.mean == 0 and diff.high - diff.low > 0.05   # 0/20 does not show a rate of exactly 0
+    assert FINDINGS[12](f12(small=1.0, big=0.97)).label == "inconclusive (at ceiling)"
 
 
 def test_margin_option_changes_comparable_verdicts():
@@ -225,7 +287,7 @@ def test_findings_md_sections_of_several_notebooks_share_one_file(tmp_path):
     text = path.read_text()
     assert text.index("## Notebook 00") < text.index("- A-S - DP: +25.0 pp") < text.index("### Finding 1") \
         < text.index("## Notebook 01") < text.index("### Finding 2: reproduced")   # sorted by section name
-    rerun = evaluate_findings(f2().assign(rate=0.5), numbers=[2])
+    rerun = evaluate_findings(f2().assign(successes=lambda t: t.episodes // 2, rate=0.5), numbers=[2])
     write_findings_md(rerun, path, title="Notebook 01 again", section="01_representations")
     text = path.read_text()
     assert "Notebook 01 again" in text and "## Notebook 01\n" not in text and "### Finding 2: reproduced" not in text
@@ -241,6 +303,7 @@ def test_verdict_explain_lists_each_statistic():
     lines = verdict.explain(width=200).splitlines()
     assert lines[0] == "Finding 2: REPRODUCED" and lines[1] == f"  claim: {CLAIMS[2]}"
     assert lines[2].startswith("  I-I - A = +0.200") and lines[3].startswith("  I-E - A = -0.200")
+    assert "(paired over 3 seeds x 4 tasks x 20-40 episodes, t over seeds)" in lines[2]   # I-I pools L and V
     assert lines[4].startswith("  I-I - A (expected >0): agrees")
 
 
@@ -253,6 +316,8 @@ def test_bad_inputs_are_named():
         FINDINGS[2](pd.DataFrame({"rate": [0.5]}))
     with pytest.raises(ValueError, match="status must be one of"):
         Verdict(2, "probably", "", "")
+    with pytest.raises(ValueError, match="guards must be among"):
+        Verdict(2, "inconclusive", "", "", guards=("too few",))
     with pytest.raises(ValueError, match="non-empty list of Verdict"):
         write_findings_md([], "unused.md")
 
@@ -266,6 +331,6 @@ def test_findings_read_a_table_back_from_csv(tmp_path):
 def test_options_are_checked():
     with pytest.raises(ValueError, match="margin > 0"):
         Options(margin=0)
-    with pytest.raises(ValueError, match="method must be one of"):
-        FINDINGS[2](f2(), Options(method="wald"))
-    assert FINDINGS[2](f2(), Options(method="bootstrap", seed=1)).status == "reproduced"
+    with pytest.raises(ValueError, match="confidence"):
+        Options(confidence=95)
+    assert FINDINGS[2](f2(), Options(confidence=0.9)).status == "reproduced"

@@ -1,6 +1,8 @@
 """The notebooks' tables and figures on hand-made results tables with known answers: our numbers come from
-the table alone, the paper's are labelled "paper" and equal the tex, the heatmap prints the table's
-differences, and the attention-mask picture is the mask the action head really uses."""
+the table alone, with stats.py's intervals (seeds as units), the paper's are labelled "paper" and equal the
+tex, the heatmap prints the table's differences, and the attention-mask picture is the mask the action head
+really uses."""
+import math
 import re
 from pathlib import Path
 
@@ -16,6 +18,7 @@ from vlaos_core.model.family import head_shares, inference_table, parameter_tabl
 from vlaos_core.notebook import REPO_ROOT, Notebook
 from vlaos_core.paper_numbers import PAPER
 from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
+from vlaos_core.stats import binomial_variance, clopper_pearson
 from vlaos_core.viz import save_figure
 
 TEX = Path("/work/shared/reference/vla-os-paper.tex")
@@ -29,9 +32,9 @@ def record(suite, paradigm, plans=(), seed=0, successes=(5, 5), latency_ms=20.0,
                         commit="test", machine={})
 
 
-def sanity_table():
-    """A: 7/10 and 9/10 on each suite's two tasks; DP: 5/10 and 6/10; one seed."""
-    return records_table([record(s, p, successes=(7, 9) if p == "A" else (5, 6))
+def sanity_table(seeds=(0, 1, 2), a=(7, 9), dp=(5, 6)):
+    """A: 7/10 and 9/10 on each suite's two tasks; DP: 5/10 and 6/10; the same in every seed."""
+    return records_table([record(s, p, seed=seed, successes=a if p == "A" else dp) for seed in seeds
                           for s in ("spatial", "object", "goal", "long") for p in ("A", "DP")])
 
 
@@ -52,8 +55,9 @@ def representation_table():
 def test_table1_frame_is_ours_beside_the_papers():
     frame = plots.table1_frame(sanity_table())
     long_a = frame[(frame.suite == "long") & (frame.paradigm == "A")].iloc[0]
-    assert long_a.ours_success_pct == pytest.approx(80.0) and long_a.episodes == 20
-    assert (long_a.ours_ci_low_pct, long_a.ours_ci_high_pct) == pytest.approx((58.40, 91.93), abs=0.01)  # Wilson 16/20
+    assert long_a.ours_success_pct == pytest.approx(80.0) and long_a.episodes == 60 and long_a.n_seeds == 3
+    # the seeds agree, so all 60 episodes count: Clopper-Pearson 48/60
+    assert (long_a.ours_ci_low_pct, long_a.ours_ci_high_pct) == pytest.approx((67.67, 89.22), abs=0.01)
     assert long_a.paper_success_pct == 66.0
     assert list(frame.suite.unique()) == ["spatial", "object", "goal", "long", "average"]
     average_dp = frame[(frame.suite == "average") & (frame.paradigm == "DP")].iloc[0]
@@ -61,21 +65,40 @@ def test_table1_frame_is_ours_beside_the_papers():
     shown = plots.table1_display(frame)
     assert list(shown.index) == ["VLA-OS-A-S (ours)", "VLA-OS-A-S (paper)", "Diffusion Policy (ours)",
                                  "Diffusion Policy (paper)"]
-    assert shown.loc["VLA-OS-A-S (ours)", "long"] == "80.0 [58.4, 91.9]"
+    assert shown.loc["VLA-OS-A-S (ours)", "long"] == "80.0 [67.7, 89.2]"
     assert shown.loc["Diffusion Policy (paper)", "goal"] == "68.3"
+    one_seed = plots.table1_frame(sanity_table(seeds=(0,)))
+    assert one_seed.ours_ci_low_pct.isna().all()   # no seed-to-seed spread to measure: no interval
+    assert plots.table1_display(one_seed).loc["VLA-OS-A-S (ours)", "long"] == "80.0 [one seed]"
+    spread = plots.table1_frame(pd.concat([sanity_table(seeds=(0, 1)), sanity_table(seeds=(2,), a=(3, 5))]))
+    wide = spread[(spread.suite == "long") & (spread.paradigm == "A")].iloc[0]
+    assert wide.ours_ci_low_pct < 100 * clopper_pearson(40, 60)[0]   # seeds that disagree widen it
 
 
 def test_table1_differences_and_figure_label_the_paper(tmp_path):
     table = sanity_table()
     diffs = plots.table1_differences(table).set_index("suite")
-    # A - DP per (suite, task): +0.2, +0.3 on every suite
-    assert diffs.loc["long", "ours_diff_pp"] == pytest.approx(25.0) and diffs.loc["long", "n"] == 2
-    assert diffs.loc["average", "n"] == 8 and diffs.loc["average", "paper_diff_pp"] == pytest.approx(13.2)
+    # A - DP per (suite, task): +0.2, +0.3 on every suite, in each of three seeds
+    assert diffs.loc["long", "ours_diff_pp"] == pytest.approx(25.0) and diffs.loc["long", "seeds"] == 3
+    assert diffs.loc["average", "paper_diff_pp"] == pytest.approx(13.2)
     assert diffs.loc["spatial", "paper_diff_pp"] == pytest.approx(8.7)
+    assert (diffs.loc["long", "a_success_pct"], diffs.loc["long", "dp_success_pct"]) == pytest.approx((80.0, 55.0))
+    # identical seeds: the t term is 0 and the binomial term sets the width, z * sqrt(seeds * v_seed) / seeds,
+    # v_seed = the cells' variances over cells^2 (2 cells per suite, 8 over the suites)
+    cells = sum(binomial_variance(a, 10) + binomial_variance(dp, 10) for a, dp in ((7, 5), (9, 6)))
+    for suite, v_seed in (("long", cells / 4), ("average", 4 * cells / 64)):
+        half = 100 * 1.959964 * math.sqrt(3 * v_seed) / 3
+        assert (diffs.loc[suite, "ours_low_pp"], diffs.loc[suite, "ours_high_pp"]) == pytest.approx(
+            (25.0 - half, 25.0 + half))
     lines = plots.table1_verdicts(table)
-    # 8 units of +0.2 / +0.3: sd 0.0535, t(0.975, 7) = 2.3646, half-width 4.47 pp
-    assert lines[-1].startswith("A-S - DP, average over suites: +25.0 [+20.5, +29.5] pp")
+    assert lines[-1].startswith("A-S - DP, average over suites: +25.0 [+16.9, +33.1] pp (95% interval, paired "
+                                "over 3 seeds x 8 cells (suite x task) x 10 episodes, t over seeds); the "
+                                "interval lies above 0: ahead")
     assert lines[-1].endswith("paper: +13.2 pp")
+    assert "long: +25.0 [+8.7, +41.3] pp (95% interval, paired over 3 seeds x 2 tasks x 10 episodes" in lines[3]
+    floor = plots.table1_verdicts(sanity_table(a=(0, 0), dp=(0, 0)))
+    assert all("at floor (a side's success is within 5 points of 0): no conclusion" in line for line in floor)
+    assert "one seed" in plots.table1_verdicts(sanity_table(seeds=(0,)))[0]
     fig = plots.table1_figure(table)
     ax = fig.axes[0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
@@ -84,7 +107,7 @@ def test_table1_differences_and_figure_label_the_paper(tmp_path):
     ours_bars = [b.get_height() for c in ax.containers if c.get_label().endswith("(ours)") for b in c]
     assert paper_bars[:5] == [87.0, 96.5, 92.7, 66.0, 85.6]
     assert ours_bars == pytest.approx([80.0] * 5 + [55.0] * 5)
-    assert "1 seed" in ax.get_title() and "2 tasks per suite x 10 episodes" in ax.get_title()
+    assert "3 seeds" in ax.get_title() and "2 tasks per suite x 10 episodes" in ax.get_title()
     assert save_figure(fig, tmp_path / "table1.png").stat().st_size > 10_000
 
 
@@ -92,9 +115,14 @@ def test_table2_heatmap_prints_the_tables_differences():
     table = representation_table()
     frame = plots.table2_frame(table).set_index(["paradigm", "plans"])
     cell = frame.loc[("I-I", "L")]
-    # differences +0.2, +0.2, +0.3, +0.1: mean 20 pp, t(0.975, 3) * sd / 2 = 12.99 pp
-    assert (cell.ours_diff_pp, cell.ours_low_pp, cell.ours_high_pp, cell.n) == pytest.approx((20.0, 7.01, 32.99, 4),
-                                                                                            abs=0.01)
+    # differences +0.2, +0.2 in seed 0 and +0.3, +0.1 in seed 1: both seeds at +0.2, so the t term is 0 and
+    # the episodes' binomial noise sets the width: z * sqrt(v_0 + v_1) / 2, v_s = the cells' variances / 4
+    v = [sum(binomial_variance(ii, 10) + binomial_variance(a, 10) for ii, a in cells) / 4
+         for cells in (((7, 5), (8, 6)), ((7, 4), (6, 5)))]
+    half = 100 * 1.959964 * math.sqrt(sum(v)) / 2
+    assert (cell.ours_diff_pp, cell.ours_low_pp, cell.ours_high_pp, cell.seeds) == pytest.approx(
+        (20.0, 20.0 - half, 20.0 + half, 2))
+    assert round(20.0 - half, 1) == -1.0 and round(20.0 + half, 1) == 41.0
     assert cell.paper_success_pct == 68.0 and cell.paper_diff_pp == pytest.approx(2.0)
     assert np.isnan(frame.loc[("I-E", "V"), "ours_diff_pp"]) and frame.loc[("I-E", "V"), "paper_diff_pp"] == -13.5
     assert frame.loc[("A", "none"), "ours_success_pct"] == pytest.approx(50.0)
@@ -111,20 +139,24 @@ def test_table2_heatmap_prints_the_tables_differences():
     paper = [t.get_text() for t in ax.texts if t.get_gid() == "paper"]
     rows, cols = ["I-I", "I-E", "H"], [t.get_text() for t in ax.get_xticklabels()]
     assert cols == ["L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF"]
-    assert ours[(0, 0)] == "+20.0\n[+7.0, +33.0]"
+    assert ours[(0, 0)] == "+20.0\n[-1.0, +41.0]"
     h_if = frame.loc[("H", "IF")]
     assert ours[(rows.index("H"), cols.index("IF"))] == plots.difference_text(h_if.ours_diff_pp, h_if.ours_low_pp,
                                                                               h_if.ours_high_pp, sep="\n")
     assert ours[(rows.index("I-E"), 0)] == "not run"
     assert len(paper) == 21 and all(p.startswith("paper ") for p in paper) and "paper -23.3" in paper
     shown = plots.table2_display(plots.table2_frame(table))
-    assert shown.loc["I-I", ("L", "ours")] == "+20.0 [+7.0, +33.0]" and shown.loc["I-I", ("L", "paper")] == "+2.0"
+    assert shown.loc["I-I", ("L", "ours")] == "+20.0 [-1.0, +41.0]" and shown.loc["I-I", ("L", "paper")] == "+2.0"
 
 
-def test_single_unit_difference_has_no_interval():
-    assert plots.difference_text(5.0, -np.inf, np.inf) == "+5.0 [no interval, n=1]"
-    assert "no conclusion" in plots.explain_difference("x", 5.0, -np.inf, np.inf, 1, "seed")
-    assert "above 0: ahead" in plots.explain_difference("x", 5.0, 1.0, 9.0, 3, "seed", paper=2.0)
+def test_one_seed_has_no_interval_and_guards_name_themselves():
+    assert plots.difference_text(5.0, -np.inf, np.inf) == "+5.0 [no interval: one seed]"
+    assert "one seed (a single seed has no seed-to-seed spread, so no interval): no conclusion" in \
+        plots.explain_difference("x", 5.0, -np.inf, np.inf, 1, (0.5, 0.45), "paired over 1 seed")
+    line = plots.explain_difference("x", 5.0, 1.0, 9.0, 3, (0.5, 0.45), "paired over 3 seeds", paper=2.0)
+    assert line == "x: +5.0 [+1.0, +9.0] pp (95% interval, paired over 3 seeds); the interval lies above 0: ahead; " \
+                   "paper: +2.0 pp"
+    assert "at ceiling" in plots.explain_difference("x", 2.0, 1.0, 3.0, 3, (0.98, 0.96), "paired over 3 seeds")
 
 
 def test_representation_time_counts_each_run_once_and_stacks_planning():

@@ -1,11 +1,14 @@
-"""Wilson intervals, Student-t quantiles and paired differences against values computed by hand."""
+"""The seed model of stats.py against values computed by hand (and scipy where it is installed): Wilson,
+Clopper-Pearson, Student-t and beta quantiles, the t over seeds with its binomial floor, rate intervals at
+the effective number of episodes, and the pandas paths the findings and plots use."""
 import math
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from vlaos_core.stats import (compare_units, differences_from, paired_difference, success_summary, t_quantile, unit_values,
+from vlaos_core.stats import (beta_quantile, binomial_variance, clopper_pearson, compare_units, differences_from,
+                              rate_interval, seed_interval, success_summary, t_quantile, unit_cells, unit_values,
                               wilson_interval, z_for)
 
 
@@ -46,45 +49,84 @@ def test_t_quantile_matches_the_table(q, df, expected):
     assert t_quantile(q, df) == pytest.approx(expected, abs=5e-4)
 
 
-def test_paired_t_difference_by_hand():
-    # differences 0.1, 0.3, 0.3, 0.1: mean 0.2, sd 0.11547, se 0.057735, t(0.975, 3) = 3.18245
-    d = paired_difference([0.5, 0.7, 0.9, 0.6], [0.4, 0.4, 0.6, 0.5])
-    assert (d.mean, d.n, d.method) == (pytest.approx(0.2), 4, "t")
-    assert (d.low, d.high) == pytest.approx((0.016261, 0.383739), abs=1e-6)
-    assert d.sign == 1 and "+0.200 [+0.016, +0.384]" in str(d)
-    assert paired_difference([0.4, 0.4, 0.6, 0.5], [0.5, 0.7, 0.9, 0.6]).sign == -1
-    assert paired_difference([0.5, 0.6], [0.6, 0.5]).sign == 0
-
-
-def test_bootstrap_is_deterministic_for_a_seed_and_close_to_t_for_many_pairs():
-    rng = np.random.default_rng(7)
-    a, b = rng.uniform(0.3, 0.9, 200), rng.uniform(0.2, 0.8, 200)
-    first = paired_difference(a, b, method="bootstrap", seed=3)
-    assert first == paired_difference(a, b, method="bootstrap", seed=3)
-    assert first != paired_difference(a, b, method="bootstrap", seed=4)
-    t = paired_difference(a, b)
-    assert first.mean == pytest.approx(t.mean)
-    assert first.low == pytest.approx(t.low, abs=0.01) and first.high == pytest.approx(t.high, abs=0.01)
-
-
-def test_one_pair_has_no_interval_and_equal_pairs_a_point():
-    one = paired_difference([0.9], [0.1])
-    assert (one.low, one.high, one.sign) == (-math.inf, math.inf, 0)
-    constant = paired_difference([0.6, 0.7, 0.8], [0.5, 0.6, 0.7])
-    assert constant.low == pytest.approx(0.1) and constant.high == pytest.approx(0.1) and constant.sign == 1
-
-
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(a=[1, 2], b=[1]), "equal length"),
-    (dict(a=[], b=[]), "at least one pair"),
-    (dict(a=[1, float("nan")], b=[1, 2]), "NaN"),
-    (dict(a=[1, 2], b=[1, 2], method="wald"), "method must be one of"),
-    (dict(a=[1, 2], b=[1, 2], confidence=95), "confidence"),
-    (dict(a=[1, 2], b=[1, 2], method="bootstrap", n_boot=10), "n_boot"),
+@pytest.mark.parametrize("k,n,expected", [
+    (8, 10, (0.443905, 0.974789)),
+    (0, 10, (0.0, 1 - 0.025 ** 0.1)),       # the upper bound solves (1 - p)^n = alpha / 2
+    (10, 10, (0.025 ** 0.1, 1.0)),
+    (5, 10, (0.187086, 0.812914)),
 ])
-def test_paired_difference_rejects_bad_input(kwargs, match):
+def test_clopper_pearson_matches_hand_values(k, n, expected):
+    assert clopper_pearson(k, n) == pytest.approx(expected, abs=1e-6)
+
+
+def test_beta_quantile_and_effective_counts_match_scipy():
+    beta = pytest.importorskip("scipy.stats").beta
+    for q, a, b in [(0.025, 8, 3), (0.975, 0.5, 40), (0.5, 2.3, 7.7), (0.975, 300, 1200)]:
+        assert beta_quantile(q, a, b) == pytest.approx(beta.ppf(q, a, b), abs=1e-9)
+    low, high = clopper_pearson(2.7, 9.4)   # effective, non-integer counts
+    assert (low, high) == pytest.approx((beta.ppf(0.025, 2.7, 7.7), beta.ppf(0.975, 3.7, 6.7)), abs=1e-9)
+
+
+def test_binomial_variance_is_jeffreys_and_never_zero():
+    assert binomial_variance(0, 8) == pytest.approx((0.5 / 9) * (8.5 / 9) / 8)
+    assert binomial_variance(8, 8) == pytest.approx(binomial_variance(0, 8)) and binomial_variance(0, 8) > 0
+    assert binomial_variance([2, 4], [8, 8]) == pytest.approx([(2.5 / 9) * (6.5 / 9) / 8, 0.25 * 81 / 81 / 8])
+
+
+def test_seed_interval_is_the_paired_t_over_seeds():
+    # one cell per seed, no binomial noise: differences 0.1, 0.3, 0.3, 0.1, mean 0.2, sd 0.11547,
+    # t(0.975, 3) = 3.18245, half-width 0.183739
+    values = np.array([[0.1], [0.3], [0.3], [0.1]])
+    mean, low, high = seed_interval(values, np.zeros_like(values))
+    assert (mean, low, high) == pytest.approx((0.2, 0.016261, 0.383739), abs=1e-6)
+    # cells are averaged within their seed first (a seed is one unit however many tasks it has)
+    cells = np.array([[0.0, 0.2], [0.3, np.nan], [0.2, 0.4], [0.1, 0.1]])
+    assert seed_interval(cells, np.zeros_like(cells)) == pytest.approx((mean, low, high))
+
+
+def test_seed_interval_keeps_the_binomial_noise_when_seeds_agree():
+    # three seeds at 2/8 against 1/8 on one task: identical seed values, so the t term is 0; the binomial
+    # term is z * sqrt(3 * (v(2/8) + v(1/8))) / 3
+    variance = binomial_variance(2, 8) + binomial_variance(1, 8)
+    values, variances = np.full((3, 1), 0.125), np.full((3, 1), variance)
+    mean, low, high = seed_interval(values, variances)
+    half = 1.959964 * math.sqrt(3 * variance) / 3
+    assert (mean, low, high) == pytest.approx((0.125, 0.125 - half, 0.125 + half), abs=1e-6)
+    assert low < 0 < high
+    # the wider of the two terms wins: spread seeds give the t interval
+    spread = np.array([[0.1], [0.5], [-0.2]])
+    t_half = t_quantile(0.975, 2) * spread.std(ddof=1) / math.sqrt(3)
+    assert seed_interval(spread, variances)[2] == pytest.approx(spread.mean() + t_half)
+
+
+def test_seed_interval_is_vectorised_and_one_seed_has_none():
+    rng = np.random.default_rng(1)
+    values, variances = rng.uniform(-0.3, 0.3, (5, 3, 2)), rng.uniform(0, 0.01, (5, 3, 2))
+    batch = seed_interval(values, variances)
+    for i in range(5):
+        assert [x[i] for x in batch] == pytest.approx([float(x) for x in seed_interval(values[i], variances[i])])
+    mean, low, high = seed_interval([[0.4, 0.2]], [[0.01, 0.01]])
+    assert (float(mean), float(low), float(high)) == (pytest.approx(0.3), -math.inf, math.inf)
+
+
+@pytest.mark.parametrize("values,variances,match", [
+    ([0.1, 0.2], [0.0, 0.0], "shape"),
+    ([[0.1], [0.2]], [[0.0]], "shape"),
+    ([[0.1], [np.nan]], [[0.0], [0.0]], "at least one cell"),
+])
+def test_seed_interval_rejects_bad_input(values, variances, match):
     with pytest.raises(ValueError, match=match):
-        paired_difference(**kwargs)
+        seed_interval(values, variances)
+
+
+def test_rate_interval_is_clopper_pearson_at_the_effective_episodes():
+    assert rate_interval([0.3, 0.3, 0.3], 60) == pytest.approx((0.3, *clopper_pearson(18, 60)))  # seeds agree
+    # seeds 0.2, 0.4, 0.6: V = 0.04 / 3, shrunk by (z / t(0.975, 2))^2: 0.24 / V * 0.207485 = 3.7347 episodes
+    n_eff = 0.24 / (0.04 / 3) * (1.959964 / 4.302653) ** 2
+    assert rate_interval([0.2, 0.4, 0.6], 60) == pytest.approx((0.4, *clopper_pearson(0.4 * n_eff, n_eff)))
+    rate, low, high = rate_interval([0.25], 8)
+    assert rate == 0.25 and math.isnan(low) and math.isnan(high)   # one seed: no interval
+    assert rate_interval([0.0, 0.0], 16)[1:] == pytest.approx(clopper_pearson(0, 16))
 
 
 def _table():
@@ -97,23 +139,51 @@ def _table():
     return pd.DataFrame(rows)
 
 
-def test_unit_values_count_run_level_values_once_and_pair_by_unit():
+def test_unit_cells_pool_episodes_and_count_run_level_values_once():
     table = _table()
     latency = unit_values(table[table.variant == "A"], "latency_ms", ("seed",))
     assert latency.tolist() == [10.0, 11.0]
-    d = compare_units(unit_values(table[table.variant == "B"], "rate", ("seed", "task")),
-                      unit_values(table[table.variant == "A"], "rate", ("seed", "task")))
-    assert d.n == 4 and d.mean == pytest.approx(0.35)
-    assert compare_units(latency.iloc[:1], latency.iloc[1:].rename({1: 5})) is None  # no shared unit
+    cells = unit_cells(table[table.variant == "A"], "rate", ("seed",))   # two tasks pooled per seed
+    assert cells["value"].tolist() == pytest.approx([0.3, 0.4]) and cells["episodes"].tolist() == [20, 20]
+    assert cells["variance"].tolist() == pytest.approx(binomial_variance([6, 8], [20, 20]))
+    measured = unit_cells(table[table.variant == "A"], "latency_ms", ("seed",))
+    assert measured["value"].tolist() == [10.0, 11.0] and (measured["variance"] == 0).all()
     with pytest.raises(KeyError, match="no column"):
         unit_values(table, "dcs", ("seed",))
 
 
-def test_success_summary_pools_episodes_and_reports_seed_spread():
+def test_compare_units_pairs_cells_and_replicates_seeds():
+    table = _table()
+    a, b = (unit_cells(table[table.variant == v], "rate", ("seed", "task")) for v in ("A", "B"))
+    d = compare_units(b, a)
+    # seed values (0.4 + 0.4) / 2 and (0.2 + 0.4) / 2: mean 0.35, sd 0.070711, t(0.975, 1) = 12.7062
+    assert (d.mean, d.seeds, d.cells, d.means, d.binomial) == (pytest.approx(0.35), 2, 4,
+                                                               pytest.approx((0.7, 0.35)), True)
+    half = 12.7062 * 0.070711 / math.sqrt(2)
+    assert (d.low, d.high) == pytest.approx((0.35 - half, 0.35 + half), abs=1e-4)
+    assert d.design == "paired over 2 seeds x 2 tasks x 10 episodes, t over seeds"
+    assert str(d).startswith("+0.350 [-0.285, +0.985] (paired over 2 seeds")
+    lopsided = table.assign(successes=np.where(table.variant == "B", 10 * (table.seed == 0), 0))
+    wide = compare_units(*(unit_cells(lopsided[lopsided.variant == v], "rate", ("seed", "task")) for v in "BA"))
+    assert (wide.mean, wide.low, wide.high) == (0.5, -1.0, 1.0)   # 0.5 +- 6.35, clipped to what rates allow
+    latency = [unit_cells(table[table.variant == v], "latency_ms", ("seed",)) for v in ("B", "A")]
+    cost = compare_units(*latency)
+    assert (cost.mean, cost.low, cost.high, cost.binomial) == (20.0, 20.0, 20.0, False)   # measured: no floor
+    assert cost.design == "paired over 2 seeds, t over seeds"
+    assert compare_units(latency[0].iloc[:1], latency[1].iloc[1:]) is None   # no shared seed
+    one = compare_units(b.loc[[0]], a.loc[[0]])
+    assert (one.seeds, one.low, one.high) == (1, -math.inf, math.inf) and "[no interval: one seed]" in str(one)
+    with pytest.raises(KeyError, match="needs a 'seed' column"):
+        compare_units(unit_cells(table[table.variant == "B"], "rate", ("task",)),
+                      unit_cells(table[table.variant == "A"], "rate", ("task",)))
+
+
+def test_success_summary_has_seeds_as_units():
     summary = success_summary(_table(), by=["variant"]).set_index("variant")
     assert summary.loc["A", "episodes"] == 40 and summary.loc["A", "successes"] == 14
     assert summary.loc["A", "rate"] == pytest.approx(0.35)
-    assert (summary.loc["A", "ci_low"], summary.loc["A", "ci_high"]) == pytest.approx(wilson_interval(14, 40))
+    assert (summary.loc["A", "ci_low"], summary.loc["A", "ci_high"]) == pytest.approx(rate_interval([0.3, 0.4], 40)[1:])
+    assert (summary.loc["B", "ci_low"], summary.loc["B", "ci_high"]) == pytest.approx(clopper_pearson(28, 40))
     assert summary.loc["A", "n_seeds"] == 2
     assert summary.loc["A", "seed_std"] == pytest.approx(np.std([0.3, 0.4], ddof=1))
     with pytest.raises(KeyError, match="no column"):
@@ -122,12 +192,16 @@ def test_success_summary_pools_episodes_and_reports_seed_spread():
 
 def test_differences_from_a_baseline():
     table = _table()
-    table = pd.concat([table, table[table.variant == "B"].assign(variant="C", rate=lambda t: t.rate - 0.1)])
+    shifted = table[table.variant == "B"].assign(variant="C", successes=lambda t: t.successes - 1)
+    table = pd.concat([table, shifted])
     diffs = differences_from(table, {"variant": "A"}, ["variant"]).set_index("variant")
     assert list(diffs.index) == ["B", "C"]
     assert diffs.loc["B", "diff"] == pytest.approx(0.35) and diffs.loc["C", "diff"] == pytest.approx(0.25)
-    assert diffs.loc["B", "baseline_mean"] == pytest.approx(0.35) and diffs.loc["B", "n"] == 4
-    expected = paired_difference([0.6, 0.8, 0.5, 0.9], [0.2, 0.4, 0.3, 0.5])
+    assert diffs.loc["B", "baseline_mean"] == pytest.approx(0.35) and diffs.loc["B", "mean"] == pytest.approx(0.7)
+    assert (diffs.loc["B", "seeds"], diffs.loc["B", "cells"]) == (2, 4)
+    a, b = (unit_cells(table[table.variant == v], "rate", ("seed", "task")) for v in ("A", "B"))
+    expected = compare_units(b, a)
     assert (diffs.loc["B", "low"], diffs.loc["B", "high"]) == pytest.approx((expected.low, expected.high))
+    assert diffs.loc["B", "design"] == expected.design
     with pytest.raises(ValueError, match="no baseline rows"):
         differences_from(table, {"variant": "Z"}, ["variant"])

@@ -12,15 +12,24 @@ expected direction:
                contradicts when it lies wholly outside, unclear otherwise;
   ">=0"        (the paper's "no better") agrees when the interval's lower end is above -margin, contradicts
                when the interval lies below 0, unclear otherwise.
+Guards come first (`guard`): a claim is "one seed" when its runs share a single seed (no seed-to-seed
+spread, so no interval), and a claim on success is "at floor" / "at ceiling" when either side's rate is
+within 5 points of 0 or 1 (every variant failing, or every variant succeeding, says nothing about which is
+better, and "about equal" there is empty). A guarded claim neither agrees nor contradicts.
 The verdict: "reproduced" if every claim agrees, "not reproduced" if any contradicts, "inconclusive"
-otherwise, and "not testable" when the kit cannot run the experiment (Finding 1) or the table lacks the
-runs a claim needs (the detail names them).
+otherwise, labelled with the guards that fired (e.g. "inconclusive (at floor)"), and "not testable" when
+the kit cannot run the experiment (Finding 1) or the table lacks the runs a claim needs (the detail names
+them).
 
-Pairing. Two sets of runs are compared over the units they share: by default a unit is a
-(suite, size, action_loss, seed, task) cell, so variants meet the same tasks, seeds and evaluation
-episodes (the evaluator seeds episodes identically). When one side pools several planning sets (e.g. "V or
-IF"), their cells are averaged per unit first. Run-level values (latency, training cost, FWT/NBT) pair by
-(suite, size, action_loss, seed, ...) without the task, so a value repeated on each task row counts once.
+Pairing. Two sets of runs are compared over the cells they share: by default a cell is a
+(suite, size, action_loss, seed, task) unit, so variants meet the same tasks, seeds and evaluation
+episodes (the evaluator seeds episodes identically). The seed is the unit of replication: a claim's
+interval comes from its seeds (each seed the mean of its cells), with the episodes' binomial noise as its
+least width (stats.py gives the model and why); each statistic says what was paired, e.g. "paired over 3
+seeds x 2 tasks x 8 episodes, t over seeds". When one side pools several planning sets (e.g. "V or IF"),
+their episodes are pooled per cell first. Run-level values (latency, training cost, FWT/NBT) pair by
+(suite, size, action_loss, seed, ...) without the task, so a value repeated on each task row counts once;
+they are measured, not binomial, so only the seed guard applies to them.
 Success rows come from the main condition unless a finding varies it: eval_perturbations "none", no
 planning pretraining, protocol "multitask", data_fraction 1.
 
@@ -37,10 +46,12 @@ from pathlib import Path
 import pandas as pd
 
 from vlaos_core.results import atomic_write_text
-from vlaos_core.stats import Difference, compare_units, unit_values
+from vlaos_core.stats import Difference, compare_units, contrast, unit_cells
 
 STATUSES = ("reproduced", "not reproduced", "inconclusive", "not testable")
 EXPECTATIONS = (">0", "<0", "~0", ">=0")
+GUARDS = ("one seed", "at floor", "at ceiling")
+FLOOR = 0.05    # a success rate within 5 points of 0 (or 1) is at the floor (ceiling)
 UNIT = ("suite", "size", "action_loss", "seed", "task")
 RUN_UNIT = ("suite", "size", "action_loss", "seed")
 MAIN = dict(eval_perturbations="none", planning_pretrain=False, protocol="multitask", data_fraction=1.0)
@@ -92,38 +103,69 @@ class Verdict:
     status: str
     statistic: str
     detail: str
+    guards: tuple[str, ...] = ()    # the guards that made an inconclusive verdict inconclusive
 
     def __post_init__(self):
         if self.status not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
+        if not set(self.guards) <= set(GUARDS):
+            raise ValueError(f"guards must be among {GUARDS}, got {self.guards!r}")
 
     @property
     def claim(self) -> str:
         return CLAIMS[self.finding]
 
+    @property
+    def label(self) -> str:
+        """The status with the guards that fired, e.g. "inconclusive (at floor)"."""
+        return f"{self.status} ({'; '.join(self.guards)})" if self.guards else self.status
+
     def __str__(self) -> str:
-        return f"Finding {self.finding}: {self.status.upper()}  {self.statistic}"
+        return f"Finding {self.finding}: {self.label.upper()}  {self.statistic}"
 
     def explain(self, width: int = 110) -> str:
         """The verdict, the paper's claim, each statistic on its own line, and the detail, wrapped."""
-        lines = [f"Finding {self.finding}: {self.status.upper()}",
+        lines = [f"Finding {self.finding}: {self.label.upper()}",
                  textwrap.fill(f"claim: {self.claim}", width, initial_indent="  ", subsequent_indent="    ")]
         lines += [f"  {part}" for part in self.statistic.split("; ")]
         lines.append(textwrap.fill(self.detail, width, initial_indent="  ", subsequent_indent="    "))
         return "\n".join(lines)
 
 
+def guard(seeds: int, rates=()) -> str:
+    """The guard that keeps a comparison from deciding a claim, or "": "one seed" with fewer than two seeds,
+    "at floor" / "at ceiling" when one of the success `rates` compared is within FLOOR of 0 / 1."""
+    if seeds < 2:
+        return "one seed"
+    if rates and min(rates) <= FLOOR:
+        return "at floor"
+    if rates and max(rates) >= 1 - FLOOR:
+        return "at ceiling"
+    return ""
+
+
+WHY_GUARDED = {"one seed": "a single seed has no seed-to-seed spread, so no interval",
+               "at floor": f"a side's success is within {100 * FLOOR:g} points of 0",
+               "at ceiling": f"a side's success is within {100 * FLOOR:g} points of 100%"}
+WHY_UNCLEAR = {">0": "the interval contains 0", "<0": "the interval contains 0",
+               ">=0": "the interval reaches past -margin and contains 0", "~0": "the interval is not inside +-margin"}
+
+
 @dataclass(frozen=True)
 class Claim:
-    """One comparison a finding rests on: `diff` = mean(a) - mean(b) over shared units, or None (`missing`)."""
+    """One comparison a finding rests on: `diff` (a stats.Difference over the cells both sides share), or
+    None and what is `missing`."""
     label: str
     expected: str
     diff: Difference | None
     missing: str = ""
 
     def outcome(self, margin: float) -> str:
+        """"missing", a guard (`guard`), or what the interval says: "agrees", "contradicts", "unclear"."""
         if self.diff is None:
             return "missing"
+        if guarded := guard(self.diff.seeds, self.diff.means if self.diff.binomial else ()):
+            return guarded
         low, high = self.diff.low, self.diff.high
         if self.expected == "~0":
             return "agrees" if -margin <= low and high <= margin else \
@@ -137,9 +179,7 @@ class Claim:
 @dataclass(frozen=True)
 class Options:
     confidence: float = 0.95
-    method: str = "t"       # "t" or "bootstrap" (stats.paired_difference)
     margin: float = 0.10    # half-width of "comparable" on the success scale (0.10 = 10 points)
-    seed: int = 0           # bootstrap resampling seed
 
     def __post_init__(self):
         if not 0 < self.confidence < 1 or self.margin <= 0:
@@ -150,8 +190,8 @@ def judge(finding: int, claims: list[Claim], options: Options, note: str = "") -
     """Combine the claims' outcomes into a verdict (rules in the module docstring)."""
     outcomes = [c.outcome(options.margin) for c in claims]
     statistic = "; ".join(f"{c.label} = {c.diff}" for c in claims if c.diff is not None) or "no data"
-    lines = [f"{c.label} (expected {c.expected}): {o}" + (f" - {c.missing}" if c.missing else "")
-             for c, o in zip(claims, outcomes)]
+    lines = [f"{c.label} (expected {c.expected}): {o}" + _why(c, o) for c, o in zip(claims, outcomes)]
+    guards = ()
     if "missing" in outcomes:
         status = "not testable"
     elif all(o == "agrees" for o in outcomes):
@@ -160,12 +200,21 @@ def judge(finding: int, claims: list[Claim], options: Options, note: str = "") -
         status = "not reproduced"
     else:
         status = "inconclusive"
+        guards = tuple(g for g in GUARDS if g in outcomes)
     detail = "; ".join(lines)
     if finding in PAPER:
         detail += f". Paper: {PAPER[finding]}"
     if note:
         detail += f". {note}"
-    return Verdict(finding, status, statistic, detail)
+    return Verdict(finding, status, statistic, detail, guards)
+
+
+def _why(claim: Claim, outcome: str) -> str:
+    if outcome == "missing":
+        return f" - {claim.missing}"
+    if outcome == "unclear":
+        return f" ({WHY_UNCLEAR[claim.expected]})"
+    return f" ({WHY_GUARDED[outcome]})" if outcome in GUARDS else ""
 
 
 def select(table: pd.DataFrame, **filters) -> pd.DataFrame:
@@ -182,11 +231,12 @@ def _describe(filters: dict) -> str:
                      for k, v in filters.items() if k not in MAIN or MAIN[k] != v)
 
 
-def _series(table, value, unit, filters) -> tuple[pd.Series | None, str]:
+def _cells(table, value, unit, filters) -> tuple[pd.DataFrame | None, str]:
+    """stats.unit_cells of the rows matching `filters`, or None and why not."""
     rows = select(table, **filters)
     if value not in rows.columns or pd.to_numeric(rows[value], errors="coerce").isna().all():
         return None, f"no runs with {value} for {_describe(filters)}"
-    return unit_values(rows.assign(**{value: pd.to_numeric(rows[value], errors="coerce")}), value, unit), ""
+    return unit_cells(rows.assign(**{value: pd.to_numeric(rows[value], errors="coerce")}), value, unit), ""
 
 
 def compare(table, label: str, expected: str, a: dict, b: dict, options: Options, value: str = "rate",
@@ -194,26 +244,25 @@ def compare(table, label: str, expected: str, a: dict, b: dict, options: Options
     """Claim that mean(value | a) - mean(value | b) over shared units is `expected`."""
     if expected not in EXPECTATIONS:
         raise ValueError(f"expected must be one of {EXPECTATIONS}, got {expected!r}")
-    series_a, why_a = _series(table, value, unit, {**base, **a})
-    series_b, why_b = _series(table, value, unit, {**base, **b})
-    if series_a is None or series_b is None:
+    cells_a, why_a = _cells(table, value, unit, {**base, **a})
+    cells_b, why_b = _cells(table, value, unit, {**base, **b})
+    if cells_a is None or cells_b is None:
         return Claim(label, expected, None, why_a or why_b)
-    diff = compare_units(series_a, series_b, options.confidence, options.method, options.seed)
+    diff = compare_units(cells_a, cells_b, options.confidence)
     return Claim(label, expected, diff, "" if diff is not None else
                  f"{_describe({**base, **a})} and {_describe({**base, **b})} share no {'/'.join(unit)} unit")
 
 
 def compare_gains(table, label: str, expected: str, a: tuple[dict, dict], b: tuple[dict, dict],
                   options: Options, value: str = "rate", unit=UNIT, base: dict = MAIN) -> Claim:
-    """Claim on a difference of differences: (a1 - a0) - (b1 - b0), paired over shared units."""
-    gains = []
-    for after, before in (a, b):
-        s1, why1 = _series(table, value, unit, {**base, **after})
-        s0, why0 = _series(table, value, unit, {**base, **before})
-        if s1 is None or s0 is None:
-            return Claim(label, expected, None, why1 or why0)
-        gains.append((s1 - s0).dropna())
-    diff = compare_units(gains[0], gains[1], options.confidence, options.method, options.seed)
+    """Claim on a difference of differences: (a1 - a0) - (b1 - b0), paired over the units all four share."""
+    parts = []
+    for weight, filters in zip((1, -1, -1, 1), (*a, *b)):
+        cells, why = _cells(table, value, unit, {**base, **filters})
+        if cells is None:
+            return Claim(label, expected, None, why)
+        parts.append((weight, cells))
+    diff = contrast(parts, options.confidence)
     return Claim(label, expected, diff, "" if diff is not None else "the two gains share no unit")
 
 
@@ -242,7 +291,7 @@ def finding_2(table, options: Options = Options(), suite: str = "long") -> Verdi
                 dict(suite=suite, paradigm="A"), options),
         compare(table, "I-E - A", "<0", dict(suite=suite, paradigm="I-E", plans=plans),
                 dict(suite=suite, paradigm="A"), options),
-    ], options, f"success on {suite}, each side averaged over its planning sets per (seed, task)")
+    ], options, f"success on {suite}, each side's planning sets pooled per (seed, task)")
 
 
 def finding_3(table, options: Options = Options(), suite: str = "long") -> Verdict:
@@ -354,11 +403,11 @@ def finding_10(table, options: Options = Options(), suite: str = "long") -> Verd
 
 def _within_run(table, label, filters, unit, options) -> Claim:
     """Claim that planning_ms exceeds the rest of the latency within the same runs."""
-    planning, why = _series(table, "planning_ms", unit, {**MAIN, **filters})
-    rest, why_rest = _series(table, "non_planning_ms", unit, {**MAIN, **filters})
+    planning, why = _cells(table, "planning_ms", unit, {**MAIN, **filters})
+    rest, why_rest = _cells(table, "non_planning_ms", unit, {**MAIN, **filters})
     if planning is None or rest is None:
         return Claim(label, ">0", None, why or why_rest)
-    return Claim(label, ">0", compare_units(planning, rest, options.confidence, options.method, options.seed))
+    return Claim(label, ">0", compare_units(planning, rest, options.confidence))
 
 
 def finding_11(table, options: Options = Options(), suite: str = "long") -> Verdict:
@@ -429,10 +478,10 @@ def findings_markdown(verdicts: list[Verdict], title: str = "Findings", level: i
     """A heading `title` at `level`, optional `notes`, a summary table, then each finding's claim and detail."""
     lines = [f"{'#' * level} {title}", ""] + ([notes, ""] if notes else [])
     lines += ["| Finding | Verdict | Statistic (mean paired difference [interval]) |", "| --- | --- | --- |"]
-    lines += [f"| {v.finding} | {v.status} | {v.statistic} |" for v in verdicts]
+    lines += [f"| {v.finding} | {v.label} | {v.statistic} |" for v in verdicts]
     lines.append("")
     for v in verdicts:
-        lines += [f"{'#' * (level + 1)} Finding {v.finding}: {v.status}", "", f"> {v.claim}", "", v.detail, ""]
+        lines += [f"{'#' * (level + 1)} Finding {v.finding}: {v.label}", "", f"> {v.claim}", "", v.detail, ""]
     return "\n".join(lines)
 
 

@@ -1,7 +1,7 @@
 """Tables and figures of the notebooks, as functions of the results table (`ResultStore.table()` rows).
 
     frame = table1_frame(table)               # Table 1: success per suite for A-S and DP, ours beside the paper's
-    fig = table1_figure(table)                # the same as bars with 95% Wilson intervals
+    fig = table1_figure(table)                # the same as bars with 95% intervals (seeds as units)
     frame = table2_frame(table)               # Table 2: each paradigm x plan set as a paired difference from A
     fig = table2_heatmap(table)
     fig = representation_time_figure(table)   # training time per step, latency per chunk with its planning part
@@ -11,6 +11,11 @@
 Every figure function returns a matplotlib Figure; `viz.save_figure` writes it atomically. Success is shown
 in percent and differences in percentage points (pp). The paper's numbers (`paper_numbers.PAPER`) appear
 only in columns and artists labelled "paper"; our numbers are computed from the table alone.
+
+Every interval is the stats.py model's: the training seed is the unit of replication, episodes are binomial
+within (seed, task); a rate's interval is Clopper-Pearson at the effective number of episodes, a
+difference's the t over seeds with the episodes' binomial noise as its least width. One seed gives no
+interval. Table 1's statements apply the findings' floor / ceiling guard (findings.guard).
 """
 import math
 
@@ -20,7 +25,7 @@ import pandas as pd
 from matplotlib.colors import TwoSlopeNorm
 from matplotlib.patches import Patch
 
-from vlaos_core.findings import MAIN, select
+from vlaos_core.findings import MAIN, WHY_GUARDED, guard, select
 from vlaos_core.model.blocks import block_causal_mask
 from vlaos_core.model.vla import VLAConfig
 from vlaos_core.paper_numbers import PAPER
@@ -65,17 +70,20 @@ def budget_text(table: pd.DataFrame) -> str:
 
 
 def difference_text(diff: float, low: float, high: float, sep: str = " ") -> str:
-    """"+3.0 [-1.2, +7.1]" in points; a single unit has no interval: "+3.0 [no interval, n=1]"."""
+    """"+3.0 [-1.2, +7.1]" in points; a single seed has no interval: "+3.0 [no interval: one seed]"."""
     if not (math.isfinite(low) and math.isfinite(high)):
-        return f"{diff:+.1f}{sep}[no interval, n=1]"
+        return f"{diff:+.1f}{sep}[no interval: one seed]"
     return f"{diff:+.1f}{sep}[{low:+.1f}, {high:+.1f}]"
 
 
-def explain_difference(label: str, diff: float, low: float, high: float, n: int, unit: str,
-                       paper: float | None = None) -> str:
-    """One sentence a reader can check: the difference, its interval, what the interval says, the paper's."""
-    if not (math.isfinite(low) and math.isfinite(high)):
-        verdict = "a single unit gives no interval: no conclusion"
+def explain_difference(label: str, diff: float, low: float, high: float, seeds: int, rates: tuple[float, ...],
+                       design: str, paper: float | None = None) -> str:
+    """One sentence a reader can check: the difference and its interval in points, what was paired (`design`),
+    what the interval says or the guard that keeps it from saying anything (`rates` as fractions), the
+    paper's."""
+    guarded = guard(seeds, rates)
+    if guarded:
+        verdict = f"{guarded} ({WHY_GUARDED[guarded]}): no conclusion"
     elif low > 0:
         verdict = "the interval lies above 0: ahead"
     elif high < 0:
@@ -83,8 +91,7 @@ def explain_difference(label: str, diff: float, low: float, high: float, n: int,
     else:
         verdict = "the interval contains 0: not separated at this budget"
     paper_text = "" if paper is None else f"; paper: {paper:+.1f} pp"
-    return (f"{label}: {difference_text(diff, low, high)} pp (95% interval, {n} paired {unit} units); "
-            f"{verdict}{paper_text}")
+    return f"{label}: {difference_text(diff, low, high)} pp (95% interval, {design}); {verdict}{paper_text}"
 
 
 # ----------------------------------------------------------------------------------------------- Table 1
@@ -93,8 +100,9 @@ def _suite_rank(suite: str) -> int:
 
 
 def table1_frame(table: pd.DataFrame) -> pd.DataFrame:
-    """Per suite (and "average") and paradigm A / DP: pooled success with its 95% Wilson interval, the
-    number of episodes and seeds, the spread of the per-seed rates, and the paper's success (all in %)."""
+    """Per suite (and "average") and paradigm A / DP: success with its 95% interval (stats.success_summary:
+    seeds as units; NaN with one seed), the number of episodes and seeds, the spread of the per-seed rates,
+    and the paper's success (all in %)."""
     rows = _main_rows(table, ("suite", "paradigm", "seed", "episodes", "successes"), "table1_frame")
     rows = rows[rows["paradigm"].isin(("A", "DP"))]
     if rows.empty:
@@ -122,16 +130,18 @@ def table1_display(frame: pd.DataFrame) -> pd.DataFrame:
         if rows.empty:
             continue
         cells[f"{NAMES[paradigm]} (ours)"] = {
-            s: f"{r.ours_success_pct:.1f} [{r.ours_ci_low_pct:.1f}, {r.ours_ci_high_pct:.1f}]"
+            s: f"{r.ours_success_pct:.1f} " + ("[one seed]" if pd.isna(r.ours_ci_low_pct) else
+                                                f"[{r.ours_ci_low_pct:.1f}, {r.ours_ci_high_pct:.1f}]")
             for s, r in rows.iterrows()}
         cells[f"{NAMES[paradigm]} (paper)"] = {s: f"{r.paper_success_pct:.1f}" for s, r in rows.iterrows()}
     shown = pd.DataFrame(cells).T
-    shown.columns.name = "success % [95% Wilson]"
+    shown.columns.name = "success % [95% interval, seeds as units]"
     return shown
 
 
 def table1_differences(table: pd.DataFrame) -> pd.DataFrame:
-    """A-S - DP per suite and over all suites, paired per (suite, seed, task), in points, with the paper's."""
+    """A-S - DP per suite and over all suites, paired per (suite, seed, task) with the seeds as units, in
+    points, with both sides' success (%), the seeds paired, what was paired in words, and the paper's."""
     rows = _main_rows(table, ("suite", "paradigm", "seed", "task", "rate"), "table1_differences")
     rows = rows[rows["paradigm"].isin(("A", "DP"))]
     per_suite = differences_from(rows, {"paradigm": "DP"}, ["suite"], unit=TABLE1_UNIT)
@@ -140,20 +150,23 @@ def table1_differences(table: pd.DataFrame) -> pd.DataFrame:
     frame = pd.concat([per_suite, pooled.drop(columns="paradigm").assign(suite="average")], ignore_index=True)
     paper = {s: round(PAPER["table1"]["A"][s] - PAPER["table1"]["DP"][s], 1) for s in PAPER["table1"]["A"]}
     return pd.DataFrame({"suite": frame["suite"], "ours_diff_pp": 100 * frame["diff"],
-                         "ours_low_pp": 100 * frame["low"], "ours_high_pp": 100 * frame["high"], "n": frame["n"],
+                         "ours_low_pp": 100 * frame["low"], "ours_high_pp": 100 * frame["high"],
+                         "a_success_pct": 100 * frame["mean"], "dp_success_pct": 100 * frame["baseline_mean"],
+                         "seeds": frame["seeds"], "design": frame["design"],
                          "paper_diff_pp": [paper.get(s, math.nan) for s in frame["suite"]]})
 
 
 def table1_verdicts(table: pd.DataFrame) -> list[str]:
     """The sanity check's statement per suite and on average: A-S - DP with its interval and the paper's."""
     return [explain_difference(f"A-S - DP, {'average over suites' if r.suite == 'average' else r.suite}",
-                               r.ours_diff_pp, r.ours_low_pp, r.ours_high_pp, int(r.n), "(suite, seed, task)",
-                               paper=r.paper_diff_pp)
+                               r.ours_diff_pp, r.ours_low_pp, r.ours_high_pp, int(r.seeds),
+                               (r.a_success_pct / 100, r.dp_success_pct / 100), r.design, paper=r.paper_diff_pp)
             for r in table1_differences(table).itertuples()]
 
 
 def table1_figure(table: pd.DataFrame) -> plt.Figure:
-    """Bars of success per suite for A-S and DP (ours: solid, 95% Wilson whiskers; paper: hatched, hollow)."""
+    """Bars of success per suite for A-S and DP (ours: solid, 95% whiskers with the seeds as units, none with
+    one seed; paper: hatched, hollow)."""
     frame = table1_frame(table)
     suites = list(dict.fromkeys(frame["suite"]))
     paradigms = [p for p in ("A", "DP") if p in set(frame["paradigm"])]
@@ -177,8 +190,8 @@ def table1_figure(table: pd.DataFrame) -> plt.Figure:
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
     ax.grid(axis="y", alpha=0.3)
     fig.suptitle("Table 1, sanity check: success per suite, trained from scratch", fontsize=12)
-    ax.set_title(f"{budget_text(table)}\nwhiskers: 95% Wilson interval over the pooled episodes; "
-                 "paper: top-3 checkpoints x 20 rollouts on LIBERO", fontsize=8)
+    ax.set_title(f"{budget_text(table)}\nwhiskers: 95% interval with the seeds as units (Clopper-Pearson at "
+                 "the effective episodes); paper: top-3 checkpoints x 20 rollouts on LIBERO", fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -186,8 +199,8 @@ def table1_figure(table: pd.DataFrame) -> plt.Figure:
 # ----------------------------------------------------------------------------------------------- Table 2
 def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
     """A and every planning paradigm x plan set on `suite`: our success, our paired difference from A with
-    its 95% t interval over (seed, task) units, and the paper's success and difference (all in % / pp).
-    Plan sets the table has no runs of appear with NaN in the ours_* columns."""
+    its 95% interval (paired per (seed, task), the seeds as units; `seeds` paired), and the paper's success
+    and difference (all in % / pp). Plan sets the table has no runs of appear with NaN in the ours_* columns."""
     rows = _main_rows(table, ("suite", "paradigm", "plans", "seed", "task", "rate"), "table2_frame")
     rows = rows[rows["suite"] == suite]
     if not (rows["paradigm"] == "A").any():
@@ -195,7 +208,7 @@ def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
     ours = differences_from(rows, {"paradigm": "A"}, ["paradigm", "plans"]).set_index(["paradigm", "plans"])
     a_rate = 100 * rows.loc[rows["paradigm"] == "A", "rate"].mean()
     records = [{"paradigm": "A", "plans": "none", "ours_success_pct": a_rate, "ours_diff_pp": math.nan,
-                "ours_low_pp": math.nan, "ours_high_pp": math.nan, "n": math.nan,
+                "ours_low_pp": math.nan, "ours_high_pp": math.nan, "seeds": math.nan,
                 "paper_success_pct": PAPER["table2"]["A"], "paper_diff_pp": math.nan}]
     plan_sets = list(ALL_PLAN_SETS) + sorted(set(rows["plans"]) - set(ALL_PLAN_SETS) - {"none"})
     for paradigm in PLANNING_PARADIGMS:
@@ -206,7 +219,7 @@ def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
             if (paradigm, plans) in ours.index:
                 r = ours.loc[(paradigm, plans)]
                 record.update(ours_success_pct=100 * r["mean"], ours_diff_pp=100 * r["diff"],
-                              ours_low_pp=100 * r["low"], ours_high_pp=100 * r["high"], n=r["n"])
+                              ours_low_pp=100 * r["low"], ours_high_pp=100 * r["high"], seeds=r["seeds"])
             records.append(record)
     return pd.DataFrame(records, columns=list(records[0]))
 
@@ -258,8 +271,8 @@ def table2_heatmap(table: pd.DataFrame, suite: str = "long") -> plt.Figure:
     bar.set_label("our success difference from A (pp)")
     a = frame[frame["paradigm"] == "A"].iloc[0]
     fig.suptitle(f"Table 2 on {suite}: success difference from VLA-OS-A (percentage points)", fontsize=12)
-    ax.set_title(f"{budget_text(table[table['suite'] == suite])}\nmean paired difference over (seed, task) units "
-                 f"with its 95% t interval; A: {a['ours_success_pct']:.1f}% ours, "
+    ax.set_title(f"{budget_text(table[table['suite'] == suite])}\nmean paired difference with its 95% interval "
+                 f"(seeds as units); A: {a['ours_success_pct']:.1f}% ours, "
                  f"{a['paper_success_pct']:.1f}% paper (LIBERO-Long)", fontsize=8)
     fig.tight_layout()
     return fig

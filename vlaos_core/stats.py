@@ -1,18 +1,39 @@
-"""Statistics for success rates: Wilson intervals, paired differences, per-group aggregation.
+"""Statistics for success rates and costs: one model behind every interval and verdict the kit prints.
 
-The paper reports success rates without error bars; the kit reports every rate with an interval and every
-comparison between two variants as a paired difference with an interval.
+The model. The training seed is the unit of replication: the paper's claims are about variants, and two
+runs of one variant differ by their seed (initialisation, data order, evaluation episodes), often by more
+than episode noise. Within a (seed, cell) - a cell is a task, or a task x planning set, ... - episodes are
+binomial draws. So
 
-Paired differences use a Student-t interval on the per-unit differences (a unit is a (seed, task) cell or a
-seed, see `unit_values`). Why t and not a bootstrap by default: the kit often has few units (2-3 seeds, 10
-tasks), and the percentile bootstrap is too narrow at small n (it ignores the t-correction), which would
-call differences "reproduced" that are noise. The t interval is exact for normal differences, close for
-bounded ones at n >= 10, needs no random numbers and is therefore deterministic. `method="bootstrap"`
-(percentile, seeded) is there for many units with skewed differences, and gives the same interval for the
-same `seed`.
+- a comparison is a contrast between groups of runs (a - b, or a gain minus a gain), paired cell by cell:
+  the same seed, suite, task, ... on every side (`unit_cells`, `contrast`). A seed's value is the mean of
+  its cells' contrasts and the estimate is the mean over seeds: the tasks of one trained model share its
+  quality, so they are never counted as independent units.
+- its interval (`seed_interval`) is  mean +- max(t_{S-1} * sd_seeds / sqrt(S), z * se_episodes).  The
+  first term is the paired t over the S seeds' values, which carries seed-to-seed variation and episode
+  noise alike and is exact for normal seed effects; the second is the episode noise alone (each cell
+  binomial, its variance at the Jeffreys estimate (k + 1/2) / (n + 1)), the least the uncertainty can be
+  whatever the seeds happen to show. The wider interval contains the t interval, so it keeps its coverage,
+  and it never has zero width: seeds that all read 1/8 against 2/8 do not make a point. A contrast of
+  success rates is clipped to what rates allow ([-1, 1] for a - b).
+- one seed has no seed-to-seed spread to measure: the interval is (-inf, inf), and the findings say "one
+  seed" rather than invent one.
+- measured quantities (latency, training cost, DCS, FWT, ...) have no episode noise: the same t over
+  seeds, with the binomial term 0.
+- a single success rate (Table 1, `success_summary`) gets the exact Clopper-Pearson interval at the
+  effective number of episodes (Korn & Graubard 1998): all N of them, or fewer when the seeds vary more
+  than binomial draws would, n_eff = min(N, p (1 - p) / V_seeds * (z / t_{S-1})^2), V_seeds the variance
+  of the mean over seeds. The same two sources set its width as a difference's, and it stays in [0, 1].
 
-Pure numpy / pandas / stdlib: no scipy. The Student-t quantile comes from the regularised incomplete beta
-function (continued fraction), inverted by bisection.
+Why not a cluster bootstrap (resample seeds, then episodes within each cell): with 3 seeds it has 10
+distinct resamples of the seeds and no small-sample correction. Simulated as in tests/test_calibration.py
+(3 seeds x 10 tasks x 50 episodes, seed sd 0.10, no true difference), its 95% percentile interval excluded
+0 in about 25% of the tables (15-21% at seed sd 0.05), the interval above in about 5%;
+tests/test_calibration.py holds every design it simulates to at most 7%. The rule needs no random
+numbers: every interval is deterministic.
+
+Pure numpy / pandas / stdlib: no scipy. The Student-t and beta quantiles invert the regularised incomplete
+beta function (continued fraction) by bisection.
 """
 import math
 from dataclasses import dataclass
@@ -21,7 +42,8 @@ from statistics import NormalDist
 import numpy as np
 import pandas as pd
 
-METHODS = ("t", "bootstrap")
+CLUSTER = "seed"    # the unit of replication
+NOUNS = {"task": "tasks", "plans": "planning sets", "paradigm": "paradigms", "suite": "suites", "size": "sizes"}
 
 
 def z_for(confidence: float) -> float:
@@ -32,7 +54,8 @@ def z_for(confidence: float) -> float:
 
 def wilson_interval(successes: int, episodes: int, confidence: float = 0.95,
                     z: float | None = None) -> tuple[float, float]:
-    """Wilson score interval for `successes` of `episodes` (z from `confidence` unless given).
+    """Wilson score interval for `successes` of `episodes` (z from `confidence` unless given): the interval
+    of one run's rate on one task (results.TaskResult); comparisons and Table 1 use the seed model above.
 
     Unlike the normal (Wald) interval it stays inside [0, 1] and is not degenerate at 0/n or n/n,
     which is where small-scale success rates often sit.
@@ -52,6 +75,33 @@ def wilson_interval(successes: int, episodes: int, confidence: float = 0.95,
     low = 0.0 if successes == 0 else max(0.0, centre - half)
     high = 1.0 if successes == episodes else min(1.0, centre + half)
     return low, high
+
+
+def clopper_pearson(successes: float, episodes: float, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact binomial interval for `successes` of `episodes`; both may be effective (non-integer) counts.
+
+    Bounds: Beta(a/2; k, n - k + 1) and Beta(1 - a/2; k + 1, n - k) quantiles, 0 at k = 0 and 1 at k = n.
+    """
+    _check_confidence(confidence)
+    if not episodes > 0:
+        raise ValueError(f"episodes must be > 0, got {episodes!r}")
+    if not 0 <= successes <= episodes:
+        raise ValueError(f"successes must lie in [0, episodes={episodes}], got {successes!r}")
+    tail = (1 - confidence) / 2
+    low = 0.0 if successes == 0 else beta_quantile(tail, successes, episodes - successes + 1)
+    high = 1.0 if successes == episodes else beta_quantile(1 - tail, successes + 1, episodes - successes)
+    return low, high
+
+
+def beta_quantile(q: float, a: float, b: float) -> float:
+    """Quantile of the Beta(a, b) distribution: beta_quantile(0.025, 8, 3) = 0.443905."""
+    if not 0 < q < 1 or a <= 0 or b <= 0:
+        raise ValueError(f"beta_quantile needs 0 < q < 1 and a, b > 0, got q={q}, a={a}, b={b}")
+    low, high = 0.0, 1.0
+    while high - low > 1e-15:
+        mid = (low + high) / 2
+        low, high = (mid, high) if _regularised_beta(mid, a, b) < q else (low, mid)
+    return (low + high) / 2
 
 
 def t_quantile(q: float, df: float) -> float:
@@ -107,15 +157,74 @@ def _regularised_beta(x: float, a: float, b: float) -> float:
     return math.exp(log_front) * fraction / a
 
 
+def binomial_variance(successes, episodes):
+    """Variance of the rate k / n of n binomial episodes, at the Jeffreys estimate p = (k + 1/2) / (n + 1):
+    never 0, also at 0/n and n/n (0 successes in 8 episodes do not show a rate of exactly 0). Broadcasts."""
+    successes, episodes = np.asarray(successes, dtype=np.float64), np.asarray(episodes, dtype=np.float64)
+    p = (successes + 0.5) / (episodes + 1)
+    return p * (1 - p) / episodes
+
+
+def seed_interval(values, variances, confidence: float = 0.95):
+    """(mean, low, high) of a contrast from its cells, vectorised over any leading axes.
+
+    `values` and `variances` have shape (..., seeds, cells): each cell's contrast and its binomial variance
+    (0 for a measured quantity), NaN where a seed lacks the cell. A seed's value is the mean of its cells,
+    the mean is over seeds, and the half-width is max(t_{S-1} * sd / sqrt(S), z * se_episodes) (module
+    docstring). With one seed the interval is (-inf, inf).
+    """
+    _check_confidence(confidence)
+    values, variances = np.asarray(values, dtype=np.float64), np.asarray(variances, dtype=np.float64)
+    if values.shape != variances.shape or values.ndim < 2:
+        raise ValueError(f"values and variances need one shape (..., seeds, cells), got {values.shape} and "
+                         f"{variances.shape}")
+    per_seed = np.sum(~np.isnan(values), axis=-1)
+    if (per_seed == 0).any():
+        raise ValueError("every seed needs at least one cell")
+    seed_values = np.nanmean(values, axis=-1)
+    seed_variances = np.nansum(variances, axis=-1) / per_seed ** 2
+    seeds = values.shape[-2]
+    mean = seed_values.mean(axis=-1)
+    if seeds < 2:
+        return mean, np.full_like(mean, -np.inf), np.full_like(mean, np.inf)
+    spread = t_quantile(0.5 + confidence / 2, seeds - 1) * seed_values.std(axis=-1, ddof=1) / math.sqrt(seeds)
+    episodes = z_for(confidence) * np.sqrt(seed_variances.sum(axis=-1)) / seeds
+    half = np.maximum(spread, episodes)
+    return mean, mean - half, mean + half
+
+
+def rate_interval(seed_rates, episodes: int, confidence: float = 0.95) -> tuple[float, float, float]:
+    """(rate, low, high) of a success rate from its seeds' rates and its `episodes` in all: Clopper-Pearson
+    at the effective number of episodes (module docstring). One seed gives no interval (NaN, NaN)."""
+    rates = np.asarray(seed_rates, dtype=np.float64)
+    if rates.ndim != 1 or rates.size == 0 or episodes < 1:
+        raise ValueError(f"rate_interval needs the seeds' rates and episodes >= 1, got {rates!r}, {episodes!r}")
+    rate, seeds = float(rates.mean()), rates.size
+    if seeds < 2:
+        return rate, math.nan, math.nan
+    seed_variance = float(rates.var(ddof=1)) / seeds
+    shrink = (z_for(confidence) / t_quantile(0.5 + confidence / 2, seeds - 1)) ** 2
+    n_eff = episodes if seed_variance == 0 else min(episodes, rate * (1 - rate) / seed_variance * shrink)
+    return (rate, *clopper_pearson(rate * n_eff, n_eff, confidence))
+
+
 @dataclass(frozen=True)
 class Difference:
-    """Mean of the paired differences a - b over n units, with its interval."""
+    """A contrast between groups of runs (a - b, or a gain minus a gain) with its interval.
+
+    seeds: how many seeds were paired (the unit of replication); cells: paired cells in all; means: each
+    group's mean over those cells, in the contrast's order; binomial: the values are success rates (so a
+    rate's floor and ceiling matter); design: what was paired, in words.
+    """
     mean: float
     low: float
     high: float
-    n: int
-    method: str
-    confidence: float
+    seeds: int
+    cells: int
+    means: tuple[float, ...] = ()
+    binomial: bool = False
+    design: str = ""
+    confidence: float = 0.95
 
     @property
     def sign(self) -> int:
@@ -123,39 +232,8 @@ class Difference:
         return 1 if self.low > 0 else -1 if self.high < 0 else 0
 
     def __str__(self) -> str:
-        return f"{self.mean:+.3f} [{self.low:+.3f}, {self.high:+.3f}] (n={self.n}, {self.method})"
-
-
-def paired_difference(a, b, confidence: float = 0.95, method: str = "t", n_boot: int = 10_000,
-                      seed: int = 0) -> Difference:
-    """Mean of a[i] - b[i] with a `confidence` interval ("t": Student t; "bootstrap": seeded percentile).
-
-    With fewer than two pairs there is no estimate of the spread and the interval is (-inf, inf).
-    """
-    _check_confidence(confidence)
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    if a.shape != b.shape or a.ndim != 1:
-        raise ValueError(f"paired samples need two 1-D arrays of equal length, got shapes {a.shape} and {b.shape}")
-    if a.size == 0:
-        raise ValueError("paired_difference needs at least one pair")
-    if not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise ValueError("paired samples contain NaN or inf; drop the missing units before pairing")
-    diff = a - b
-    mean, n = float(diff.mean()), int(diff.size)
-    if n < 2:
-        return Difference(mean, -math.inf, math.inf, n, method, confidence)
-    if method == "t":
-        half = t_quantile(0.5 + confidence / 2, n - 1) * float(diff.std(ddof=1)) / math.sqrt(n)
-        low, high = mean - half, mean + half
-    else:
-        if n_boot < 100:
-            raise ValueError(f"n_boot must be >= 100 for a percentile interval, got {n_boot}")
-        rng = np.random.default_rng(seed)
-        means = diff[rng.integers(0, n, size=(n_boot, n))].mean(axis=1)
-        low, high = (float(x) for x in np.quantile(means, [0.5 - confidence / 2, 0.5 + confidence / 2]))
-    return Difference(mean, low, high, n, method, confidence)
+        interval = f"[{self.low:+.3f}, {self.high:+.3f}]" if self.seeds > 1 else "[no interval: one seed]"
+        return f"{self.mean:+.3f} {interval}" + (f" ({self.design})" if self.design else "")
 
 
 def unit_values(table: pd.DataFrame, value: str, unit: tuple[str, ...]) -> pd.Series:
@@ -164,71 +242,140 @@ def unit_values(table: pd.DataFrame, value: str, unit: tuple[str, ...]) -> pd.Se
     Run-level columns repeat on every task row of a run; averaging per unit (not counting rows) keeps
     such a value from being counted once per task.
     """
-    missing = [c for c in (value, *unit) if c not in table.columns]
-    if missing:
-        raise KeyError(f"results table has no column(s) {missing}; it has {sorted(table.columns)}")
+    _check_columns(table, (value, *unit))
     rows = table.dropna(subset=[value])
     return rows.groupby(list(unit), sort=True)[value].mean()
 
 
-def compare_units(a: pd.Series, b: pd.Series, confidence: float = 0.95, method: str = "t",
-                  seed: int = 0) -> Difference | None:
-    """Paired difference a - b over the units both series have (None when they share none)."""
-    common = a.index.intersection(b.index)
+def unit_cells(table: pd.DataFrame, value: str, unit: tuple[str, ...]) -> pd.DataFrame:
+    """Per unit: `value`, its binomial `variance` and its `episodes` (columns), indexed by unit.
+
+    Success ("rate", in a table with successes and episodes) pools the unit's episodes: value k / n,
+    variance binomial_variance(k, n). Any other column is a measured quantity: its mean per unit
+    (`unit_values`), variance 0, episodes NaN.
+    """
+    if value == "rate" and {"successes", "episodes"} <= set(table.columns):
+        _check_columns(table, unit)
+        counts = table.groupby(list(unit), sort=True)[["successes", "episodes"]].sum()
+        return pd.DataFrame({"value": counts["successes"] / counts["episodes"],
+                             "variance": binomial_variance(counts["successes"], counts["episodes"]),
+                             "episodes": counts["episodes"]})
+    values = unit_values(table, value, unit)
+    return pd.DataFrame({"value": values, "variance": 0.0, "episodes": math.nan}, index=values.index)
+
+
+def contrast(parts: list[tuple[float, pd.DataFrame]], confidence: float = 0.95) -> Difference | None:
+    """sum(weight * group) over the cells every part has (None when they share none), as a Difference.
+
+    `parts` are (weight, unit_cells frame) pairs: [(1, a), (-1, b)] is a - b. Cells pair by their unit,
+    which must include the seed; the interval is `seed_interval`'s.
+    """
+    common = parts[0][1].index
+    for _, cells in parts[1:]:
+        common = common.intersection(cells.index)
     if len(common) == 0:
         return None
-    return paired_difference(a.loc[common].to_numpy(), b.loc[common].to_numpy(), confidence, method, seed=seed)
+    if isinstance(common, pd.MultiIndex):
+        common = common.remove_unused_levels()
+    aligned = [(weight, cells.loc[common]) for weight, cells in parts]
+    values = _by_seed(sum(weight * cells["value"] for weight, cells in aligned))
+    variances = _by_seed(sum(weight * weight * cells["variance"] for weight, cells in aligned))
+    mean, low, high = (float(x) for x in seed_interval(values, variances, confidence))
+    binomial = all(cells["episodes"].notna().all() for _, cells in aligned)
+    if binomial and values.shape[0] > 1:   # rates lie in [0, 1]: the contrast in [sum of w < 0, sum of w > 0]
+        low = max(low, sum(weight for weight, _ in parts if weight < 0))
+        high = min(high, sum(weight for weight, _ in parts if weight > 0))
+    means = tuple(float(np.nanmean(_by_seed(cells["value"]), axis=1).mean()) for _, cells in aligned)
+    episodes = np.concatenate([cells["episodes"].to_numpy() for _, cells in aligned]) if binomial else None
+    return Difference(mean, low, high, seeds=values.shape[0], cells=len(common), means=means, binomial=binomial,
+                      design=_design(common, values, episodes), confidence=confidence)
+
+
+def compare_units(a: pd.DataFrame, b: pd.DataFrame, confidence: float = 0.95) -> Difference | None:
+    """Paired difference a - b of two unit_cells frames over the cells both have (None when they share none)."""
+    return contrast([(1, a), (-1, b)], confidence)
+
+
+def _by_seed(series: pd.Series) -> np.ndarray:
+    """A unit-indexed series as a (seeds, cells) array, NaN where a seed lacks a cell."""
+    if CLUSTER not in series.index.names:
+        raise KeyError(f"cells keyed by {list(series.index.names)} cannot be paired by {CLUSTER}: the unit "
+                       f"needs a {CLUSTER!r} column")
+    others = [name for name in series.index.names if name != CLUSTER]
+    if not others:
+        return series.to_numpy(dtype=np.float64)[:, None]
+    return series.unstack(others).to_numpy(dtype=np.float64)
+
+
+def _design(cells: pd.Index, values: np.ndarray, episodes: np.ndarray | None) -> str:
+    """What a contrast paired, e.g. "paired over 3 seeds x 2 tasks x 8 episodes, t over seeds"."""
+    varying = [name for name in cells.names if name != CLUSTER and cells.get_level_values(name).nunique() > 1]
+    seeds = values.shape[0]
+    words = [f"{seeds} seed{'s' * (seeds != 1)}"]
+    if varying:
+        noun = NOUNS.get(varying[0], f"cells ({varying[0]})") if len(varying) == 1 else \
+            f"cells ({' x '.join(varying)})"
+        words.append(f"{_span(np.sum(~np.isnan(values), axis=1))} {noun}")
+    if episodes is not None:
+        words.append(f"{_span(episodes)} episodes")
+    return f"paired over {' x '.join(words)}, t over seeds"
+
+
+def _span(counts) -> str:
+    low, high = int(np.min(counts)), int(np.max(counts))
+    return str(low) if low == high else f"{low}-{high}"
 
 
 def differences_from(table: pd.DataFrame, baseline: dict, by: list[str], value: str = "rate",
-                     unit: tuple[str, ...] = ("seed", "task"), confidence: float = 0.95,
-                     method: str = "t") -> pd.DataFrame:
+                     unit: tuple[str, ...] = ("seed", "task"), confidence: float = 0.95) -> pd.DataFrame:
     """Every group of `by` (e.g. paradigm x plans) as a paired difference from the baseline rows.
 
     `baseline` selects the reference rows by column values (e.g. {"paradigm": "A"}); the baseline group
-    itself is left out. Columns: *by, mean, baseline_mean, diff, low, high, n (units paired). Table 2 of
-    the paper is differences_from(long_rows, {"paradigm": "A"}, ["paradigm", "plans"]).
+    itself is left out. Columns: *by, mean, baseline_mean, diff, low, high, seeds (paired), cells (paired),
+    design (in words). Table 2 of the paper is differences_from(long_rows, {"paradigm": "A"},
+    ["paradigm", "plans"]).
     """
-    missing = [c for c in (*baseline, *by) if c not in table.columns]
-    if missing:
-        raise KeyError(f"results table has no column(s) {missing}; it has {sorted(table.columns)}")
+    _check_columns(table, (*baseline, *by))
     is_baseline = pd.Series(True, index=table.index)
     for column, wanted in baseline.items():
         is_baseline &= table[column] == wanted
     if not is_baseline.any():
         raise ValueError(f"no baseline rows with {baseline} in the results table")
-    reference = unit_values(table[is_baseline], value, unit)
+    reference = unit_cells(table[is_baseline], value, unit)
     rows = []
     for key, group in table[~is_baseline].groupby(by, sort=True):
-        values = unit_values(group, value, unit)
-        diff = compare_units(values, reference, confidence, method)
-        if diff is None:
-            continue
-        common = values.index.intersection(reference.index)
-        rows.append({**dict(zip(by, key)), "mean": float(values.loc[common].mean()),
-                     "baseline_mean": float(reference.loc[common].mean()), "diff": diff.mean,
-                     "low": diff.low, "high": diff.high, "n": diff.n})
-    return pd.DataFrame(rows, columns=[*by, "mean", "baseline_mean", "diff", "low", "high", "n"])
+        diff = compare_units(unit_cells(group, value, unit), reference, confidence)
+        if diff is not None:
+            rows.append({**dict(zip(by, key)), "mean": diff.means[0], "baseline_mean": diff.means[1],
+                         "diff": diff.mean, "low": diff.low, "high": diff.high, "seeds": diff.seeds,
+                         "cells": diff.cells, "design": diff.design})
+    return pd.DataFrame(rows, columns=[*by, "mean", "baseline_mean", "diff", "low", "high", "seeds", "cells",
+                                       "design"])
 
 
 def success_summary(table: pd.DataFrame, by: list[str], confidence: float = 0.95) -> pd.DataFrame:
-    """Per group: episodes, successes, rate, a Wilson interval over the pooled episodes, the number of
-    seeds and the spread of the per-seed rates (the Wilson interval alone ignores seed-to-seed variance)."""
-    missing = [c for c in (*by, "seed", "episodes", "successes") if c not in table.columns]
-    if missing:
-        raise KeyError(f"results table has no column(s) {missing}; it has {sorted(table.columns)}")
+    """Per group of `by`: episodes, successes, the rate (mean over seeds of each seed's mean over its rows,
+    a row being one run x task) with its `rate_interval` (ci_low, ci_high), the number of seeds and the
+    spread of the per-seed rates (seed_std)."""
+    _check_columns(table, (*by, "seed", "episodes", "successes"))
     if table.empty:
         raise ValueError("success_summary needs a non-empty results table")
-    groups = table.groupby(by, sort=True, dropna=False)
-    summary = groups[["episodes", "successes"]].sum().reset_index()
-    summary["rate"] = summary["successes"] / summary["episodes"]
-    intervals = [wilson_interval(int(k), int(n), confidence) for k, n in zip(summary["successes"], summary["episodes"])]
-    summary["ci_low"] = [low for low, _ in intervals]
-    summary["ci_high"] = [high for _, high in intervals]
-    per_seed = table.groupby([*by, "seed"], sort=True, dropna=False)[["episodes", "successes"]].sum()
-    per_seed_rate = (per_seed["successes"] / per_seed["episodes"]).groupby(level=list(range(len(by))), dropna=False)
-    spread = pd.DataFrame({"n_seeds": per_seed_rate.size(), "seed_std": per_seed_rate.std(ddof=1)}).reset_index()
-    return summary.merge(spread, on=by, how="left")
+    rows = table.assign(cell_rate=table["successes"] / table["episodes"])
+    records = []
+    for key, group in rows.groupby(by, sort=True, dropna=False):
+        seed_rates = group.groupby("seed", sort=True)["cell_rate"].mean()
+        episodes = int(group["episodes"].sum())
+        rate, low, high = rate_interval(seed_rates.to_numpy(), episodes, confidence)
+        records.append({**dict(zip(by, key)), "episodes": episodes, "successes": int(group["successes"].sum()),
+                        "rate": rate, "ci_low": low, "ci_high": high, "n_seeds": len(seed_rates),
+                        "seed_std": float(seed_rates.std(ddof=1))})
+    return pd.DataFrame(records)
+
+
+def _check_columns(table: pd.DataFrame, columns):
+    missing = [c for c in columns if c not in table.columns]
+    if missing:
+        raise KeyError(f"results table has no column(s) {missing}; it has {sorted(table.columns)}")
 
 
 def _check_confidence(confidence: float):
