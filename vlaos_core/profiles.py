@@ -23,6 +23,23 @@ success-based verdicts to come out inconclusive. `full` is the profile whose suc
 Measured with 3 tasks per suite, 10 episodes and 150 steps: notebook 00 took 13 minutes, notebook 01 was on
 course for 48 (the language head trains at 0.6 s a step against A's 0.13, and I-E / H generate a language
 plan in about 280 ms per chunk), hence 2 tasks, 8 episodes and 100 steps.
+
+Power: seeds against episodes. The seed is the unit of replication (stats.py), so the number of seeds sets
+what a success verdict can detect. The smallest true difference in success (in steps of 0.05) that a claim
+"a - b > 0" calls reproduced in 80% of simulated tables (tests/test_calibration.py's model and the findings'
+verdict rule, 2,000 tables per point, base rate 0.5, an independent seed effect of sd 0.05 / 0.10 per run):
+
+    tasks x episodes per task    2 x 8       2 x 20      2 x 50      10 x 8      10 x 20     10 x 50
+    seed sd                      .05  .10    .05  .10    .05  .10    .05  .10    .05  .10    .05  .10
+    2 seeds                      beyond 0.80 everywhere: the t quantile with one degree of freedom is 12.7
+    3 seeds                      0.55 0.70   0.40 0.55   0.35 0.50   0.35 0.55   0.30 0.50   0.30 0.50
+    5 seeds                      0.30 0.40   0.25 0.30   0.20 0.30   0.20 0.30   0.15 0.30   0.15 0.25
+    8 seeds                      0.25 0.30   0.15 0.25   0.15 0.20   0.15 0.20   0.10 0.20   0.10 0.20
+
+Seeds buy more than episodes: at seed sd 0.10, full's 3 seeds x 10 tasks x 50 episodes (1,500 episodes a
+variant) detect 50 points, 8 seeds x 2 tasks x 8 episodes (128) detect 30. Two seeds can never decide a
+success claim, hence quick's three seeds; at 2 tasks x 8 episodes they detect differences of 55-70 points
+only, so quick's success verdicts say "inconclusive" unless the variants differ by that much.
 """
 from dataclasses import dataclass, field
 
