@@ -1,5 +1,7 @@
 """The run function behind every notebook: a real spec end to end (demos, VLA training, closed-loop
 evaluation, latency) at a tiny budget, the cache hit, resume after a run dies mid-training, early errors."""
+import dataclasses
+
 import pytest
 import torch
 
@@ -124,3 +126,93 @@ def test_the_dp_baseline_runs_through_the_same_path(root, finished):
     assert record.resolved_config["model"]["paradigm"] == "DP" and record.steps_trained == 2
     assert record.planning_ms == 0.0 < record.latency_ms   # the baseline never plans
     assert table.loc[0, "paradigm"] == "DP" and table.loc[0, "episodes"] == 1
+
+
+class StateSpy:
+    """The real train(), recording each model's state as training starts."""
+
+    def __init__(self):
+        self.started = []
+
+    def __call__(self, model, dataset, cfg):
+        self.started.append({k: v.clone() for k, v in model.state_dict().items()})
+        return trainer.train(model, dataset, cfg)
+
+
+def test_h_starts_from_the_trained_integrated_model_and_reuses_its_record(root, monkeypatch):
+    spy = StateSpy()
+    monkeypatch.setattr(experiment, "train", spy)
+    h = tiny_spec("H", ("V",))
+    source = tiny_spec(experiment.H_SOURCE, ("V",))
+    (record,), _ = run_specs([h], PROFILE, root=root, progress=False)
+    store = ResultStore(root / "smoke" / "results")
+    assert store.has(source), "the integrated source ran first and left its record"
+    assert len(spy.started) == 2   # the source, then H
+    checkpoint = root / "smoke" / "runs" / source.config_hash() / "checkpoint.pt"
+    trained = torch.load(checkpoint, weights_only=False)["model"]
+    h_start = spy.started[1]
+    trunk = [k for k in trained if not k.startswith("action_head.")]
+    assert trunk and all(torch.equal(h_start[f"high.{k}"], trained[k]) for k in trunk)
+    assert record.resolved_config["init"] == {"from_integrated": source.label(), "checkpoint": str(checkpoint)}
+    # a second H run with the same source (another seed of H would differ) reuses the record: no retraining
+    spy.started.clear()
+    (again,), _ = run_specs([h], PROFILE, root=root, progress=False, use_cache=False)
+    assert len(spy.started) == 1
+
+
+def test_data_and_policy_extras_reach_the_dataset_and_the_evaluator(root):
+    spec = tiny_spec(extra={"data": {"shift": 2, "action_key": "abs_actions"}, "policy": {"execute": 3}})
+    (record,), _ = run_specs([spec], PROFILE, root=root, progress=False)
+    assert record.resolved_config["data"]["shift"] == 2 and record.resolved_config["data"]["action_key"] == "abs_actions"
+    assert record.resolved_config["policy"] == {"execute": 3}
+    for extra, message in (({"data": {"chunk": 3}}, "extra['data']"), ({"policy": {"horizon": 3}}, "extra['policy']")):
+        with pytest.raises(SpecError, match=message.replace("[", r"\[").replace("]", r"\]")):
+            run_spec(tiny_spec(extra=extra), PROFILE, root=root, progress=False)
+
+
+@pytest.fixture(scope="module")
+def pretrained(root):
+    """Two tiny caption-pretrained VLMs of size S (different step counts) and one of size B."""
+    ids = {steps: experiment.prepare_pretrained_vlm("S", 32, {"demos_per_task": 1, "steps": steps}, root,
+                                                    progress=False) for steps in (2, 3)}
+    return ids
+
+
+def test_the_pretrained_vlm_id_is_its_cache_file_and_enters_the_config_hash(root, pretrained, monkeypatch):
+    two, three = pretrained[2], pretrained[3]
+    assert two != three and two.startswith("S-") and (root / "cache" / "vlm" / f"{two}.pt").is_file()
+    assert experiment.prepare_pretrained_vlm("S", 32, {"demos_per_task": 1, "steps": 2}, root, progress=False) == two
+    base = tiny_spec()
+    hashes = {base.config_hash(), tiny_spec(pretrained_vlm=two).config_hash(),
+              tiny_spec(pretrained_vlm=three).config_hash()}
+    assert len(hashes) == 3
+    profile = dataclasses.replace(PROFILE, vlm_pretrain={"demos_per_task": 1, "steps": 2})
+    filled = experiment.with_pretrained_vlm([base, tiny_spec("DP")], profile, root, progress=False)
+    assert filled[0].pretrained_vlm == two and filled[1].pretrained_vlm == ""   # DP has no VLM
+    spy = StateSpy()
+    monkeypatch.setattr(experiment, "train", spy)
+    (record,), _ = run_specs([base], profile, root=root, progress=False)
+    assert record.spec.pretrained_vlm == two and record.resolved_config["init"] == {"pretrained_vlm": two}
+    saved = torch.load(root / "cache" / "vlm" / f"{two}.pt", weights_only=True)["state_dict"]
+    started = spy.started[0]
+    same = [k for k in saved if "embed" not in k and "lm_head" not in k]   # token rows are re-indexed
+    assert same and all(torch.equal(started[f"vlm.{k}"], saved[k]) for k in same)
+
+
+def test_a_pretrained_vlm_of_another_size_or_vocabulary_is_refused_by_name(root, pretrained, tmp_path):
+    from vlaos_core.model.backbone import VLM, VLMConfig
+    from vlaos_core.model.pretrain import init_from_file
+    from vlaos_core.model.tokenizer import Tokenizer
+
+    path = root / "cache" / "vlm" / f"{pretrained[2]}.pt"
+    tokenizer = Tokenizer.fit(["pick up the cube"], loc_grid=2)
+    other_size = VLM(VLMConfig.for_size("B", image_size=32, vocab_size=tokenizer.vocab_size))
+    with pytest.raises(ValueError, match="is size S, this run's VLM is size B"):
+        init_from_file(other_size, tokenizer, path)
+    same_size = VLM(VLMConfig.for_size("S", image_size=32, vocab_size=tokenizer.vocab_size))
+    with pytest.raises(ValueError, match="16x16 loc grid, this run's tokenizer a 2x2 one"):
+        init_from_file(same_size, tokenizer, path)
+    with pytest.raises(SpecError, match="not a VLM of size B"):
+        tiny_spec(size="B", pretrained_vlm=pretrained[2])
+    with pytest.raises(SpecError, match="not in"):
+        run_spec(tiny_spec(pretrained_vlm="S-000000000000"), PROFILE, root=root, progress=False)

@@ -18,10 +18,18 @@ seeds, at most 2 x demos_per_task of them); evaluation episode i from EVAL_SEED 
 meet, and every variant of an experiment meets the same evaluation episodes (paired comparisons). The
 spec's seed drives weight init, data order and the data_fraction subset; the demos are the same for all.
 
-Paradigm H. The paper initialises H's high level from the trained integrated model (its appendix C).
-At this scale both levels are trained together in one run from scratch: nothing the low level reads
-carries a gradient back into the high level (vla.py detaches it), so the high level still learns from
-its planning losses alone and the low level from ground-truth plans, as in the paper's two stages.
+Paradigm H. As in the paper's appendix C, H's high level starts from the trained integrated model with
+the same plans, size, seed and budget (paradigm H_SOURCE, I-I): that spec's record and checkpoint are
+reused when they exist, and it is run first when not. The H run then fine-tunes the high level on its
+planning losses and trains the low level on ground-truth plans, both in one run of `train_steps`: nothing
+the low level reads carries a gradient back into the high level (vla.py detaches it).
+
+Pretrained VLM. `spec.pretrained_vlm` names a caption-pretrained VLM in `root/cache/vlm` (the paper's
+LLaVA stage, model/pretrain.py); the run's VLM (H: the high level's, unless it comes from the integrated
+model) starts from it. `prepare_pretrained_vlm` trains it once per size on the `pretrain` suite and returns
+its id, the cache file's name, which carries the hash of its config, pretraining config and caption data:
+so that hash is part of every dependent spec's config hash. `run_specs` fills it in for every spec with a VLM
+when the profile sets `vlm_pretrain`.
 
 `spec.extra` keys read here (all part of the config hash):
     image_size       camera resolution in pixels (default 64)
@@ -32,7 +40,10 @@ its planning losses alone and the low level from ground-truth plans, as in the p
     image_tokenizer_steps  training steps of the IF image tokenizer (default train.IMAGE_TOKENIZER_STEPS)
     model            VLAConfig overrides besides the spec's own fields, e.g. {"chunk": 4, "vlm": {"n_layers": 2}}
     train            TrainConfig overrides, e.g. {"lr": 1e-3, "ema": 0.999}
+    data             DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
+    policy           Policy options at evaluation, e.g. {"execute": 4}
 """
+import dataclasses
 import json
 import shutil
 import statistics
@@ -54,20 +65,63 @@ EVAL_SEED = 10_000
 LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
 DEFAULT_IMAGE_SIZE = 64
 EXTRA_KEYS = ("image_size", "tasks_per_suite", "eval_max_steps", "perturbations", "image_tokenizer_steps", "model",
-              "train")
+              "train", "data", "policy")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at")
+SPEC_DATA_FIELDS = ("chunk", "n_hist", "image_size", "plans", "visual_plan_image", "tasks", "data_fraction", "seed",
+                    "views")
+POLICY_OPTIONS = ("execute",)
+H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's high level starts from
 
 
 def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True):
     """Run every spec without a record in `root/<profile>/results` (all of them with use_cache=False, which
     also retrains from scratch); return (records in spec order, their tidy table: one row per run x task)."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
+    specs = with_pretrained_vlm(list(specs), profile, root, progress)
     store = ResultStore(Path(root) / profile.name / "results")
     records = run_experiment(specs, lambda spec: run_spec(spec, profile, root, progress, retrain=not use_cache),
                              store, progress=progress, use_cache=use_cache)
     return records, records_table(records)
+
+
+def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: bool = True) -> list[RunSpec]:
+    """The specs, each with a VLM (every paradigm but DP) set to start from the profile's pretrained VLM of
+    its size (prepared once per size) when the profile has `vlm_pretrain` and the spec names none."""
+    if not profile.vlm_pretrain:
+        return specs
+    ids = {}
+    out = []
+    for spec in specs:
+        if spec.paradigm != "DP" and not spec.pretrained_vlm:
+            image_size = spec.extra.get("image_size", DEFAULT_IMAGE_SIZE)
+            key = (spec.size, image_size)
+            if key not in ids:
+                ids[key] = prepare_pretrained_vlm(spec.size, image_size, profile.vlm_pretrain, root, progress)
+            spec = dataclasses.replace(spec, pretrained_vlm=ids[key])
+        out.append(spec)
+    return out
+
+
+def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="runs", progress: bool = True) -> str:
+    """Caption-pretrain the VLM of `size` on the pretrain suite (settings: demos_per_task, steps), once: the
+    result is cached in root/cache/vlm. Returns its id (the cache file's stem, "<size>-<hash>")."""
+    from vlaos_core.model.pretrain import PretrainConfig, cache_path, pretrained_vlm, scene_captions
+    from vlaos_core.model.vla import VLAConfig, vlm_config
+    from vlaos_core.sim import get_suite
+
+    unknown = sorted(set(settings) - {"demos_per_task", "steps"})
+    if unknown:
+        raise SpecError(f"vlm_pretrain has unknown key(s) {unknown}; expected demos_per_task, steps")
+    root = Path(root)
+    source = demo_file("pretrain", get_suite("pretrain"), settings.get("demos_per_task", 5), image_size,
+                       root / "data", progress)
+    cfg = vlm_config(VLAConfig(size=size, image_size=image_size), vocab_size=5)   # vocabulary: not in the hash
+    pcfg = dataclasses.replace(PretrainConfig(), **({"steps": settings["steps"]} if "steps" in settings else {}))
+    captions = scene_captions(source, pcfg.frame_stride, pcfg.seed)
+    pretrained_vlm(cfg, captions, pcfg=pcfg, cache_dir=root / "cache" / "vlm", progress=progress)
+    return cache_path(cfg, captions, pcfg, root / "cache" / "vlm").stem
 
 
 def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain: bool = False) -> ResultRecord:
@@ -86,6 +140,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     eval_env = EnvConfig(image_size=image_size, perturbations=_perturbations(spec))
     model_cfg = VLAConfig(paradigm=spec.paradigm, plans=spec.plans, size=spec.size, action_loss=spec.action_loss,
                           image_size=image_size, **_overrides(extra, "model", VLAConfig, SPEC_MODEL_FIELDS))
+    policy_options = _policy_options(spec)
     out_dir = root / profile.name / "runs" / spec.config_hash()
     train_cfg = TrainConfig(**{"warmup_steps": round(0.05 * spec.train_steps),
                                "ckpt_every": max(1, min(spec.train_steps // 10, 500)),   # a kill loses <= 10%
@@ -101,18 +156,25 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     start = time.perf_counter()
     if retrain and out_dir.exists():
         shutil.rmtree(out_dir)
-    data_cfg = DatasetConfig(data_fraction=spec.data_fraction, seed=spec.seed)
+    data_cfg = DatasetConfig(data_fraction=spec.data_fraction, seed=spec.seed,
+                             **_overrides(extra, "data", DatasetConfig, SPEC_DATA_FIELDS))
     # The frozen IF tokenizer depends only on the training frames and seed: one per seed serves every variant.
     tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
+    source = integrated_source(spec, profile, root, progress) if spec.paradigm == "H" else None
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
-                    image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS))
+                    image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
+                    tokenizer=source["tokenizer"] if source else None)
+    if source:
+        run.model.from_integrated(source["state"])
+    elif spec.pretrained_vlm:
+        _init_pretrained_vlm(run, spec, root)
     result = train(run.model, run.dataset, train_cfg)
     load_weights(run.model, result.checkpoint)   # the EMA weights when the run keeps an EMA
     phases["train"] = time.perf_counter() - start
     _log(progress, f"{spec.label()}: trained to step {result.step} (from step {result.start_step}) in {out_dir}")
 
     start = time.perf_counter()
-    task_results = _evaluate(run, spec, tasks, eval_env, profile.n_envs, progress)
+    task_results = _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress)
     latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
     phases["eval"] = time.perf_counter() - start
 
@@ -129,6 +191,9 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                           "samples": len(run.dataset)},
                 "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
                 "latency": {"calls": LATENCY_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
+                "policy": policy_options,
+                "init": ({"from_integrated": source["spec"].label(), "checkpoint": source["checkpoint"]} if source
+                         else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),
                 "profile": profile.to_dict()}
     return ResultRecord(spec=spec, tasks=task_results, profile=profile.name, phase_seconds=phases,
                         steps_trained=result.step, seconds_per_step=seconds_per_step, latency_ms=latency_ms,
@@ -192,11 +257,40 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     return statistics.median(totals), statistics.median(planning)
 
 
-def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, progress: bool) -> list[TaskResult]:
+def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> dict:
+    """The trained integrated model H's high level starts from: the H_SOURCE spec with the same plans, size,
+    seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
+    from vlaos_core.model.tokenizer import Tokenizer
+
+    source = dataclasses.replace(spec, paradigm=H_SOURCE)
+    store = ResultStore(Path(root) / profile.name / "results")
+    folder = Path(root) / profile.name / "runs" / source.config_hash()
+    checkpoint = folder / "checkpoint.pt"
+    if not (store.has(source) and checkpoint.is_file()):
+        _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
+        store.write(run_spec(source, profile, root, progress))
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    return {"spec": source, "checkpoint": str(checkpoint), "tokenizer": Tokenizer.load(folder / "tokenizer.json"),
+            "state": state["ema"] if state.get("ema") is not None else state["model"]}
+
+
+def _init_pretrained_vlm(run, spec: RunSpec, root) -> None:
+    from vlaos_core.model.pretrain import init_from_file
+
+    path = Path(root) / "cache" / "vlm" / f"{spec.pretrained_vlm}.pt"
+    if not path.is_file():
+        raise SpecError(f"{spec.label()}: pretrained VLM {spec.pretrained_vlm!r} is not in {path.parent}; make it "
+                        "with experiment.prepare_pretrained_vlm (run_specs does when the profile sets vlm_pretrain)")
+    init_from_file(getattr(run.model, "high", run.model).vlm, run.tokenizer, path)
+
+
+def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: dict,
+              progress: bool) -> list[TaskResult]:
     from vlaos_core.evaluate import episodes_frame, evaluate
     from vlaos_core.model.vla import Policy
 
-    policy = Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views)
+    policy = Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views,
+                    action_key=run.data_cfg.action_key, **policy_options)
     episodes = evaluate(policy, tasks, spec.episodes_per_task, n_envs=n_envs, seed=EVAL_SEED, config=config,
                         max_steps=spec.extra.get("eval_max_steps"), history=run.model_cfg.n_hist,
                         progress=progress)
@@ -259,6 +353,13 @@ def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
     if bad:
         raise SpecError(f"extra[{key!r}] has field(s) {bad} that are unknown or set by the spec itself; "
                         f"expected {config_class.__name__} fields among {sorted(known)}")
+    return given
+
+
+def _policy_options(spec: RunSpec) -> dict:
+    given = spec.extra.get("policy", {})
+    if not isinstance(given, dict) or set(given) - set(POLICY_OPTIONS):
+        raise SpecError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among {POLICY_OPTIONS}")
     return given
 
 

@@ -72,6 +72,7 @@ class Profile:
     n_envs: int = 8                       # environments evaluated in lockstep
     notebook_minutes: float = 30.0        # target wall time of one notebook on the reference machine
     run_extra: dict = field(default_factory=dict)
+    vlm_pretrain: dict | None = None      # {"demos_per_task", "steps"}: every VLM starts caption-pretrained
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):

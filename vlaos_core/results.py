@@ -44,7 +44,7 @@ from tqdm import tqdm
 from vlaos_core.atomic import atomic_write_text  # noqa: F401  (re-exported: the harness's writer)
 from vlaos_core.stats import wilson_interval
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2                 # 2: RunSpec.pretrained_vlm
 PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
 PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
 SIZES = ("S", "B", "M", "L")
@@ -98,10 +98,17 @@ class RunSpec:
     planning_pretrain: bool = False
     eval_perturbations: str = "none"
     protocol: str = "multitask"
+    pretrained_vlm: str = ""           # id of the cached caption-pretrained VLM the run starts from ("": scratch)
     extra: dict = field(default_factory=dict)   # anything else the run_fn reads; JSON-able, part of the hash
 
     def __post_init__(self):
         object.__setattr__(self, "plans", parse_plans(self.plans))
+        if not isinstance(self.pretrained_vlm, str) or (self.pretrained_vlm and self.paradigm == "DP"):
+            raise SpecError(f"pretrained_vlm must be a pretrained VLM id (str) for a paradigm with a VLM, got "
+                            f"{self.pretrained_vlm!r} for paradigm {self.paradigm}")
+        if self.pretrained_vlm and not self.pretrained_vlm.startswith(f"{self.size}-"):
+            raise SpecError(f"pretrained_vlm={self.pretrained_vlm!r} is not a VLM of size {self.size} (its id "
+                            f"starts with the size it was pretrained at); expected an id like '{self.size}-<hash>'")
         for name in ("suite", "eval_perturbations"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise SpecError(f"{name} must be a non-empty string, got {getattr(self, name)!r}")

@@ -274,6 +274,28 @@ def pretrained_vlm(cfg: VLMConfig, source, steps: int | None = None, tokenizer: 
     return vlm if tokenizer is None else adapt_vocabulary(vlm, caption_tokenizer, tokenizer)
 
 
+def init_from_file(vlm: VLM, tokenizer: Tokenizer, path) -> VLM:
+    """Initialise `vlm` in place from the pretrained VLM cached at `path` (a file `pretrained_vlm` wrote),
+    refusing one of another size or architecture, or with a vocabulary this tokenizer cannot take, by name."""
+    pretrained, saved = load_vlm(path)
+    if "tokenizer" not in saved:
+        raise ValueError(f"{path}: not a pretrained VLM (it has no caption tokenizer); expected a file of cache/vlm")
+    ours, theirs = ({**c.resolved().to_dict(), "vocab_size": None} for c in (vlm.cfg, pretrained.cfg))
+    differing = sorted(k for k in ours if ours[k] != theirs[k])
+    if differing:
+        raise ValueError(f"{path}: the pretrained VLM is size {pretrained.cfg.size}, this run's VLM is size "
+                         f"{vlm.cfg.size}; they differ in {', '.join(f'{k} ({theirs[k]} vs {ours[k]})' for k in differing)}")
+    caption_tokenizer = Tokenizer.from_dict(saved["tokenizer"], where=str(path))
+    if caption_tokenizer.vocab_size != pretrained.cfg.vocab_size:
+        raise ValueError(f"{path}: its vocabulary has {caption_tokenizer.vocab_size} tokens but its embedding "
+                         f"{pretrained.cfg.vocab_size} rows; the file is inconsistent, pretrain it again")
+    if caption_tokenizer.loc_grid != tokenizer.loc_grid:
+        raise ValueError(f"{path}: the pretrained VLM's vocabulary has a {caption_tokenizer.loc_grid}x"
+                         f"{caption_tokenizer.loc_grid} loc grid, this run's tokenizer a {tokenizer.loc_grid}x"
+                         f"{tokenizer.loc_grid} one; pretrain on captions at the run's image size and loc grid")
+    return adapt_vocabulary(pretrained, caption_tokenizer, tokenizer, into=vlm)
+
+
 def pretrained_record(cfg: VLMConfig, source, steps: int | None = None, pcfg: PretrainConfig | None = None,
                       cache_dir=None) -> dict:
     """What the cache file of this pretrained VLM records besides its weights (seconds, cpu_seconds, losses,
