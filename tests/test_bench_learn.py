@@ -36,6 +36,9 @@ def test_bench_learn_writes_curves_csv_and_json(bench_run, capsys):
     assert [(r["config"], r["point"]) for r in rows] == [("plain", "1"), ("plain", "2"), ("shift+ema", "1"),
                                                          ("shift+ema", "2")]
     assert (root / "out" / "learning_curves.png").stat().st_size > 10_000
+    ablation = list(csv.DictReader((root / "out" / "ablation.csv").open()))
+    assert [r["config"] for r in ablation] == names and ablation[0]["throughput_ratio"] == "1.0"
+    assert ablation[1]["final_success"] == f"{report['configs'][1]['checkpoints'][-1]['successes']}/2"
     saved = json.loads((root / "out" / "configs.json").read_text())
     assert saved["configs"][1]["data"] == {"shift": 2} and saved["bench"]["episodes"] == 2
 

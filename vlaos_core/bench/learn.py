@@ -16,6 +16,7 @@ the pretraining's CPU time divided by `--amortise-over` (the runs that share one
 
 A configuration is a JSON object; every key but `name` is optional:
     name         label of the curve
+    note         what it changes (a column of ablation.csv)
     paradigm, plans, size, action_loss    as in RunSpec (defaults A, "", S, l1)
     batch_size   per step (default 16, the old quick profile's)
     threads      torch CPU threads for this configuration (default 1)
@@ -25,8 +26,10 @@ A configuration is a JSON object; every key but `name` is optional:
     policy       Policy options, e.g. {"execute": 4}
     vlm_pretrain {"demos_per_task": N, "steps": N}: start from the VLM caption-pretrained on the pretrain suite
 
-Outputs under --out: learning.csv (a row per configuration x evaluation point), learning_curves.png (success
-against CPU-minutes with Wilson 95% bands), configs.json (the bench settings and each resolved
+Outputs under --out: learning.csv (a row per configuration x evaluation point), ablation.csv (a row per
+configuration: throughput and its ratio to the first configuration, final and best success with Wilson
+intervals, mean success over the points), learning_curves.png (success against CPU-minutes with Wilson 95%
+bands), configs.json (the bench settings and each resolved
 configuration), and per configuration runs/<name>/ (checkpoint, metrics, progress.json). A killed bench
 resumes: a configuration's finished points are kept and its training resumes from its checkpoint. The last
 line of stdout is one JSON object.
@@ -54,6 +57,7 @@ PRETRAIN_KEYS = ("demos_per_task", "steps")
 @dataclass
 class LearnConfig:
     name: str
+    note: str = ""                 # what this configuration changes, for the ablation table
     paradigm: str = "A"
     plans: str = ""
     size: str = "S"
@@ -239,7 +243,8 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
 
     out_dir = out / "runs" / cfg.name
     state_path = out_dir / "progress.json"
-    identity = {"config": asdict(cfg), "bench": asdict(bench)}
+    # What the points depend on (the note does not change them); probe_steps only sizes the budget.
+    identity = {"config": {k: v for k, v in asdict(cfg).items() if k != "note"}, "bench": asdict(bench)}
     state = json.loads(state_path.read_text()) if state_path.exists() else {}
     if state.get("identity") != identity:
         shutil.rmtree(out_dir, ignore_errors=True)   # another configuration under this name: start over
@@ -309,11 +314,33 @@ CSV_COLUMNS = ("config", "point", "step", "samples", "train_cpu_s", "pretrain_cp
                "eval_wall_s", "eval_cpu_s")
 
 
-def write_csv(path: Path, results: list[dict]) -> None:
+def ablation_rows(results: list[dict]) -> list[dict]:
+    """One row per configuration; throughput ratios are to the first configuration of the same invocation."""
+    base = results[0]
+    rows = []
+    for r in results:
+        points = r["rows"]
+        last, best = points[-1], max(points, key=lambda p: p["rate"])
+        rows.append({"config": r["name"], "note": r["config"]["note"], "steps": r["steps"],
+                     "batch_size": r["config"]["batch_size"], "threads": r["config"]["threads"],
+                     "samples_per_s": round(r["samples_per_s"], 1),
+                     "samples_per_cpu_s": round(r["samples_per_cpu_s"], 1),
+                     "throughput_ratio": round(r["samples_per_s"] / base["samples_per_s"], 2),
+                     "fraction_of_peak": round(r["fraction_of_peak"], 3),
+                     "cpu_min": round(last["cpu_min"], 2),
+                     "final_success": f"{last['successes']}/{last['episodes']}", "final_rate": round(last["rate"], 3),
+                     "final_low": round(last["low"], 3), "final_high": round(last["high"], 3),
+                     "best_success": f"{best['successes']}/{best['episodes']}", "best_at_cpu_min": round(best["cpu_min"], 2),
+                     "mean_rate_over_points": round(sum(p["rate"] for p in points) / len(points), 3),
+                     "eval_s_per_episode": round(r["eval_s_per_episode"], 3)})
+    return rows
+
+
+def write_rows(path: Path, rows: list[dict], columns) -> None:
     buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+    writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
-    writer.writerows(row for result in results for row in result["rows"])
+    writer.writerows(rows)
     atomic_write_text(path, buffer.getvalue())
 
 
@@ -403,7 +430,9 @@ def main(argv: list[str]) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     _write_json(out / "configs.json", {"bench": asdict(bench), "configs": [r["config"] for r in results]})
-    write_csv(out / "learning.csv", results)
+    write_rows(out / "learning.csv", [row for r in results for row in r["rows"]], CSV_COLUMNS)
+    ablation = ablation_rows(results)
+    write_rows(out / "ablation.csv", ablation, list(ablation[0]))
     from vlaos_core.viz import save_figure
     title = (f"{bench.suite}, first {bench.tasks} task(s), {bench.demos_per_task} demos each, {bench.episodes} "
              f"episodes per task and point, {bench.budget_min:g} CPU-min per configuration")
