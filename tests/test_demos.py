@@ -172,6 +172,27 @@ def test_collection_is_deterministic(two_task_file, tmp_path):
         assert first.annotations("demo_1")["language"] == second.annotations("demo_0")["language"]
 
 
+def test_dart_noise_moves_the_states_and_keeps_the_experts_corrective_labels():
+    from vlaos_core.demos import record_demo
+    from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, make_env
+
+    env = make_env(get_suite("goal")[0], EnvConfig(image_size=32))
+    expert = ScriptedExpert(env)
+    seed = next(s for s in range(10) if record_demo(env, expert, seed=s, noise=0.2) is not None)
+    clean, noisy = record_demo(env, expert, seed=seed), record_demo(env, expert, seed=seed, noise=0.2)
+    assert record_demo(env, expert, seed=seed, noise=0.2)["states"].tolist() == noisy["states"].tolist()  # seeded
+    env.close()
+    n = min(len(clean["actions"]), len(noisy["actions"]))
+    assert not np.allclose(clean["obs"]["ee_states"][:n], noisy["obs"]["ee_states"][:n], atol=1e-3)
+    # states[:, 3:7] is the controller target a step starts from; abs_actions the target the expert's own
+    # (labelled) action aims at. Without noise the next step starts where the label aimed; with noise the
+    # executed action differs from the label on some steps, so it does not.
+    def label_misses(demo):
+        return np.abs(demo["states"][1:, 3:7] - demo["abs_actions"][:-1, :4]).max(axis=1) > 1e-6
+    assert not label_misses(clean).any()
+    assert 0.05 < label_misses(noisy).mean() < 0.5     # NOISE_PROBABILITY of the steps, about
+
+
 def test_collect_drops_failed_demos(tmp_path):
     from vlaos_core.demos import collect
     from vlaos_core.sim import EnvConfig, get_suite

@@ -232,10 +232,19 @@ def noop_mask(actions: np.ndarray, tol: float = 1e-4) -> np.ndarray:
     return noop
 
 
-def record_demo(env, expert, seed: int, noop_tol: float = 1e-4) -> dict | None:
-    """Run the expert for one episode; the demo dict (no-ops removed), or None if the task was not solved."""
+NOISE_PROBABILITY = 0.2   # DART noise hits this share of steps: the expert must settle between hits to finish
+
+
+def record_demo(env, expert, seed: int, noop_tol: float = 1e-4, noise: float = 0.0) -> dict | None:
+    """Run the expert for one episode; the demo dict (no-ops removed), or None if the task was not solved.
+
+    noise > 0 (DART): the executed motion is the expert's plus Gaussian noise of that standard deviation (in
+    action units, dx..dyaw only, clipped to [-1, 1]), while the recorded labels stay the expert's own action
+    and target. The expert re-reads the state every step, so the demos show states a little off its path,
+    labelled with the action that steers back: what a cloned policy meets once its own errors compound."""
     ts = env.reset(seed=seed)
     expert.reset()
+    rng = np.random.default_rng([seed, 1])
     steps = {key: [] for key in STEP_KEYS}
     obs = {key: [] for key in OBS_KEYS}
     while not ts.last():
@@ -248,6 +257,9 @@ def record_demo(env, expert, seed: int, noop_tol: float = 1e-4) -> dict | None:
         for key in OBS_KEYS:
             source = "ee_yaw" if key == "ee_ori" else key
             obs[key].append(observation[source])
+        if noise and rng.random() < NOISE_PROBABILITY:
+            action = action.copy()
+            action[:4] = np.clip(action[:4] + rng.normal(0.0, noise, 4), -1.0, 1.0)
         ts = env.step(action)
         steps["rewards"].append(ts.reward)
         steps["dones"].append(ts.last())
@@ -296,7 +308,7 @@ def _atomic_h5(path: Path):
 
 
 def _collect_task(task, index: int, config, demos_per_task: int, seed: int, annotation_cfg, noop_tol: float,
-                  part: Path, run_key: str, bar) -> dict:
+                  noise: float, part: Path, run_key: str, bar) -> dict:
     """Collect one task into its part file (atomic), or reuse the part a previous run left."""
     from vlaos_core import annotate  # imported here: annotate imports this module
     from vlaos_core.sim import ScriptedExpert, make_env
@@ -316,7 +328,7 @@ def _collect_task(task, index: int, config, demos_per_task: int, seed: int, anno
             for attempt in range(2 * demos_per_task):
                 if kept == demos_per_task:
                     break
-                demo = record_demo(env, expert, seed + attempt, noop_tol)
+                demo = record_demo(env, expert, seed + attempt, noop_tol, noise)
                 if demo is None:
                     failed += 1
                     continue
@@ -338,9 +350,10 @@ def _collect_task(task, index: int, config, demos_per_task: int, seed: int, anno
 
 def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int = 0, config=None,
             annotate: bool = True, progress: bool = True, tasks=None, annotation_config=None,
-            noop_tol: float = 1e-4) -> dict:
+            noop_tol: float = 1e-4, noise: float = 0.0) -> dict:
     """Collect scripted demos for every task of `suite` (or the given `tasks`: names or Task objects of it)
-    into one HDF5 file. Returns a summary dict (counts, dropped failures, removed no-ops, speed, size)."""
+    into one HDF5 file; `noise` injects DART noise into the executed actions (record_demo). Returns a
+    summary dict (counts, dropped failures, removed no-ops, speed, size)."""
     from tqdm import tqdm
 
     from vlaos_core.annotate import AnnotationConfig  # see _collect_task
@@ -348,6 +361,8 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
 
     if demos_per_task < 1:
         raise ValueError(f"demos_per_task must be >= 1, got {demos_per_task}")
+    if not 0.0 <= noise <= 1.0:
+        raise ValueError(f"noise={noise}: expected a standard deviation in [0, 1] action units")
     config = config or EnvConfig()
     missing = [c for c in ("agentview", "eye_in_hand") if c not in config.cameras]
     if missing:
@@ -369,10 +384,10 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
     with tqdm(total=demos_per_task * len(tasks), desc=f"collect {suite}", unit="demo", disable=not progress) as bar:
         for index, task in enumerate(tasks):
             run_key = json.dumps({"task": task.to_dict(), "config": config.to_dict(), "seed": seed,
-                                  "demos_per_task": demos_per_task, "noop_tol": noop_tol,
+                                  "demos_per_task": demos_per_task, "noop_tol": noop_tol, "noise": noise,
                                   "annotation": annotation_cfg and annotation_cfg.to_dict()}, sort_keys=True)
             summaries.append(_collect_task(task, index, config, demos_per_task, seed, annotation_cfg, noop_tol,
-                                           parts / f"{index:03d}.hdf5", run_key, bar))
+                                           noise, parts / f"{index:03d}.hdf5", run_key, bar))
     num_demos = sum(s["demos"] for s in summaries)
     if num_demos == 0:
         raise RuntimeError(f"the expert solved none of the {sum(s['failed'] for s in summaries)} episodes; "
@@ -391,7 +406,7 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
             data.attrs.update({
                 "format": FORMAT, "env_args": json.dumps(config.to_dict()), "suite": suite,
                 "tasks": json.dumps([t.name for t in tasks]), "num_demos": num_demos,
-                "total": sum(s["steps"] for s in summaries), "seed": seed,
+                "total": sum(s["steps"] for s in summaries), "seed": seed, "noise": noise,
                 "problem_info": json.dumps({"language_instruction": tasks[0].instruction})})
         os.replace(tmp, out)
     finally:
@@ -419,6 +434,8 @@ def main_collect(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="first episode seed (demo j tries seed + j, ...)")
     parser.add_argument("--image-size", type=int, default=EnvConfig().image_size)
     parser.add_argument("--tasks", default=None, help="comma-separated task names (default: the whole suite)")
+    parser.add_argument("--noise", type=float, default=0.0,
+                        help="DART noise: std of the noise added to the executed actions (labels stay clean)")
     parser.add_argument("--no-annotate", action="store_true", help="skip the planning annotations")
     parser.add_argument("--P", type=int, default=None, help="loc grid of the annotations (default 16)")
     parser.add_argument("--K", type=int, default=None, help="foresight horizon of the annotations (default 8)")
@@ -431,7 +448,7 @@ def main_collect(argv: list[str]) -> int:
                           config=dataclasses.replace(EnvConfig(), image_size=args.image_size),
                           annotate=not args.no_annotate, progress=not args.no_progress,
                           tasks=args.tasks.split(",") if args.tasks else None,
-                          annotation_config=AnnotationConfig(**overrides))
+                          annotation_config=AnnotationConfig(**overrides), noise=args.noise)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -38,6 +38,7 @@ when the profile sets `vlm_pretrain`.
     perturbations    {factor: strength} applied at evaluation only; required when eval_perturbations is
                      not "none" (its label names the set, e.g. "all")
     image_tokenizer_steps  training steps of the IF image tokenizer (default train.IMAGE_TOKENIZER_STEPS)
+    demo_noise       DART noise of the demonstrations (demos.record_demo; default 0)
     model            VLAConfig overrides besides the spec's own fields, e.g. {"chunk": 4, "vlm": {"n_layers": 2}}
     train            TrainConfig overrides, e.g. {"lr": 1e-3, "ema": 0.999}
     data             DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
@@ -65,7 +66,7 @@ EVAL_SEED = 10_000
 LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
 DEFAULT_IMAGE_SIZE = 64
 EXTRA_KEYS = ("image_size", "tasks_per_suite", "eval_max_steps", "perturbations", "image_tokenizer_steps", "model",
-              "train", "data", "policy")
+              "train", "data", "policy", "demo_noise")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at")
@@ -150,7 +151,8 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     phases = {}
 
     start = time.perf_counter()
-    data_path = demo_file(spec.suite, tasks, spec.demos_per_task, image_size, root / "data", progress)
+    data_path = demo_file(spec.suite, tasks, spec.demos_per_task, image_size, root / "data", progress,
+                          noise=extra.get("demo_noise", 0.0))
     phases["data"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -200,29 +202,32 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                         planning_ms=planning_ms, metrics=losses, resolved_config=resolved)
 
 
-def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True) -> Path:
-    """The annotated demo file of these tasks, collected unless a matching one is already there."""
+def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True,
+              noise: float = 0.0) -> Path:
+    """The annotated demo file of these tasks (`noise`: DART noise, demos.record_demo), collected unless a
+    matching one is already there."""
     from vlaos_core.demos import DemoFile, DemoFormatError, collect
     from vlaos_core.sim import EnvConfig
 
     config = EnvConfig(image_size=image_size)
-    path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px.hdf5"
+    suffix = f"-noise{noise:g}" if noise else ""
+    path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px{suffix}.hdf5"
     if path.exists():
         try:
             with DemoFile(path) as demos:
                 attrs = demos.attrs
-                found = (attrs["suite"], attrs["tasks"], attrs["env_args"], attrs["seed"],
+                found = (attrs["suite"], attrs["tasks"], attrs["env_args"], attrs["seed"], attrs.get("noise", 0.0),
                          demos.has_annotations(demos.demo_names[0]))
         except (DemoFormatError, KeyError) as error:
             found = None
             _log(progress, f"{path}: unusable ({error}); collecting it again")
-        if found == (suite, [t.name for t in tasks], config.to_dict(), DEMO_SEED, True):
+        if found == (suite, [t.name for t in tasks], config.to_dict(), DEMO_SEED, noise, True):
             _log(progress, f"demos: reusing {path}")
             return path
         if found is not None:
             _log(progress, f"{path}: collected with other settings; collecting it again")
     _log(progress, f"demos: collecting {demos_per_task} per task of {len(tasks)} {suite} task(s) into {path}")
-    collect(suite, demos_per_task, path, seed=DEMO_SEED, config=config, tasks=tasks, progress=progress)
+    collect(suite, demos_per_task, path, seed=DEMO_SEED, config=config, tasks=tasks, progress=progress, noise=noise)
     return path
 
 

@@ -25,6 +25,7 @@ A configuration is a JSON object; every key but `name` is optional:
     data         DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
     policy       Policy options, e.g. {"execute": 4}
     vlm_pretrain {"demos_per_task": N, "steps": N}: start from the VLM caption-pretrained on the pretrain suite
+    demo_noise   DART noise injected while collecting the demonstrations (labels stay the expert's)
 
 Outputs under --out: learning.csv (a row per configuration x evaluation point), ablation.csv (a row per
 configuration: throughput and its ratio to the first configuration, final and best success with Wilson
@@ -69,6 +70,7 @@ class LearnConfig:
     data: dict = field(default_factory=dict)
     policy: dict = field(default_factory=dict)
     vlm_pretrain: dict | None = None
+    demo_noise: float = 0.0        # DART noise of the demonstrations (a demo file of its own)
 
     @classmethod
     def parse(cls, given) -> "LearnConfig":
@@ -170,7 +172,8 @@ def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
 
     model_cfg, data_cfg, train_cfg = resolved_configs(cfg, bench)
     tasks = get_suite(bench.suite)[:bench.tasks]
-    data_path = demo_file(bench.suite, tasks, bench.demos_per_task, bench.image_size, root / "data", progress=True)
+    data_path = demo_file(bench.suite, tasks, bench.demos_per_task, bench.image_size, root / "data", progress=True,
+                          noise=cfg.demo_noise)
     pretrain = _pretrain_settings(cfg, bench, root)
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=bench.seed, vlm_pretrain=pretrain,
                     image_tokenizer_path=root / "data" / "image_tokenizers" / f"{data_path.stem}-learn.pt")
