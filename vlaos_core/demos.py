@@ -238,9 +238,10 @@ NOISE_PROBABILITY = 0.2   # DART noise hits this share of steps: the expert must
 def record_demo(env, expert, seed: int, noop_tol: float = 1e-4, noise: float = 0.0) -> dict | None:
     """Run the expert for one episode; the demo dict (no-ops removed), or None if the task was not solved.
 
-    noise > 0 (DART): the executed motion is the expert's plus Gaussian noise of that standard deviation (in
-    action units, dx..dyaw only, clipped to [-1, 1]), while the recorded labels stay the expert's own action
-    and target. The expert re-reads the state every step, so the demos show states a little off its path,
+    noise > 0 (DART): on a share NOISE_PROBABILITY of the steps the executed motion is the expert's plus
+    Gaussian noise of that standard deviation (in action units, dx, dy, dz only, clipped to [-1, 1]; noise
+    on the yaw made the expert flip between its two equivalent grasp yaws), while the recorded labels stay
+    the expert's own action and target. The expert re-reads the state every step, so the demos show states a little off its path,
     labelled with the action that steers back: what a cloned policy meets once its own errors compound."""
     ts = env.reset(seed=seed)
     expert.reset()
@@ -259,7 +260,7 @@ def record_demo(env, expert, seed: int, noop_tol: float = 1e-4, noise: float = 0
             obs[key].append(observation[source])
         if noise and rng.random() < NOISE_PROBABILITY:
             action = action.copy()
-            action[:4] = np.clip(action[:4] + rng.normal(0.0, noise, 4), -1.0, 1.0)
+            action[:3] = np.clip(action[:3] + rng.normal(0.0, noise, 3), -1.0, 1.0)
         ts = env.step(action)
         steps["rewards"].append(ts.reward)
         steps["dones"].append(ts.last())
