@@ -45,7 +45,7 @@ def test_bench_learn_writes_curves_csv_and_json(bench_run, capsys):
 
 def test_a_rerun_keeps_finished_points(bench_run, capsys):
     root, args = bench_run
-    progress = root / "out" / "runs" / "plain" / "progress.json"
+    progress = next((root / "learn").glob("*/progress.json"))
     before = progress.read_text()
     assert learn.main(args) == 0
     assert progress.read_text() == before   # nothing retrained or re-evaluated

@@ -219,11 +219,11 @@ def test_a_killed_collection_resumes_from_its_finished_tasks(tmp_path, monkeypat
     out, config = tmp_path / "killed.hdf5", EnvConfig(image_size=32)
     record, recorded = demos_module.record_demo, []
 
-    def killed_on_second_task(env, expert, seed, noop_tol):
+    def killed_on_second_task(env, expert, seed, noop_tol, noise):
         if env.task.name == tasks[1].name:
             raise KeyboardInterrupt  # what Ctrl-C or a kill during the second task looks like
         recorded.append(env.task.name)
-        return record(env, expert, seed, noop_tol)
+        return record(env, expert, seed, noop_tol, noise)
 
     monkeypatch.setattr(demos_module, "record_demo", killed_on_second_task)
     with pytest.raises(KeyboardInterrupt):

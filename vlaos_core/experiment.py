@@ -82,8 +82,13 @@ def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: boo
     profile = get_profile(profile) if isinstance(profile, str) else profile
     specs = with_pretrained_vlm(list(specs), profile, root, progress)
     store = ResultStore(Path(root) / profile.name / "results")
-    records = run_experiment(specs, lambda spec: run_spec(spec, profile, root, progress, retrain=not use_cache),
-                             store, progress=progress, use_cache=use_cache)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(profile.threads or threads)
+    try:
+        records = run_experiment(specs, lambda spec: run_spec(spec, profile, root, progress, retrain=not use_cache),
+                                 store, progress=progress, use_cache=use_cache)
+    finally:
+        torch.set_num_threads(threads)
     return records, records_table(records)
 
 
@@ -193,6 +198,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                           "samples": len(run.dataset)},
                 "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
                 "latency": {"calls": LATENCY_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
+                "threads": torch.get_num_threads(),
                 "policy": policy_options,
                 "init": ({"from_integrated": source["spec"].label(), "checkpoint": source["checkpoint"]} if source
                          else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),

@@ -6,23 +6,27 @@
 
 - smoke: CI. Every notebook end to end in about two minutes: one seed, a few steps, two tasks per suite,
   short episodes. Checks that the pipeline runs; its numbers mean nothing.
-- quick: a laptop CPU, every notebook in at most 30 minutes. Two seeds, ten episodes per task; Table 2
-  runs the documented subset L, V, IF and L+V+IF for each planning paradigm.
+- quick: a laptop CPU. Three seeds, two tasks per suite, 16 episodes per task, 200 steps of batch 64 with
+  the learning recipe below; notebook 00 in about an hour on one core (measured: see the README).
 - full: the paper's grid (all seven planning sets, four data fractions, four model sizes), three seeds and
   50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
 
 `run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment.py`'s
 docstring lists the keys it reads (tasks_per_suite, eval_max_steps, image_size, image_tokenizer_steps, ...).
 
-Calibration (2-core CPU, 2026-12-12). VLA-OS-A-S trains at about 100 samples/s on one core; on one task
-with 50 demos it needed about 1,500 steps of batch 32 (7 CPU-minutes) to reach 15/100 closed-loop successes.
-A notebook's 30 minutes cannot buy that for every variant of a grid, so `quick` spends them on the whole
-pipeline at real data sizes, two paired seeds and the cost measurements (training cost, inference latency,
-planning share, which Findings 3 and 10 rest on); its success rates are expected to sit near zero and the
-success-based verdicts to come out inconclusive. `full` is the profile whose success rates mean something.
-Measured with 3 tasks per suite, 10 episodes and 150 steps: notebook 00 took 13 minutes, notebook 01 was on
-course for 48 (the language head trains at 0.6 s a step against A's 0.13, and I-E / H generate a language
-plan in about 280 ms per chunk), hence 2 tasks, 8 episodes and 100 steps.
+The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m vlaos_core bench learn`
+(figures/learning/): A-S on the first two `goal` tasks, 50 demos each, 40 closed-loop episodes per point.
+At about 4 CPU-minutes the old recipe (batch 16, lr 3e-4, delta actions) reached 0/40; batch 64 at lr 1e-3
+with delta actions 1/40; absolute end-effector targets 4-8/40; absolute targets with random-shift
+augmentation (4 px) 12/40 and still rising; the EMA with warm-up lifted the early points (5/40 at 1.9
+CPU-minutes against 1/40). DART noise in the demos and executing 4 of 8 actions did not help.
+
+Calibration of quick (2-core CPU, 2026-12-15). A run of the recipe costs about 0.6 CPU-s a step of batch 64;
+Table 1 is 4 suites x 2 paradigms x 3 seeds = 24 runs, so 200 steps a run (2 CPU-minutes) keep notebook 00
+near an hour on one core. That buys success rates off the floor on the easier suites, well short of the
+curves' 30% at 4.4 CPU-minutes. Table 2 (13 variants x 3 seeds, the language head about 3x A's step cost)
+does not fit an hour at this budget: notebook 01 at quick needs parallel runs or fewer variants per seed.
+Before this recipe quick ran 100 steps of batch 16 and every success rate was 0.
 
 Power: seeds against episodes. The seed is the unit of replication (stats.py), so the number of seeds sets
 what a success verdict can detect. The smallest true difference in success (in steps of 0.05) that a claim
@@ -45,6 +49,8 @@ from dataclasses import dataclass, field
 
 from vlaos_core.results import RunSpec, parse_plans
 
+# Training choices shared by every profile (measured by bench learn, see the module docstring).
+RECIPE = {"data": {"action_key": "abs_actions", "shift": 4}, "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
 PLANNING_PARADIGMS = ("I-I", "I-E", "H")
 ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")
@@ -73,6 +79,7 @@ class Profile:
     notebook_minutes: float = 30.0        # target wall time of one notebook on the reference machine
     run_extra: dict = field(default_factory=dict)
     vlm_pretrain: dict | None = None      # {"demos_per_task", "steps"}: every VLM starts caption-pretrained
+    threads: int | None = None            # torch CPU threads while its runs train and evaluate (None: torch's)
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -115,19 +122,19 @@ PROFILES = {
         seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
         plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
         notebook_minutes=2.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": 20, "image_size": 32,
-                                           "image_tokenizer_steps": 20}),
+                                           "image_tokenizer_steps": 20, **RECIPE}),
     "quick": Profile(
-        name="quick", description="laptop CPU: every notebook in at most 30 minutes",
-        seeds=(0, 1, 2), episodes_per_task=8, demos_per_task=10, train_steps=100, batch_size=16, size="S",
+        name="quick", description="laptop CPU: notebook 00 in about an hour on one core",
+        seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=200, batch_size=64, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=30.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": None, "image_size": 64,
-                                            "image_tokenizer_steps": 100}),
+        notebook_minutes=60.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": None, "image_size": 64,
+                                            "image_tokenizer_steps": 100, **RECIPE}),
     "full": Profile(
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
         seeds=(0, 1, 2), episodes_per_task=50, demos_per_task=50, train_steps=20_000, batch_size=64, size="S",
         plan_sets=ALL_PLAN_SETS, data_fractions=(0.1, 0.4, 0.7, 1.0), model_sizes=("S", "B", "M", "L"),
         notebook_minutes=24 * 60.0,
-        run_extra={"tasks_per_suite": None, "eval_max_steps": None, "image_size": 64}),
+        run_extra={"tasks_per_suite": None, "eval_max_steps": None, "image_size": 64, **RECIPE}),
 }
 
 

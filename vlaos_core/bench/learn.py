@@ -31,8 +31,9 @@ Outputs under --out: learning.csv (a row per configuration x evaluation point), 
 configuration: throughput and its ratio to the first configuration, final and best success with Wilson
 intervals, mean success over the points), learning_curves.png (success against CPU-minutes with Wilson 95%
 bands), configs.json (the bench settings and each resolved
-configuration), and per configuration runs/<name>/ (checkpoint, metrics, progress.json). A killed bench
-resumes: a configuration's finished points are kept and its training resumes from its checkpoint. The last
+configuration). Each configuration trains in --root/learn/<hash of its settings>/ (checkpoint, metrics,
+progress.json), so a killed bench resumes: a configuration's finished points are kept and its training resumes
+from its checkpoint; the same settings under another name reuse them. The last
 line of stdout is one JSON object.
 """
 import argparse
@@ -40,7 +41,7 @@ import copy
 import csv
 import io
 import json
-import shutil
+import hashlib
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -244,14 +245,13 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
     from vlaos_core.model.pretrain import pretrained_record
     from vlaos_core.train import train
 
-    out_dir = out / "runs" / cfg.name
+    # What the points depend on (the name and note do not change them): its folder's name.
+    identity = {"config": {k: v for k, v in asdict(cfg).items() if k not in ("name", "note")},
+                "bench": asdict(bench)}
+    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+    out_dir = root / "learn" / key
     state_path = out_dir / "progress.json"
-    # What the points depend on (the note does not change them); probe_steps only sizes the budget.
-    identity = {"config": {k: v for k, v in asdict(cfg).items() if k != "note"}, "bench": asdict(bench)}
-    state = json.loads(state_path.read_text()) if state_path.exists() else {}
-    if state.get("identity") != identity:
-        shutil.rmtree(out_dir, ignore_errors=True)   # another configuration under this name: start over
-        state = {"identity": identity, "points": []}
+    state = json.loads(state_path.read_text()) if state_path.exists() else {"identity": identity, "points": []}
     threads_before = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
@@ -278,7 +278,7 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
             stop = steps if point == bench.evals else round(steps * point / bench.evals)
             result = train(run.model, run.dataset, replace(train_cfg, stop_at=stop))
             done = state["points"][-1] if state["points"] else {"train_cpu_s": 0.0, "train_wall_s": 0.0}
-            row = {"config": cfg.name, "point": point, "step": result.step, "samples": result.step * cfg.batch_size,
+            row = {"point": point, "step": result.step, "samples": result.step * cfg.batch_size,
                    "train_cpu_s": done["train_cpu_s"] + result.cpu_time_s,
                    "train_wall_s": done["train_wall_s"] + result.wall_time_s,
                    "pretrain_cpu_s_amortised": pretrain_cpu / bench.amortise_over,
@@ -290,7 +290,7 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
             print(f"{cfg.name}: step {row['step']}/{steps}, {row['cpu_min']:.1f} CPU-min, success "
                   f"{row['successes']}/{row['episodes']} [{row['low']:.2f}, {row['high']:.2f}], loss {row['loss']:.4f}",
                   file=sys.stderr, flush=True)
-        points = state["points"]
+        points = [{"config": cfg.name, **p} for p in state["points"]]
         train_cpu, train_wall = points[-1]["train_cpu_s"], points[-1]["train_wall_s"]
         samples = points[-1]["samples"]
         peak = peak_gflops(cfg.threads)
@@ -389,8 +389,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--amortise-over", type=int, default=d.amortise_over,
                    help="runs that share one pretrained VLM (its CPU time is divided by this)")
     p.add_argument("--probe-steps", type=int, default=d.probe_steps, help="timed steps that size the budget")
-    p.add_argument("--root", default="runs/learn", help="demos, pretrained VLMs")
-    p.add_argument("--out", default="runs/learn/bench", help="learning.csv, learning_curves.png, configs.json, runs/")
+    p.add_argument("--root", default="runs", help="demos, pretrained VLMs and the configurations' training folders")
+    p.add_argument("--out", default="runs/learn/report", help="learning.csv, ablation.csv, learning_curves.png, "
+                                                               "configs.json")
     p.add_argument("--json", action="store_true", help="print the report as JSON on the last line")
     return p
 
