@@ -149,7 +149,8 @@ def test_h_starts_from_the_trained_integrated_model_and_reuses_its_record(root, 
     assert store.has(source), "the integrated source ran first and left its record"
     assert len(spy.started) == 2   # the source, then H
     checkpoint = root / "smoke" / "runs" / source.config_hash() / "checkpoint.pt"
-    trained = torch.load(checkpoint, weights_only=False)["model"]
+    saved = torch.load(checkpoint, weights_only=False)
+    trained = saved["ema"] if saved["ema"] is not None else saved["model"]   # the weights it was evaluated with
     h_start = spy.started[1]
     trunk = [k for k in trained if not k.startswith("action_head.")]
     assert trunk and all(torch.equal(h_start[f"high.{k}"], trained[k]) for k in trunk)

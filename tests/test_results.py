@@ -272,9 +272,10 @@ def test_experiment_killed_midway_resumes_where_it_stopped(tmp_path):
 
 def test_profiles_are_data_with_growing_budgets():
     smoke, quick, full = (get_profile(name) for name in ("smoke", "quick", "full"))
-    for field in ("episodes_per_task", "demos_per_task", "train_steps"):
+    for field in ("episodes_per_task", "train_steps"):
         assert getattr(smoke, field) < getattr(quick, field) < getattr(full, field), field
-    assert len(full.seeds) >= 3 and len(quick.seeds) >= 2
+    assert smoke.demos_per_task < quick.demos_per_task <= full.demos_per_task == 50   # LIBERO's 50 per task
+    assert len(full.seeds) >= 3 and len(quick.seeds) >= 3   # a success verdict needs three seeds (stats.py)
     assert set(quick.plan_sets) >= {"L", "V", "IF", "L+V+IF"} and len(full.plan_sets) == 7
     assert full.data_fractions == (0.1, 0.4, 0.7, 1.0) and full.model_sizes == ("S", "B", "M", "L")
     with pytest.raises(UnknownProfileError, match=r"unknown profile 'quik'; expected one of \['full', 'quick'"):
