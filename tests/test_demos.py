@@ -1,6 +1,7 @@
 """Demonstration files: collection through the real entry point, the reader, LIBERO's layout, bad files."""
 import dataclasses
 import json
+import time
 
 import h5py
 import numpy as np
@@ -252,3 +253,77 @@ def test_annotate_command_adds_annotations_atomically(tmp_path):
     with DemoFile(out) as demos:
         assert demos.annotations("demo_0")["P"] == 8
     assert [p.name for p in tmp_path.iterdir()] == ["plain.hdf5"]  # no temp files left behind
+
+
+# ----------------------------------------------------------------------------- bad data and existing files
+
+def test_non_finite_values_and_out_of_range_actions_are_refused_by_demo_and_key(tmp_path):
+    path = tmp_path / "libero.hdf5"
+    write_libero_file(path)
+    with h5py.File(path, "r+") as f:
+        f["data/demo_0/actions"][2, 1] = np.nan       # as bytes overwritten in place would leave it
+        f["data/demo_1/obs/ee_states"][4, 0] = np.inf
+    with DemoFile(path) as demos:
+        with pytest.raises(DemoFormatError, match=r"libero.hdf5: demo_0/actions has non-finite values at 1 step\(s\), "
+                                                  r"the first at step 2; expected finite numbers"):
+            demos.demo("demo_0")
+        with pytest.raises(DemoFormatError, match=r"demo_1/obs/ee_states has non-finite values .* at step 4"):
+            demos.demo("demo_1")
+    with h5py.File(path, "r+") as f:
+        f["data/demo_0/actions"][2, 1] = 1.5
+    with DemoFile(path) as demos, pytest.raises(DemoFormatError, match=r"demo_0/actions at step 2 is \[.*1\.5.*\]; "
+                                                                         r"expected every action in the declared range \[-1, 1\]"):
+        demos.demo("demo_0")
+
+
+def collect_cli(out, *extra):
+    from vlaos_core.__main__ import main
+    from vlaos_core.sim import get_suite
+    return main(["collect", "--suite", "spatial", "--demos-per-task", "1", "--out", str(out), "--tasks",
+                 get_suite("spatial")[0].name, "--no-annotate", "--no-progress", *extra])
+
+
+def test_collect_onto_an_existing_file_reuses_it_or_refuses_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "demos.hdf5"
+    assert collect_cli(out, "--image-size", "32") == 0
+    assert json.loads(capsys.readouterr().out)["reused"] is False
+    with DemoFile(out) as demos:
+        assert demos.action_range == (-1.0, 1.0) and demos.attrs["num_demos"] == 1
+    written = out.read_bytes()
+
+    assert collect_cli(out, "--image-size", "32") == 0             # the same settings: reused, not rewritten
+    captured = capsys.readouterr()
+    assert json.loads(captured.out)["reused"] is True and "reusing it" in captured.err
+    assert out.read_bytes() == written
+
+    assert collect_cli(out, "--image-size", "48", "--seed", "3") == 2   # other settings: refused, file intact
+    err = capsys.readouterr().err.strip()
+    assert err == (f"error: --out {out} exists and was collected with other settings (env.image_size: 32 -> 48; "
+                   "seed: 0 -> 3); use another --out, or --overwrite to replace it")
+    assert out.read_bytes() == written and sorted(p.name for p in tmp_path.iterdir()) == ["demos.hdf5"]
+
+    foreign = tmp_path / "foreign.hdf5"
+    foreign.write_bytes(b"my notes")
+    assert collect_cli(foreign, "--image-size", "32") == 2
+    assert "foreign.hdf5 exists and is not a readable HDF5 file" in capsys.readouterr().err
+    assert foreign.read_bytes() == b"my notes"
+
+    assert collect_cli(out, "--image-size", "48", "--overwrite") == 0
+    with DemoFile(out) as demos:
+        assert demos.env_config.image_size == 48
+
+
+def test_collect_checks_its_output_path_before_collecting(tmp_path, capsys):
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    for out, message in [(folder, f"--out {folder} is a folder; expected a file path"),
+                         ("/proc/x/demos.hdf5", "--out /proc/x/demos.hdf5: cannot write in /proc"),
+                         (blocker / "demos.hdf5", f"--out {blocker}/demos.hdf5: {blocker} is a file; expected a folder")]:
+        start = time.perf_counter()
+        assert collect_cli(out) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {message}") and err.count("\n") == 1
+        assert time.perf_counter() - start < 5                     # refused before any demo was collected
+    assert list(folder.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "a_folder"]

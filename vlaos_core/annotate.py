@@ -28,6 +28,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from vlaos_core import paths
 from vlaos_core.demos import DemoFile, store
 
 LANGUAGE_KEYS = ("TASK", "PLAN", "VISIBLE OBJECTS", "SUBTASK REASONING", "SUBTASK", "MOVE REASONING", "MOVE",
@@ -394,6 +395,10 @@ def annotate_file(path: str | os.PathLike, cfg: AnnotationConfig, progress: bool
                         envs[task] = make_env(get_task(task), config)
                     annotations = annotate_demo(envs[task], demos.demo(name), demos.seed(name), cfg)
                     write_annotations(out["data"][name], annotations)
+                if "collect" in out["data"].attrs:  # so a later collect with these settings reuses the file
+                    stored = json.loads(out["data"].attrs["collect"])
+                    stored["settings"]["annotation"] = cfg.to_dict()
+                    out["data"].attrs["collect"] = json.dumps(stored)
             os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)
@@ -412,6 +417,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     cfg = AnnotationConfig(P=args.P, K=args.K, seed=args.seed)
     try:
+        paths.output_file("file", paths.input_file("file", args.file))  # read, then rewritten in its folder
         count = annotate_file(args.file, cfg, progress=not args.no_progress)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -1,8 +1,9 @@
 """Scripted demonstrations in HDF5 (LIBERO / robomimic layout) and the reader for them and for real LIBERO files.
 
 Layout of a kit file (format "vlaos-kit/1"), one file per suite:
-  data.attrs: format, env_args (EnvConfig JSON), suite, tasks (JSON list), num_demos, total, seed,
-              problem_info (JSON with the first task's language_instruction, as LIBERO has)
+  data.attrs: format, env_args (EnvConfig JSON), suite, tasks (JSON list), num_demos, total, seed, noise,
+              problem_info (JSON with the first task's language_instruction, as LIBERO has), action_range
+              ([low, high] of every action), collect (JSON: the settings that made the file, per-task counts)
   data/demo_i/{actions [T,5], abs_actions [T,5], states [T,S], dones [T], rewards [T], subtask_index [T]}
   data/demo_i/obs/{agentview_rgb, eye_in_hand_rgb [T,H,W,3] uint8, ee_states [T,4], ee_pos [T,3],
                    ee_ori [T,1] (yaw), gripper_states [T,2]}
@@ -17,10 +18,16 @@ Collection: demo j of a task tries episode seeds seed, seed+1, ... until demos_p
 the gripper command unchanged, as OpenVLA cleaned LIBERO) are removed. Each finished task is written atomically
 to `.<out>.parts/<task index>.hdf5`; a killed collection run again with the same arguments reuses those parts
 and only collects the missing tasks. The final file is assembled in a temp file and os.replace'd, so `out`
-is either absent, the previous version, or complete.
+is either absent, the previous version, or complete. The command never replaces a file silently: an existing
+`--out` collected with the same settings is reused, one with other settings is refused (naming them) unless
+`--overwrite`.
+
+Reading checks every demo at the door: the layout, one length T for every key, finite floats, actions in the
+declared range. A violation is a DemoFormatError naming the file, the demo and the key.
 """
 import argparse
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -30,6 +37,8 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
+from vlaos_core import paths
 
 FORMAT = "vlaos-kit/1"
 STEP_KEYS = ("actions", "abs_actions", "states", "dones", "rewards", "subtask_index")
@@ -49,6 +58,7 @@ LIBERO_SPEC = {
     "obs/ee_states": ((6,), "f"), "obs/gripper_states": ((2,), "f"), "obs/joint_states": ((7,), "f"),
 }
 LIBERO_OPTIONAL = ("states", "robot_states", "rewards", "dones", "obs/ee_pos", "obs/ee_ori")
+ACTION_RANGE = (-1.0, 1.0)   # the env's action_spec; collect declares it in data.attrs['action_range']
 ANNOTATION_KEYS = ("language", "visual", "foresight_index", "bboxes_px", "flow_px", "affordance_mask")
 
 
@@ -92,6 +102,10 @@ class DemoFile:
         if not self.is_libero:
             for key in ("env_args", "tasks", "suite"):
                 self._attr(self._data, key)
+        # LIBERO's controller takes actions in [-1, 1]; a kit file declares its range (files written before
+        # collect did, and hand-made ones, declare none and get no range check).
+        declared = ACTION_RANGE if self.is_libero else self._data.attrs.get("action_range")
+        self.action_range = None if declared is None else tuple(float(x) for x in declared)
 
     def __enter__(self):
         return self
@@ -153,7 +167,8 @@ class DemoFile:
         return int(self._attr(self._group(name), "seed"))
 
     def demo(self, name: str) -> dict:
-        """{step keys: arrays, "obs": {obs key: arrays}}, checked against the layout."""
+        """{step keys: arrays, "obs": {obs key: arrays}}, checked against the layout, for one length T, for
+        finite floats and for actions in the file's declared action_range; a violation is a DemoFormatError naming demo and key."""
         group = self._group(name)
         spec = LIBERO_SPEC if self.is_libero else KIT_SPEC
         keys = list(spec) + [k for k in LIBERO_OPTIONAL if self.is_libero and k in group]
@@ -164,6 +179,8 @@ class DemoFile:
         if len(set(lengths.values())) != 1:
             raise DemoFormatError(f"{self.path}: {name} has datasets of different lengths {lengths}; "
                                   f"expected one length T for every per-step key")
+        for key, array in arrays.items():
+            self._check_values(name, key, array)
         demo = {"obs": {}}
         for key, array in arrays.items():
             if key.startswith("obs/"):
@@ -194,6 +211,23 @@ class DemoFile:
             raise DemoFormatError(f"{where} has shape {list(array.shape)} dtype {array.dtype}; "
                                   f"expected shape {want} of {kinds}")
         return array
+
+    def _check_values(self, name: str, key: str, array: np.ndarray) -> None:
+        """Refuse non-finite numbers in any float dataset and actions outside the declared range: a NaN that got
+        in would otherwise train silently (its normalised target is 0) and come back out as a NaN action."""
+        where = f"{self.path}: {name}/{key}"
+        if array.dtype.kind == "f":
+            bad = ~np.isfinite(array.reshape(len(array), -1)).all(axis=1)
+            if bad.any():
+                raise DemoFormatError(f"{where} has non-finite values at {int(bad.sum())} step(s), the first "
+                                      f"at step {int(bad.argmax())}; expected finite numbers (a corrupt file?)")
+        if key == "actions" and self.action_range is not None:
+            low, high = self.action_range
+            outside = ((array < low) | (array > high)).any(axis=1)
+            if outside.any():
+                t = int(outside.argmax())
+                raise DemoFormatError(f"{where} at step {t} is {array[t].tolist()}; expected every action in the "
+                                      f"declared range [{low:g}, {high:g}]")
 
     def has_annotations(self, name: str) -> bool:
         return "annotations" in self._group(name)
@@ -349,12 +383,54 @@ def _collect_task(task, index: int, config, demos_per_task: int, seed: int, anno
     return summary
 
 
+def collect_settings(suite: str, tasks, config, seed: int, demos_per_task: int, noop_tol: float, noise: float,
+                     annotation_cfg) -> dict:
+    """Everything that decides a collected file's content; stored in it (data.attrs['collect']) so that a
+    later collect into the same path can tell a reuse from an overwrite."""
+    specs = json.dumps([t.to_dict() for t in tasks], sort_keys=True).encode()
+    return {"suite": suite, "tasks": [t.name for t in tasks], "task_specs": hashlib.sha256(specs).hexdigest()[:12],
+            "env": config.to_dict(), "seed": seed, "demos_per_task": demos_per_task, "noop_tol": noop_tol,
+            "noise": noise, "annotation": annotation_cfg and annotation_cfg.to_dict()}
+
+
+def settings_diff(saved: dict, current: dict) -> list[str]:
+    """'key: saved -> current' for every differing setting (nested dicts one level deep, as 'env.image_size')."""
+    def flat(d):
+        return {f"{k}.{sub}" if isinstance(v, dict) else k: x
+                for k, v in d.items() for sub, x in (v.items() if isinstance(v, dict) else [(None, v)])}
+    a, b = flat(saved), flat(current)
+    return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}" for k in sorted(set(a) | set(b))
+            if a.get(k, "<absent>") != b.get(k, "<absent>")]
+
+
+def _existing_collection(out: Path, settings: dict) -> list[dict] | None:
+    """The per-task summaries of `out` when it exists and was collected with exactly `settings`, None when it
+    does not exist; any other existing file is refused with what differs."""
+    if not out.exists():
+        return None
+    fix = "use another --out, or --overwrite to replace it"
+    try:
+        with h5py.File(out, "r") as f:
+            stored = f["data"].attrs.get("collect") if isinstance(f.get("data"), h5py.Group) else None
+    except OSError:
+        raise ValueError(f"--out {out} exists and is not a readable HDF5 file; {fix}") from None
+    if stored is None:
+        raise ValueError(f"--out {out} exists and has no collect settings (data.attrs['collect']); {fix}")
+    stored = json.loads(stored)
+    diff = settings_diff(stored["settings"], settings)
+    if diff:
+        raise ValueError(f"--out {out} exists and was collected with other settings ({'; '.join(diff)}); {fix}")
+    return stored["per_task"]
+
+
 def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int = 0, config=None,
             annotate: bool = True, progress: bool = True, tasks=None, annotation_config=None,
-            noop_tol: float = 1e-4, noise: float = 0.0) -> dict:
+            noop_tol: float = 1e-4, noise: float = 0.0, overwrite: bool = True) -> dict:
     """Collect scripted demos for every task of `suite` (or the given `tasks`: names or Task objects of it)
     into one HDF5 file; `noise` injects DART noise into the executed actions (record_demo). Returns a
-    summary dict (counts, dropped failures, removed no-ops, speed, size)."""
+    summary dict (counts, dropped failures, removed no-ops, speed, size; reused: True when nothing was
+    collected). overwrite=False (the command's default): an existing `out` collected with the same settings
+    is reused as it is, one with other settings is refused (ValueError naming the differing settings)."""
     from tqdm import tqdm
 
     from vlaos_core.annotate import AnnotationConfig  # see _collect_task
@@ -376,7 +452,11 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
     if annotation_cfg is not None:
         annotation_cfg.check(config.image_size)
 
-    out = Path(out)
+    out = paths.output_file("--out", out)
+    settings = collect_settings(suite, tasks, config, seed, demos_per_task, noop_tol, noise, annotation_cfg)
+    reused = None if overwrite else _existing_collection(out, settings)
+    if reused is not None:
+        return _summary(out, suite, len(tasks), reused, seconds=0.0, reused=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     parts = out.with_name(f".{out.name}.parts")
     parts.mkdir(exist_ok=True)
@@ -408,20 +488,24 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
                 "format": FORMAT, "env_args": json.dumps(config.to_dict()), "suite": suite,
                 "tasks": json.dumps([t.name for t in tasks]), "num_demos": num_demos,
                 "total": sum(s["steps"] for s in summaries), "seed": seed, "noise": noise,
-                "problem_info": json.dumps({"language_instruction": tasks[0].instruction})})
+                "problem_info": json.dumps({"language_instruction": tasks[0].instruction}),
+                "action_range": ACTION_RANGE,
+                "collect": json.dumps({"settings": settings, "per_task": summaries})})
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
     shutil.rmtree(parts)
+    return _summary(out, suite, len(tasks), summaries, time.perf_counter() - start, reused=False)
 
-    seconds = time.perf_counter() - start
-    size = out.stat().st_size
-    return {"out": str(out), "suite": suite, "tasks": len(tasks), "num_demos": num_demos,
+
+def _summary(out: Path, suite: str, n_tasks: int, summaries: list[dict], seconds: float, reused: bool) -> dict:
+    num_demos, size = sum(s["demos"] for s in summaries), out.stat().st_size
+    return {"out": str(out), "suite": suite, "tasks": n_tasks, "num_demos": num_demos,
             "failed_dropped": sum(s["failed"] for s in summaries),
             "noops_removed": sum(s["noops_removed"] for s in summaries),
             "total_steps": sum(s["steps"] for s in summaries), "seconds": round(seconds, 2),
-            "demos_per_s": round(num_demos / seconds, 3), "bytes": size, "bytes_per_demo": size // num_demos,
-            "per_task": summaries}
+            "demos_per_s": round(num_demos / seconds, 3) if seconds else None, "bytes": size,
+            "bytes_per_demo": size // num_demos, "reused": reused, "per_task": summaries}
 
 
 def main_collect(argv: list[str]) -> int:
@@ -440,6 +524,9 @@ def main_collect(argv: list[str]) -> int:
     parser.add_argument("--no-annotate", action="store_true", help="skip the planning annotations")
     parser.add_argument("--P", type=int, default=None, help="loc grid of the annotations (default 16)")
     parser.add_argument("--K", type=int, default=None, help="foresight horizon of the annotations (default 8)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing --out collected with other settings (default: refuse; the "
+                             "same settings reuse it)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     from vlaos_core.annotate import AnnotationConfig
@@ -449,11 +536,14 @@ def main_collect(argv: list[str]) -> int:
                           config=dataclasses.replace(EnvConfig(), image_size=args.image_size),
                           annotate=not args.no_annotate, progress=not args.no_progress,
                           tasks=args.tasks.split(",") if args.tasks else None,
-                          annotation_config=AnnotationConfig(**overrides), noise=args.noise)
+                          annotation_config=AnnotationConfig(**overrides), noise=args.noise,
+                          overwrite=args.overwrite)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     per_task = summary.pop("per_task")
+    if summary["reused"]:
+        print(f"{args.out} was collected with these settings already; reusing it", file=sys.stderr)
     print(f"kept {summary['num_demos']} demos of {summary['tasks']} tasks; dropped {summary['failed_dropped']} "
           f"failed; removed {summary['noops_removed']} no-op steps", file=sys.stderr)
     for s in per_task:
