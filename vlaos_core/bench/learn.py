@@ -352,19 +352,20 @@ def curves_figure(results: list[dict], title: str):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    fig, ax = plt.subplots(figsize=(10, 5))
     for result in results:
-        points = result["rows"]
-        x = [0.0] + [p["cpu_min"] for p in points]
-        line, = ax.plot(x, [0.0] + [p["rate"] for p in points], marker="o", label=result["name"])
-        ax.fill_between(x[1:], [p["low"] for p in points], [p["high"] for p in points], color=line.get_color(),
-                        alpha=0.15, linewidth=0)
+        points = result["rows"]   # measured points only: nothing is drawn before the first evaluation
+        x = [p["cpu_min"] for p in points]
+        line, = ax.plot(x, [p["rate"] for p in points], marker="o", label=result["name"])
+        ax.fill_between(x, [p["low"] for p in points], [p["high"] for p in points], color=line.get_color(),
+                        alpha=0.12, linewidth=0)
     ax.set_xlabel("training CPU-minutes (pretraining amortised where used)")
-    ax.set_ylabel("closed-loop success (Wilson 95%)")
+    ax.set_ylabel("closed-loop success (Wilson 95% band)")
     ax.set_ylim(-0.02, 1.02)
+    ax.set_xlim(left=0)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     return fig
 
