@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -305,6 +306,115 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
     assert trainer.main([*common, "--data", str(bare), "--out", str(tmp_path / "bad"), "--paradigm", "I-I",
                          "--plan", "V"]) == 2
     assert "plan 'V' needs data/demo_0/annotations/visual" in capsys.readouterr().err
+
+
+def test_a_truncated_latest_checkpoint_falls_back_to_the_previous_one(data_path, reference, tmp_path, capsys):
+    ref_out, _ = reference
+    run(data_path, tmp_path, stop_at=12)              # checkpoints at 6 and 12: 12 is the latest, 6 the previous
+    assert torch.load(tmp_path / "checkpoint.prev.pt", weights_only=False)["step"] == 6
+    latest = tmp_path / "checkpoint.pt"
+    latest.write_bytes(latest.read_bytes()[:1000])    # what a full disk or a bad copy leaves
+    capsys.readouterr()
+    resumed = run(data_path, tmp_path)
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"warning: checkpoint {latest} is unreadable (") and err.count("\n") == 0
+    assert err.endswith(f"resuming from the previous checkpoint {tmp_path / 'checkpoint.prev.pt'}")
+    assert resumed.start_step == 6 and resumed.step == 24
+    for key in ("model", "ema"):                      # nothing lost: the redone steps are bitwise the same
+        assert_same_state(weights(tmp_path, key), weights(ref_out, key))
+    assert metric_lines(tmp_path) == metric_lines(ref_out)
+    assert torch.load(tmp_path / "checkpoint.prev.pt", weights_only=False)["step"] == 18
+
+
+def test_a_truncated_checkpoint_without_a_previous_one_is_refused_by_name(data_path, tmp_path):
+    run(data_path, tmp_path, steps=6, stop_at=3)
+    latest = tmp_path / "checkpoint.pt"
+    latest.write_bytes(latest.read_bytes()[:1000])
+    truncated = latest.read_bytes()
+    with pytest.raises(ValueError, match=f"checkpoint {latest} is unreadable .* and there is no checkpoint.prev.pt "
+                                         "to fall back to"):
+        run(data_path, tmp_path, steps=6)
+    assert latest.read_bytes() == truncated and not (tmp_path / "checkpoint.prev.pt").exists()
+
+
+def _poisoned_from(step: int, poison):
+    """TinyPolicy.forward that applies `poison(self, out)` from training step `step` on."""
+    forward, calls = TinyPolicy.forward, []
+
+    def poisoned(self, batch):
+        out = forward(self, batch)
+        calls.append(None)
+        return poison(self, out) if len(calls) > step else out
+    return poisoned
+
+
+@pytest.mark.parametrize("what, poison", [
+    ("loss is nan", lambda self, out: {**out, "loss": out["loss"] * float("nan")}),
+    # sqrt at 0 has an infinite slope: the loss stays finite, the gradient does not
+    ("the gradient norm is nan", lambda self, out: {**out, "loss": out["loss"] + (self.mlp[0].weight * 0).abs()
+                                                     .sqrt().sum()}),
+])
+def test_a_non_finite_loss_or_gradient_stops_training_and_keeps_the_last_good_checkpoint(
+        data_path, tmp_path, monkeypatch, what, poison):
+    monkeypatch.setattr(TinyPolicy, "forward", _poisoned_from(5, poison))
+    with pytest.raises(FloatingPointError, match=f"training diverged: {what}.* at step 5; stopped before the "
+                                                 f"optimiser step, the last good checkpoint {tmp_path}/checkpoint.pt "
+                                                 "is kept"):
+        run(data_path, tmp_path, ckpt_every=2)
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert ckpt["step"] == 4 and all(torch.isfinite(v).all() for v in ckpt["model"].values())
+
+
+def test_non_finite_norm_stats_are_refused_before_anything_is_written(data_path, tmp_path):
+    dataset = make_dataset(data_path)
+    dataset.stats.action_low[2] = float("nan")
+    cfg = TrainConfig(steps=2, batch_size=8, warmup_steps=1, out_dir=str(tmp_path / "run"), progress=False)
+    with pytest.raises(ValueError, match=r"norm stats action_low are not finite at dimension\(s\) \[2\]"):
+        train(make_model(), dataset, cfg)
+    assert not (tmp_path / "run" / "norm_stats.json").exists() and not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_cli_refuses_bad_paths_bad_data_and_another_runs_folder_in_one_line(tmp_path, capsys):
+    data = write_demo_file(tmp_path / "annotated.hdf5", length=8)
+    tiny_vlm = json.dumps({"n_layers": 1, "d_model": 32, "n_heads": 2, "n_kv_heads": 1, "mlp_hidden": 64,
+                           "vit_dim": 32, "vit_layers": 1, "conv_dim": 32})
+    common = ["--data", str(data), "--vlm", tiny_vlm, "--chunk", "2", "--steps", "1", "--batch-size", "4",
+              "--warmup-steps", "1", "--no-progress"]
+    a_file = tmp_path / "a_file"
+    a_file.write_text("mine")
+    nan_data = tmp_path / "nan.hdf5"
+    nan_data.write_bytes(data.read_bytes())
+    with h5py.File(nan_data, "r+") as f:
+        f["data/demo_1/actions"][3, 0] = np.nan
+    out = tmp_path / "out"
+    cases = [(["--out", str(a_file)], f"--out {a_file} is a file; expected a folder"),
+             (["--out", "/proc/x"], "--out /proc/x: cannot write in /proc"),
+             (["--out", str(out), "--data", str(tmp_path)], f"--data {tmp_path} is a folder; expected a file"),
+             (["--out", str(out), "--data", str(tmp_path / "absent.hdf5")], "absent.hdf5 does not exist"),
+             (["--out", str(out), "--init-from", str(tmp_path)], f"--init-from {tmp_path} is a folder"),
+             (["--out", str(out), "--vlm", "{bad json"], "--vlm '{bad json' is not valid JSON"),
+             (["--out", str(out), "--vlm", "[1]"], "--vlm '[1]' is a JSON list; expected an object"),
+             (["--out", str(out), "--views", "nosuchview"], "--views nosuchview: "),
+             (["--out", str(out), "--data", str(nan_data), "--image-size", "16"],
+              "demo_1/actions has non-finite values at 1 step(s), the first at step 3")]
+    for args, message in cases:
+        assert trainer.main([*common, *args]) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+    assert not out.exists() and a_file.read_text() == "mine"
+
+    torch.set_num_threads(1)
+    assert trainer.main([*common, "--out", str(out), "--plan", "none"]) == 0    # --plan none: no planning heads
+    assert json.loads((out / "config.json").read_text())["model"]["plans"] == []
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert trainer.main([*common, "--out", str(out), "--lr", "1e-2"]) == 2       # another run's folder: refused
+    assert "differing fields: train.lr: 0.0003 -> 0.01" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    (out / "checkpoint.pt").unlink()            # no checkpoint left, but the config says another run wrote it
+    assert trainer.main([*common, "--out", str(out), "--lr", "1e-2"]) == 2
+    assert f"{out / 'config.json'} was written by another run configuration" in capsys.readouterr().err
+    assert trainer.main([*common, "--out", str(out), "--lr", "1e-2", "--overwrite"]) == 0
+    assert json.loads((out / "config.json").read_text())["train"]["lr"] == 0.01
 
 
 def worker(argv: list[str]) -> None:

@@ -8,8 +8,9 @@ import tempfile
 from pathlib import Path
 
 
-def atomic_write(path, write, binary: bool = True) -> Path:
-    """Call `write(f)` on a temp file in `path`'s folder, then rename it over `path`."""
+def atomic_write(path, write, binary: bool = True, keep_previous=None) -> Path:
+    """Call `write(f)` on a temp file in `path`'s folder, then rename it over `path`. keep_previous: a path the
+    old `path` is renamed to once the new file is fully written (a checkpoint keeps its predecessor)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -21,6 +22,8 @@ def atomic_write(path, write, binary: bool = True) -> Path:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        if keep_previous is not None and path.exists():
+            os.replace(path, keep_previous)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

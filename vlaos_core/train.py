@@ -16,7 +16,13 @@ config without run-control fields, model config, data config, data files, datase
 function of the step (`lr_at`), so the step is the scheduler's whole state. Training 2N steps equals
 training N, stopping (`stop_at`, a crash, SIGKILL) and resuming to 2N, bitwise on CPU. A checkpoint whose
 signature differs refuses to load and names the differing fields. Checkpoints are written to a temp file
-and renamed into place, so a crash mid-write leaves the previous one intact.
+and renamed into place; only then does the one before become `checkpoint.prev.pt`. A latest checkpoint
+that cannot be read (truncated, corrupt) falls back to the previous one with a warning naming both, or is
+refused by name when there is none.
+
+Guards. Norm stats must be finite before they are written; a non-finite loss or gradient norm stops the run
+(FloatingPointError naming the step) before the optimiser step, so the checkpoint on disk is the last good
+one.
 
 Outputs in out_dir: checkpoint.pt, config.json (resolved configs), norm_stats.json (the dataset's action
 and proprio bounds, when it has them), metrics.jsonl (one JSON line per log step: step, epoch, loss and its
@@ -26,6 +32,7 @@ import argparse
 import json
 import math
 import os
+import pickle
 import random
 import sys
 import time
@@ -37,11 +44,13 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
+from vlaos_core import paths
 from vlaos_core.atomic import atomic_write
 
 # Fields that say how a run is driven, not what it computes: they may differ between a run and its resume.
 RUN_CONTROL_FIELDS = ("device", "log_every", "ckpt_every", "out_dir", "stop_at", "progress")
 CHECKPOINT = "checkpoint.pt"
+PREVIOUS_CHECKPOINT = "checkpoint.prev.pt"   # the one before, kept until the latest is fully written
 IMAGE_TOKENIZER_STEPS = 300           # training steps of the frozen IF image tokenizer
 
 
@@ -171,8 +180,33 @@ def signature_diff(saved: dict, current: dict) -> list[str]:
             if a.get(k, "<absent>") != b.get(k, "<absent>")]
 
 
-def save_checkpoint(path, payload: dict) -> None:
-    atomic_write(Path(path), lambda f: torch.save(payload, f))
+def save_checkpoint(path, payload: dict, keep_previous: bool = False) -> None:
+    """Atomic; keep_previous: the checkpoint it replaces becomes PREVIOUS_CHECKPOINT beside it."""
+    path = Path(path)
+    atomic_write(path, lambda f: torch.save(payload, f),
+                 keep_previous=path.with_name(PREVIOUS_CHECKPOINT) if keep_previous else None)
+
+
+def load_checkpoint(path) -> tuple[dict, Path]:
+    """(checkpoint, the path it came from): `path`, or PREVIOUS_CHECKPOINT beside it, with a warning naming
+    both, when `path` is missing or unreadable (truncated, corrupt). Raises ValueError naming `path` when
+    neither can be read."""
+    path = Path(path)
+    previous = path.with_name(PREVIOUS_CHECKPOINT)
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False), path
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError) as error:
+        problem = "is missing" if not path.exists() else f"is unreadable ({_one_line(error)})"
+    if not previous.is_file():
+        raise ValueError(f"checkpoint {path} {problem} and there is no {previous.name} to fall back to; "
+                         f"expected a checkpoint written by the trainer (delete it to start the run over)")
+    print(f"warning: checkpoint {path} {problem}; resuming from the previous checkpoint {previous}",
+          file=sys.stderr)
+    return torch.load(previous, map_location="cpu", weights_only=False), previous
+
+
+def _one_line(error: BaseException) -> str:
+    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
 
 
 def _write_json(path: Path, obj) -> None:
@@ -256,11 +290,12 @@ def run_signature(model, dataset, cfg: TrainConfig, world: int) -> dict:
             "dataset_len": len(dataset), "world_size": world}
 
 
-def _resume(ckpt_path: Path, signature: dict, model, optimizer, ema, rank: int, device) -> Position:
-    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+def _resume(ckpt_path: Path, signature: dict, model, optimizer, ema, rank: int, device) -> tuple[Position, Path]:
+    """Restore a run from ckpt_path (or its previous checkpoint, see load_checkpoint) -> (position, source)."""
+    ckpt, source = load_checkpoint(ckpt_path)
     diff = signature_diff(ckpt["signature"], signature)
     if diff:
-        raise ValueError(f"{ckpt_path} was written by another run configuration; differing fields: "
+        raise ValueError(f"{source} was written by another run configuration; differing fields: "
                          f"{'; '.join(diff)}. Use another out_dir or the original configuration.")
     model.load_state_dict(ckpt["model"])
     optimizer.load_state_dict(ckpt["optimizer"])
@@ -269,10 +304,11 @@ def _resume(ckpt_path: Path, signature: dict, model, optimizer, ema, rank: int, 
     _set_rng_state(ckpt["rng"][rank])
     position = Position(**ckpt["position"])
     position.loss_sums = {k: v.to(device) for k, v in position.loss_sums.items()}
-    return position
+    return position, source
 
 
-def _save(ckpt_path: Path, model, optimizer, ema, position: Position, signature: dict, stats, cfg, rank, world):
+def _save(ckpt_path: Path, model, optimizer, ema, position: Position, signature: dict, stats, cfg, rank, world,
+          keep_previous: bool):
     """Collective under DDP (every rank's RNG state is gathered); rank 0 writes."""
     rng = [None] * world
     if world > 1:
@@ -285,9 +321,36 @@ def _save(ckpt_path: Path, model, optimizer, ema, position: Position, signature:
             "ema": ema.state_dict() if ema is not None else None, "rng": rng, "step": position.step,
             "position": {**asdict(position), "loss_sums": {k: v.cpu() for k, v in position.loss_sums.items()}},
             "schedule": {"step": position.step, "lr": lr_at(max(position.step - 1, 0), cfg)},
-            "signature": signature, "norm_stats": as_plain(stats), "train_config": as_plain(cfg)})
+            "signature": signature, "norm_stats": as_plain(stats), "train_config": as_plain(cfg)},
+            keep_previous=keep_previous)
     if world > 1:
         dist.barrier()
+
+
+def _check_earlier_config(path: Path, signature: dict) -> None:
+    """A run folder without a checkpoint may still hold another run's config.json (killed before its first
+    checkpoint, or another tool's file): refuse to write over it unless it is this run's."""
+    if not path.exists():
+        return
+    try:
+        saved = json.loads(path.read_text())
+        saved = {**saved, "train": {k: v for k, v in saved["train"].items() if k not in RUN_CONTROL_FIELDS}}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        raise ValueError(f"{path} exists and is not a trainer's config.json; expected a new or empty out_dir "
+                         "(or --overwrite)") from None
+    diff = signature_diff({k: saved.get(k, "<absent>") for k in signature}, as_plain(signature))
+    if diff:
+        raise ValueError(f"{path} was written by another run configuration; differing fields: {'; '.join(diff)}. "
+                         "Use another out_dir or the original configuration (or --overwrite).")
+
+
+def check_finite_stats(stats) -> None:
+    """Refuse non-finite normalisation bounds (they would make norm_stats.json invalid JSON and NaN actions)."""
+    for key, values in (as_plain(stats) or {}).items():
+        bad = [i for i, x in enumerate(values) if not math.isfinite(x)]
+        if bad:
+            raise ValueError(f"norm stats {key} are not finite at dimension(s) {bad} ({values}); expected finite "
+                             "bounds from finite training data")
 
 
 def _write_run_files(out_dir: Path, signature: dict, cfg: TrainConfig, stats, start_step: int) -> Path:
@@ -317,12 +380,19 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
         raise ValueError(f"the dataset has {len(dataset)} samples, fewer than one global batch "
                          f"(batch_size {cfg.batch_size} x {world} processes); lower batch_size")
     signature, stats = run_signature(model, dataset, cfg, world), getattr(dataset, "stats", None)
+    check_finite_stats(stats)
 
     model.to(device)
     optimizer = make_optimizer(model, cfg)
     ema = EMA(model, cfg.ema) if cfg.ema is not None else None
     _seed_everything(cfg.seed + rank)  # per-rank streams: dropout and noise differ between ranks, as they should
-    pos = _resume(ckpt_path, signature, model, optimizer, ema, rank, device) if ckpt_path.exists() else Position()
+    pos, source = Position(), None
+    if ckpt_path.exists() or ckpt_path.with_name(PREVIOUS_CHECKPOINT).exists():
+        pos, source = _resume(ckpt_path, signature, model, optimizer, ema, rank, device)
+    else:
+        _check_earlier_config(out_dir / "config.json", signature)
+    # Rotate only a latest checkpoint known to be good: one resumed from the previous keeps that previous.
+    keep_previous = source != ckpt_path.with_name(PREVIOUS_CHECKPOINT)
     start_step = pos.step
     metrics_path = _write_run_files(out_dir, signature, cfg, stats, start_step) if rank == 0 else None
 
@@ -352,12 +422,14 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
             out = net(batch)
         loss = out["loss"]
         if not torch.isfinite(loss):
-            raise FloatingPointError(f"loss is {loss.item()} at step {pos.step}; the last good checkpoint is "
-                                     f"{ckpt_path if ckpt_path.exists() else 'not written yet'}")
+            _diverged(f"loss is {loss.item()}", pos.step, ckpt_path)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        if cfg.grad_clip is not None:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        params = [p for p in model.parameters() if p.grad is not None]
+        norm = (torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip) if cfg.grad_clip is not None
+                else torch.nn.utils.get_total_norm([p.grad for p in params]))
+        if not torch.isfinite(norm):
+            _diverged(f"the gradient norm is {norm.item()} (loss {loss.item():.4g})", pos.step, ckpt_path)
         optimizer.step()
         if ema is not None:
             ema.update(model, pos.step)
@@ -381,7 +453,8 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
                 bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['samples_per_s']:.0f}")
             pos.loss_sums, pos.window_steps, window_start = {}, 0, time.perf_counter()
         if pos.step % cfg.ckpt_every == 0 or pos.step == end_step:
-            _save(ckpt_path, model, optimizer, ema, pos, signature, stats, cfg, rank, world)
+            _save(ckpt_path, model, optimizer, ema, pos, signature, stats, cfg, rank, world, keep_previous)
+            keep_previous = True
     bar.close()
     trained = (pos.step - start_step) * cfg.batch_size * world
     return TrainResult(step=pos.step, start_step=start_step, wall_time_s=time.perf_counter() - started,
@@ -389,6 +462,12 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
                        samples_per_s=trained / max(time.perf_counter() - loop_start, 1e-9),
                        final_loss=record.get("loss", float("nan")), metrics=record, checkpoint=str(ckpt_path),
                        out_dir=str(out_dir))
+
+
+def _diverged(what: str, step: int, ckpt_path: Path):
+    last = f"the last good checkpoint {ckpt_path} is kept" if ckpt_path.exists() else "no checkpoint written yet"
+    raise FloatingPointError(f"training diverged: {what} at step {step}; stopped before the optimiser step, "
+                             f"{last}; expected finite values (lower --lr, or check the data)")
 
 
 def init_distributed(device: str = "auto") -> tuple[int, int]:
@@ -406,10 +485,12 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m vlaos_core train", description="Train a VLA-OS model on demo files. "
                                 "Under `torchrun --nproc_per_node N -m vlaos_core train ...` it trains with DDP.")
     p.add_argument("--data", nargs="+", required=True, help="demo HDF5 file(s) (contract 2)")
-    p.add_argument("--out", required=True, help="output folder: checkpoint, metrics.jsonl, config.json, tokenizer")
+    p.add_argument("--out", required=True, help="output folder: checkpoint, metrics.jsonl, config.json, tokenizer; "
+                   "a folder with this run's checkpoint resumes, another run's is refused")
+    p.add_argument("--overwrite", action="store_true", help="delete the run files already in --out and start over")
     model = p.add_argument_group("model (VLAConfig)")
     model.add_argument("--paradigm", default="A", help="A, I-I, I-E or H")
-    model.add_argument("--plan", default="", help="planning heads, comma separated: L,V,IF (none for A)")
+    model.add_argument("--plan", default="", help="planning heads, comma separated: L,V,IF, or none (A, DP)")
     model.add_argument("--size", default="S", help="VLM size S, B, M or L")
     model.add_argument("--action-loss", default="l1", help="l1 or flow")
     model.add_argument("--chunk", type=int, default=8)
@@ -457,7 +538,40 @@ def _parser() -> argparse.ArgumentParser:
 def _first_image_size(path: str, view: str) -> int:
     from vlaos_core.demos import DemoFile
     with DemoFile(path) as demos:
-        return int(demos.demo(demos.demo_names[0])["obs"][f"{view}_rgb"].shape[1])
+        obs = demos.demo(demos.demo_names[0])["obs"]
+    if f"{view}_rgb" not in obs:
+        raise ValueError(f"--views {view}: {path} has no obs/{view}_rgb; expected views among "
+                         f"{sorted(k[:-4] for k in obs if k.endswith('_rgb'))}")
+    return int(obs[f"{view}_rgb"].shape[1])
+
+
+# What a training run writes into its folder: what --overwrite deletes (nothing else in the folder).
+RUN_FILES = (CHECKPOINT, PREVIOUS_CHECKPOINT, "config.json", "norm_stats.json", "metrics.jsonl", "tokenizer.json",
+             "image_tokenizer.pt", "image_tokenizer.pt.json")
+
+
+def _check_paths(args) -> None:
+    """Every path the command reads or writes, checked before any work (PathError names flag and path)."""
+    for path in args.data:
+        paths.input_file("--data", path)
+    for flag, path in (("--init-from", args.init_from), ("--vlm-pretrain", args.vlm_pretrain)):
+        if path:
+            paths.input_file(flag, path)
+    paths.output_dir("--out", args.out)
+    if args.vlm_pretrain_cache:
+        paths.output_dir("--vlm-pretrain-cache", args.vlm_pretrain_cache)
+
+
+def _json_object(flag: str, text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{flag} {text!r} is not valid JSON ({error}); expected an object like "
+                         "'{\"n_layers\": 2}'") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{flag} {text!r} is a JSON {type(value).__name__}; expected an object like "
+                         "'{\"n_layers\": 2}'")
+    return value
 
 
 @dataclass
@@ -539,8 +653,23 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
         _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank)
     if rank == 0:
         out_dir.mkdir(parents=True, exist_ok=True)
-        tokenizer.save(out_dir / "tokenizer.json")
+        _save_tokenizer(out_dir / "tokenizer.json", tokenizer)
     return BuiltRun(model, dataset, tokenizer, model_cfg, data_cfg)
+
+
+def _save_tokenizer(path: Path, tokenizer) -> None:
+    """Write the run's tokenizer; one already there with another vocabulary belongs to another run's
+    checkpoint and is refused, not overwritten."""
+    if path.exists():
+        try:
+            same = json.loads(path.read_text(encoding="utf-8")) == tokenizer.to_dict()
+        except ValueError:
+            same = False
+        if not same:
+            raise ValueError(f"{path} holds another run's tokenizer (other data or plans); expected this run's: "
+                             "use another out_dir (or --overwrite)")
+        return
+    tokenizer.save(path)
 
 
 def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int) -> None:
@@ -571,15 +700,23 @@ def main(argv: list[str]) -> int:
                           grad_clip=args.grad_clip or None, ema=args.ema, bf16=args.bf16, device=args.device,
                           seed=args.seed, log_every=args.log_every, ckpt_every=args.ckpt_every, out_dir=args.out,
                           stop_at=args.stop_at, progress=not args.no_progress).validate()
+        _check_paths(args)
+        vlm_overrides = _json_object("--vlm", args.vlm)
         rank, world = init_distributed(cfg.device)
+        if args.overwrite and rank == 0:
+            for name in RUN_FILES:
+                (Path(args.out) / name).unlink(missing_ok=True)
+        if dist.is_initialized():
+            dist.barrier()   # the other ranks start once rank 0 has cleared the folder
         views = tuple(v for v in args.views.split(",") if v)
         data_cfg = DatasetConfig(views=views, action_key=args.action_key, data_fraction=args.data_fraction,
                                  seed=cfg.seed, tasks=tuple(args.tasks.split(",")) if args.tasks else None)
-        model_cfg = VLAConfig(paradigm=args.paradigm, plans=args.plan, size=args.size, action_loss=args.action_loss,
+        plans = "" if args.plan.strip().lower() == "none" else args.plan
+        model_cfg = VLAConfig(paradigm=args.paradigm, plans=plans, size=args.size, action_loss=args.action_loss,
                               chunk=args.chunk, n_hist=args.n_hist,
                               image_size=args.image_size or _first_image_size(args.data[0], views[0]),
                               dropout=args.dropout, plan_weight=args.plan_weight, action_weight=args.action_weight,
-                              vlm=json.loads(args.vlm))
+                              vlm=vlm_overrides)
         tokenizer_path = Path(args.init_from).parent / "tokenizer.json" if args.init_from else None
         tokenizer = Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists() else None
         run = build_run(args.data, model_cfg, data_cfg, args.out, seed=cfg.seed, lang_max_len=args.lang_max_len,
@@ -593,8 +730,8 @@ def main(argv: list[str]) -> int:
             state = state["ema"] if state.get("ema") is not None else state["model"]
             model.from_integrated(state) if run.model_cfg.paradigm == "H" else model.load_state_dict(state)
         result = train(model, run.dataset, cfg)
-    except ValueError as error:  # ConfigError, DatasetError, DemoFormatError, a mismatched checkpoint
-        print(f"error: {error}", file=sys.stderr)
+    except (ValueError, FloatingPointError) as error:  # ConfigError, DatasetError, DemoFormatError, PathError,
+        print(f"error: {error}", file=sys.stderr)      # a mismatched or unreadable checkpoint, a diverged run
         return 2
     finally:
         if dist.is_initialized():
