@@ -38,6 +38,27 @@ def test_rollout_strip_and_cli(tmp_path):
     assert all((tmp_path / "figs" / name).stat().st_size > 10_000 for name in written)
 
 
+def test_cli_never_replaces_figures_silently_and_checks_its_out_path(tmp_path, capsys):
+    figs = tmp_path / "figs"
+    figs.mkdir()
+    (figs / "expert_rollout.png").write_bytes(b"my figure")
+    argv = ["--out", str(figs), "--image-size", "32", "--suites", "goal"]
+    assert viz.main(argv) == 2
+    assert capsys.readouterr().err == (f"error: --out {figs} already holds ['expert_rollout.png']; use another "
+                                       "--out, or --overwrite to replace them\n")
+    assert [p.name for p in figs.iterdir()] == ["expert_rollout.png"]
+    assert (figs / "expert_rollout.png").read_bytes() == b"my figure"
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for out, message in ((a_file, f"--out {a_file} is a file; expected a folder"),
+                         ("/proc/x", "--out /proc/x: cannot write in /proc")):
+        assert viz.main(["--out", str(out), "--suites", "goal"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {message}") and err.count("\n") == 1
+    assert viz.main(argv + ["--overwrite"]) == 0
+    assert (figs / "expert_rollout.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_annotation_overlay_draws_the_annotations(tmp_path):
     task = get_suite("long")[0]
     out = viz.annotation_overlay(task, 0, 5, tmp_path / "overlay.png", image_size=32)

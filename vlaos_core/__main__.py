@@ -19,9 +19,15 @@ COMMANDS = {
 }
 
 
-def usage() -> str:
-    lines = ["usage: python -m vlaos_core COMMAND [args]", "", "commands:"]
-    lines += [f"  {name:<14} {help_}" for name, (_, _, help_) in COMMANDS.items()]
+HELP = ("-h", "--help")
+
+
+def usage(group: str | None = None) -> str:
+    """The command list; for a group ("bench"), only its subcommands."""
+    prefix = f"{group} " if group else ""
+    lines = [f"usage: python -m vlaos_core {prefix}{'SUBCOMMAND' if group else 'COMMAND'} [args]", "",
+             "subcommands:" if group else "commands:"]
+    lines += [f"  {name:<14} {help_}" for name, (_, _, help_) in COMMANDS.items() if name.startswith(prefix)]
     return "\n".join(lines)
 
 
@@ -31,12 +37,16 @@ def main(argv: list[str]) -> int:
         if len(argv) >= n_words and name in COMMANDS:
             module, func, _ = COMMANDS[name]
             return int(getattr(importlib.import_module(module), func)(argv[n_words:]) or 0)
-    print(usage(), file=sys.stderr)
-    if argv and argv[0] not in ("-h", "--help"):
-        print(f"\nerror: unknown command {' '.join(argv[:2])!r}", file=sys.stderr)
-        return 2
-    return 0
-
+    groups = {name.split()[0] for name in COMMANDS if " " in name}
+    group = argv[0] if argv and argv[0] in groups else None
+    print(usage(group), file=sys.stderr)
+    rest = argv[1:] if group else argv
+    if (rest and rest[0] in HELP) or not (rest or group):   # asked for help, or a bare `python -m vlaos_core`
+        return 0
+    problem = (f"unknown {'subcommand' if group else 'command'} {' '.join(argv[:2])!r}" if rest
+               else f"{group} needs a subcommand")
+    print(f"\nerror: {problem}", file=sys.stderr)
+    return 2
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

@@ -4,12 +4,14 @@
 `contact_sheet_<suite>.png` per suite, and, for the first task of the `long` suite, `annotation_overlay.png`
 (the step whose gripper flow travels farthest) and `expert_rollout.png`. Each PNG is written to a temporary
 file in the same folder and renamed into place, so a killed run leaves either the old figure or the new one.
+An existing figure is never replaced without `--overwrite`.
 Figure sizes are fixed by the layout (no tight bounding box): a contact sheet is
 `contact_sheet_size(n_tasks) * DPI` pixels.
 """
 import argparse
 import json
 import re
+import sys
 import textwrap
 from pathlib import Path
 
@@ -19,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
+from vlaos_core import paths  # noqa: E402
 from vlaos_core.atomic import atomic_write  # noqa: E402
 from vlaos_core.annotate import (LANGUAGE_KEYS, AnnotationConfig, annotate_demo, draw_visual_plan,  # noqa: E402
                                  parse_visual_plan)
@@ -234,6 +237,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--image-size", type=int, default=128, help="rendered frame size in pixels")
     parser.add_argument("--suites", nargs="+", default=None, help="suites to sheet (default: all)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--overwrite", action="store_true", help="replace figures already in --out")
     args = parser.parse_args(argv)
     if args.image_size < 16:
         parser.error(f"--image-size must be at least 16 pixels to show anything, got {args.image_size}")
@@ -242,6 +246,17 @@ def main(argv: list[str]) -> int:
     if unknown:
         parser.error(f"unknown suite(s) {unknown}; expected some of {list_suites()}")
     out = Path(args.out)
+    names = [f"contact_sheet_{suite}.png" for suite in suites] + ["annotation_overlay.png", "expert_rollout.png"]
+    try:
+        paths.output_dir("--out", out)
+    except paths.PathError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    existing = [name for name in names if (out / name).exists()]
+    if existing and not args.overwrite:
+        print(f"error: --out {out} already holds {existing}; use another --out, or --overwrite to replace them",
+              file=sys.stderr)
+        return 2
     for suite in suites:
         print(contact_sheet(suite, out / f"contact_sheet_{suite}.png", args.image_size, args.seed))
     long_task = get_suite("long")[0]

@@ -101,8 +101,10 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.episodes_per_task < 1 or args.throughput_episodes < 1:
         parser.error("--episodes-per-task and --throughput-episodes must be >= 1")
-    for suite in args.suites:
-        get_suite(suite)    # unknown names fail here with the list of valid suites
+    unknown = [suite for suite in args.suites if suite not in list_suites()]
+    if unknown:
+        print(f"error: --suites: unknown suite(s) {unknown}; expected some of {list_suites()}", file=sys.stderr)
+        return 2
     n_episodes = sum(len(get_suite(s)) for s in args.suites) * args.episodes_per_task
     with tqdm(total=n_episodes, desc="expert episodes", file=sys.stderr) as progress:
         suites, physics_rate = expert_success(args.suites, args.episodes_per_task, progress)
