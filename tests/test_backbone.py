@@ -183,6 +183,68 @@ def test_hugging_face_decoder_gives_the_same_interface():
     assert vlm.lm_logits(a.hidden).shape == (2, t, VOCAB)
 
 
+CAUSAL_LM_TYPES = ("llama", "mistral", "qwen2", "qwen3", "gemma", "phi3", "gpt2", "gpt_neox", "opt")
+
+
+@pytest.mark.parametrize("model_type", CAUSAL_LM_TYPES)
+def test_any_causal_lm_type_builds_offline_and_gives_its_own_cache_shape(model_type):
+    transformers = pytest.importorskip("transformers", reason="transformers is optional: pip install transformers")
+    if model_type not in transformers.CONFIG_MAPPING:
+        pytest.skip(f"transformers {transformers.__version__} has no {model_type}")
+    torch.manual_seed(0)
+    vlm = VLM(VLMConfig(**TINY, decoder="hf", hf_config={"model_type": model_type})).eval()
+    images, ids, mask = batch(n=2, image_size=32)
+    changed = ids.clone()
+    changed[:, 4] = 5 if ids[0, 4] != 5 else 6
+    with torch.no_grad():
+        a, b = vlm(images, ids, mask), vlm(images, changed, mask)
+    t = 1 + 2 * 16 + 6                                                # BOS, two images, the other 6 ids
+    kv_heads, head_dim = a.kv[0][0].shape[1], a.kv[0][0].shape[3]
+    assert len(a.kv) == 2 and vlm.kv_dim == kv_heads * head_dim          # what the heads are built for
+    assert all(k.shape == v.shape == (2, kv_heads, t, head_dim) for k, v in a.kv)
+    assert kv_heads == (4 if model_type in ("gpt2", "gpt_neox", "opt") else 2)   # MHA ignores n_kv_heads
+    pos = a.image_tokens + 4                                          # causal: the change is invisible before it
+    torch.testing.assert_close(a.kv[-1][0][:, :, :pos], b.kv[-1][0][:, :, :pos])
+    assert vlm.lm_logits(a.hidden).shape == (2, t, VOCAB)
+
+
+def test_a_vla_trains_on_a_multi_head_attention_lm():
+    pytest.importorskip("transformers", reason="transformers is optional: pip install transformers")
+    from vlaos_core.model.bench import synthetic_batch
+    from vlaos_core.model.tokenizer import Tokenizer
+    from vlaos_core.model.vla import VLAConfig, build_vla
+    tokenizer = Tokenizer.fit(["What action should the robot take to pick up the cube?", "SUBTASK: pick."],
+                              loc_grid=8)
+    vlm = dict(n_layers=2, d_model=32, n_heads=2, n_kv_heads=1, mlp_hidden=64, vit_dim=16, vit_layers=1,
+               vit_heads=2, conv_dim=16, patch=8, decoder="hf", hf_config={"model_type": "gpt2"})
+    cfg = VLAConfig(paradigm="I-I", plans=("L",), image_size=32, loc_grid=8, head_dim=32, head_heads=2, chunk=4,
+                    lang_max_len=24, vlm=vlm)
+    model = build_vla(cfg, tokenizer)
+    batch = synthetic_batch(model.cfg, tokenizer, 2, seed=0, instruction="pick up the cube",
+                            language="SUBTASK: pick.", visual="")
+    out = model(batch)
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"]) and model.vlm.kv_dim == 2 * 16    # gpt2: 2 heads of 16, not 1 kv head
+
+
+def test_the_users_hf_keys_win_and_bad_hf_configs_are_named():
+    pytest.importorskip("transformers", reason="transformers is optional: pip install transformers")
+    own = {"model_type": "gpt2", "n_embd": 48, "n_layer": 3, "n_head": 3, "n_positions": 512}
+    vlm = VLM(VLMConfig(**TINY, decoder="hf", hf_config=own))
+    hf = vlm.decoder.model.config
+    assert (hf.n_embd, hf.n_layer, hf.n_head, hf.n_positions) == (48, 3, 3, 512)   # gpt2's own names, kept
+    assert (vlm.cfg.d_model, vlm.cfg.n_layers, vlm.cfg.n_heads) == (48, 3, 3)        # and reflected in cfg
+    phi3 = VLM(VLMConfig(**TINY, decoder="hf", hf_config={"model_type": "phi3"}))
+    assert phi3.decoder.model.config.pad_token_id is None                  # its default 32000 is outside 60 ids
+    with pytest.raises(ValueError, match=r"hf_config pad_token_id=32000 lies outside the vocabulary; expected an id "
+                                         r"in 0\.\.59"):
+        VLM(VLMConfig(**TINY, decoder="hf", hf_config={"model_type": "phi3", "pad_token_id": 32000}))
+    with pytest.raises(ValueError, match="hf_config model_type='bert' is not a causal LM; expected a decoder-only"):
+        VLM(VLMConfig(**TINY, decoder="hf", hf_config={"model_type": "bert"}))
+    with pytest.raises(ValueError, match="hf_config model_type='nosuch' is not a model type transformers"):
+        VLM(VLMConfig(**TINY, decoder="hf", hf_config={"model_type": "nosuch"}))
+
+
 def test_missing_transformers_gives_install_hint():
     try:
         import transformers  # noqa: F401

@@ -13,7 +13,12 @@ with Qwen2.5's ~5.5x SwiGLU width, q/k/v bias, RMSNorm, RoPE and tied embeddings
 encoders are the same for every size; only the projector's output width follows the decoder.
 
 `VLMConfig(decoder="hf", hf_config={...})` swaps the kit decoder for a randomly initialised Hugging Face causal LM
-(Qwen2 by default, any `model_type` transformers knows), built offline; keys/values come from its cache.
+(Qwen2 by default, any decoder-only `model_type` transformers knows), built offline; keys/values come from its
+cache. A key the user sets in hf_config, under the HF name or the model's own alias (gpt2's n_embd), always
+wins over the kit's field; the kit's fields fill in the rest. The key/value head count and head dimension are
+read from the built model's cache (MHA models such as gpt2 ignore num_key_value_heads; qwen3 and gemma have
+their own head_dim), a special token id outside the vocabulary that the user did not set is dropped, and a
+model that returns no cache or lets a position see later ones is refused as not causal.
 """
 import dataclasses
 from dataclasses import dataclass, field
@@ -34,6 +39,31 @@ SIZES = {
 # Kit config fields -> the Hugging Face config keys that mean the same thing.
 HF_KEYS = {"d_model": "hidden_size", "n_layers": "num_hidden_layers", "n_heads": "num_attention_heads",
            "n_kv_heads": "num_key_value_heads", "mlp_hidden": "intermediate_size", "vocab_size": "vocab_size"}
+HF_DEFAULT_TYPE = "qwen2"
+HF_SPECIAL_IDS = ("pad_token_id", "bos_token_id", "eos_token_id")
+
+
+def _transformers():
+    try:
+        import transformers
+    except ImportError:
+        raise ImportError("pip install transformers to use decoder='hf'") from None
+    return transformers
+
+
+def _hf_config_class(model_type: str):
+    transformers = _transformers()
+    if model_type not in transformers.CONFIG_MAPPING:
+        raise ValueError(f"hf_config model_type={model_type!r} is not a model type transformers "
+                         f"{transformers.__version__} knows; expected a causal LM type such as qwen2, llama or gpt2")
+    return transformers.CONFIG_MAPPING[model_type]
+
+
+def _hf_user_keys(hf_config: dict) -> dict:
+    """hf_config with the model's own aliases renamed to the common HF names (gpt2: n_embd -> hidden_size)."""
+    alias_of = getattr(_hf_config_class(hf_config.get("model_type", HF_DEFAULT_TYPE)), "attribute_map", {})
+    common = {own: name for name, own in alias_of.items()}
+    return {common.get(k, k): v for k, v in hf_config.items()}
 
 
 @dataclass
@@ -77,13 +107,16 @@ class VLMConfig:
         """For decoder="hf": the kit fields overwritten by any matching key the user put in hf_config."""
         if self.decoder != "hf":
             return self
-        return dataclasses.replace(self, **{f: self.hf_config[k] for f, k in HF_KEYS.items() if k in self.hf_config})
+        user = _hf_user_keys(self.hf_config)
+        return dataclasses.replace(self, **{f: user[k] for f, k in HF_KEYS.items() if k in user})
 
     def hf_config_dict(self) -> dict:
-        base = {"model_type": "qwen2", "tie_word_embeddings": True, "rms_norm_eps": self.norm_eps,
-                "max_position_embeddings": 4096}
-        base.update({k: getattr(self, f) for f, k in HF_KEYS.items()})
-        return base | self.hf_config
+        """The kwargs of the HF config: the kit's defaults for what the user left out, then hf_config as given
+        (a default is left out when the user set the same key under the model's alias, e.g. gpt2's n_embd)."""
+        user = _hf_user_keys(self.hf_config)
+        base = {"model_type": HF_DEFAULT_TYPE, "tie_word_embeddings": True, "rms_norm_eps": self.norm_eps,
+                "max_position_embeddings": 4096, **{k: getattr(self, f) for f, k in HF_KEYS.items()}}
+        return {k: v for k, v in base.items() if k not in user} | self.hf_config
 
     def validate(self) -> "VLMConfig":
         def need(ok, name, expected):
@@ -96,10 +129,11 @@ class VLMConfig:
         need(self.max_images >= 1, "max_images", "at least 1")
         need(self.vit_dim % self.vit_heads == 0, "vit_dim", f"a multiple of vit_heads ({self.vit_heads})")
         need(self.conv_dim >= 8, "conv_dim", "at least 8")
-        need(self.d_model % self.n_heads == 0, "d_model", f"a multiple of n_heads ({self.n_heads})")
-        need(self.head_dim % 2 == 0, "d_model", "d_model / n_heads even (RoPE rotates pairs)")
-        need(self.n_kv_heads >= 1 and self.n_heads % self.n_kv_heads == 0, "n_kv_heads",
-             f"a divisor of n_heads ({self.n_heads})")
+        if self.decoder == "kit":   # an HF config checks its own attention shape (and may ignore n_kv_heads)
+            need(self.d_model % self.n_heads == 0, "d_model", f"a multiple of n_heads ({self.n_heads})")
+            need(self.head_dim % 2 == 0, "d_model", "d_model / n_heads even (RoPE rotates pairs)")
+            need(self.n_kv_heads >= 1 and self.n_heads % self.n_kv_heads == 0, "n_kv_heads",
+                 f"a divisor of n_heads ({self.n_heads})")
         need(self.vocab_size >= 5, "vocab_size", "the tokenizer's vocab_size (at least the 4 specials + 1)")
         return self
 
@@ -214,28 +248,61 @@ class HFDecoder(nn.Module):
 
     def __init__(self, cfg: VLMConfig):
         super().__init__()
-        try:
-            import transformers
-        except ImportError:
-            raise ImportError("pip install transformers to use decoder='hf'") from None
+        transformers = _transformers()
         options = cfg.hf_config_dict()
-        hf_cfg = transformers.AutoConfig.for_model(options.pop("model_type"), **options)
-        explicit_head_dim = getattr(hf_cfg, "head_dim", None)
-        if explicit_head_dim not in (None, cfg.head_dim):
-            raise ValueError(f"hf_config head_dim={explicit_head_dim}: the kit expects hidden_size / "
-                             f"num_attention_heads = {cfg.head_dim}")
-        self.model = transformers.AutoModelForCausalLM.from_config(hf_cfg)
+        model_type = options.pop("model_type")
+        config_class = _hf_config_class(model_type)
+        defaults = config_class()
+        for key in HF_SPECIAL_IDS:   # e.g. phi3's default pad id 32000, in a kit vocabulary of a few hundred
+            value = options.get(key, getattr(defaults, key, None))
+            if isinstance(value, int) and not 0 <= value < cfg.vocab_size:
+                if key in cfg.hf_config:
+                    raise ValueError(f"hf_config {key}={value} lies outside the vocabulary; expected an id in "
+                                     f"0..{cfg.vocab_size - 1} (VLMConfig.vocab_size) or None")
+                options[key] = None
+        self.model = transformers.AutoModelForCausalLM.from_config(config_class(**options))
+        self.n_kv_heads, self.head_dim = self._probe(model_type, cfg.d_model)
+
+    @property
+    def kv_dim(self) -> int:
+        return self.n_kv_heads * self.head_dim
+
+    @torch.no_grad()
+    def _probe(self, model_type: str, width: int) -> tuple[int, int]:
+        """(kv heads, head dim) as the cache holds them, from one tiny forward (its own generator: the global
+        RNG stream is left as it was); a model without a cache, or whose first position sees a later one, is
+        refused as not causal."""
+        not_causal = (f"hf_config model_type={model_type!r} is not a causal LM; expected a decoder-only type "
+                      "such as qwen2, llama, mistral, gpt2 or opt")
+        x = torch.randn(1, 3, width, generator=torch.Generator().manual_seed(0))
+        changed = x.clone()
+        changed[:, -1] += 1.0
+        training = self.model.training
+        self.model.eval()
+        try:
+            a, kv = self(x, torch.ones(1, 3, dtype=torch.bool))
+            b, _ = self(changed, torch.ones(1, 3, dtype=torch.bool))
+        except TypeError:   # no cache to unpack
+            raise ValueError(not_causal) from None
+        finally:
+            self.model.train(training)
+        if not kv or not torch.allclose(a[:, :2], b[:, :2]):
+            raise ValueError(not_causal)
+        return kv[0][0].shape[1], kv[0][0].shape[3]
 
     def embed(self, ids):
         return self.model.get_input_embeddings()(ids)
 
     def forward(self, x, mask):
         out = self.model.base_model(inputs_embeds=x, attention_mask=mask.long(), use_cache=True)
-        return out.last_hidden_state, self._cache_layers(out.past_key_values)
+        cache = out["cache"] if "cache" in out else out.get("past_key_values")   # renamed in transformers 5
+        return out.last_hidden_state, self._cache_layers(cache)
 
     @staticmethod
     def _cache_layers(cache):
         # The cache's layout moved between transformers releases; all hold post-RoPE [B, kv_heads, T, hd].
+        if cache is None:
+            raise TypeError("the model returned no key/value cache")
         if hasattr(cache, "layers"):
             return [(layer.keys, layer.values) for layer in cache.layers]
         if hasattr(cache, "key_cache"):
@@ -267,7 +334,8 @@ class VLM(nn.Module):
 
     @property
     def kv_dim(self) -> int:
-        return self.cfg.n_kv_heads * self.cfg.head_dim
+        """Width of one layer's merged keys (values): the HF decoder's as its cache holds them."""
+        return self.decoder.kv_dim if self.cfg.decoder == "hf" else self.cfg.n_kv_heads * self.cfg.head_dim
 
     def encode_images(self, images):
         """images [B, N, 3, H, W] in [0, 1] -> [B, N * tokens_per_image, d_model]."""
