@@ -24,7 +24,7 @@ Guards. Norm stats must be finite before they are written; a non-finite loss or 
 (FloatingPointError naming the step) before the optimiser step, so the checkpoint on disk is the last good
 one.
 
-Outputs in out_dir: checkpoint.pt, config.json (resolved configs), norm_stats.json (the dataset's action
+Outputs in out_dir: checkpoint.pt (and checkpoint.prev.pt), config.json (resolved configs), norm_stats.json (the dataset's action
 and proprio bounds, when it has them), metrics.jsonl (one JSON line per log step: step, epoch, loss and its
 parts, lr, samples/s).
 """
