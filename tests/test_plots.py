@@ -3,6 +3,7 @@ the table alone, with stats.py's intervals (seeds as units), the paper's are lab
 tex, the heatmap prints the table's differences, and the attention-mask picture is the mask the action head
 really uses."""
 import math
+import os
 import re
 from pathlib import Path
 
@@ -21,7 +22,8 @@ from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
 from vlaos_core.stats import binomial_variance, clopper_pearson
 from vlaos_core.viz import save_figure
 
-TEX = Path("/work/shared/reference/vla-os-paper.tex")
+# The paper's LaTeX source, when a developer has it (VLAOS_PAPER_TEX): the transcription is checked against it.
+TEX = Path(os.environ.get("VLAOS_PAPER_TEX", "vla-os-paper.tex"))
 
 
 def record(suite, paradigm, plans=(), seed=0, successes=(5, 5), latency_ms=20.0, planning_ms=None,
@@ -190,7 +192,7 @@ def test_attention_mask_figure_draws_the_mask_the_action_head_uses():
     assert not drawn[0, 4] and drawn[3, 4]                  # time cannot see proprio; actions can
 
 
-@pytest.mark.skipif(not TEX.is_file(), reason=f"the paper's source is not at {TEX}")
+@pytest.mark.skipif(not TEX.is_file(), reason="set VLAOS_PAPER_TEX to the paper's LaTeX source to check the transcription")
 def test_paper_numbers_are_the_papers():
     lines = TEX.read_text().splitlines()
 

@@ -1,6 +1,6 @@
 """The paper's reported numbers that the notebooks draw beside ours (success rates in percent).
 
-Transcribed from /work/shared/reference/vla-os-paper.tex. Every table and figure that shows one of these
+Transcribed from the paper's own tables (its LaTeX source). Every table and figure that shows one of these
 labels it "paper"; none of them ever enters a results table or a finding's statistic.
 """
 

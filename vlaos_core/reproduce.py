@@ -122,6 +122,14 @@ class Manifest:
         atomic_write_text(self.path, json.dumps(self.data, indent=1) + "\n")
 
 
+def _portable(path: Path) -> str:
+    """The path relative to the repository when it lies inside it: a committed manifest names no machine's folders."""
+    try:
+        return str(path.resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
+
+
 def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
@@ -158,9 +166,9 @@ def main(argv: list[str]) -> int:
     for path in notebooks:
         out = executed_dir / path.name
         print(f"[{path.stem}] running (profile {args.profile}) ...", file=sys.stderr, flush=True)
-        manifest.update(path.stem, {"status": "running", "executed": str(out)})
+        manifest.update(path.stem, {"status": "running", "executed": _portable(out)})
         outcome = execute_notebook(path, out, parameters, args.cell_timeout)
-        manifest.update(path.stem, {**outcome, "executed": str(out)})
+        manifest.update(path.stem, {**outcome, "executed": _portable(out)})
         if outcome["status"] == "ok":
             print(f"[{path.stem}] ok in {outcome['wall_seconds']:.0f} s -> {out}", file=sys.stderr)
         else:

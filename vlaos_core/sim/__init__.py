@@ -1,5 +1,4 @@
-"""MuJoCo tabletop benchmark: scene, tasks and suites, perturbations, dm_env environment, scripted expert.
-See /work/notes/contracts.md section 1 (the interface other modules code against)."""
+"""MuJoCo tabletop benchmark: scene, tasks and suites, perturbations, dm_env environment, scripted expert."""
 from .render_backend import select_backend
 
 select_backend()   # must run before mujoco / dm_control are imported
