@@ -41,6 +41,7 @@ def test_bench_learn_writes_curves_csv_and_json(bench_run, capsys):
     assert ablation[1]["final_success"] == f"{report['configs'][1]['checkpoints'][-1]['successes']}/2"
     saved = json.loads((root / "out" / "configs.json").read_text())
     assert saved["configs"][1]["data"] == {"shift": 2} and saved["bench"]["episodes"] == 2
+    assert learn._config_list([f"@{root / 'out' / 'configs.json'}"])[1] == learn.LearnConfig.parse(saved["configs"][1])
 
 
 def test_a_rerun_keeps_finished_points(bench_run, capsys):

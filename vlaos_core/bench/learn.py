@@ -119,7 +119,8 @@ class BenchSettings:
 
 
 def _config_list(values: list[str]) -> list[LearnConfig]:
-    """--config / --compare values: JSON objects, or @file holding one object or a list of them."""
+    """--config / --compare values: JSON objects, or @file holding one object, a list of them, or the
+    configs.json a bench wrote (so a report's own file reruns it)."""
     parsed = []
     for value in values:
         if value.startswith("@"):
@@ -127,6 +128,8 @@ def _config_list(values: list[str]) -> list[LearnConfig]:
             if not path.is_file():
                 raise ValueError(f"bench learn: configuration file {path} does not exist")
             loaded = json.loads(path.read_text())
+            if isinstance(loaded, dict) and "configs" in loaded:
+                loaded = loaded["configs"]
             parsed += [LearnConfig.parse(c) for c in (loaded if isinstance(loaded, list) else [loaded])]
         else:
             parsed.append(LearnConfig.parse(value))
