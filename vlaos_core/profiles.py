@@ -15,11 +15,12 @@
 docstring lists the keys it reads (tasks_per_suite, eval_max_steps, image_size, image_tokenizer_steps, ...).
 
 The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m vlaos_core bench learn`
-(figures/learning/): A-S on the first two `goal` tasks, 50 demos each, 40 closed-loop episodes per point.
-At about 4 CPU-minutes the old recipe (batch 16, lr 3e-4, delta actions) reached 0/40; batch 64 at lr 1e-3
-with delta actions 1/40; absolute end-effector targets 4-8/40; absolute targets with random-shift
-augmentation (4 px) 12/40 and still rising; the EMA with warm-up lifted the early points (5/40 at 1.9
-CPU-minutes against 1/40). DART noise in the demos and executing 4 of 8 actions did not help.
+(figures/learning/, its README has the commands): A-S on the first two `goal` tasks, 50 demos each, 40
+closed-loop episodes per point, 5 CPU-minutes per configuration. The old recipe (batch 16, lr 3e-4, delta
+actions) and batch 64 at lr 1e-3 with delta actions both ended at 1/40; absolute end-effector targets at
+8/40; with random-shift augmentation (4 px) 7/40 (best 9/40); with the EMA (warmed up) 10/40 (best 11/40;
+mean over the five points 0.5% -> 10% -> 11% -> 14.5%). DART noise in the demos (0/40) and executing 4 of
+8 actions (4/40) did not help; the caption-pretrained VLM was level (15% mean) and stays off.
 
 Calibration of quick (2-core CPU, 2026-12-15). A run of the recipe costs about 0.6 CPU-s a step of batch 64;
 Table 1 is 4 suites x 2 paradigms x 3 seeds = 24 runs, so 200 steps a run (2 CPU-minutes) keep notebook 00
