@@ -101,7 +101,8 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, m
     monkeypatch.setattr(trainer, "_save", save)
     spy = TrainSpy()
     monkeypatch.setattr(experiment, "train", spy)
-    monkeypatch.setattr("vlaos_core.demos.collect", lambda *a, **k: pytest.fail("the demos were collected again"))
+    # the demo file is reused: not one episode is recorded again
+    monkeypatch.setattr("vlaos_core.demos.record_demo", lambda *a, **k: pytest.fail("the demos were collected again"))
     (record,), _ = run_specs([spec], PROFILE, root=root, progress=False)
     assert [(r.start_step, r.step) for r in spy.results] == [(2, 4)]
     assert record.steps_trained == 4 and ResultStore(root / "smoke" / "results").has(spec)

@@ -24,8 +24,9 @@ import torch.nn as nn
 
 from vlaos_core import train as trainer
 from vlaos_core.dataset import DatasetConfig, DemoDataset, text_corpus
+from vlaos_core.diff import settings_diff
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.train import TrainConfig, epoch_order, lr_at, signature_diff, train
+from vlaos_core.train import TrainConfig, epoch_order, lr_at, train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_dataset import write_demo_file  # noqa: E402
@@ -192,7 +193,7 @@ def test_a_checkpoint_from_another_config_refuses_to_load(data_path, tmp_path):
     assert "differing fields: train.lr: 0.003 -> 0.001" in str(error.value)
     with pytest.raises(ValueError, match="model.dropout: 0.1 -> 0.0"):
         run(data_path, tmp_path, steps=6, dropout=0.0)
-    assert signature_diff({"a": {"b": 1}}, {"a": {"b": 1, "c": 2}}) == ["a.c: '<absent>' -> 2"]
+    assert settings_diff({"a": {"b": 1}}, {"a": {"b": 1, "c": 2}}) == ["a.c: '<absent>' -> 2"]
 
 
 def test_a_failing_checkpoint_write_leaves_the_previous_checkpoint_intact(data_path, tmp_path, monkeypatch):

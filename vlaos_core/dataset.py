@@ -384,10 +384,9 @@ class DemoDataset(torch.utils.data.Dataset):
     def _shift(self, batch: dict, shifts: torch.Tensor) -> None:
         """Shift each view by its own (dy, dx); the targets drawn in the agentview frame (goal image, visual
         plan canvas, visual plan loc tokens) move with the agentview. Language plans keep their pixel numbers."""
-        images = batch["images"].clone()
+        images = batch["images"]   # a fresh copy (fancy indexing of self.images): shifted in place
         for v in range(images.shape[2]):
             images[:, :, v] = shift_frames(images[:, :, v], shifts[:, v])
-        batch["images"] = images
         if "agentview" not in self.cfg.views:
             return
         agent = shifts[:, self.cfg.views.index("agentview")]

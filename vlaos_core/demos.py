@@ -1,7 +1,7 @@
 """Scripted demonstrations in HDF5 (LIBERO / robomimic layout) and the reader for them and for real LIBERO files.
 
 Layout of a kit file (format "vlaos-kit/1"), one file per suite:
-  data.attrs: format, env_args (EnvConfig JSON), suite, tasks (JSON list), num_demos, total, seed, noise,
+  data.attrs: format, env_args (EnvConfig JSON), suite, tasks (JSON list), num_demos, total, seed,
               problem_info (JSON with the first task's language_instruction, as LIBERO has), action_range
               ([low, high] of every action), collect (JSON: the settings that made the file, per-task counts)
   data/demo_i/{actions [T,5], abs_actions [T,5], states [T,S], dones [T], rewards [T], subtask_index [T]}
@@ -39,6 +39,7 @@ import h5py
 import numpy as np
 
 from vlaos_core import paths
+from vlaos_core.diff import settings_diff
 
 FORMAT = "vlaos-kit/1"
 STEP_KEYS = ("actions", "abs_actions", "states", "dones", "rewards", "subtask_index")
@@ -393,33 +394,30 @@ def collect_settings(suite: str, tasks, config, seed: int, demos_per_task: int, 
             "noise": noise, "annotation": annotation_cfg and annotation_cfg.to_dict()}
 
 
-def settings_diff(saved: dict, current: dict) -> list[str]:
-    """'key: saved -> current' for every differing setting (nested dicts one level deep, as 'env.image_size')."""
-    def flat(d):
-        return {f"{k}.{sub}" if isinstance(v, dict) else k: x
-                for k, v in d.items() for sub, x in (v.items() if isinstance(v, dict) else [(None, v)])}
-    a, b = flat(saved), flat(current)
-    return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}" for k in sorted(set(a) | set(b))
-            if a.get(k, "<absent>") != b.get(k, "<absent>")]
+class CollectionMismatch(ValueError):
+    """An existing output file that was not collected with the requested settings (`reason` says how)."""
+
+    def __init__(self, out: Path, reason: str):
+        super().__init__(f"--out {out} exists and {reason}; use another --out, or --overwrite to replace it")
+        self.reason = reason
 
 
 def _existing_collection(out: Path, settings: dict) -> list[dict] | None:
     """The per-task summaries of `out` when it exists and was collected with exactly `settings`, None when it
-    does not exist; any other existing file is refused with what differs."""
+    does not exist; any other existing file is refused (CollectionMismatch, naming what differs)."""
     if not out.exists():
         return None
-    fix = "use another --out, or --overwrite to replace it"
     try:
         with h5py.File(out, "r") as f:
             stored = f["data"].attrs.get("collect") if isinstance(f.get("data"), h5py.Group) else None
     except OSError:
-        raise ValueError(f"--out {out} exists and is not a readable HDF5 file; {fix}") from None
+        raise CollectionMismatch(out, "is not a readable HDF5 file") from None
     if stored is None:
-        raise ValueError(f"--out {out} exists and has no collect settings (data.attrs['collect']); {fix}")
+        raise CollectionMismatch(out, "has no collect settings (data.attrs['collect'])")
     stored = json.loads(stored)
     diff = settings_diff(stored["settings"], settings)
     if diff:
-        raise ValueError(f"--out {out} exists and was collected with other settings ({'; '.join(diff)}); {fix}")
+        raise CollectionMismatch(out, f"was collected with other settings ({'; '.join(diff)})")
     return stored["per_task"]
 
 
@@ -430,7 +428,7 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
     into one HDF5 file; `noise` injects DART noise into the executed actions (record_demo). Returns a
     summary dict (counts, dropped failures, removed no-ops, speed, size; reused: True when nothing was
     collected). overwrite=False (the command's default): an existing `out` collected with the same settings
-    is reused as it is, one with other settings is refused (ValueError naming the differing settings)."""
+    is reused as it is, any other existing file is refused (CollectionMismatch naming what differs)."""
     from tqdm import tqdm
 
     from vlaos_core.annotate import AnnotationConfig  # see _collect_task
@@ -487,7 +485,7 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
             data.attrs.update({
                 "format": FORMAT, "env_args": json.dumps(config.to_dict()), "suite": suite,
                 "tasks": json.dumps([t.name for t in tasks]), "num_demos": num_demos,
-                "total": sum(s["steps"] for s in summaries), "seed": seed, "noise": noise,
+                "total": sum(s["steps"] for s in summaries), "seed": seed,
                 "problem_info": json.dumps({"language_instruction": tasks[0].instruction}),
                 "action_range": ACTION_RANGE,
                 "collect": json.dumps({"settings": settings, "per_task": summaries})})

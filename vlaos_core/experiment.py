@@ -59,7 +59,8 @@ import torch
 from vlaos_core.profiles import Profile, get_profile
 from vlaos_core.results import ResultRecord, ResultStore, RunSpec, SpecError, TaskResult, records_table, \
     run_experiment
-from vlaos_core.train import IMAGE_TOKENIZER_STEPS, TrainConfig, as_plain, build_run, load_weights, train
+from vlaos_core.train import (IMAGE_TOKENIZER_STEPS, TrainConfig, as_plain, build_run, evaluated_state,
+                              load_checkpoint, load_weights, train)
 
 DEMO_SEED = 0
 EVAL_SEED = 10_000
@@ -174,7 +175,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     if source:
         run.model.from_integrated(source["state"])
     elif spec.pretrained_vlm:
-        _init_pretrained_vlm(run, spec, root)
+        init_pretrained_vlm(run, spec.pretrained_vlm, root, spec.label())
     result = train(run.model, run.dataset, train_cfg)
     load_weights(run.model, result.checkpoint)   # the EMA weights when the run keeps an EMA
     phases["train"] = time.perf_counter() - start
@@ -210,30 +211,21 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
 
 def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True,
               noise: float = 0.0) -> Path:
-    """The annotated demo file of these tasks (`noise`: DART noise, demos.record_demo), collected unless a
-    matching one is already there."""
-    from vlaos_core.demos import DemoFile, DemoFormatError, collect
+    """The annotated demo file of these tasks (`noise`: DART noise, demos.record_demo): reused when it was
+    collected with these settings (demos.collect decides), collected again otherwise."""
+    from vlaos_core.demos import CollectionMismatch, collect
     from vlaos_core.sim import EnvConfig
 
-    config = EnvConfig(image_size=image_size)
     suffix = f"-noise{noise:g}" if noise else ""
     path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px{suffix}.hdf5"
-    if path.exists():
-        try:
-            with DemoFile(path) as demos:
-                attrs = demos.attrs
-                found = (attrs["suite"], attrs["tasks"], attrs["env_args"], attrs["seed"], attrs.get("noise", 0.0),
-                         demos.has_annotations(demos.demo_names[0]))
-        except (DemoFormatError, KeyError) as error:
-            found = None
-            _log(progress, f"{path}: unusable ({error}); collecting it again")
-        if found == (suite, [t.name for t in tasks], config.to_dict(), DEMO_SEED, noise, True):
-            _log(progress, f"demos: reusing {path}")
-            return path
-        if found is not None:
-            _log(progress, f"{path}: collected with other settings; collecting it again")
-    _log(progress, f"demos: collecting {demos_per_task} per task of {len(tasks)} {suite} task(s) into {path}")
-    collect(suite, demos_per_task, path, seed=DEMO_SEED, config=config, tasks=tasks, progress=progress, noise=noise)
+    settings = dict(seed=DEMO_SEED, config=EnvConfig(image_size=image_size), tasks=tasks, progress=progress,
+                    noise=noise)
+    try:
+        summary = collect(suite, demos_per_task, path, overwrite=False, **settings)
+    except CollectionMismatch as error:
+        _log(progress, f"{path}: {error.reason}; collecting it again")
+        summary = collect(suite, demos_per_task, path, overwrite=True, **settings)
+    _log(progress, f"demos: {'reusing' if summary['reused'] else 'collected'} {path}")
     return path
 
 
@@ -280,19 +272,21 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> 
     if not (store.has(source) and checkpoint.is_file()):
         _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
         store.write(run_spec(source, profile, root, progress))
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    ckpt, _ = load_checkpoint(checkpoint)
     return {"spec": source, "checkpoint": str(checkpoint), "tokenizer": Tokenizer.load(folder / "tokenizer.json"),
-            "state": state["ema"] if state.get("ema") is not None else state["model"]}
+            "state": evaluated_state(ckpt)}
 
 
-def _init_pretrained_vlm(run, spec: RunSpec, root) -> None:
+def init_pretrained_vlm(run, vlm_id: str, root, who: str) -> Path:
+    """Start the run's VLM (H: the high level's) from the cached pretrained VLM `vlm_id`; returns its file."""
     from vlaos_core.model.pretrain import init_from_file
 
-    path = Path(root) / "cache" / "vlm" / f"{spec.pretrained_vlm}.pt"
+    path = Path(root) / "cache" / "vlm" / f"{vlm_id}.pt"
     if not path.is_file():
-        raise SpecError(f"{spec.label()}: pretrained VLM {spec.pretrained_vlm!r} is not in {path.parent}; make it "
+        raise SpecError(f"{who}: pretrained VLM {vlm_id!r} is not in {path.parent}; make it "
                         "with experiment.prepare_pretrained_vlm (run_specs does when the profile sets vlm_pretrain)")
     init_from_file(getattr(run.model, "high", run.model).vlm, run.tokenizer, path)
+    return path
 
 
 def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: dict,

@@ -46,6 +46,7 @@ from tqdm import tqdm
 
 from vlaos_core import paths
 from vlaos_core.atomic import atomic_write
+from vlaos_core.diff import settings_diff
 
 # Fields that say how a run is driven, not what it computes: they may differ between a run and its resume.
 RUN_CONTROL_FIELDS = ("device", "log_every", "ckpt_every", "out_dir", "stop_at", "progress")
@@ -164,22 +165,6 @@ def as_plain(obj):
     return json.loads(json.dumps(obj, default=str))
 
 
-def _flatten(d, prefix=""):
-    if not isinstance(d, dict):
-        return {prefix.rstrip("."): d}
-    out = {}
-    for key, value in d.items():
-        out.update(_flatten(value, f"{prefix}{key}."))
-    return out
-
-
-def signature_diff(saved: dict, current: dict) -> list[str]:
-    """'field: saved -> current' for every differing leaf of two run signatures."""
-    a, b = _flatten(saved), _flatten(current)
-    return [f"{k}: {a.get(k, '<absent>')!r} -> {b.get(k, '<absent>')!r}" for k in sorted(set(a) | set(b))
-            if a.get(k, "<absent>") != b.get(k, "<absent>")]
-
-
 def save_checkpoint(path, payload: dict, keep_previous: bool = False) -> None:
     """Atomic; keep_previous: the checkpoint it replaces becomes PREVIOUS_CHECKPOINT beside it."""
     path = Path(path)
@@ -213,11 +198,17 @@ def _write_json(path: Path, obj) -> None:
     atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2) + "\n").encode()))
 
 
+def evaluated_state(ckpt: dict, ema: bool = True) -> dict:
+    """The weights a checkpoint is evaluated with: its EMA when it keeps one (and `ema`), else the model's."""
+    return ckpt["ema"] if ema and ckpt.get("ema") is not None else ckpt["model"]
+
+
 def load_weights(model: torch.nn.Module, checkpoint_path, ema: bool = True) -> dict:
-    """Load a checkpoint's weights into `model` for inference (its EMA weights when it has them and `ema`).
-    Returns the checkpoint (for its norm_stats, signature, step)."""
-    ckpt = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
-    model.load_state_dict(ckpt["ema"] if ema and ckpt.get("ema") is not None else ckpt["model"])
+    """Load a checkpoint's evaluated weights (`evaluated_state`) into `model` for inference, falling back to
+    the previous checkpoint when the latest cannot be read (`load_checkpoint`). Returns the checkpoint (for
+    its norm_stats, signature, step)."""
+    ckpt, _ = load_checkpoint(checkpoint_path)
+    model.load_state_dict(evaluated_state(ckpt, ema))
     return ckpt
 
 
@@ -293,7 +284,7 @@ def run_signature(model, dataset, cfg: TrainConfig, world: int) -> dict:
 def _resume(ckpt_path: Path, signature: dict, model, optimizer, ema, rank: int, device) -> tuple[Position, Path]:
     """Restore a run from ckpt_path (or its previous checkpoint, see load_checkpoint) -> (position, source)."""
     ckpt, source = load_checkpoint(ckpt_path)
-    diff = signature_diff(ckpt["signature"], signature)
+    diff = settings_diff(ckpt["signature"], signature)
     if diff:
         raise ValueError(f"{source} was written by another run configuration; differing fields: "
                          f"{'; '.join(diff)}. Use another out_dir or the original configuration.")
@@ -338,7 +329,7 @@ def _check_earlier_config(path: Path, signature: dict) -> None:
     except (ValueError, KeyError, TypeError, AttributeError):
         raise ValueError(f"{path} exists and is not a trainer's config.json; expected a new or empty out_dir "
                          "(or --overwrite)") from None
-    diff = signature_diff({k: saved.get(k, "<absent>") for k in signature}, as_plain(signature))
+    diff = settings_diff({k: saved.get(k, "<absent>") for k in signature}, as_plain(signature))
     if diff:
         raise ValueError(f"{path} was written by another run configuration; differing fields: {'; '.join(diff)}. "
                          "Use another out_dir or the original configuration (or --overwrite).")
@@ -418,21 +409,7 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
         lr = lr_at(pos.step, cfg)
         for group in optimizer.param_groups:
             group["lr"] = lr
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-            out = net(batch)
-        loss = out["loss"]
-        if not torch.isfinite(loss):
-            _diverged(f"loss is {loss.item()}", pos.step, ckpt_path)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        params = [p for p in model.parameters() if p.grad is not None]
-        norm = (torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip) if cfg.grad_clip is not None
-                else torch.nn.utils.get_total_norm([p.grad for p in params]))
-        if not torch.isfinite(norm):
-            _diverged(f"the gradient norm is {norm.item()} (loss {loss.item():.4g})", pos.step, ckpt_path)
-        optimizer.step()
-        if ema is not None:
-            ema.update(model, pos.step)
+        out = train_step(net, model, batch, optimizer, ema, cfg, pos.step, ckpt_path)
         pos.step, pos.batch_in_epoch, pos.window_steps = pos.step + 1, pos.batch_in_epoch + 1, pos.window_steps + 1
         for key, value in _scalar_parts(out).items():
             pos.loss_sums[key] = pos.loss_sums.get(key, 0.0) + value
@@ -464,8 +441,32 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
                        out_dir=str(out_dir))
 
 
-def _diverged(what: str, step: int, ckpt_path: Path):
-    last = f"the last good checkpoint {ckpt_path} is kept" if ckpt_path.exists() else "no checkpoint written yet"
+def train_step(net, model, batch: dict, optimizer, ema, cfg: TrainConfig, step: int, ckpt_path: Path | None = None):
+    """One optimiser step of `train` (its learning rate already set): forward (bf16 autocast when cfg.bf16),
+    backward, clipping, AdamW, EMA. A non-finite loss or gradient norm stops before the optimiser step.
+    `net` is `model` or its DDP wrapper. Returns the model's output dict."""
+    device_type = next(model.parameters()).device.type
+    with torch.autocast(device_type, dtype=torch.bfloat16, enabled=cfg.bf16):
+        out = net(batch)
+    loss = out["loss"]
+    if not torch.isfinite(loss):
+        _diverged(f"loss is {loss.item()}", step, ckpt_path)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    params = [p for p in model.parameters() if p.grad is not None]
+    norm = (torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip) if cfg.grad_clip is not None
+            else torch.nn.utils.get_total_norm([p.grad for p in params]))
+    if not torch.isfinite(norm):
+        _diverged(f"the gradient norm is {norm.item()} (loss {loss.item():.4g})", step, ckpt_path)
+    optimizer.step()
+    if ema is not None:
+        ema.update(model, step)
+    return out
+
+
+def _diverged(what: str, step: int, ckpt_path: Path | None):
+    last = (f"the last good checkpoint {ckpt_path} is kept" if ckpt_path and ckpt_path.exists()
+            else "no checkpoint written yet")
     raise FloatingPointError(f"training diverged: {what} at step {step}; stopped before the optimiser step, "
                              f"{last}; expected finite values (lower --lr, or check the data)")
 
@@ -711,8 +712,7 @@ def main(argv: list[str]) -> int:
         views = tuple(v for v in args.views.split(",") if v)
         data_cfg = DatasetConfig(views=views, action_key=args.action_key, data_fraction=args.data_fraction,
                                  seed=cfg.seed, tasks=tuple(args.tasks.split(",")) if args.tasks else None)
-        plans = "" if args.plan.strip().lower() == "none" else args.plan
-        model_cfg = VLAConfig(paradigm=args.paradigm, plans=plans, size=args.size, action_loss=args.action_loss,
+        model_cfg = VLAConfig(paradigm=args.paradigm, plans=args.plan, size=args.size, action_loss=args.action_loss,
                               chunk=args.chunk, n_hist=args.n_hist,
                               image_size=args.image_size or _first_image_size(args.data[0], views[0]),
                               dropout=args.dropout, plan_weight=args.plan_weight, action_weight=args.action_weight,
@@ -726,8 +726,7 @@ def main(argv: list[str]) -> int:
                                       "cache_dir": args.vlm_pretrain_cache} if args.vlm_pretrain else None)
         model = run.model
         if args.init_from:
-            state = torch.load(args.init_from, map_location="cpu", weights_only=False)
-            state = state["ema"] if state.get("ema") is not None else state["model"]
+            state = evaluated_state(load_checkpoint(args.init_from)[0])
             model.from_integrated(state) if run.model_cfg.paradigm == "H" else model.load_state_dict(state)
         result = train(model, run.dataset, cfg)
     except (ValueError, FloatingPointError) as error:  # ConfigError, DatasetError, DemoFormatError, PathError,

@@ -49,7 +49,7 @@ from pathlib import Path
 
 import torch
 
-from vlaos_core.atomic import atomic_write, atomic_write_text
+from vlaos_core.atomic import atomic_write_text
 from vlaos_core.stats import wilson_interval
 
 POLICY_KEYS = ("execute",)
@@ -139,18 +139,6 @@ def _config_list(values: list[str]) -> list[LearnConfig]:
     return parsed
 
 
-def _pretrain_settings(cfg: LearnConfig, bench: BenchSettings, root: Path):
-    """The build_run `vlm_pretrain` settings of a configuration (the pretrain suite's demos collected once)."""
-    from vlaos_core.experiment import demo_file
-    from vlaos_core.sim import get_suite
-
-    if cfg.vlm_pretrain is None:
-        return None
-    source = demo_file("pretrain", get_suite("pretrain"), cfg.vlm_pretrain.get("demos_per_task", 5),
-                       bench.image_size, root / "data", progress=True)
-    return {"source": str(source), "steps": cfg.vlm_pretrain.get("steps"), "cache_dir": str(root / "cache" / "vlm")}
-
-
 def resolved_configs(cfg: LearnConfig, bench: BenchSettings):
     """(VLAConfig, DatasetConfig, TrainConfig without its step count) of a configuration, validated: a field
     that does not fit is named before any demo is collected."""
@@ -162,15 +150,16 @@ def resolved_configs(cfg: LearnConfig, bench: BenchSettings):
                                      "action_loss": cfg.action_loss, "image_size": bench.image_size, **cfg.model})
     data_cfg = DatasetConfig.from_dict({"seed": bench.seed, "image_size": bench.image_size, **cfg.data})
     train_cfg = TrainConfig(**{"seed": bench.seed, "warmup_steps": 0, **cfg.train, "batch_size": cfg.batch_size,
-                               "progress": False})
+                               "progress": False})   # warmup 0 until the step count is known (run_config)
     return model_cfg.validate(), data_cfg.validate(), train_cfg.validate()
 
 
 def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
-    """(built run, train config without its step count, evaluation tasks, pretraining settings)."""
+    """(built run, train config without its step count, evaluation tasks, CPU seconds of its pretrained VLM's
+    pretraining: 0 when it starts from scratch)."""
     from dataclasses import replace
 
-    from vlaos_core.experiment import demo_file
+    from vlaos_core.experiment import demo_file, init_pretrained_vlm, prepare_pretrained_vlm
     from vlaos_core.sim import get_suite
     from vlaos_core.train import build_run
 
@@ -178,16 +167,21 @@ def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
     tasks = get_suite(bench.suite)[:bench.tasks]
     data_path = demo_file(bench.suite, tasks, bench.demos_per_task, bench.image_size, root / "data", progress=True,
                           noise=cfg.demo_noise)
-    pretrain = _pretrain_settings(cfg, bench, root)
-    run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=bench.seed, vlm_pretrain=pretrain,
+    run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=bench.seed,
                     image_tokenizer_path=root / "data" / "image_tokenizers" / f"{data_path.stem}-learn.pt")
-    return run, replace(train_cfg, out_dir=str(out_dir)), tasks, pretrain
+    pretrain_cpu = 0.0
+    if cfg.vlm_pretrain is not None:   # the same cached VLM experiment.run_spec starts from (Profile.vlm_pretrain)
+        vlm_id = prepare_pretrained_vlm(cfg.size, bench.image_size, cfg.vlm_pretrain, root)
+        path = init_pretrained_vlm(run, vlm_id, root, f"bench learn configuration {cfg.name!r}")
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+        pretrain_cpu = float(saved.get("cpu_seconds", saved["seconds"]))   # older caches recorded wall time only
+    return run, replace(train_cfg, out_dir=str(out_dir)), tasks, pretrain_cpu
 
 
 def measure_step_cpu(run, train_cfg, steps: int) -> float:
     """CPU seconds per training step of this configuration: `steps` timed steps (after one warm-up) of the
-    trainer's work (batch, forward, backward, clipping, AdamW, EMA) on a copy of the model."""
-    from vlaos_core.train import EMA, make_optimizer
+    trainer's own step (train.train_step) on a copy of the model, with batches of random samples."""
+    from vlaos_core.train import EMA, make_optimizer, train_step
 
     probe = copy.deepcopy(run.model).train()
     optimizer = make_optimizer(probe, train_cfg)
@@ -197,15 +191,7 @@ def measure_step_cpu(run, train_cfg, steps: int) -> float:
         if step == 1:
             start = time.process_time()
         indices = torch.randint(len(run.dataset), (train_cfg.batch_size,), generator=generator).tolist()
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=train_cfg.bf16):
-            loss = probe(run.dataset.get_batch(indices))["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if train_cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(probe.parameters(), train_cfg.grad_clip)
-        optimizer.step()
-        if ema is not None:
-            ema.update(probe, step)
+        train_step(probe, probe, run.dataset.get_batch(indices), optimizer, ema, train_cfg, step)
     return (time.process_time() - start) / steps
 
 
@@ -245,7 +231,6 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
     """Train one configuration for the budget with evaluations along the way; resumes a killed bench."""
     from dataclasses import replace
 
-    from vlaos_core.model.pretrain import pretrained_record
     from vlaos_core.train import train
 
     # What the points depend on (the name and note do not change them): its folder's name.
@@ -258,7 +243,7 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
     threads_before = torch.get_num_threads()
     torch.set_num_threads(cfg.threads)
     try:
-        run, train_cfg, tasks, pretrain = build(cfg, bench, root, out_dir)
+        run, train_cfg, tasks, pretrain_cpu = build(cfg, bench, root, out_dir)
         if "steps" not in state:
             seconds = measure_step_cpu(run, train_cfg, bench.probe_steps)
             steps = int(60 * bench.budget_min / seconds)
@@ -270,13 +255,7 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
         steps = state["steps"]
         train_cfg = replace(train_cfg, steps=steps, ckpt_every=max(1, steps // bench.evals),
                             log_every=max(1, min(50, steps // bench.evals)),
-                            warmup_steps=train_cfg.warmup_steps if "warmup_steps" in cfg.train
-                            else min(50, steps // 10))
-        pretrain_cpu = 0.0
-        if pretrain:
-            vlm = getattr(run.model, "high", run.model).vlm
-            record = pretrained_record(vlm.cfg, pretrain["source"], pretrain["steps"], cache_dir=pretrain["cache_dir"])
-            pretrain_cpu = float(record.get("cpu_seconds", record.get("seconds", 0.0)))
+                            warmup_steps=cfg.train.get("warmup_steps", min(50, steps // 10)))
         for point in range(len(state["points"]) + 1, bench.evals + 1):
             stop = steps if point == bench.evals else round(steps * point / bench.evals)
             result = train(run.model, run.dataset, replace(train_cfg, stop_at=stop))
@@ -289,7 +268,7 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
             row["cpu_min"] = (row["train_cpu_s"] + row["pretrain_cpu_s_amortised"]) / 60
             row.update(evaluate_point(run, cfg, tasks, bench, result.checkpoint))
             state["points"].append(row)
-            _write_json(state_path, state)
+            atomic_write_text(state_path, json.dumps(state, indent=2) + "\n")
             print(f"{cfg.name}: step {row['step']}/{steps}, {row['cpu_min']:.1f} CPU-min, success "
                   f"{row['successes']}/{row['episodes']} [{row['low']:.2f}, {row['high']:.2f}], loss {row['loss']:.4f}",
                   file=sys.stderr, flush=True)
@@ -308,11 +287,6 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
                 "rows": points}
     finally:
         torch.set_num_threads(threads_before)
-
-
-def _write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, lambda f: f.write((json.dumps(obj, indent=2, default=str) + "\n").encode()))
 
 
 CSV_COLUMNS = ("config", "point", "step", "samples", "train_cpu_s", "pretrain_cpu_s_amortised", "cpu_min",
@@ -437,7 +411,8 @@ def main(argv: list[str]) -> int:
     except ValueError as error:   # a bad configuration, ConfigError, DatasetError, UnknownTaskError
         print(f"error: {error}", file=sys.stderr)
         return 2
-    _write_json(out / "configs.json", {"bench": asdict(bench), "configs": [r["config"] for r in results]})
+    atomic_write_text(out / "configs.json",
+                      json.dumps({"bench": asdict(bench), "configs": [r["config"] for r in results]}, indent=2) + "\n")
     write_rows(out / "learning.csv", [row for r in results for row in r["rows"]], CSV_COLUMNS)
     ablation = ablation_rows(results)
     write_rows(out / "ablation.csv", ablation, list(ablation[0]))

@@ -296,19 +296,6 @@ def init_from_file(vlm: VLM, tokenizer: Tokenizer, path) -> VLM:
     return adapt_vocabulary(pretrained, caption_tokenizer, tokenizer, into=vlm)
 
 
-def pretrained_record(cfg: VLMConfig, source, steps: int | None = None, pcfg: PretrainConfig | None = None,
-                      cache_dir=None) -> dict:
-    """What the cache file of this pretrained VLM records besides its weights (seconds, cpu_seconds, losses,
-    heldout localisation, and `path`); {} when it has not been pretrained yet."""
-    pcfg = dataclasses.replace(pcfg or PretrainConfig(), **({} if steps is None else {"steps": steps}))
-    data = source if isinstance(source, CaptionSet) else scene_captions(source, pcfg.frame_stride, pcfg.seed)
-    path = cache_path(cfg, data, pcfg, cache_dir)
-    if not path.exists():
-        return {}
-    saved = torch.load(path, map_location="cpu", weights_only=True)
-    return {"path": str(path), **{k: v for k, v in saved.items() if k not in ("state_dict", "tokenizer")}}
-
-
 def init_from_pretrained(vlm: VLM, tokenizer: Tokenizer, source, steps: int | None = None,
                          pcfg: PretrainConfig | None = None, cache_dir=None, device=None, progress: bool = True) -> VLM:
     """Initialise `vlm` (e.g. a VLA's `model.vlm`, built with vocab_size = tokenizer.vocab_size) in place from

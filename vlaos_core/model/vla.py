@@ -62,8 +62,9 @@ class VLAConfig:
     vlm: dict = field(default_factory=dict)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
 
     def __post_init__(self):
-        if isinstance(self.plans, str):      # "L,V,IF" from a command line
-            self.plans = tuple(p for p in self.plans.replace("+", ",").split(",") if p)
+        if isinstance(self.plans, str):      # "L,V,IF" or "L+V" from a command line; "none" is no heads
+            names = self.plans.replace("+", ",").split(",")
+            self.plans = tuple(p for p in names if p and p.strip().lower() != "none")
         elif isinstance(self.plans, list):   # from JSON
             self.plans = tuple(self.plans)
 
