@@ -4,9 +4,15 @@ import re
 import numpy as np
 import pytest
 
-from vlaos_core.annotate import (LANGUAGE_KEYS, AnnotationConfig, affordance_bins, draw_visual_plan,
-                                 format_visual_plan, loc_center, loc_token, loc_tokens, move_primitive,
-                                 parse_visual_plan)
+from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, affordance_bins, move_primitive
+from vlaos_core.data.visual_plan import (
+    draw_visual_plan,
+    format_visual_plan,
+    loc_center,
+    loc_token,
+    loc_tokens,
+    parse_visual_plan,
+)
 
 
 @pytest.mark.parametrize("image_size,P", [(64, 16), (32, 8), (224, 32)])
@@ -99,8 +105,8 @@ def test_affordance_stays_inside_the_target_mask():
 @pytest.fixture(scope="module")
 def replayed():
     """One real expert demo of a pick-and-place task at 32 px, annotated by replaying its states."""
-    from vlaos_core.annotate import annotate_demo
-    from vlaos_core.demos import record_demo
+    from vlaos_core.data.annotate import annotate_demo
+    from vlaos_core.data.collect import record_demo
     from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, make_env
 
     task = get_suite("spatial")[0]
@@ -159,7 +165,7 @@ def test_language_and_visual_text_follow_the_formats(replayed):
 
 
 def test_annotations_are_deterministic_for_a_seed(replayed):
-    from vlaos_core.annotate import annotate_demo
+    from vlaos_core.data.annotate import annotate_demo
     env, demo, cfg, ann = replayed
     again = annotate_demo(env, demo, 3, cfg)
     assert again["language"] == ann["language"] and again["visual"] == ann["visual"]
@@ -170,7 +176,7 @@ def test_annotations_are_deterministic_for_a_seed(replayed):
 
 
 def test_move_axes_follow_the_camera_image(replayed):
-    from vlaos_core.annotate import camera_axes
+    from vlaos_core.data.annotate import camera_axes
     env, demo, cfg, _ = replayed
     env.set_state(demo["states"][0])
     point = demo["obs"]["ee_pos"][0].astype(np.float64)

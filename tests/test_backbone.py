@@ -2,11 +2,19 @@ import numpy as np
 import pytest
 import torch
 
-from vlaos_core.model import pretrain as pretrain_module
 from vlaos_core.model.backbone import SIZES, VLM, VLMConfig, load_vlm, param_table, save_vlm, vlm_contexts
-from vlaos_core.model.pretrain import (CaptionSet, PretrainConfig, adapt_vocabulary, caption_loss, describe_frame,
-                                       init_from_pretrained, pretrained_vlm, scene_captions)
 from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.train import pretrain as pretrain_module
+from vlaos_core.train.pretrain import (
+    CaptionSet,
+    PretrainConfig,
+    adapt_vocabulary,
+    caption_loss,
+    describe_frame,
+    init_from_pretrained,
+    pretrained_vlm,
+    scene_captions,
+)
 
 VOCAB = 60
 TINY = dict(image_size=32, patch=8, vit_dim=32, vit_layers=1, vit_heads=2, conv_dim=32, n_layers=2, d_model=64,
@@ -210,7 +218,7 @@ def test_any_causal_lm_type_builds_offline_and_gives_its_own_cache_shape(model_t
 
 def test_a_vla_trains_on_a_multi_head_attention_lm():
     pytest.importorskip("transformers", reason="transformers is optional: pip install transformers")
-    from vlaos_core.model.bench import synthetic_batch
+    from vlaos_core.model.samples import synthetic_batch
     from vlaos_core.model.tokenizer import Tokenizer
     from vlaos_core.model.vla import VLAConfig, build_vla
     tokenizer = Tokenizer.fit(["What action should the robot take to pick up the cube?", "SUBTASK: pick."],
@@ -270,7 +278,7 @@ def test_caption_words_and_loc_tokens_match_the_boxes():
 
 @pytest.fixture(scope="module")
 def demo_file(tmp_path_factory):
-    from vlaos_core.demos import collect
+    from vlaos_core.data.collect import collect
     from vlaos_core.sim import EnvConfig, get_suite
 
     path = tmp_path_factory.mktemp("demos") / "spatial.hdf5"
@@ -279,7 +287,7 @@ def demo_file(tmp_path_factory):
 
 
 def test_scene_captions_from_a_real_demo_file(demo_file):
-    from vlaos_core.demos import DemoFile
+    from vlaos_core.data.demos import DemoFile
 
     data = scene_captions(demo_file, frame_stride=4)
     with DemoFile(demo_file) as f:
@@ -355,7 +363,8 @@ def test_held_out_episodes_get_a_localisation_report(demo_file, tmp_path):
 
 
 def test_pretraining_needs_annotations_and_matching_frames(tmp_path, demo_file):
-    from vlaos_core.demos import DemoFormatError, collect
+    from vlaos_core.data.collect import collect
+    from vlaos_core.data.demos import DemoFormatError
     from vlaos_core.sim import EnvConfig, get_suite
 
     bare = tmp_path / "bare.hdf5"

@@ -14,9 +14,10 @@ records, gives the same intervals and verdicts.
 import numpy as np
 import pytest
 
-from vlaos_core.findings import Claim, Options, compare, judge
-from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
-from vlaos_core.stats import Difference, binomial_variance, seed_interval
+from vlaos_core.experiment.results import ResultRecord, TaskResult, records_table
+from vlaos_core.report.findings import Claim, Options, compare, judge
+from vlaos_core.report.stats import Difference, binomial_variance, seed_interval
+from vlaos_core.spec import RunSpec
 
 DESIGNS = {"quick": (3, 2, 8), "full": (3, 10, 50)}   # seeds, tasks, episodes per task
 SEED_SDS = (0.05, 0.10)

@@ -1,6 +1,6 @@
-"""DemoDataset: items as contract 3, history and chunk padding, q01/q99 normalisation, plan targets, errors.
+"""DemoDataset: items in the batch layout, history and chunk padding, q01/q99 normalisation, plan targets, errors.
 
-The demo files are small synthetic ones written here in the contract-2 layout (h5py + the annotator's own
+The demo files are small synthetic ones written here in the demo-file layout (h5py + the annotator's own
 writer), with values that encode (demo, step) so every slice can be checked exactly.
 """
 import json
@@ -10,9 +10,18 @@ import numpy as np
 import pytest
 import torch
 
-from vlaos_core.annotate import draw_visual_plan, format_visual_plan, parse_visual_plan, write_annotations
-from vlaos_core.dataset import (DatasetConfig, DatasetError, DemoDataset, NormStats, collate, observation_batch,
-                                shift_frames, text_corpus)
+from vlaos_core.data.annotate import write_annotations
+from vlaos_core.data.dataset import (
+    DatasetConfig,
+    DatasetError,
+    DemoDataset,
+    NormStats,
+    collate,
+    observation_batch,
+    shift_frames,
+    text_corpus,
+)
+from vlaos_core.data.visual_plan import draw_visual_plan, format_visual_plan, parse_visual_plan
 from vlaos_core.model.tokenizer import Tokenizer
 
 IMAGE, P, K = 16, 4, 3
@@ -23,7 +32,7 @@ def pixel_code(demo: int, step: int) -> int:
 
 
 def write_demo_file(path, tasks=("suite/a", "suite/b"), demos_per_task=2, length=10, annotate=True):
-    """A contract-2 demo file: frame (d, t) is filled with pixel_code(d, t) (eye_in_hand with 255 minus it);
+    """A demo file in the kit's layout: frame (d, t) is filled with pixel_code(d, t) (eye_in_hand with 255 minus it);
     action dim 0 is the step, dim 1 the demo, dim 4 the gripper (-1 open / +1 closed); ee_states encode t."""
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
@@ -190,8 +199,8 @@ def test_observation_batch_matches_training_items(demo_path, tokenizer):
 
 def test_a_real_collected_and_annotated_file_gives_consistent_batches(tmp_path):
     """One scripted demo from the real simulator, annotated by the real annotator, through every plan."""
-    from vlaos_core.annotate import AnnotationConfig
-    from vlaos_core.demos import collect
+    from vlaos_core.data.annotate import AnnotationConfig
+    from vlaos_core.data.collect import collect
     from vlaos_core.sim import EnvConfig, get_suite
 
     task = get_suite("spatial")[0]

@@ -7,7 +7,8 @@ import h5py
 import numpy as np
 import pytest
 
-from vlaos_core.demos import DemoFile, DemoFormatError, noop_mask
+from vlaos_core.data.collect import noop_mask
+from vlaos_core.data.demos import DemoFile, DemoFormatError
 
 
 def write_libero_file(path, T=6, size=8):
@@ -107,7 +108,7 @@ def test_noop_mask_marks_still_steps_with_unchanged_gripper():
 
 @pytest.fixture(scope="module")
 def two_task_file(tmp_path_factory):
-    from vlaos_core.demos import collect
+    from vlaos_core.data.collect import collect
     from vlaos_core.sim import EnvConfig, get_suite
     out = tmp_path_factory.mktemp("demos") / "spatial.hdf5"
     tasks = [t.name for t in get_suite("spatial")[:2]]
@@ -147,7 +148,7 @@ def test_collect_writes_the_contract_layout(two_task_file):
 
 
 def test_saved_states_restore_the_recorded_frames(two_task_file):
-    from vlaos_core.sim import make_env, get_task
+    from vlaos_core.sim import get_task, make_env
     out, tasks, _ = two_task_file
     with DemoFile(out) as demos:
         demo = demos.demo("demo_1")
@@ -159,7 +160,7 @@ def test_saved_states_restore_the_recorded_frames(two_task_file):
 
 
 def test_collection_is_deterministic(two_task_file, tmp_path):
-    from vlaos_core.demos import collect
+    from vlaos_core.data.collect import collect
     from vlaos_core.sim import EnvConfig
     out, tasks, _ = two_task_file
     again = tmp_path / "again.hdf5"
@@ -174,7 +175,7 @@ def test_collection_is_deterministic(two_task_file, tmp_path):
 
 
 def test_dart_noise_moves_the_states_and_keeps_the_experts_corrective_labels():
-    from vlaos_core.demos import record_demo
+    from vlaos_core.data.collect import record_demo
     from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, make_env
 
     env = make_env(get_suite("goal")[0], EnvConfig(image_size=32))
@@ -195,7 +196,7 @@ def test_dart_noise_moves_the_states_and_keeps_the_experts_corrective_labels():
 
 
 def test_collect_drops_failed_demos(tmp_path):
-    from vlaos_core.demos import collect
+    from vlaos_core.data.collect import collect
     from vlaos_core.sim import EnvConfig, get_suite
     solvable = get_suite("spatial")[0]
     hopeless = dataclasses.replace(get_suite("spatial")[1], max_steps=3)  # no expert finishes in 3 steps
@@ -213,12 +214,12 @@ def test_collect_drops_failed_demos(tmp_path):
 
 
 def test_a_killed_collection_resumes_from_its_finished_tasks(tmp_path, monkeypatch):
-    import vlaos_core.demos as demos_module
-    from vlaos_core.demos import collect
+    import vlaos_core.data.collect as collect_module
+    from vlaos_core.data.collect import collect
     from vlaos_core.sim import EnvConfig, get_suite
     tasks = get_suite("spatial")[:2]
     out, config = tmp_path / "killed.hdf5", EnvConfig(image_size=32)
-    record, recorded = demos_module.record_demo, []
+    record, recorded = collect_module.record_demo, []
 
     def killed_on_second_task(env, expert, seed, noop_tol, noise):
         if env.task.name == tasks[1].name:
@@ -226,7 +227,7 @@ def test_a_killed_collection_resumes_from_its_finished_tasks(tmp_path, monkeypat
         recorded.append(env.task.name)
         return record(env, expert, seed, noop_tol, noise)
 
-    monkeypatch.setattr(demos_module, "record_demo", killed_on_second_task)
+    monkeypatch.setattr(collect_module, "record_demo", killed_on_second_task)
     with pytest.raises(KeyboardInterrupt):
         collect("spatial", 1, out, config=config, annotate=False, progress=False, tasks=tasks)
     assert not out.exists()
@@ -234,7 +235,7 @@ def test_a_killed_collection_resumes_from_its_finished_tasks(tmp_path, monkeypat
     assert [p.name for p in parts.iterdir()] == ["000.hdf5"]  # the finished task, no half-written temp file
 
     recorded.clear()
-    monkeypatch.setattr(demos_module, "record_demo", lambda *a: recorded.append(a[0].task.name) or record(*a))
+    monkeypatch.setattr(collect_module, "record_demo", lambda *a: recorded.append(a[0].task.name) or record(*a))
     summary = collect("spatial", 1, out, config=config, annotate=False, progress=False, tasks=tasks)
     assert recorded == [tasks[1].name] and summary["num_demos"] == 2 and not parts.exists()
 

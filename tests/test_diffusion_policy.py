@@ -7,13 +7,14 @@ from pathlib import Path
 import pytest
 import torch
 
-from vlaos_core import train as trainer
-from vlaos_core.dataset import NormStats
-from vlaos_core.evaluate import evaluate
-from vlaos_core.model.bench import observation_batch, sample_tokenizer, synthetic_batch
+from vlaos_core.data.dataset import NormStats
+from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
-from vlaos_core.model.vla import ConfigError, Policy, VLAConfig, build_vla
+from vlaos_core.model.samples import inference_inputs, sample_tokenizer, synthetic_batch
+from vlaos_core.model.vla import Policy, VLAConfig, build_vla
 from vlaos_core.sim import EnvConfig, get_suite
+from vlaos_core.spec import ConfigError
+from vlaos_core.train import cli as train_cli
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_dataset import write_demo_file  # noqa: E402
@@ -76,7 +77,7 @@ def test_padded_steps_do_not_count(tokenizer):
 
 def test_predict_chunk_shape_and_determinism(tokenizer):
     model = tiny_model(tokenizer, dropout=0.1).eval()
-    obs = observation_batch(synthetic_batch(model.cfg, tokenizer, 3))
+    obs = inference_inputs(synthetic_batch(model.cfg, tokenizer, 3))
     torch.manual_seed(7)
     first = model.predict_chunk(obs)
     torch.manual_seed(7)
@@ -115,13 +116,13 @@ def test_train_cli_trains_the_baseline(tmp_path, capsys):
     data = write_demo_file(tmp_path / "suite.hdf5", length=8, annotate=False)
     common = ["--data", str(data), "--paradigm", "DP", "--chunk", "2", "--steps", "4", "--batch-size", "4",
               "--warmup-steps", "1", "--log-every", "2", "--no-progress"]
-    assert trainer.main([*common, "--out", str(tmp_path / "dp")]) == 0
+    assert train_cli.main([*common, "--out", str(tmp_path / "dp")]) == 0
     summary = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert summary["step"] == 4 and {"loss", "action"} <= summary["metrics"].keys()
     model = json.loads((tmp_path / "dp" / "config.json").read_text())["model"]
     assert model["paradigm"] == "DP" and model["chunk"] == 2 and model["image_size"] == 16
     assert DPConfig.from_dict(model) == DPConfig(chunk=2, image_size=16)
-    assert trainer.main([*common, "--out", str(tmp_path / "bad"), "--plan", "L"]) == 2
+    assert train_cli.main([*common, "--out", str(tmp_path / "bad"), "--plan", "L"]) == 2
     assert "VLAConfig.plans=('L',)" in capsys.readouterr().err
 
 

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from vlaos_core import evaluate as ev
+from vlaos_core.evaluate import rollouts as ev
 from vlaos_core.sim import EnvConfig, TabletopEnv, UnknownTaskError, get_suite, get_task, make_env
 
 CFG = EnvConfig(image_size=32)

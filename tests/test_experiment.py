@@ -5,13 +5,14 @@ import dataclasses
 import pytest
 import torch
 
-from vlaos_core import experiment
-from vlaos_core import train as trainer
-from vlaos_core.demos import DemoFile
-from vlaos_core.experiment import EVAL_SEED, run_spec, run_specs
-from vlaos_core.profiles import get_profile
-from vlaos_core.results import ResultStore, RunSpec, SpecError
+from vlaos_core.data.demos import DemoFile
+from vlaos_core.experiment import runner as experiment
+from vlaos_core.experiment.profiles import get_profile
+from vlaos_core.experiment.results import ResultStore
+from vlaos_core.experiment.runner import EVAL_SEED, run_spec, run_specs
 from vlaos_core.sim import get_suite
+from vlaos_core.spec import ConfigError, RunSpec
+from vlaos_core.train import trainer
 
 PROFILE = get_profile("smoke")
 TINY = {"tasks_per_suite": 1, "eval_max_steps": 10, "image_size": 32}
@@ -102,7 +103,7 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, m
     spy = TrainSpy()
     monkeypatch.setattr(experiment, "train", spy)
     # the demo file is reused: not one episode is recorded again
-    monkeypatch.setattr("vlaos_core.demos.record_demo", lambda *a, **k: pytest.fail("the demos were collected again"))
+    monkeypatch.setattr("vlaos_core.data.collect.record_demo", lambda *a, **k: pytest.fail("the demos were collected again"))
     (record,), _ = run_specs([spec], PROFILE, root=root, progress=False)
     assert [(r.start_step, r.step) for r in spy.results] == [(2, 4)]
     assert record.steps_trained == 4 and ResultStore(root / "smoke" / "results").has(spec)
@@ -111,13 +112,13 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, m
 def test_bad_specs_fail_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="unknown suite 'kitchen'.*valid suites: spatial"):
         run_spec(RunSpec(suite="kitchen", paradigm="A", extra=TINY), PROFILE, root=tmp_path)
-    with pytest.raises(SpecError, match=r"unknown extra key\(s\) \['image_px'\]"):
+    with pytest.raises(ConfigError, match=r"unknown extra key\(s\) \['image_px'\]"):
         run_spec(tiny_spec(extra={"image_px": 32}), PROFILE, root=tmp_path)
-    with pytest.raises(SpecError, match=r"tasks_per_suite'\] must be None or an integer in \[1, 10\]"):
+    with pytest.raises(ConfigError, match=r"tasks_per_suite'\] must be None or an integer in \[1, 10\]"):
         run_spec(tiny_spec(extra={"tasks_per_suite": 11}), PROFILE, root=tmp_path)
-    with pytest.raises(SpecError, match=r"extra\['model'\] has field\(s\) \['paradigm'\]"):
+    with pytest.raises(ConfigError, match=r"extra\['model'\] has field\(s\) \['paradigm'\]"):
         run_spec(tiny_spec(extra={"model": {"paradigm": "H"}}), PROFILE, root=tmp_path)
-    with pytest.raises(SpecError, match="eval_perturbations='all' needs extra"):
+    with pytest.raises(ConfigError, match="eval_perturbations='all' needs extra"):
         run_spec(tiny_spec(eval_perturbations="all"), PROFILE, root=tmp_path)
     assert list(tmp_path.iterdir()) == []
 
@@ -168,7 +169,7 @@ def test_data_and_policy_extras_reach_the_dataset_and_the_evaluator(root):
     assert record.resolved_config["data"]["shift"] == 2 and record.resolved_config["data"]["action_key"] == "abs_actions"
     assert record.resolved_config["policy"] == {"execute": 3}
     for extra, message in (({"data": {"chunk": 3}}, "extra['data']"), ({"policy": {"horizon": 3}}, "extra['policy']")):
-        with pytest.raises(SpecError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
             run_spec(tiny_spec(extra=extra), PROFILE, root=root, progress=False)
 
 
@@ -203,8 +204,8 @@ def test_the_pretrained_vlm_id_is_its_cache_file_and_enters_the_config_hash(root
 
 def test_a_pretrained_vlm_of_another_size_or_vocabulary_is_refused_by_name(root, pretrained, tmp_path):
     from vlaos_core.model.backbone import VLM, VLMConfig
-    from vlaos_core.model.pretrain import init_from_file
     from vlaos_core.model.tokenizer import Tokenizer
+    from vlaos_core.train.pretrain import init_from_file
 
     path = root / "cache" / "vlm" / f"{pretrained[2]}.pt"
     tokenizer = Tokenizer.fit(["pick up the cube"], loc_grid=2)
@@ -214,7 +215,7 @@ def test_a_pretrained_vlm_of_another_size_or_vocabulary_is_refused_by_name(root,
     same_size = VLM(VLMConfig.for_size("S", image_size=32, vocab_size=tokenizer.vocab_size))
     with pytest.raises(ValueError, match="16x16 loc grid, this run's tokenizer a 2x2 one"):
         init_from_file(same_size, tokenizer, path)
-    with pytest.raises(SpecError, match="not a VLM of size B"):
+    with pytest.raises(ConfigError, match="not a VLM of size B"):
         tiny_spec(size="B", pretrained_vlm=pretrained[2])
-    with pytest.raises(SpecError, match="not in"):
+    with pytest.raises(ConfigError, match="not in"):
         run_spec(tiny_spec(pretrained_vlm="S-000000000000"), PROFILE, root=root, progress=False)

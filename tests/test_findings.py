@@ -7,10 +7,20 @@ it is but widens the interval, whose unit is the seed: that is how the "inconclu
 import pandas as pd
 import pytest
 
-from vlaos_core.findings import (CLAIMS, FINDINGS, STATUSES, UNIT, Claim, Options, Verdict, evaluate_findings,
-                                 write_findings_md)
-from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
-from vlaos_core.stats import Difference, compare_units, unit_cells
+from vlaos_core.experiment.results import ResultRecord, TaskResult, records_table
+from vlaos_core.report.findings import (
+    CLAIMS,
+    FINDINGS,
+    STATUSES,
+    UNIT,
+    Claim,
+    Options,
+    Verdict,
+    evaluate_findings,
+    write_findings_md,
+)
+from vlaos_core.report.stats import Difference, compare_units, unit_cells
+from vlaos_core.spec import RunSpec
 
 SEEDS = (0, 1, 2)
 SPREAD = (1, -1, 0)   # wobble's sign per seed

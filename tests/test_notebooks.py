@@ -5,7 +5,7 @@ import nbformat
 import pandas as pd
 import pytest
 
-from vlaos_core import reproduce
+from vlaos_core.report import reproduce
 
 NOTEBOOKS = reproduce.REPO / "notebooks"
 PARAMETERS = {"profile": "smoke", "seeds": None, "use_cache": True, "runs_dir": "runs", "figures_dir": None}

@@ -5,13 +5,23 @@ import numpy as np
 import pytest
 import torch
 
-from vlaos_core.dataset import NormStats
-from vlaos_core.model.bench import VARIANTS, observation_batch, synthetic_batch
+from vlaos_core.bench.model import VARIANTS
+from vlaos_core.data.dataset import NormStats
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
+from vlaos_core.model.samples import inference_inputs, synthetic_batch
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import (ConfigError, HierarchicalVLA, IntegratedVLA, Policy, VLAConfig, build_vla,
-                                  head_ratios, param_counts, targets_to_deltas)
+from vlaos_core.model.vla import (
+    HierarchicalVLA,
+    IntegratedVLA,
+    Policy,
+    VLAConfig,
+    build_vla,
+    head_ratios,
+    param_counts,
+    targets_to_deltas,
+)
 from vlaos_core.sim.env import ACTION_SCALE
+from vlaos_core.spec import ConfigError
 
 INSTRUCTION = "pick up the red cube"
 LANGUAGE = "SUBTASK: pick up the red cube. MOVE: move left."
@@ -98,7 +108,7 @@ def test_implicit_planning_runs_no_planning_head_at_inference(tokenizer, image_t
     # Its own copy of the frozen image tokenizer, so the hooks on implicit's heads do not see explicit's calls.
     explicit = tiny_model(tokenizer, copy.deepcopy(image_tokenizer), "I-E", ("L", "V", "IF")).eval()
     implicit_calls, explicit_calls = count_head_calls(implicit.heads), count_head_calls(explicit.heads)
-    obs = observation_batch(batch_for(implicit, tokenizer, size=2))
+    obs = inference_inputs(batch_for(implicit, tokenizer, size=2))
     assert implicit.predict_chunk(obs).shape == (2, 4, 5)
     explicit.predict_chunk(obs)
     assert len(implicit_calls) == 0 and implicit.last_timing["planning_ms"] < explicit.last_timing["planning_ms"]
@@ -118,7 +128,7 @@ def plans_from(model, tokenizer, language, visual, goal_seed):
 @pytest.mark.parametrize("changed", ["L", "V", "IF"])
 def test_explicit_and_hierarchical_actions_depend_on_the_plan(paradigm, changed, tokenizer, image_tokenizer):
     model = tiny_model(tokenizer, image_tokenizer, paradigm, ("L", "V", "IF")).eval()
-    obs = observation_batch(batch_for(model, tokenizer, size=2))
+    obs = inference_inputs(batch_for(model, tokenizer, size=2))
     plans = plans_from(model, tokenizer, LANGUAGE, VISUAL, goal_seed=0)
     other = plans_from(model, tokenizer, OTHER_LANGUAGE, OTHER_VISUAL, goal_seed=1)
     changed_plans = {**plans, changed: other[changed]}
@@ -129,7 +139,7 @@ def test_explicit_and_hierarchical_actions_depend_on_the_plan(paradigm, changed,
 
 def test_generated_plans_feed_the_actions(tokenizer, image_tokenizer):
     model = tiny_model(tokenizer, image_tokenizer, "H", ("L", "V", "IF")).eval()
-    obs = observation_batch(batch_for(model, tokenizer, size=2))
+    obs = inference_inputs(batch_for(model, tokenizer, size=2))
     actions = model.predict_chunk(obs)
     assert actions.shape == (2, 4, 5) and torch.isfinite(actions).all()
     ids, mask = model.last_plans["L"]
@@ -145,10 +155,10 @@ def test_state_dict_round_trip_gives_identical_outputs(variant, tokenizer, image
     batch = batch_for(model, tokenizer, size=2)
     torch.save(model.state_dict(), tmp_path / "model.pt")
     loaded = tiny_model(tokenizer, image_tokenizer, *variant, seed=1).eval()
-    assert not torch.equal(model.predict_chunk(observation_batch(batch)),
-                           loaded.predict_chunk(observation_batch(batch)))
+    assert not torch.equal(model.predict_chunk(inference_inputs(batch)),
+                           loaded.predict_chunk(inference_inputs(batch)))
     loaded.load_state_dict(torch.load(tmp_path / "model.pt", weights_only=True))
-    assert torch.equal(model.predict_chunk(observation_batch(batch)), loaded.predict_chunk(observation_batch(batch)))
+    assert torch.equal(model.predict_chunk(inference_inputs(batch)), loaded.predict_chunk(inference_inputs(batch)))
     assert torch.equal(model(batch)["loss"], loaded(batch)["loss"])
 
 
@@ -240,7 +250,7 @@ def test_config_errors_name_the_field(overrides, field):
 
 
 def test_config_round_trip_and_unknown_keys(tokenizer):
-    cfg = VLAConfig(paradigm="H", plans="L,V+IF", size="B", chunk=4)
+    cfg = VLAConfig(paradigm="H", plans="L+V+IF", size="B", chunk=4)
     assert cfg.plans == ("L", "V", "IF")
     assert VLAConfig.from_dict(cfg.to_dict()) == cfg
     with pytest.raises(ConfigError, match="paradigmm"):

@@ -12,15 +12,16 @@ import pandas as pd
 import pytest
 import torch
 
-from vlaos_core import plots
+from vlaos_core.experiment.results import ResultRecord, TaskResult, records_table
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.blocks import HeadBlock
 from vlaos_core.model.family import head_shares, inference_table, parameter_table
-from vlaos_core.notebook import REPO_ROOT, Notebook
-from vlaos_core.paper_numbers import PAPER
-from vlaos_core.results import ResultRecord, RunSpec, TaskResult, records_table
-from vlaos_core.stats import binomial_variance, clopper_pearson
-from vlaos_core.viz import save_figure
+from vlaos_core.report import plots
+from vlaos_core.report.notebook import REPO_ROOT, Notebook
+from vlaos_core.report.paper_numbers import PAPER
+from vlaos_core.report.stats import binomial_variance, clopper_pearson
+from vlaos_core.report.viz import save_figure
+from vlaos_core.spec import RunSpec
 
 # The paper's LaTeX source, when a developer has it (VLAOS_PAPER_TEX): the transcription is checked against it.
 TEX = Path(os.environ.get("VLAOS_PAPER_TEX", "vla-os-paper.tex"))
@@ -239,7 +240,7 @@ def test_notebook_setup_resolves_parameters(tmp_path):
 
 
 def test_parameter_table_matches_the_models_parts():
-    from vlaos_core.model.bench import sample_tokenizer
+    from vlaos_core.model.samples import sample_tokenizer
     from vlaos_core.model.vla import VLAConfig, build_vla, param_counts
 
     params = parameter_table(sizes=("S",))
@@ -252,7 +253,7 @@ def test_parameter_table_matches_the_models_parts():
 
 
 def test_inference_table_counts_what_each_paradigm_runs():
-    from vlaos_core.model.bench import SAMPLE_LANGUAGE, sample_tokenizer
+    from vlaos_core.model.samples import SAMPLE_LANGUAGE, sample_tokenizer
 
     table = inference_table(variants=(("A", ()), ("I-I", ("L",)), ("I-E", ("L",)), ("DP", ()))).set_index("paradigm")
     plan_tokens = len(sample_tokenizer().encode(SAMPLE_LANGUAGE)) - 1   # generated after BOS, to full length

@@ -6,7 +6,7 @@ import json
 import nbformat
 from nbformat.v4 import new_code_cell, new_notebook
 
-from vlaos_core import reproduce
+from vlaos_core.report import reproduce
 
 DEFAULTS = 'profile = "smoke"\nseeds = None\nuse_cache = True\nruns_dir = "runs"\nfigures_dir = None\n'
 

@@ -11,9 +11,16 @@ from pathlib import Path
 
 import pytest
 
-from vlaos_core.profiles import UnknownProfileError, get_profile
-from vlaos_core.results import (SCHEMA_VERSION, RecordError, ResultRecord, ResultStore, ResultsWarning, RunSpec,
-                                SpecError, TaskResult, run_experiment)
+from vlaos_core.experiment.profiles import UnknownProfileError, get_profile
+from vlaos_core.experiment.results import (
+    RecordError,
+    ResultRecord,
+    ResultStore,
+    ResultsWarning,
+    TaskResult,
+    run_experiment,
+)
+from vlaos_core.spec import SCHEMA_VERSION, ConfigError, RunSpec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,14 +67,14 @@ def test_config_hash_is_stable_over_dict_order_and_canonical_plans():
     (dict(paradigm="A", plans=(), planning_pretrain=True), "planning_pretrain"),
 ])
 def test_bad_specs_name_the_field(fields, match):
-    with pytest.raises(SpecError, match=match):
+    with pytest.raises(ConfigError, match=match):
         spec(**fields)
 
 
 def test_from_dict_rejects_unknown_and_missing_fields():
-    with pytest.raises(SpecError, match=r"unknown run spec field\(s\) \['lr'\]"):
+    with pytest.raises(ConfigError, match=r"unknown run spec field\(s\) \['lr'\]"):
         RunSpec.from_dict({**spec().to_dict(), "lr": 1e-3})
-    with pytest.raises(SpecError, match=r"missing required field\(s\) \['paradigm'\]"):
+    with pytest.raises(ConfigError, match=r"missing required field\(s\) \['paradigm'\]"):
         RunSpec.from_dict({"suite": "long"})
 
 
@@ -218,14 +225,15 @@ def test_run_experiment_rejects_a_record_of_another_spec(tmp_path):
         run_experiment([spec()], lambda s: make_record(spec(seed=9)), ResultStore(tmp_path), progress=False)
     with pytest.raises(RecordError, match="expected a ResultRecord"):
         run_experiment([spec()], lambda s: {"rate": 1.0}, ResultStore(tmp_path), progress=False)
-    with pytest.raises(SpecError, match="expects RunSpecs"):
+    with pytest.raises(ConfigError, match="expects RunSpecs"):
         run_experiment([{"suite": "long"}], make_record, ResultStore(tmp_path), progress=False)
 
 
 EXPERIMENT = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    from vlaos_core.results import ResultRecord, ResultStore, RunSpec, TaskResult, run_experiment
+    from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, run_experiment
+    from vlaos_core.spec import RunSpec
 
     root, log, hang_on = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 

@@ -5,9 +5,18 @@ import json
 import numpy as np
 import pytest
 
-from vlaos_core.sim import (PERTURBATIONS, EnvConfig, ScriptedExpert, UnknownTaskError, get_suite, get_task,
-                            list_suites, make_env)
-from vlaos_core.sim import bench, render_backend
+from vlaos_core.bench import sim as sim_bench
+from vlaos_core.sim import (
+    PERTURBATIONS,
+    EnvConfig,
+    ScriptedExpert,
+    UnknownTaskError,
+    get_suite,
+    get_task,
+    list_suites,
+    make_env,
+    render_backend,
+)
 from vlaos_core.sim.tasks import all_tasks
 
 ALL_TASKS = all_tasks()
@@ -219,7 +228,7 @@ def test_render_backend_respects_user_choice_and_names_packages(monkeypatch):
 
 
 def test_bench_prints_json_last(capsys):
-    assert bench.main(["--episodes-per-task", "1", "--suites", "goal", "--throughput-episodes", "1", "--json"]) == 0
+    assert sim_bench.main(["--episodes-per-task", "1", "--suites", "goal", "--throughput-episodes", "1", "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["suites"]["goal"]["tasks"] == 10
     assert report["suites"]["goal"]["min_task_success"] == 1.0

@@ -6,10 +6,20 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from scipy.stats import t as scipy_t
 
-from vlaos_core.stats import (beta_quantile, binomial_variance, clopper_pearson, compare_units, differences_from,
-                              rate_interval, seed_interval, success_summary, t_quantile, unit_cells, unit_values,
-                              wilson_interval, z_for)
+from vlaos_core.evaluate.metrics import wilson_interval, z_for
+from vlaos_core.report.stats import (
+    binomial_variance,
+    clopper_pearson,
+    compare_units,
+    differences_from,
+    rate_interval,
+    seed_interval,
+    success_summary,
+    unit_cells,
+    unit_values,
+)
 
 
 @pytest.mark.parametrize("k,n,expected", [
@@ -41,14 +51,6 @@ def test_wilson_rejects_impossible_counts(bad):
         wilson_interval(*bad)
 
 
-@pytest.mark.parametrize("q,df,expected", [
-    (0.975, 1, 12.706), (0.975, 2, 4.303), (0.975, 4, 2.776), (0.975, 9, 2.262), (0.975, 29, 2.045),
-    (0.995, 9, 3.250), (0.95, 10, 1.812), (0.025, 9, -2.262), (0.975, 1e6, 1.960),
-])
-def test_t_quantile_matches_the_table(q, df, expected):
-    assert t_quantile(q, df) == pytest.approx(expected, abs=5e-4)
-
-
 @pytest.mark.parametrize("k,n,expected", [
     (8, 10, (0.443905, 0.974789)),
     (0, 10, (0.0, 1 - 0.025 ** 0.1)),       # the upper bound solves (1 - p)^n = alpha / 2
@@ -59,10 +61,8 @@ def test_clopper_pearson_matches_hand_values(k, n, expected):
     assert clopper_pearson(k, n) == pytest.approx(expected, abs=1e-6)
 
 
-def test_beta_quantile_and_effective_counts_match_scipy():
-    beta = pytest.importorskip("scipy.stats").beta
-    for q, a, b in [(0.025, 8, 3), (0.975, 0.5, 40), (0.5, 2.3, 7.7), (0.975, 300, 1200)]:
-        assert beta_quantile(q, a, b) == pytest.approx(beta.ppf(q, a, b), abs=1e-9)
+def test_clopper_pearson_takes_effective_counts():
+    from scipy.stats import beta
     low, high = clopper_pearson(2.7, 9.4)   # effective, non-integer counts
     assert (low, high) == pytest.approx((beta.ppf(0.025, 2.7, 7.7), beta.ppf(0.975, 3.7, 6.7)), abs=1e-9)
 
@@ -95,7 +95,7 @@ def test_seed_interval_keeps_the_binomial_noise_when_seeds_agree():
     assert low < 0 < high
     # the wider of the two terms wins: spread seeds give the t interval
     spread = np.array([[0.1], [0.5], [-0.2]])
-    t_half = t_quantile(0.975, 2) * spread.std(ddof=1) / math.sqrt(3)
+    t_half = scipy_t.ppf(0.975, 2) * spread.std(ddof=1) / math.sqrt(3)
     assert seed_interval(spread, variances)[2] == pytest.approx(spread.mean() + t_half)
 
 

@@ -22,11 +22,12 @@ import pytest
 import torch
 import torch.nn as nn
 
-from vlaos_core import train as trainer
-from vlaos_core.dataset import DatasetConfig, DemoDataset, text_corpus
+from vlaos_core.data.dataset import DatasetConfig, DemoDataset, text_corpus
 from vlaos_core.diff import settings_diff
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.train import TrainConfig, epoch_order, lr_at, train
+from vlaos_core.train import cli as train_cli
+from vlaos_core.train import trainer
+from vlaos_core.train.trainer import TrainConfig, epoch_order, lr_at, train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_dataset import write_demo_file  # noqa: E402
@@ -283,7 +284,7 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
     common = ["--data", str(data), "--size", "S", "--vlm", tiny_vlm, "--chunk", "2", "--steps", "4",
               "--batch-size", "4", "--warmup-steps", "1", "--log-every", "2", "--no-progress"]
     torch.set_num_threads(1)
-    assert trainer.main([*common, "--out", str(tmp_path / "ie"), "--paradigm", "I-E", "--plan", "L,V"]) == 0
+    assert train_cli.main([*common, "--out", str(tmp_path / "ie"), "--paradigm", "I-E", "--plan", "L,V"]) == 0
     summary = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert summary["step"] == 4 and {"lang", "visual", "action"} <= summary["metrics"].keys()
     tokenizer = Tokenizer.load(tmp_path / "ie" / "tokenizer.json")
@@ -300,11 +301,11 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
            (["--steps", "0"], "TrainConfig.steps=0"),
            (["--paradigm", "I-I", "--plan", "L", "--lang-max-len", "3"], "--lang-max-len=3 is shorter than")]
     for args, message in bad:
-        assert trainer.main([*common, "--out", str(tmp_path / "bad"), *args]) == 2
+        assert train_cli.main([*common, "--out", str(tmp_path / "bad"), *args]) == 2
         assert message in capsys.readouterr().err
         assert not (tmp_path / "bad" / "checkpoint.pt").exists()
     bare = write_demo_file(tmp_path / "bare.hdf5", length=8, annotate=False)
-    assert trainer.main([*common, "--data", str(bare), "--out", str(tmp_path / "bad"), "--paradigm", "I-I",
+    assert train_cli.main([*common, "--data", str(bare), "--out", str(tmp_path / "bad"), "--paradigm", "I-I",
                          "--plan", "V"]) == 2
     assert "plan 'V' needs data/demo_0/annotations/visual" in capsys.readouterr().err
 
@@ -399,22 +400,22 @@ def test_cli_refuses_bad_paths_bad_data_and_another_runs_folder_in_one_line(tmp_
              (["--out", str(out), "--data", str(nan_data), "--image-size", "16"],
               "demo_1/actions has non-finite values at 1 step(s), the first at step 3")]
     for args, message in cases:
-        assert trainer.main([*common, *args]) == 2, args
+        assert train_cli.main([*common, *args]) == 2, args
         err = capsys.readouterr().err
         assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
     assert not out.exists() and a_file.read_text() == "mine"
 
     torch.set_num_threads(1)
-    assert trainer.main([*common, "--out", str(out), "--plan", "none"]) == 0    # --plan none: no planning heads
+    assert train_cli.main([*common, "--out", str(out), "--plan", "none"]) == 0    # --plan none: no planning heads
     assert json.loads((out / "config.json").read_text())["model"]["plans"] == []
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    assert trainer.main([*common, "--out", str(out), "--lr", "1e-2"]) == 2       # another run's folder: refused
+    assert train_cli.main([*common, "--out", str(out), "--lr", "1e-2"]) == 2       # another run's folder: refused
     assert "differing fields: train.lr: 0.0003 -> 0.01" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     (out / "checkpoint.pt").unlink()            # no checkpoint left, but the config says another run wrote it
-    assert trainer.main([*common, "--out", str(out), "--lr", "1e-2"]) == 2
+    assert train_cli.main([*common, "--out", str(out), "--lr", "1e-2"]) == 2
     assert f"{out / 'config.json'} was written by another run configuration" in capsys.readouterr().err
-    assert trainer.main([*common, "--out", str(out), "--lr", "1e-2", "--overwrite"]) == 0
+    assert train_cli.main([*common, "--out", str(out), "--lr", "1e-2", "--overwrite"]) == 0
     assert json.loads((out / "config.json").read_text())["train"]["lr"] == 0.01
 
 
@@ -459,8 +460,8 @@ def test_cli_starts_the_vlm_from_the_cached_pretrained_vlm(tmp_path, capsys):
               "--batch-size", "4", "--warmup-steps", "1", "--no-progress", "--lr", "1e-9", "--min-lr", "0"]
     pretrain = ["--vlm-pretrain", str(data), "--vlm-pretrain-steps", "2", "--vlm-pretrain-cache", str(tmp_path / "cache")]
     torch.set_num_threads(1)
-    assert trainer.main([*common, "--out", str(tmp_path / "scratch")]) == 0
-    assert trainer.main([*common, "--out", str(tmp_path / "pre"), *pretrain]) == 0
+    assert train_cli.main([*common, "--out", str(tmp_path / "scratch")]) == 0
+    assert train_cli.main([*common, "--out", str(tmp_path / "pre"), *pretrain]) == 0
     assert len(list((tmp_path / "cache").glob("S-*.pt"))) == 1   # pretrained once, cached
     capsys.readouterr()
 
@@ -472,5 +473,5 @@ def test_cli_starts_the_vlm_from_the_cached_pretrained_vlm(tmp_path, capsys):
     assert scratch.keys() == pre.keys()
     assert any(not torch.allclose(scratch[k], pre[k]) for k in scratch)   # a 1e-9 step cannot explain it
 
-    assert trainer.main([*common, "--out", str(tmp_path / "dp"), "--paradigm", "DP", *pretrain]) == 2
+    assert train_cli.main([*common, "--out", str(tmp_path / "dp"), "--paradigm", "DP", *pretrain]) == 2
     assert "has no VLM to initialise" in capsys.readouterr().err

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vlaos_core import viz
+from vlaos_core.report import viz
 from vlaos_core.sim import get_suite
 
 

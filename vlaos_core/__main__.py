@@ -8,14 +8,14 @@ import importlib
 import sys
 
 COMMANDS = {
-    "collect": ("vlaos_core.demos", "main_collect", "collect scripted demonstrations into HDF5"),
-    "annotate": ("vlaos_core.annotate", "main", "add planning annotations to a demo file"),
-    "figures": ("vlaos_core.viz", "main", "contact sheet and annotation overlay PNGs"),
-    "bench sim": ("vlaos_core.sim.bench", "main", "expert success and simulator throughput"),
-    "bench model": ("vlaos_core.model.bench", "main", "parameter counts, train/infer speed"),
+    "collect": ("vlaos_core.data.collect", "main_collect", "collect scripted demonstrations into HDF5"),
+    "annotate": ("vlaos_core.data.annotate", "main", "add planning annotations to a demo file"),
+    "figures": ("vlaos_core.report.viz", "main", "contact sheet and annotation overlay PNGs"),
+    "bench sim": ("vlaos_core.bench.sim", "main", "expert success and simulator throughput"),
+    "bench model": ("vlaos_core.bench.model", "main", "parameter counts, train/infer speed"),
     "bench learn": ("vlaos_core.bench.learn", "main", "closed-loop success against training CPU-minutes"),
-    "train": ("vlaos_core.train", "main", "train a VLA-OS model"),
-    "reproduce": ("vlaos_core.reproduce", "main", "the main job"),
+    "train": ("vlaos_core.train.cli", "main", "train a VLA-OS model"),
+    "reproduce": ("vlaos_core.report.reproduce", "main", "the main job"),
 }
 
 

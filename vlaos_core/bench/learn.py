@@ -39,18 +39,27 @@ line of stdout is one JSON object.
 import argparse
 import copy
 import csv
+import hashlib
 import io
 import json
-import hashlib
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import torch
 
 from vlaos_core.atomic import atomic_write_text
-from vlaos_core.stats import wilson_interval
+from vlaos_core.bench.model import count_flops, peak_matmul_gflops
+from vlaos_core.data.dataset import DatasetConfig
+from vlaos_core.evaluate.metrics import wilson_interval
+from vlaos_core.evaluate.rollouts import evaluate
+from vlaos_core.experiment.runner import EVAL_SEED, demo_file, init_pretrained_vlm, prepare_pretrained_vlm
+from vlaos_core.model.vla import Policy, VLAConfig
+from vlaos_core.report.viz import save_figure
+from vlaos_core.sim import EnvConfig, get_suite
+from vlaos_core.train.build import build_run
+from vlaos_core.train.trainer import EMA, TrainConfig, load_weights, make_optimizer, train, train_step
 
 POLICY_KEYS = ("execute",)
 PRETRAIN_KEYS = ("demos_per_task", "steps")
@@ -142,9 +151,6 @@ def _config_list(values: list[str]) -> list[LearnConfig]:
 def resolved_configs(cfg: LearnConfig, bench: BenchSettings):
     """(VLAConfig, DatasetConfig, TrainConfig without its step count) of a configuration, validated: a field
     that does not fit is named before any demo is collected."""
-    from vlaos_core.dataset import DatasetConfig
-    from vlaos_core.model.vla import VLAConfig
-    from vlaos_core.train import TrainConfig
 
     model_cfg = VLAConfig.from_dict({"paradigm": cfg.paradigm, "plans": cfg.plans, "size": cfg.size,
                                      "action_loss": cfg.action_loss, "image_size": bench.image_size, **cfg.model})
@@ -157,11 +163,7 @@ def resolved_configs(cfg: LearnConfig, bench: BenchSettings):
 def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
     """(built run, train config without its step count, evaluation tasks, CPU seconds of its pretrained VLM's
     pretraining: 0 when it starts from scratch)."""
-    from dataclasses import replace
 
-    from vlaos_core.experiment import demo_file, init_pretrained_vlm, prepare_pretrained_vlm
-    from vlaos_core.sim import get_suite
-    from vlaos_core.train import build_run
 
     model_cfg, data_cfg, train_cfg = resolved_configs(cfg, bench)
     tasks = get_suite(bench.suite)[:bench.tasks]
@@ -181,7 +183,6 @@ def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
 def measure_step_cpu(run, train_cfg, steps: int) -> float:
     """CPU seconds per training step of this configuration: `steps` timed steps (after one warm-up) of the
     trainer's own step (train.train_step) on a copy of the model, with batches of random samples."""
-    from vlaos_core.train import EMA, make_optimizer, train_step
 
     probe = copy.deepcopy(run.model).train()
     optimizer = make_optimizer(probe, train_cfg)
@@ -196,7 +197,6 @@ def measure_step_cpu(run, train_cfg, steps: int) -> float:
 
 
 def train_flops_per_step(run, batch_size: int) -> int:
-    from vlaos_core.model.bench import count_flops
 
     probe = copy.deepcopy(run.model).train()
     batch = run.dataset.get_batch(list(range(batch_size)))
@@ -205,11 +205,6 @@ def train_flops_per_step(run, batch_size: int) -> int:
 
 def evaluate_point(run, cfg: LearnConfig, tasks, bench: BenchSettings, checkpoint: str) -> dict:
     """Closed-loop successes of the checkpoint's weights (its EMA when it has one) on the fixed seeds."""
-    from vlaos_core.evaluate import evaluate
-    from vlaos_core.experiment import EVAL_SEED
-    from vlaos_core.model.vla import Policy
-    from vlaos_core.sim import EnvConfig
-    from vlaos_core.train import load_weights
 
     model = copy.deepcopy(run.model)
     load_weights(model, checkpoint)
@@ -229,9 +224,7 @@ def evaluate_point(run, cfg: LearnConfig, tasks, bench: BenchSettings, checkpoin
 
 def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, peak_gflops) -> dict:
     """Train one configuration for the budget with evaluations along the way; resumes a killed bench."""
-    from dataclasses import replace
 
-    from vlaos_core.train import train
 
     # What the points depend on (the name and note do not change them): its folder's name.
     identity = {"config": {k: v for k, v in asdict(cfg).items() if k not in ("name", "note")},
@@ -375,8 +368,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
-    from vlaos_core.model.bench import peak_matmul_gflops
-    from vlaos_core.sim import get_suite
 
     parser = _parser()
     args = parser.parse_args(argv)
@@ -416,7 +407,6 @@ def main(argv: list[str]) -> int:
     write_rows(out / "learning.csv", [row for r in results for row in r["rows"]], CSV_COLUMNS)
     ablation = ablation_rows(results)
     write_rows(out / "ablation.csv", ablation, list(ablation[0]))
-    from vlaos_core.viz import save_figure
     title = (f"{bench.suite}, first {bench.tasks} task(s), {bench.demos_per_task} demos each, {bench.episodes} "
              f"episodes per task and point, {bench.budget_min:g} CPU-min per configuration")
     save_figure(curves_figure(results, title), out / "learning_curves.png")

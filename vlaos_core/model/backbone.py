@@ -4,7 +4,7 @@ Prismatic-style, as VLA-OS uses it: each image is encoded by two *different* enc
 DINOv2 and SigLIP (here a patch ViT and a strided conv stem, both giving the same token grid), their features
 are concatenated per image token and projected into the decoder width. The decoder sees
 [BOS, image tokens of image 1..N, instruction tokens], causally, and every layer's keys/values (RoPE applied)
-are returned for the heads (contract 4).
+are returned for the heads (`vlm_contexts`).
 
 Sizes S/B/M/L shrink Qwen2.5 0.5B/1.5B/3B/7B keeping its shape of growth:
     Qwen2.5  layers 24/28/36/28   hidden 896/1536/2048/3584 (x1, 1.71, 2.29, 4)   heads 14/12/16/28  kv 2/2/2/4
@@ -384,7 +384,7 @@ class VLM(nn.Module):
 
 
 def vlm_contexts(out: VLMOutput) -> list:
-    """VLMOutput -> contexts_per_layer (contract 5): layer l -> [(k_l, v_l, mask)]."""
+    """VLMOutput -> contexts_per_layer, what every head reads: layer l -> [(k_l, v_l, mask)]."""
     return [[(k, v, out.mask)] for k, v in out.kv]
 
 

@@ -25,7 +25,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, split_heads
-from vlaos_core.model.vla import ConfigError
+from vlaos_core.spec import ConfigError
 
 
 @dataclass

@@ -5,7 +5,7 @@ to produce one action chunk.
     head_shares(params)          # each head as a percentage of the VLM
     inference_table()    # per paradigm: the parts one predict_chunk call runs, and how many sequential passes
 
-Both build real, untrained models (`build_vla`) with the bench's sample vocabulary (model/bench.py); the
+Both build real, untrained models (`build_vla`) with the bench's sample vocabulary (model/samples.py); the
 kit's trained vocabulary changes the VLM's embedding count only. Pass counts are counted with forward hooks
 on each part's first transformer layer during `predict_chunk`, so they are what the code does, not what a
 diagram says: an autoregressive head runs once per generated token, the foresight head once per scale, a
@@ -17,15 +17,14 @@ import pandas as pd
 import torch
 import torch.nn as nn
 
-from vlaos_core.model.bench import SAMPLE_LANGUAGE, SAMPLE_VISUAL, observation_batch, sample_tokenizer, \
-    synthetic_batch
 from vlaos_core.model.blocks import HeadBlock
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
-from vlaos_core.model.vla import SIZES, HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, param_counts
+from vlaos_core.model.samples import SAMPLE_LANGUAGE, SAMPLE_VISUAL, inference_inputs, sample_tokenizer, synthetic_batch
+from vlaos_core.model.vla import HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, param_counts
+from vlaos_core.spec import PLANS, SIZES
 
-ALL_PLANS = ("L", "V", "IF")
 PART_NAMES = {"vlm": "VLM", "plan_lang": "L head", "plan_visual": "V head", "plan_foresight": "IF head"}
-INFERENCE_VARIANTS = (("A", ()), ("I-I", ALL_PLANS), ("I-E", ALL_PLANS), ("H", ALL_PLANS), ("DP", ()))
+INFERENCE_VARIANTS = (("A", ()), ("I-I", PLANS), ("I-E", PLANS), ("H", PLANS), ("DP", ()))
 
 
 def _build(paradigm: str, plans, size: str, image_size: int, tokenizer):
@@ -46,7 +45,7 @@ def parameter_table(sizes=SIZES, image_size: int = 64) -> pd.DataFrame:
     for size in sizes:
         counts = {}
         for paradigm in ("A", "I-E", "H"):
-            _, model = _build(paradigm, () if paradigm == "A" else ALL_PLANS, size, image_size, tokenizer)
+            _, model = _build(paradigm, () if paradigm == "A" else PLANS, size, image_size, tokenizer)
             for part, n in param_counts(model).items():
                 if part in PART_NAMES:
                     counts[PART_NAMES[part]] = n
@@ -93,7 +92,7 @@ def inference_table(size: str = "S", image_size: int = 64, variants=INFERENCE_VA
     for paradigm, plans in variants:
         cfg, model = _build(paradigm, plans, size, image_size, tokenizer)
         model.eval()
-        obs = observation_batch(synthetic_batch(cfg, tokenizer, 1))
+        obs = inference_inputs(synthetic_batch(cfg, tokenizer, 1))
         calls, order, hooks = {}, [], []
         for name, module in _passes_to_count(model).items():
             def count(*_, name=name):

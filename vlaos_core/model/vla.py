@@ -23,20 +23,17 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from vlaos_core.data.dataset import observation_batch
+from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
+from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
+from vlaos_core.sim.env import ACTION_SCALE
+from vlaos_core.spec import ACTION_LOSSES, PARADIGMS, PLANS, SIZES, ConfigError, parse_plans
 
-PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
-PLANS = ("L", "V", "IF")              # language, visual, image foresight
-SIZES = ("S", "B", "M", "L")
-ACTION_LOSSES = ("l1", "flow")
 PLAN_NAMES = {"L": "lang", "V": "visual", "IF": "foresight"}   # keys of forward()'s loss dict
-
-
-class ConfigError(ValueError):
-    """A VLAConfig field has a value the model cannot be built with."""
 
 
 @dataclass
@@ -62,9 +59,8 @@ class VLAConfig:
     vlm: dict = field(default_factory=dict)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
 
     def __post_init__(self):
-        if isinstance(self.plans, str):      # "L,V,IF" or "L+V" from a command line; "none" is no heads
-            names = self.plans.replace("+", ",").split(",")
-            self.plans = tuple(p for p in names if p and p.strip().lower() != "none")
+        if isinstance(self.plans, str):      # a label: "L+V", "none" (spec.parse_plans' grammar)
+            self.plans = parse_plans(self.plans)
         elif isinstance(self.plans, list):   # from JSON
             self.plans = tuple(self.plans)
 
@@ -174,7 +170,7 @@ class PlannerVLM(nn.Module):
                 self.heads[plan] = TokenPlanHead(head_cfg, [kv_dim])
 
     def encode(self, batch) -> list:
-        """Run the VLM on a batch (contract 3) -> contexts_per_layer."""
+        """Run the VLM on a batch (data/dataset.py's layout) -> contexts_per_layer."""
         images = batch["images"]
         b, t, v = images.shape[:3]
         out = self.vlm(images.reshape(b, t * v, *images.shape[3:]), batch["text_ids"], batch["text_mask"])
@@ -347,7 +343,6 @@ class HierarchicalVLA(nn.Module):
 
     def draw_visual_plans(self, ids, mask, device) -> torch.Tensor:
         """Generated visual-plan token ids -> the plan drawn on a black canvas, float [B, 3, H, W] in [0, 1]."""
-        from vlaos_core.annotate import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 
         canvases = []
         for row, row_mask in zip(ids.tolist(), mask.tolist()):
@@ -378,7 +373,6 @@ def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:
     """The model of cfg.paradigm. Needs a trained, frozen ImageTokenizer when "IF" is planned."""
     cfg.validate()
     if cfg.paradigm == "DP":
-        from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig   # it imports this module
 
         return DiffusionPolicy(DPConfig(chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views,
                                         image_size=cfg.image_size, dropout=cfg.dropout), tokenizer)
@@ -409,7 +403,7 @@ class Policy:
     """A trained VLA behind the evaluator's protocol, and a LeRobot-style `select_action` with an action queue.
 
     `policy(batch_obs, instructions) -> np.ndarray [n, k, A]` (raw action units): observations are turned
-    into a batch exactly as in training (`vlaos_core.dataset.observation_batch` with the dataset's NormStats)
+    into a batch exactly as in training (`vlaos_core.data.dataset.observation_batch` with the dataset's NormStats)
     and the predicted chunk is clipped to the training range [-1, 1] and unnormalised. `execute=k` keeps the
     first k actions of each chunk (None: all), so the policy looks again sooner. A model trained on absolute
     end-effector targets (`action_key="abs_actions"`) has them turned into the environment's delta actions:
@@ -438,7 +432,6 @@ class Policy:
         self.history = deque(maxlen=self.model.cfg.n_hist)
 
     def __call__(self, batch_obs: dict, instructions: list[str]) -> np.ndarray:
-        from vlaos_core.dataset import observation_batch
 
         batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.views)
         if batch["images"].shape[1] != self.model.cfg.n_hist:
@@ -466,7 +459,6 @@ class Policy:
 def targets_to_deltas(targets: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """Absolute chunks [n, k, 5] (x, y, z, yaw targets, gripper) from the current pose [n, 4] -> the env's
     delta actions [n, k, 5] in [-1, 1]: step j moves from target j-1 (the pose for j = 0) to target j."""
-    from vlaos_core.sim.env import ACTION_SCALE
 
     previous = np.concatenate([pose[:, None, :4], targets[:, :-1, :4]], axis=1)
     deltas = np.clip((targets[..., :4] - previous) / ACTION_SCALE, -1.0, 1.0)

@@ -1,4 +1,7 @@
-"""MuJoCo tabletop benchmark: scene, tasks and suites, perturbations, dm_env environment, scripted expert."""
+"""MuJoCo tabletop benchmark: scene, tasks and suites, perturbations, dm_env environment, scripted expert.
+
+May import: spec. Imports neither torch nor any later stage.
+"""
 from .render_backend import select_backend
 
 select_backend()   # must run before mujoco / dm_control are imported

@@ -12,7 +12,7 @@ import numpy as np
 from dm_env import specs
 
 from . import perturb, scene
-from .tasks import Task
+from .tasks import Task, get_task
 
 CAMERAS = ("agentview", "eye_in_hand")
 PHYSICS_STEPS_PER_CONTROL = 50
@@ -493,7 +493,6 @@ class TabletopEnv(dm_env.Environment):
 
 
 def make_env(task, config: EnvConfig | None = None) -> TabletopEnv:
-    from .tasks import get_task
     if isinstance(task, str):
         task = get_task(task)
     return TabletopEnv(task, config)

@@ -23,7 +23,6 @@ metrics (e.g. the bottleneck study's dcs / ifs) go in `TaskResult.metrics`. Para
 from-scratch Diffusion-Policy-style baseline of Table 1.
 """
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -42,133 +41,12 @@ import pandas as pd
 from tqdm import tqdm
 
 from vlaos_core.atomic import atomic_write_text  # noqa: F401  (re-exported: the harness's writer)
-from vlaos_core.stats import wilson_interval
-
-SCHEMA_VERSION = 2                 # 2: RunSpec.pretrained_vlm
-PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
-PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
-SIZES = ("S", "B", "M", "L")
-ACTION_LOSSES = ("l1", "flow")
-PROTOCOLS = ("multitask", "continual")
-
-
-class SpecError(ValueError):
-    """A RunSpec field has a value the kit does not accept."""
+from vlaos_core.evaluate.metrics import wilson_interval
+from vlaos_core.spec import SCHEMA_VERSION, ConfigError, RunSpec, plans_label
 
 
 class RecordError(ValueError):
     """A result record (in memory or on disk) is malformed."""
-
-
-def plans_label(plans) -> str:
-    """("L", "IF") -> "L+IF"; () -> "none" (the label used in the results table)."""
-    return "+".join(plans) if plans else "none"
-
-
-def parse_plans(plans) -> tuple[str, ...]:
-    """A planning set as a tuple in canonical order, from a tuple/list or a label like "IF+L" or "none"."""
-    if isinstance(plans, str):
-        plans = () if plans in ("", "none") else tuple(plans.split("+"))
-    if not isinstance(plans, (tuple, list)):
-        raise SpecError(f"plans must be a tuple of {PLANS} or a label like 'L+V', got {plans!r}")
-    unknown = [p for p in plans if p not in PLANS]
-    if unknown:
-        raise SpecError(f"plans has unknown planning representation(s) {unknown}; expected a subset of {PLANS}")
-    if len(set(plans)) != len(plans):
-        raise SpecError(f"plans lists a representation twice: {list(plans)}")
-    return tuple(p for p in PLANS if p in plans)
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One run: what to train, on what, with which budget, and how to evaluate it."""
-    suite: str
-    paradigm: str
-    plans: tuple[str, ...] = ()
-    size: str = "S"
-    action_loss: str = "l1"
-    data_fraction: float = 1.0
-    seed: int = 0
-    # budget
-    train_steps: int = 1000
-    batch_size: int = 32
-    demos_per_task: int = 50
-    episodes_per_task: int = 20
-    # study switches the findings select on (module docstring)
-    planning_pretrain: bool = False
-    eval_perturbations: str = "none"
-    protocol: str = "multitask"
-    pretrained_vlm: str = ""           # id of the cached caption-pretrained VLM the run starts from ("": scratch)
-    extra: dict = field(default_factory=dict)   # anything else the run_fn reads; JSON-able, part of the hash
-
-    def __post_init__(self):
-        object.__setattr__(self, "plans", parse_plans(self.plans))
-        if not isinstance(self.pretrained_vlm, str) or (self.pretrained_vlm and self.paradigm == "DP"):
-            raise SpecError(f"pretrained_vlm must be a pretrained VLM id (str) for a paradigm with a VLM, got "
-                            f"{self.pretrained_vlm!r} for paradigm {self.paradigm}")
-        if self.pretrained_vlm and not self.pretrained_vlm.startswith(f"{self.size}-"):
-            raise SpecError(f"pretrained_vlm={self.pretrained_vlm!r} is not a VLM of size {self.size} (its id "
-                            f"starts with the size it was pretrained at); expected an id like '{self.size}-<hash>'")
-        for name in ("suite", "eval_perturbations"):
-            if not isinstance(getattr(self, name), str) or not getattr(self, name):
-                raise SpecError(f"{name} must be a non-empty string, got {getattr(self, name)!r}")
-        for name, allowed in (("paradigm", PARADIGMS), ("size", SIZES), ("action_loss", ACTION_LOSSES),
-                              ("protocol", PROTOCOLS)):
-            if getattr(self, name) not in allowed:
-                raise SpecError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if self.paradigm in ("A", "DP") and self.plans:
-            raise SpecError(f"paradigm {self.paradigm} has no planning heads; plans must be empty, got {self.plans}")
-        if self.paradigm not in ("A", "DP") and not self.plans:
-            raise SpecError(f"paradigm {self.paradigm} needs at least one planning representation of {PLANS}")
-        if self.planning_pretrain and not self.plans:
-            raise SpecError("planning_pretrain=True needs a paradigm with planning heads")
-        if isinstance(self.data_fraction, bool) or not isinstance(self.data_fraction, (int, float)) \
-                or not 0 < self.data_fraction <= 1:
-            raise SpecError(f"data_fraction must be a number in (0, 1], got {self.data_fraction!r}")
-        object.__setattr__(self, "data_fraction", float(self.data_fraction))
-        if not isinstance(self.planning_pretrain, bool):
-            raise SpecError(f"planning_pretrain must be True or False, got {self.planning_pretrain!r}")
-        for name in ("seed", "train_steps", "batch_size", "demos_per_task", "episodes_per_task"):
-            value, lowest = getattr(self, name), 0 if name == "seed" else 1
-            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
-                raise SpecError(f"{name} must be an integer >= {lowest}, got {value!r}")
-        if not isinstance(self.extra, dict):
-            raise SpecError(f"extra must be a dict, got {type(self.extra).__name__}")
-        try:
-            json.dumps(self.extra, allow_nan=False)
-        except (TypeError, ValueError) as error:
-            raise SpecError(f"extra must be JSON-serialisable (str keys, finite numbers): {error}") from None
-
-    def __hash__(self):
-        return hash(self.config_hash())
-
-    def to_dict(self) -> dict:
-        out = dataclasses.asdict(self)
-        out["plans"] = list(self.plans)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "RunSpec":
-        if not isinstance(data, dict):
-            raise SpecError(f"a run spec must be a dict, got {type(data).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise SpecError(f"unknown run spec field(s) {unknown}; expected a subset of {sorted(names)}")
-        missing = [n for n in ("suite", "paradigm") if n not in data]
-        if missing:
-            raise SpecError(f"run spec is missing required field(s) {missing}")
-        return cls(**data)
-
-    def config_hash(self) -> str:
-        payload = json.dumps({"schema_version": SCHEMA_VERSION, "spec": self.to_dict()},
-                             sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(payload.encode()).hexdigest()[:16]
-
-    def label(self) -> str:
-        """Human-readable name, e.g. "long I-E L+V S seed1"."""
-        plans = f" {plans_label(self.plans)}" if self.plans else ""
-        return f"{self.suite} {self.paradigm}{plans} {self.size} seed{self.seed}"
 
 
 @dataclass(frozen=True)
@@ -340,7 +218,7 @@ class ResultRecord:
                          commit=data["commit"], machine=data["machine"], created=data["created"])
         except KeyError as error:
             raise RecordError(f"missing field {error}") from None
-        except SpecError as error:
+        except ConfigError as error:
             raise RecordError(f"bad config: {error}") from None
         except (TypeError, AttributeError) as error:
             raise RecordError(f"malformed field: {error}") from None
@@ -478,7 +356,7 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
     specs = list(specs)
     bad = [s for s in specs if not isinstance(s, RunSpec)]
     if bad:
-        raise SpecError(f"run_experiment expects RunSpecs, got {type(bad[0]).__name__}: {bad[0]!r:.80}")
+        raise ConfigError(f"run_experiment expects RunSpecs, got {type(bad[0]).__name__}: {bad[0]!r:.80}")
     unique = list({s.config_hash(): s for s in specs}.values())
     done, ran = {}, 0
     with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from . import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
+from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
 
 
 def run_expert(env, expert, seed: int) -> tuple[bool, int, float, float]:

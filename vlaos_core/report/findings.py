@@ -45,8 +45,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from vlaos_core.results import atomic_write_text
-from vlaos_core.stats import Difference, compare_units, contrast, unit_cells
+from vlaos_core.experiment.results import atomic_write_text
+from vlaos_core.report.stats import Difference, compare_units, contrast, unit_cells
 
 STATUSES = ("reproduced", "not reproduced", "inconclusive", "not testable")
 EXPECTATIONS = (">0", "<0", "~0", ">=0")
@@ -80,7 +80,7 @@ CLAIMS = {
     14: "Visually grounded representations give higher forward transfer and slower forgetting than language.",
 }
 
-PAPER = {
+PAPER_EVIDENCE = {
     2: "Table 2: I-I - A from +0.7 to +7.3 points over the seven planning sets; I-E - A from -23.3 to +1.5",
     3: "Table 2: V/IF vs L: +5.75 vs +2.0 (I-I), +4.35 vs -2.5 (H); Fig. representation_time: L slowest, costliest",
     4: "Table 2, multi-representation sets: H 71.5-74.2 vs I-I 66.7-73.3 and I-E 42.7-56.7",
@@ -202,8 +202,8 @@ def judge(finding: int, claims: list[Claim], options: Options, note: str = "") -
         status = "inconclusive"
         guards = tuple(g for g in GUARDS if g in outcomes)
     detail = "; ".join(lines)
-    if finding in PAPER:
-        detail += f". Paper: {PAPER[finding]}"
+    if finding in PAPER_EVIDENCE:
+        detail += f". Paper: {PAPER_EVIDENCE[finding]}"
     if note:
         detail += f". {note}"
     return Verdict(finding, status, statistic, detail, guards)

@@ -23,9 +23,9 @@ import numpy as np  # noqa: E402
 
 from vlaos_core import paths  # noqa: E402
 from vlaos_core.atomic import atomic_write  # noqa: E402
-from vlaos_core.annotate import (LANGUAGE_KEYS, AnnotationConfig, annotate_demo, draw_visual_plan,  # noqa: E402
-                                 parse_visual_plan)
-from vlaos_core.demos import record_demo  # noqa: E402
+from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_demo  # noqa: E402
+from vlaos_core.data.collect import record_demo  # noqa: E402
+from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
 from vlaos_core.sim import EnvConfig, ScriptedExpert, Task, get_suite, get_task, list_suites, make_env  # noqa: E402
 
 DPI = 100
@@ -136,7 +136,7 @@ def rollout_strip(task, seed: int, out_png, n_frames: int = 8, image_size: int =
 
 def annotation_overlay(task, seed: int, step: int | None, out_png, image_size: int = 128,
                        annotation_config: AnnotationConfig | None = None) -> Path:
-    """One frame of an expert demo with its three planning annotations (from `vlaos_core.annotate`):
+    """One frame of an expert demo with its three planning annotations (from `vlaos_core.data.annotate`):
     the visual reasoning drawn over the frame, the same plan as its loc tokens decode, the foresight
     goal frame, and the language reasoning beside them. step=None picks the step whose 16-point
     end-effector flow travels farthest (the most telling frame of the episode)."""

@@ -28,7 +28,6 @@ Outputs in out_dir: checkpoint.pt (and checkpoint.prev.pt), config.json (resolve
 and proprio bounds, when it has them), metrics.jsonl (one JSON line per log step: step, epoch, loss and its
 parts, lr, samples/s).
 """
-import argparse
 import json
 import math
 import os
@@ -36,7 +35,7 @@ import pickle
 import random
 import sys
 import time
-from dataclasses import asdict, dataclass, field, is_dataclass, replace
+from dataclasses import asdict, dataclass, field, is_dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,15 +43,14 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from vlaos_core import paths
 from vlaos_core.atomic import atomic_write
+from vlaos_core.data.dataset import collate
 from vlaos_core.diff import settings_diff
 
 # Fields that say how a run is driven, not what it computes: they may differ between a run and its resume.
 RUN_CONTROL_FIELDS = ("device", "log_every", "ckpt_every", "out_dir", "stop_at", "progress")
 CHECKPOINT = "checkpoint.pt"
 PREVIOUS_CHECKPOINT = "checkpoint.prev.pt"   # the one before, kept until the latest is fully written
-IMAGE_TOKENIZER_STEPS = 300           # training steps of the frozen IF image tokenizer
 
 
 @dataclass
@@ -245,7 +243,6 @@ def _fetcher(dataset):
     """indices -> batch dict: the dataset's vectorised get_batch when it has one, else stacked items."""
     if hasattr(dataset, "get_batch"):
         return dataset.get_batch
-    from vlaos_core.dataset import collate
     return lambda indices: collate([dataset[int(i)] for i in indices])
 
 
@@ -480,261 +477,3 @@ def init_distributed(device: str = "auto") -> tuple[int, int]:
             torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", 0)))
         dist.init_process_group("nccl" if cuda else "gloo")
     return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
-
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m vlaos_core train", description="Train a VLA-OS model on demo files. "
-                                "Under `torchrun --nproc_per_node N -m vlaos_core train ...` it trains with DDP.")
-    p.add_argument("--data", nargs="+", required=True, help="demo HDF5 file(s) (contract 2)")
-    p.add_argument("--out", required=True, help="output folder: checkpoint, metrics.jsonl, config.json, tokenizer; "
-                   "a folder with this run's checkpoint resumes, another run's is refused")
-    p.add_argument("--overwrite", action="store_true", help="delete the run files already in --out and start over")
-    model = p.add_argument_group("model (VLAConfig)")
-    model.add_argument("--paradigm", default="A", help="A, I-I, I-E or H")
-    model.add_argument("--plan", default="", help="planning heads, comma separated: L,V,IF, or none (A, DP)")
-    model.add_argument("--size", default="S", help="VLM size S, B, M or L")
-    model.add_argument("--action-loss", default="l1", help="l1 or flow")
-    model.add_argument("--chunk", type=int, default=8)
-    model.add_argument("--n-hist", type=int, default=1)
-    model.add_argument("--dropout", type=float, default=0.1)
-    model.add_argument("--plan-weight", type=float, default=1.0)
-    model.add_argument("--action-weight", type=float, default=1.0)
-    model.add_argument("--lang-max-len", type=int, help="language plan budget in tokens (default: longest label)")
-    model.add_argument("--visual-max-len", type=int, help="visual plan budget in tokens (default: longest label)")
-    model.add_argument("--vlm", default="{}", help='JSON overrides of VLMConfig, e.g. \'{"n_layers": 2}\'')
-    model.add_argument("--init-from", help="checkpoint whose weights initialise the model (H: its high level, "
-                                           "from an integrated model trained with the same plans and size)")
-    model.add_argument("--vlm-pretrain", help="demo file with annotations (e.g. the pretrain suite's): start the "
-                                              "VLM from the caption-pretrained VLM of its size, trained once, cached")
-    model.add_argument("--vlm-pretrain-steps", type=int, help="pretraining steps (default: PretrainConfig.steps)")
-    model.add_argument("--vlm-pretrain-cache", help="cache folder of pretrained VLMs (default: cache/vlm)")
-    model.add_argument("--image-tokenizer-steps", type=int, default=IMAGE_TOKENIZER_STEPS,
-                       help="training steps of the IF tokenizer")
-    data = p.add_argument_group("data (DatasetConfig)")
-    data.add_argument("--views", default="agentview,eye_in_hand")
-    data.add_argument("--image-size", type=int, help="resize frames to this size (default: the file's)")
-    data.add_argument("--action-key", default="actions", help="actions (deltas) or abs_actions")
-    data.add_argument("--tasks", help="comma-separated task names (default: every task in the files)")
-    data.add_argument("--data-fraction", type=float, default=1.0)
-    run = p.add_argument_group("training (TrainConfig)")
-    d = TrainConfig()
-    run.add_argument("--steps", type=int, default=d.steps)
-    run.add_argument("--batch-size", type=int, default=d.batch_size, help="per process")
-    run.add_argument("--lr", type=float, default=d.lr)
-    run.add_argument("--min-lr", type=float, default=d.min_lr)
-    run.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
-    run.add_argument("--weight-decay", type=float, default=d.weight_decay)
-    run.add_argument("--grad-clip", type=float, default=d.grad_clip, help="max gradient norm; 0 disables")
-    run.add_argument("--ema", type=float, help="EMA decay, e.g. 0.999 (default: no EMA)")
-    run.add_argument("--bf16", action="store_true", help="bf16 autocast (measure first: slower on CPU at small width)")
-    run.add_argument("--device", default=d.device)
-    run.add_argument("--seed", type=int, default=d.seed)
-    run.add_argument("--log-every", type=int, default=d.log_every)
-    run.add_argument("--ckpt-every", type=int, default=d.ckpt_every)
-    run.add_argument("--stop-at", type=int, help="end this run at this step (checkpointed); rerun to resume")
-    run.add_argument("--no-progress", action="store_true")
-    return p
-
-
-def _first_image_size(path: str, view: str) -> int:
-    from vlaos_core.demos import DemoFile
-    with DemoFile(path) as demos:
-        obs = demos.demo(demos.demo_names[0])["obs"]
-    if f"{view}_rgb" not in obs:
-        raise ValueError(f"--views {view}: {path} has no obs/{view}_rgb; expected views among "
-                         f"{sorted(k[:-4] for k in obs if k.endswith('_rgb'))}")
-    return int(obs[f"{view}_rgb"].shape[1])
-
-
-# What a training run writes into its folder: what --overwrite deletes (nothing else in the folder).
-RUN_FILES = (CHECKPOINT, PREVIOUS_CHECKPOINT, "config.json", "norm_stats.json", "metrics.jsonl", "tokenizer.json",
-             "image_tokenizer.pt", "image_tokenizer.pt.json")
-
-
-def _check_paths(args) -> None:
-    """Every path the command reads or writes, checked before any work (PathError names flag and path)."""
-    for path in args.data:
-        paths.input_file("--data", path)
-    for flag, path in (("--init-from", args.init_from), ("--vlm-pretrain", args.vlm_pretrain)):
-        if path:
-            paths.input_file(flag, path)
-    paths.output_dir("--out", args.out)
-    if args.vlm_pretrain_cache:
-        paths.output_dir("--vlm-pretrain-cache", args.vlm_pretrain_cache)
-
-
-def _json_object(flag: str, text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{flag} {text!r} is not valid JSON ({error}); expected an object like "
-                         "'{\"n_layers\": 2}'") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"{flag} {text!r} is a JSON {type(value).__name__}; expected an object like "
-                         "'{\"n_layers\": 2}'")
-    return value
-
-
-@dataclass
-class BuiltRun:
-    """What `build_run` returns: a fresh model, its dataset and the configs as resolved from the data."""
-    model: torch.nn.Module
-    dataset: object          # DemoDataset
-    tokenizer: object        # Tokenizer
-    model_cfg: object        # VLAConfig: loc grid, number of views and plan budgets filled in
-    data_cfg: object         # DatasetConfig: the model's chunk, history, image size and plans
-
-
-def one_rank_at_a_time(make):
-    """make() on rank 0 first, then on each other rank in turn: rank 0 trains and caches what the others then
-    load (the IF tokenizer, the pretrained VLM). A plain call outside torchrun."""
-    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
-    result = None
-    for turn in range(world):
-        if turn == rank:
-            result = make()
-        if world > 1:
-            dist.barrier()
-    return result
-
-
-def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: int | None = None,
-              visual_max_len: int | None = None, tokenizer=None,
-              image_tokenizer_steps: int = IMAGE_TOKENIZER_STEPS,
-              image_tokenizer_path=None, vlm_pretrain: dict | None = None) -> BuiltRun:
-    """The model and dataset of one training run on demo file(s) `data` (what `python -m vlaos_core train`
-    and `experiment.run_spec` both train).
-
-    The model config is the authority on chunk, n_hist, image_size and plans (copied into the dataset
-    config); the dataset config on views (n_views) and which demos; the annotations on the loc grid. Plan
-    budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
-    the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF
-    image tokenizer is trained once on the training frames and cached at `image_tokenizer_path` (default
-    out_dir/image_tokenizer.pt; runs that pass one path share it while their frames, steps and seed match;
-    under torchrun rank 0 trains it, the others then read its cache). Weights are seeded by `seed`,
-    identical on every rank and every resume. `vlm_pretrain` = {"source": demo file(s) with annotations,
-    "steps": N, "cache_dir": folder}: the VLM (H: the high level's) starts from the caption-pretrained VLM of
-    its size (the paper's LLaVA stage, `model/pretrain.py`), trained once and cached. Rank 0 writes
-    out_dir/tokenizer.json. Raises ValueError (ConfigError, DatasetError, DemoFormatError) naming the bad field.
-    """
-    from vlaos_core.dataset import DemoDataset, text_corpus
-    from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
-    from vlaos_core.model.tokenizer import Tokenizer
-    from vlaos_core.model.vla import build_vla
-
-    rank = dist.get_rank() if dist.is_initialized() else 0
-    texts, loc_grid = text_corpus(data, data_cfg.validate())
-    model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
-    data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
-                       plans=model_cfg.plans,
-                       visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans).validate()
-    out_dir = Path(out_dir)
-    tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)
-    dataset = DemoDataset(data, data_cfg, tokenizer)
-    budgets = {}
-    for name, given in (("lang", lang_max_len), ("visual", visual_max_len)):
-        labels = getattr(dataset, f"{name}_ids", None)
-        if labels is not None and given is not None and given < labels.shape[1]:
-            raise ValueError(f"--{name}-max-len={given} is shorter than the longest {name} plan label "
-                             f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
-        if given is not None or labels is not None:
-            budgets[f"{name}_max_len"] = given or labels.shape[1]
-    model_cfg = replace(model_cfg, **budgets).validate()
-    image_tokenizer = None
-    if "IF" in model_cfg.plans:
-        # Trained once on the training frames, then frozen.
-        frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
-        tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
-        path = str(image_tokenizer_path or out_dir / "image_tokenizer.pt")
-        image_tokenizer = one_rank_at_a_time(
-            lambda: cached_image_tokenizer(path, frames, tok_cfg, image_tokenizer_steps, seed=seed))
-    torch.manual_seed(seed)
-    model = build_vla(model_cfg, tokenizer, image_tokenizer)
-    if vlm_pretrain:
-        _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank)
-    if rank == 0:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        _save_tokenizer(out_dir / "tokenizer.json", tokenizer)
-    return BuiltRun(model, dataset, tokenizer, model_cfg, data_cfg)
-
-
-def _save_tokenizer(path: Path, tokenizer) -> None:
-    """Write the run's tokenizer; one already there with another vocabulary belongs to another run's
-    checkpoint and is refused, not overwritten."""
-    if path.exists():
-        try:
-            same = json.loads(path.read_text(encoding="utf-8")) == tokenizer.to_dict()
-        except ValueError:
-            same = False
-        if not same:
-            raise ValueError(f"{path} holds another run's tokenizer (other data or plans); expected this run's: "
-                             "use another out_dir (or --overwrite)")
-        return
-    tokenizer.save(path)
-
-
-def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int) -> None:
-    from vlaos_core.model.pretrain import init_from_pretrained
-    from vlaos_core.model.vla import ConfigError
-
-    vlm = getattr(getattr(model, "high", model), "vlm", None)
-    if vlm is None:
-        raise ConfigError(f"VLAConfig.paradigm={model.cfg.paradigm!r}: has no VLM to initialise from the "
-                          "pretrained one; expected one of A, I-I, I-E, H")
-    unknown = sorted(set(settings) - {"source", "steps", "cache_dir"})
-    if unknown or "source" not in settings:
-        raise ValueError(f"vlm_pretrain={settings!r}: expected keys source (demo files), steps, cache_dir")
-    one_rank_at_a_time(lambda: init_from_pretrained(vlm, tokenizer, settings["source"], steps=settings.get("steps"),
-                                                    cache_dir=settings.get("cache_dir"), progress=rank == 0))
-
-
-def main(argv: list[str]) -> int:
-    from vlaos_core.dataset import DatasetConfig
-    from vlaos_core.model.tokenizer import Tokenizer
-    from vlaos_core.model.vla import VLAConfig
-
-    args = _parser().parse_args(argv)
-    rank = 0
-    try:
-        cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, min_lr=args.min_lr,
-                          warmup_steps=args.warmup_steps, weight_decay=args.weight_decay,
-                          grad_clip=args.grad_clip or None, ema=args.ema, bf16=args.bf16, device=args.device,
-                          seed=args.seed, log_every=args.log_every, ckpt_every=args.ckpt_every, out_dir=args.out,
-                          stop_at=args.stop_at, progress=not args.no_progress).validate()
-        _check_paths(args)
-        vlm_overrides = _json_object("--vlm", args.vlm)
-        rank, world = init_distributed(cfg.device)
-        if args.overwrite and rank == 0:
-            for name in RUN_FILES:
-                (Path(args.out) / name).unlink(missing_ok=True)
-        if dist.is_initialized():
-            dist.barrier()   # the other ranks start once rank 0 has cleared the folder
-        views = tuple(v for v in args.views.split(",") if v)
-        data_cfg = DatasetConfig(views=views, action_key=args.action_key, data_fraction=args.data_fraction,
-                                 seed=cfg.seed, tasks=tuple(args.tasks.split(",")) if args.tasks else None)
-        model_cfg = VLAConfig(paradigm=args.paradigm, plans=args.plan, size=args.size, action_loss=args.action_loss,
-                              chunk=args.chunk, n_hist=args.n_hist,
-                              image_size=args.image_size or _first_image_size(args.data[0], views[0]),
-                              dropout=args.dropout, plan_weight=args.plan_weight, action_weight=args.action_weight,
-                              vlm=vlm_overrides)
-        tokenizer_path = Path(args.init_from).parent / "tokenizer.json" if args.init_from else None
-        tokenizer = Tokenizer.load(tokenizer_path) if tokenizer_path and tokenizer_path.exists() else None
-        run = build_run(args.data, model_cfg, data_cfg, args.out, seed=cfg.seed, lang_max_len=args.lang_max_len,
-                        visual_max_len=args.visual_max_len, tokenizer=tokenizer,
-                        image_tokenizer_steps=args.image_tokenizer_steps,
-                        vlm_pretrain={"source": args.vlm_pretrain, "steps": args.vlm_pretrain_steps,
-                                      "cache_dir": args.vlm_pretrain_cache} if args.vlm_pretrain else None)
-        model = run.model
-        if args.init_from:
-            state = evaluated_state(load_checkpoint(args.init_from)[0])
-            model.from_integrated(state) if run.model_cfg.paradigm == "H" else model.load_state_dict(state)
-        result = train(model, run.dataset, cfg)
-    except (ValueError, FloatingPointError) as error:  # ConfigError, DatasetError, DemoFormatError, PathError,
-        print(f"error: {error}", file=sys.stderr)      # a mismatched or unreadable checkpoint, a diverged run
-        return 2
-    finally:
-        if dist.is_initialized():
-            dist.destroy_process_group()
-    if rank == 0:
-        print(json.dumps(asdict(result)))
-    return 0

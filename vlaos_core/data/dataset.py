@@ -1,4 +1,4 @@
-"""Demonstration files (contract 2) -> model batches (contract 3).
+"""Demonstration files (data/demos.py's layout) -> model batches (the layout below).
 
 A `DemoDataset` reads every selected demo of one or more HDF5 files into memory once (uint8 images,
 float32 actions and proprioception, pre-tokenised text), so an item is a few numpy slices and never an
@@ -30,11 +30,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlaos_core.annotate import draw_visual_plan, parse_visual_plan
-from vlaos_core.demos import DemoFile, DemoFormatError
+from vlaos_core.data.demos import DemoFile, DemoFormatError
+from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
+from vlaos_core.spec import PLANS
 
 PROMPT = "What action should the robot take to {instruction}?"
-PLANS = ("L", "V", "IF")
 PLAN_ANNOTATION = {"L": "language", "V": "visual", "IF": "foresight_index"}
 ACTION_KEYS = ("actions", "abs_actions")
 QUANTILES = (0.01, 0.99)
@@ -342,7 +342,7 @@ class DemoDataset(torch.utils.data.Dataset):
         return self.stats.unnormalize_actions(actions)
 
     def get_batch(self, indices, shifts=None) -> dict[str, torch.Tensor]:
-        """Samples `indices` stacked into one contract-3 batch, with vectorised numpy indexing.
+        """Samples `indices` stacked into one batch, with vectorised numpy indexing.
 
         With `cfg.shift > 0` every sample's views are randomly shifted (see `shift_frames`); `shifts`
         int [B, n_views, 2] (dy, dx pixels) sets the shifts instead of drawing them from torch's generator."""

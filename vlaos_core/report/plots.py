@@ -25,12 +25,12 @@ import pandas as pd
 from matplotlib.colors import TwoSlopeNorm
 from matplotlib.patches import Patch
 
-from vlaos_core.findings import MAIN, WHY_GUARDED, guard, select
 from vlaos_core.model.blocks import block_causal_mask
 from vlaos_core.model.vla import VLAConfig
-from vlaos_core.paper_numbers import PAPER
-from vlaos_core.profiles import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES
-from vlaos_core.stats import differences_from, success_summary
+from vlaos_core.report.findings import MAIN, WHY_GUARDED, guard, select
+from vlaos_core.report.paper_numbers import PAPER
+from vlaos_core.report.stats import differences_from, success_summary
+from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES
 
 NAMES = {"A": "VLA-OS-A-S", "DP": "Diffusion Policy", "I-I": "VLA-OS-I-I", "I-E": "VLA-OS-I-E", "H": "VLA-OS-H"}
 COLORS = {"A": "#4c72b0", "DP": "#dd8452", "I-I": "#55a868", "I-E": "#c44e52", "H": "#8172b3"}

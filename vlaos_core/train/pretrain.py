@@ -13,7 +13,7 @@ its vocabulary), the pretraining config and the caption data. The cache holds th
 returned VLM is re-indexed to the caller's tokenizer (rows of shared pieces copied, new pieces freshly
 initialised), so one pretrained VLM serves every downstream vocabulary.
 
-`python -m vlaos_core.model.pretrain --data FILE.hdf5 --size S --steps N` runs it and prints the loss.
+`python -m vlaos_core.train.pretrain --data FILE.hdf5 --size S --steps N` runs it and prints the loss.
 """
 import argparse
 import dataclasses
@@ -28,7 +28,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm import tqdm
 
+from vlaos_core.data.demos import DemoFile
+from vlaos_core.data.visual_plan import loc_token
 from vlaos_core.model.backbone import VLM, VLMConfig, load_vlm, save_vlm
 from vlaos_core.model.tokenizer import Tokenizer
 
@@ -73,7 +76,6 @@ class CaptionSet:
 def describe_frame(names, bboxes, gripper_uv, image_size: int, P: int, rng: np.random.Generator) -> str:
     """One caption: every visible object's centre and box as loc tokens, a relation to the next object
     (image-plane: left/right of, behind/in front of), then the gripper's loc token."""
-    from vlaos_core.annotate import loc_token
 
     visible = [j for j in range(len(names)) if bboxes[j][0] >= 0]
     order = [visible[j] for j in rng.permutation(len(visible))]
@@ -98,7 +100,6 @@ def describe_frame(names, bboxes, gripper_uv, image_size: int, P: int, rng: np.r
 
 def scene_captions(demo_path, frame_stride: int = 2, seed: int = 0) -> CaptionSet:
     """Agentview frames of every demo (every `frame_stride`-th step) with their captions."""
-    from vlaos_core.demos import DemoFile
 
     if frame_stride < 1:
         raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
@@ -169,7 +170,6 @@ def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None
 
     -> (VLM on CPU, the caption Tokenizer, record {"losses": per step, "heldout": localisation_report or None}).
     """
-    from tqdm import tqdm
 
     if data.frames.ndim != 4 or data.frames.shape[1:] != (cfg.image_size, cfg.image_size, 3):
         raise ValueError(f"caption frames must be uint8 [N, {cfg.image_size}, {cfg.image_size}, 3] "
@@ -309,7 +309,7 @@ def init_from_pretrained(vlm: VLM, tokenizer: Tokenizer, source, steps: int | No
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vlaos_core.model.pretrain",
+    parser = argparse.ArgumentParser(prog="python -m vlaos_core.train.pretrain",
                                      description="pretrain (or load the cached) VLM on scene captions")
     parser.add_argument("--data", required=True, help="demo HDF5 with annotations (python -m vlaos_core collect)")
     parser.add_argument("--size", default="S", choices=["S", "B", "M", "L"])

@@ -23,10 +23,10 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from vlaos_core.profiles import PROFILES
-from vlaos_core.results import atomic_write_text, git_commit, machine_info
+from vlaos_core.experiment.profiles import PROFILES
+from vlaos_core.experiment.results import atomic_write_text, git_commit, machine_info
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_PROFILE = "quick"
 
 

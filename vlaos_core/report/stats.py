@@ -37,44 +37,15 @@ beta function (continued fraction) by bisection.
 """
 import math
 from dataclasses import dataclass
-from statistics import NormalDist
 
 import numpy as np
 import pandas as pd
+from scipy import stats as scipy_stats
+
+from vlaos_core.evaluate.metrics import check_confidence, z_for
 
 CLUSTER = "seed"    # the unit of replication
 NOUNS = {"task": "tasks", "plans": "planning sets", "paradigm": "paradigms", "suite": "suites", "size": "sizes"}
-
-
-def z_for(confidence: float) -> float:
-    """Two-sided normal quantile: z_for(0.95) = 1.959964."""
-    _check_confidence(confidence)
-    return NormalDist().inv_cdf(0.5 + confidence / 2)
-
-
-def wilson_interval(successes: int, episodes: int, confidence: float = 0.95,
-                    z: float | None = None) -> tuple[float, float]:
-    """Wilson score interval for `successes` of `episodes` (z from `confidence` unless given): the interval
-    of one run's rate on one task (results.TaskResult); comparisons and Table 1 use the seed model above.
-
-    Unlike the normal (Wald) interval it stays inside [0, 1] and is not degenerate at 0/n or n/n,
-    which is where small-scale success rates often sit.
-    """
-    if episodes < 1 or int(episodes) != episodes:
-        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    if not 0 <= successes <= episodes or int(successes) != successes:
-        raise ValueError(f"successes must be an integer in [0, episodes={episodes}], got {successes!r}")
-    z = z_for(confidence) if z is None else float(z)
-    if z <= 0:
-        raise ValueError(f"z must be > 0, got {z}")
-    p, n = successes / episodes, episodes
-    denominator = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denominator
-    half = z / denominator * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    # At 0/n and n/n the bound is exactly 0 (1); the formula leaves a rounding residue there.
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == episodes else min(1.0, centre + half)
-    return low, high
 
 
 def clopper_pearson(successes: float, episodes: float, confidence: float = 0.95) -> tuple[float, float]:
@@ -82,79 +53,15 @@ def clopper_pearson(successes: float, episodes: float, confidence: float = 0.95)
 
     Bounds: Beta(a/2; k, n - k + 1) and Beta(1 - a/2; k + 1, n - k) quantiles, 0 at k = 0 and 1 at k = n.
     """
-    _check_confidence(confidence)
+    check_confidence(confidence)
     if not episodes > 0:
         raise ValueError(f"episodes must be > 0, got {episodes!r}")
     if not 0 <= successes <= episodes:
         raise ValueError(f"successes must lie in [0, episodes={episodes}], got {successes!r}")
     tail = (1 - confidence) / 2
-    low = 0.0 if successes == 0 else beta_quantile(tail, successes, episodes - successes + 1)
-    high = 1.0 if successes == episodes else beta_quantile(1 - tail, successes + 1, episodes - successes)
+    low = 0.0 if successes == 0 else float(scipy_stats.beta.ppf(tail, successes, episodes - successes + 1))
+    high = 1.0 if successes == episodes else float(scipy_stats.beta.ppf(1 - tail, successes + 1, episodes - successes))
     return low, high
-
-
-def beta_quantile(q: float, a: float, b: float) -> float:
-    """Quantile of the Beta(a, b) distribution: beta_quantile(0.025, 8, 3) = 0.443905."""
-    if not 0 < q < 1 or a <= 0 or b <= 0:
-        raise ValueError(f"beta_quantile needs 0 < q < 1 and a, b > 0, got q={q}, a={a}, b={b}")
-    low, high = 0.0, 1.0
-    while high - low > 1e-15:
-        mid = (low + high) / 2
-        low, high = (mid, high) if _regularised_beta(mid, a, b) < q else (low, mid)
-    return (low + high) / 2
-
-
-def t_quantile(q: float, df: float) -> float:
-    """Quantile of Student's t with `df` degrees of freedom: t_quantile(0.975, 9) = 2.262157."""
-    if not 0 < q < 1:
-        raise ValueError(f"q must be in (0, 1), got {q}")
-    if df <= 0:
-        raise ValueError(f"df must be > 0, got {df}")
-    if q < 0.5:
-        return -t_quantile(1 - q, df)
-    low, high = 0.0, 1.0
-    while _t_cdf(high, df) < q:  # the t tails are heavy (df=1: q=0.9995 -> 636.6); grow the bracket
-        high *= 2
-    while high - low > 1e-12 * high:  # bisection to ~machine precision
-        mid = (low + high) / 2
-        low, high = (mid, high) if _t_cdf(mid, df) < q else (low, mid)
-    return (low + high) / 2
-
-
-def _t_cdf(t: float, df: float) -> float:
-    # P(|T| < |t|), from whichever incomplete-beta argument is not close to 1 (1 - x would lose digits)
-    t2 = t * t
-    if t2 < df:
-        central = _regularised_beta(t2 / (df + t2), 0.5, df / 2)
-    else:
-        central = 1 - _regularised_beta(df / (df + t2), df / 2, 0.5)
-    return 0.5 + 0.5 * central if t >= 0 else 0.5 - 0.5 * central
-
-
-def _regularised_beta(x: float, a: float, b: float) -> float:
-    """I_x(a, b) by the continued fraction (modified Lentz), using the symmetry for fast convergence."""
-    if x <= 0:
-        return 0.0
-    if x >= 1:
-        return 1.0
-    if x > (a + 1) / (a + b + 2):
-        return 1 - _regularised_beta(1 - x, b, a)
-    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log(1 - x)
-    tiny = 1e-300
-    c, d = 1.0, 1 - (a + b) * x / (a + 1)
-    d = 1 / (d if abs(d) > tiny else tiny)
-    fraction = d
-    for m in range(1, 10_000):
-        for numerator in (m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-                          -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1))):
-            d = 1 + numerator * d
-            d = 1 / (d if abs(d) > tiny else tiny)
-            c = 1 + numerator / c
-            c = c if abs(c) > tiny else tiny
-            fraction *= c * d
-        if abs(c * d - 1) < 1e-15:
-            break
-    return math.exp(log_front) * fraction / a
 
 
 def binomial_variance(successes, episodes):
@@ -173,7 +80,7 @@ def seed_interval(values, variances, confidence: float = 0.95):
     the mean is over seeds, and the half-width is max(t_{S-1} * sd / sqrt(S), z * se_episodes) (module
     docstring). With one seed the interval is (-inf, inf).
     """
-    _check_confidence(confidence)
+    check_confidence(confidence)
     values, variances = np.asarray(values, dtype=np.float64), np.asarray(variances, dtype=np.float64)
     if values.shape != variances.shape or values.ndim < 2:
         raise ValueError(f"values and variances need one shape (..., seeds, cells), got {values.shape} and "
@@ -187,7 +94,7 @@ def seed_interval(values, variances, confidence: float = 0.95):
     mean = seed_values.mean(axis=-1)
     if seeds < 2:
         return mean, np.full_like(mean, -np.inf), np.full_like(mean, np.inf)
-    spread = t_quantile(0.5 + confidence / 2, seeds - 1) * seed_values.std(axis=-1, ddof=1) / math.sqrt(seeds)
+    spread = scipy_stats.t.ppf(0.5 + confidence / 2, seeds - 1) * seed_values.std(axis=-1, ddof=1) / math.sqrt(seeds)
     episodes = z_for(confidence) * np.sqrt(seed_variances.sum(axis=-1)) / seeds
     half = np.maximum(spread, episodes)
     return mean, mean - half, mean + half
@@ -203,7 +110,7 @@ def rate_interval(seed_rates, episodes: int, confidence: float = 0.95) -> tuple[
     if seeds < 2:
         return rate, math.nan, math.nan
     seed_variance = float(rates.var(ddof=1)) / seeds
-    shrink = (z_for(confidence) / t_quantile(0.5 + confidence / 2, seeds - 1)) ** 2
+    shrink = (z_for(confidence) / scipy_stats.t.ppf(0.5 + confidence / 2, seeds - 1)) ** 2
     n_eff = episodes if seed_variance == 0 else min(episodes, rate * (1 - rate) / seed_variance * shrink)
     return (rate, *clopper_pearson(rate * n_eff, n_eff, confidence))
 
@@ -376,8 +283,3 @@ def _check_columns(table: pd.DataFrame, columns):
     missing = [c for c in columns if c not in table.columns]
     if missing:
         raise KeyError(f"results table has no column(s) {missing}; it has {sorted(table.columns)}")
-
-
-def _check_confidence(confidence: float):
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")

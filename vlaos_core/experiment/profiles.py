@@ -11,7 +11,7 @@
 - full: the paper's grid (all seven planning sets, four data fractions, four model sizes), three seeds and
   50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
 
-`run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment.py`'s
+`run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment/runner.py`'s
 docstring lists the keys it reads (tasks_per_suite, eval_max_steps, image_size, image_tokenizer_steps, ...).
 
 The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m vlaos_core bench learn`
@@ -48,16 +48,13 @@ only, so quick's success verdicts say "inconclusive" unless the variants differ 
 """
 from dataclasses import dataclass, field
 
-from vlaos_core.results import RunSpec, parse_plans
+from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES, ConfigError, RunSpec, parse_plans
 
 # Training choices shared by every profile (measured by bench learn, see the module docstring).
 RECIPE = {"data": {"action_key": "abs_actions", "shift": 4}, "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
-TABLE1_SUITES = ("spatial", "object", "goal", "long")
-PLANNING_PARADIGMS = ("I-I", "I-E", "H")
-ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")
 
 
-class UnknownProfileError(ValueError):
+class UnknownProfileError(ConfigError):
     """No profile of that name."""
 
 

@@ -1,6 +1,6 @@
 """One RunSpec -> one ResultRecord: demos, model, training, closed-loop evaluation, inference latency.
 
-    from vlaos_core.experiment import run_specs
+    from vlaos_core.experiment.runner import run_specs
     records, table = run_specs(profile.representation_grid(), "quick", root="runs")
 
 Layout under `root`:
@@ -25,7 +25,7 @@ planning losses and trains the low level on ground-truth plans, both in one run 
 the low level reads carries a gradient back into the high level (vla.py detaches it).
 
 Pretrained VLM. `spec.pretrained_vlm` names a caption-pretrained VLM in `root/cache/vlm` (the paper's
-LLaVA stage, model/pretrain.py); the run's VLM (H: the high level's, unless it comes from the integrated
+LLaVA stage, train/pretrain.py); the run's VLM (H: the high level's, unless it comes from the integrated
 model) starts from it. `prepare_pretrained_vlm` trains it once per size on the `pretrain` suite and returns
 its id, the cache file's name, which carries the hash of its config, pretraining config and caption data:
 so that hash is part of every dependent spec's config hash. `run_specs` fills it in for every spec with a VLM
@@ -56,11 +56,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vlaos_core.profiles import Profile, get_profile
-from vlaos_core.results import ResultRecord, ResultStore, RunSpec, SpecError, TaskResult, records_table, \
-    run_experiment
-from vlaos_core.train import (IMAGE_TOKENIZER_STEPS, TrainConfig, as_plain, build_run, evaluated_state,
-                              load_checkpoint, load_weights, train)
+from vlaos_core.data.collect import CollectionMismatch, collect
+from vlaos_core.data.dataset import DatasetConfig, observation_batch
+from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
+from vlaos_core.experiment.profiles import Profile, get_profile
+from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
+from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.model.vla import Policy, VLAConfig, vlm_config
+from vlaos_core.sim import EnvConfig, get_suite, make_env
+from vlaos_core.spec import ConfigError, RunSpec
+from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
+from vlaos_core.train.pretrain import PretrainConfig, cache_path, init_from_file, pretrained_vlm, scene_captions
+from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, load_checkpoint, load_weights, train
 
 DEMO_SEED = 0
 EVAL_SEED = 10_000
@@ -114,13 +121,10 @@ def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: 
 def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="runs", progress: bool = True) -> str:
     """Caption-pretrain the VLM of `size` on the pretrain suite (settings: demos_per_task, steps), once: the
     result is cached in root/cache/vlm. Returns its id (the cache file's stem, "<size>-<hash>")."""
-    from vlaos_core.model.pretrain import PretrainConfig, cache_path, pretrained_vlm, scene_captions
-    from vlaos_core.model.vla import VLAConfig, vlm_config
-    from vlaos_core.sim import get_suite
 
     unknown = sorted(set(settings) - {"demos_per_task", "steps"})
     if unknown:
-        raise SpecError(f"vlm_pretrain has unknown key(s) {unknown}; expected demos_per_task, steps")
+        raise ConfigError(f"vlm_pretrain has unknown key(s) {unknown}; expected demos_per_task, steps")
     root = Path(root)
     source = demo_file("pretrain", get_suite("pretrain"), settings.get("demos_per_task", 5), image_size,
                        root / "data", progress)
@@ -133,9 +137,6 @@ def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="run
 
 def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain: bool = False) -> ResultRecord:
     """Collect (or reuse) the demos, train (resuming a checkpoint unless `retrain`), evaluate, time inference."""
-    from vlaos_core.dataset import DatasetConfig
-    from vlaos_core.model.vla import VLAConfig
-    from vlaos_core.sim import EnvConfig
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
     if not isinstance(profile, Profile):
@@ -213,8 +214,6 @@ def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir,
               noise: float = 0.0) -> Path:
     """The annotated demo file of these tasks (`noise`: DART noise, demos.record_demo): reused when it was
     collected with these settings (demos.collect decides), collected again otherwise."""
-    from vlaos_core.demos import CollectionMismatch, collect
-    from vlaos_core.sim import EnvConfig
 
     suffix = f"-noise{noise:g}" if noise else ""
     path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px{suffix}.hdf5"
@@ -234,8 +233,6 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     """(ms per action chunk, ms of it spent planning) at batch 1 on one real observation of `task`: the
     median of LATENCY_CALLS predict_chunk calls after a warm-up. Planning time is the model's own timing
     breakdown (vla.py's last_timing); a model that reports none (DP) does not plan."""
-    from vlaos_core.dataset import observation_batch
-    from vlaos_core.sim import make_env
 
     env = make_env(task, config)
     try:
@@ -263,7 +260,6 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
 def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> dict:
     """The trained integrated model H's high level starts from: the H_SOURCE spec with the same plans, size,
     seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
-    from vlaos_core.model.tokenizer import Tokenizer
 
     source = dataclasses.replace(spec, paradigm=H_SOURCE)
     store = ResultStore(Path(root) / profile.name / "results")
@@ -279,11 +275,10 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> 
 
 def init_pretrained_vlm(run, vlm_id: str, root, who: str) -> Path:
     """Start the run's VLM (H: the high level's) from the cached pretrained VLM `vlm_id`; returns its file."""
-    from vlaos_core.model.pretrain import init_from_file
 
     path = Path(root) / "cache" / "vlm" / f"{vlm_id}.pt"
     if not path.is_file():
-        raise SpecError(f"{who}: pretrained VLM {vlm_id!r} is not in {path.parent}; make it "
+        raise ConfigError(f"{who}: pretrained VLM {vlm_id!r} is not in {path.parent}; make it "
                         "with experiment.prepare_pretrained_vlm (run_specs does when the profile sets vlm_pretrain)")
     init_from_file(getattr(run.model, "high", run.model).vlm, run.tokenizer, path)
     return path
@@ -291,8 +286,6 @@ def init_pretrained_vlm(run, vlm_id: str, root, who: str) -> Path:
 
 def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: dict,
               progress: bool) -> list[TaskResult]:
-    from vlaos_core.evaluate import episodes_frame, evaluate
-    from vlaos_core.model.vla import Policy
 
     policy = Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views,
                     action_key=run.data_cfg.action_key, **policy_options)
@@ -308,11 +301,10 @@ def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: di
 
 def _tasks(spec: RunSpec) -> list:
     """The spec's tasks; every spec setting this module cannot run is rejected here, before any work."""
-    from vlaos_core.sim import get_suite
 
     unknown = sorted(set(spec.extra) - set(EXTRA_KEYS))
     if unknown:
-        raise SpecError(f"{spec.label()}: unknown extra key(s) {unknown}; run_spec reads {list(EXTRA_KEYS)}")
+        raise ConfigError(f"{spec.label()}: unknown extra key(s) {unknown}; run_spec reads {list(EXTRA_KEYS)}")
     if spec.protocol != "multitask":
         raise NotImplementedError(f"{spec.label()}: protocol {spec.protocol!r} (sequential fine-tuning) is not "
                                   "run by experiment.run_spec, which trains one multitask model")
@@ -320,17 +312,17 @@ def _tasks(spec: RunSpec) -> list:
         raise NotImplementedError(f"{spec.label()}: planning_pretrain=True is not run by experiment.run_spec yet")
     image_size = spec.extra.get("image_size", DEFAULT_IMAGE_SIZE)
     if isinstance(image_size, bool) or not isinstance(image_size, int):
-        raise SpecError(f"{spec.label()}: extra['image_size'] must be an integer number of pixels, got {image_size!r}")
+        raise ConfigError(f"{spec.label()}: extra['image_size'] must be an integer number of pixels, got {image_size!r}")
     max_steps = spec.extra.get("eval_max_steps")
     if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
-        raise SpecError(f"{spec.label()}: extra['eval_max_steps'] must be None or an integer >= 1, got {max_steps!r}")
+        raise ConfigError(f"{spec.label()}: extra['eval_max_steps'] must be None or an integer >= 1, got {max_steps!r}")
     if 2 * spec.demos_per_task > EVAL_SEED - DEMO_SEED:
-        raise SpecError(f"{spec.label()}: demos_per_task={spec.demos_per_task} would reach the evaluation seeds "
+        raise ConfigError(f"{spec.label()}: demos_per_task={spec.demos_per_task} would reach the evaluation seeds "
                         f"(from {EVAL_SEED}); expected at most {(EVAL_SEED - DEMO_SEED) // 2}")
     tasks = get_suite(spec.suite)   # UnknownTaskError (a ValueError) lists the valid suites
     n = spec.extra.get("tasks_per_suite")
     if n is not None and (isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(tasks)):
-        raise SpecError(f"{spec.label()}: extra['tasks_per_suite'] must be None or an integer in [1, {len(tasks)}] "
+        raise ConfigError(f"{spec.label()}: extra['tasks_per_suite'] must be None or an integer in [1, {len(tasks)}] "
                         f"(suite {spec.suite!r} has {len(tasks)} tasks), got {n!r}")
     return tasks[:n]
 
@@ -339,11 +331,11 @@ def _perturbations(spec: RunSpec) -> dict:
     given = spec.extra.get("perturbations")
     if spec.eval_perturbations == "none":
         if given:
-            raise SpecError(f"{spec.label()}: extra['perturbations'] is set but eval_perturbations is 'none'; "
+            raise ConfigError(f"{spec.label()}: extra['perturbations'] is set but eval_perturbations is 'none'; "
                             "name the set in eval_perturbations (e.g. 'all')")
         return {}
     if not isinstance(given, dict) or not given:
-        raise SpecError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} needs "
+        raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} needs "
                         "extra['perturbations'] = {factor: strength in [0, 1]} (factors: sim.PERTURBATIONS)")
     return given
 
@@ -352,11 +344,11 @@ def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
     """extra[key] as keyword arguments of config_class, refusing unknown fields and those the spec sets."""
     given = extra.get(key, {})
     if not isinstance(given, dict):
-        raise SpecError(f"extra[{key!r}] must be a dict of {config_class.__name__} fields, got {given!r}")
+        raise ConfigError(f"extra[{key!r}] must be a dict of {config_class.__name__} fields, got {given!r}")
     known = {f.name for f in fields(config_class)} - set(reserved)
     bad = sorted(set(given) - known)
     if bad:
-        raise SpecError(f"extra[{key!r}] has field(s) {bad} that are unknown or set by the spec itself; "
+        raise ConfigError(f"extra[{key!r}] has field(s) {bad} that are unknown or set by the spec itself; "
                         f"expected {config_class.__name__} fields among {sorted(known)}")
     return given
 
@@ -364,7 +356,7 @@ def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
 def _policy_options(spec: RunSpec) -> dict:
     given = spec.extra.get("policy", {})
     if not isinstance(given, dict) or set(given) - set(POLICY_OPTIONS):
-        raise SpecError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among {POLICY_OPTIONS}")
+        raise ConfigError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among {POLICY_OPTIONS}")
     return given
 
 

@@ -14,12 +14,12 @@ import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
-from vlaos_core.findings import Verdict, write_findings_md
-from vlaos_core.profiles import Profile, get_profile
-from vlaos_core.results import atomic_write_text
-from vlaos_core.viz import save_figure
+from vlaos_core.experiment.profiles import Profile, get_profile
+from vlaos_core.experiment.results import atomic_write_text
+from vlaos_core.report.findings import Verdict, write_findings_md
+from vlaos_core.report.viz import save_figure
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def _show(path: Path):

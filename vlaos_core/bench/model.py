@@ -1,7 +1,7 @@
 """`python -m vlaos_core bench model [--json]`: parameter counts, training and inference speed per paradigm.
 
 For every paradigm (A, I-I, I-E, H) and planning set (L, V, IF, L+V+IF) at one size, on synthetic batches
-shaped like the kit's data (contract 3; plan texts shaped like the annotator's, so sequence lengths are real):
+shaped like the kit's batches (data/dataset.py; plan texts shaped like the annotator's, so sequence lengths are real):
   - trainable parameters per part and each head's ratio to the VLM (the paper keeps each head near 5%);
   - training samples/s over a few AdamW steps (the fastest step: the machine may be shared), and the FLOPs of one step (torch's FlopCounterMode), hence the
     achieved GFLOP/s and its fraction of the machine's peak, measured in the same run by timed large fp32 and
@@ -19,61 +19,11 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
-from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.model.samples import SAMPLE_LANGUAGE, SAMPLE_VISUAL, inference_inputs, sample_tokenizer, synthetic_batch
 from vlaos_core.model.vla import PLAN_NAMES, VLAConfig, build_vla, head_ratios, param_counts
 
 VARIANTS = [("A", ())] + [(p, plans) for p in ("I-I", "I-E", "H")
                           for plans in (("L",), ("V",), ("IF",), ("L", "V", "IF"))]
-
-# One step of a two-subtask task, in the annotator's formats (vlaos_core.annotate).
-SAMPLE_INSTRUCTION = "put the red cube in the bowl then close the drawer"
-SAMPLE_LANGUAGE = (
-    "TASK: Put the red cube in the bowl then close the drawer. PLAN: 1. Pick up the red cube and place it in "
-    "the bowl. 2. Close the drawer. 3. Stop. VISIBLE OBJECTS: red cube [12, 30, 18, 36], bowl [40, 28, 52, 40], "
-    "cabinet [2, 4, 30, 26] SUBTASK REASONING: The red cube has to be in the bowl before the drawer is closed. "
-    "SUBTASK: Pick up the red cube and place it in the bowl. MOVE REASONING: Moving left to reach the red cube. "
-    "MOVE: move left. GRIPPER POSITION: [" + ", ".join(str(30 - i // 2) for i in range(32)) + "]")
-SAMPLE_VISUAL = (
-    "VISUAL OBJECT BBOXES: red cube <loc_115><loc_148>, bowl <loc_122><loc_173>, cabinet <loc_16><loc_103> "
-    "VISUAL EE FLOW: " + "".join(f"<loc_{120 - i}>" for i in range(16)) +
-    " VISUAL AFFORDANCE: <loc_131><loc_132><loc_147><loc_148>")
-
-
-def sample_tokenizer(loc_grid: int = 16) -> Tokenizer:
-    prompt = f"What action should the robot take to {SAMPLE_INSTRUCTION}?"
-    return Tokenizer.fit([prompt, SAMPLE_LANGUAGE, SAMPLE_VISUAL], loc_grid=loc_grid)
-
-
-def synthetic_batch(cfg: VLAConfig, tokenizer: Tokenizer, batch_size: int, seed: int = 0,
-                    instruction: str = SAMPLE_INSTRUCTION, language: str = SAMPLE_LANGUAGE,
-                    visual: str = SAMPLE_VISUAL) -> dict:
-    """A contract-3 batch: random images/proprio/actions, the given texts, every planning target cfg needs."""
-    from vlaos_core.annotate import draw_visual_plan, parse_visual_plan
-
-    g = torch.Generator().manual_seed(seed)
-    b, s = batch_size, cfg.image_size
-    text_ids, text_mask = tokenizer.encode_batch([f"What action should the robot take to {instruction}?"] * b)
-    actions = torch.rand(b, cfg.chunk, 5, generator=g) * 2 - 1
-    action_is_pad = torch.zeros(b, cfg.chunk, dtype=torch.bool)
-    action_is_pad[: b // 2, cfg.chunk - cfg.chunk // 4:] = True   # half the rows end inside the chunk
-    batch = {"images": torch.rand(b, cfg.n_hist, cfg.n_views, 3, s, s, generator=g),
-             "proprio": torch.randn(b, cfg.n_hist, 5, generator=g).clamp(-1, 1),
-             "text_ids": text_ids, "text_mask": text_mask, "actions": actions, "action_is_pad": action_is_pad}
-    if "L" in cfg.plans:
-        batch["lang_ids"], batch["lang_mask"] = tokenizer.encode_batch([language] * b, cfg.lang_max_len)
-    if "V" in cfg.plans:
-        batch["visual_ids"], batch["visual_mask"] = tokenizer.encode_batch([visual] * b, cfg.visual_max_len)
-        drawn = draw_visual_plan(parse_visual_plan(visual, cfg.loc_grid), s, cfg.loc_grid)
-        batch["visual_plan_image"] = torch.from_numpy(drawn).permute(2, 0, 1).float().div(255).expand(b, -1, -1, -1)
-    if "IF" in cfg.plans:
-        batch["goal_image"] = torch.rand(b, 3, s, s, generator=g)
-    return batch
-
-
-def observation_batch(batch: dict) -> dict:
-    """What inference sees: the batch without its training targets."""
-    return {k: batch[k] for k in ("images", "proprio", "text_ids", "text_mask")}
-
 
 def to_device(batch: dict, device) -> dict:
     return {k: v.to(device) for k, v in batch.items()}
@@ -135,7 +85,7 @@ def bench_variant(paradigm, plans, args, tokenizer, device) -> dict:
     step_s = min(step_times)
 
     model.eval()
-    obs = observation_batch(to_device(synthetic_batch(cfg, tokenizer, 1), device))
+    obs = inference_inputs(to_device(synthetic_batch(cfg, tokenizer, 1), device))
     full_length = {"stop_at_eos": False}
     infer_flops = count_flops(lambda: model.predict_chunk(obs, **full_length))
     timings = []

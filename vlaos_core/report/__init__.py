@@ -1,0 +1,12 @@
+"""Reporting: from records to the paper's tables, figures and findings.
+
+    stats.py          paired differences over seeds, intervals and the verdict guards
+    findings.py       the paper's findings as claims over records, each with a verdict and its statistic
+    plots.py          Tables 1-2 and their figures
+    viz.py            contact sheets and annotation overlays (`python -m vlaos_core figures`)
+    paper_numbers.py  the paper's own numbers, labelled as such wherever they appear
+    notebook.py       what a notebook cell calls
+    reproduce.py      the main job: run the notebooks top to bottom (`python -m vlaos_core reproduce`)
+
+May import every stage before it.
+"""

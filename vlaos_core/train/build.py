@@ -1,0 +1,128 @@
+"""What one training run trains: the model and the dataset built from demo files, configs resolved from the data.
+
+`build_run` is shared by `python -m vlaos_core train` (train/cli.py) and the experiment runner: the model
+config decides chunk, history, image size and plans, the dataset config the views and demos, the annotations
+the loc grid; the IF image tokenizer and the caption-pretrained VLM are trained once and cached.
+"""
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+
+from vlaos_core.data.dataset import DemoDataset, text_corpus
+from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
+from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.model.vla import build_vla
+from vlaos_core.spec import ConfigError
+from vlaos_core.train.pretrain import init_from_pretrained
+
+IMAGE_TOKENIZER_STEPS = 300           # training steps of the frozen IF image tokenizer
+
+
+@dataclass
+class BuiltRun:
+    """What `build_run` returns: a fresh model, its dataset and the configs as resolved from the data."""
+    model: torch.nn.Module
+    dataset: object          # DemoDataset
+    tokenizer: object        # Tokenizer
+    model_cfg: object        # VLAConfig: loc grid, number of views and plan budgets filled in
+    data_cfg: object         # DatasetConfig: the model's chunk, history, image size and plans
+
+
+def one_rank_at_a_time(make):
+    """make() on rank 0 first, then on each other rank in turn: rank 0 trains and caches what the others then
+    load (the IF tokenizer, the pretrained VLM). A plain call outside torchrun."""
+    rank, world = (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
+    result = None
+    for turn in range(world):
+        if turn == rank:
+            result = make()
+        if world > 1:
+            dist.barrier()
+    return result
+
+
+def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: int | None = None,
+              visual_max_len: int | None = None, tokenizer=None,
+              image_tokenizer_steps: int = IMAGE_TOKENIZER_STEPS,
+              image_tokenizer_path=None, vlm_pretrain: dict | None = None) -> BuiltRun:
+    """The model and dataset of one training run on demo file(s) `data` (what `python -m vlaos_core train`
+    and `experiment.run_spec` both train).
+
+    The model config is the authority on chunk, n_hist, image_size and plans (copied into the dataset
+    config); the dataset config on views (n_views) and which demos; the annotations on the loc grid. Plan
+    budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
+    the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF
+    image tokenizer is trained once on the training frames and cached at `image_tokenizer_path` (default
+    out_dir/image_tokenizer.pt; runs that pass one path share it while their frames, steps and seed match;
+    under torchrun rank 0 trains it, the others then read its cache). Weights are seeded by `seed`,
+    identical on every rank and every resume. `vlm_pretrain` = {"source": demo file(s) with annotations,
+    "steps": N, "cache_dir": folder}: the VLM (H: the high level's) starts from the caption-pretrained VLM of
+    its size (the paper's LLaVA stage, `train/pretrain.py`), trained once and cached. Rank 0 writes
+    out_dir/tokenizer.json. Raises ValueError (ConfigError, DatasetError, DemoFormatError) naming the bad field.
+    """
+    rank = dist.get_rank() if dist.is_initialized() else 0
+    texts, loc_grid = text_corpus(data, data_cfg.validate())
+    model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
+    data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
+                       plans=model_cfg.plans,
+                       visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans).validate()
+    out_dir = Path(out_dir)
+    tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)
+    dataset = DemoDataset(data, data_cfg, tokenizer)
+    budgets = {}
+    for name, given in (("lang", lang_max_len), ("visual", visual_max_len)):
+        labels = getattr(dataset, f"{name}_ids", None)
+        if labels is not None and given is not None and given < labels.shape[1]:
+            raise ValueError(f"--{name}-max-len={given} is shorter than the longest {name} plan label "
+                             f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
+        if given is not None or labels is not None:
+            budgets[f"{name}_max_len"] = given or labels.shape[1]
+    model_cfg = replace(model_cfg, **budgets).validate()
+    image_tokenizer = None
+    if "IF" in model_cfg.plans:
+        # Trained once on the training frames, then frozen.
+        frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
+        tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
+        path = str(image_tokenizer_path or out_dir / "image_tokenizer.pt")
+        image_tokenizer = one_rank_at_a_time(
+            lambda: cached_image_tokenizer(path, frames, tok_cfg, image_tokenizer_steps, seed=seed))
+    torch.manual_seed(seed)
+    model = build_vla(model_cfg, tokenizer, image_tokenizer)
+    if vlm_pretrain:
+        _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank)
+    if rank == 0:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        _save_tokenizer(out_dir / "tokenizer.json", tokenizer)
+    return BuiltRun(model, dataset, tokenizer, model_cfg, data_cfg)
+
+
+def _save_tokenizer(path: Path, tokenizer) -> None:
+    """Write the run's tokenizer; one already there with another vocabulary belongs to another run's
+    checkpoint and is refused, not overwritten."""
+    if path.exists():
+        try:
+            same = json.loads(path.read_text(encoding="utf-8")) == tokenizer.to_dict()
+        except ValueError:
+            same = False
+        if not same:
+            raise ValueError(f"{path} holds another run's tokenizer (other data or plans); expected this run's: "
+                             "use another out_dir (or --overwrite)")
+        return
+    tokenizer.save(path)
+
+
+def _init_vlm_from_pretrained(model, tokenizer, settings: dict, rank: int) -> None:
+    vlm = getattr(getattr(model, "high", model), "vlm", None)
+    if vlm is None:
+        raise ConfigError(f"VLAConfig.paradigm={model.cfg.paradigm!r}: has no VLM to initialise from the "
+                          "pretrained one; expected one of A, I-I, I-E, H")
+    unknown = sorted(set(settings) - {"source", "steps", "cache_dir"})
+    if unknown or "source" not in settings:
+        raise ValueError(f"vlm_pretrain={settings!r}: expected keys source (demo files), steps, cache_dir")
+    one_rank_at_a_time(lambda: init_from_pretrained(vlm, tokenizer, settings["source"], steps=settings.get("steps"),
+                                                    cache_dir=settings.get("cache_dir"), progress=rank == 0))
+
+
