@@ -15,13 +15,12 @@ from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train import trainer
 
 PROFILE = get_profile("smoke")
-TINY = {"tasks_per_suite": 1, "eval_max_steps": 10, "image_size": 32}
+TINY = dict(tasks_per_suite=1, eval_max_steps=10, image_size=32)
 
 
 def tiny_spec(paradigm="A", plans=(), **overrides) -> RunSpec:
-    budget = dict(train_steps=2, batch_size=4, demos_per_task=2, episodes_per_task=1)
-    extra = {**TINY, **overrides.pop("extra", {})}
-    return PROFILE.spec("spatial", paradigm, plans, extra=extra, **{**budget, **overrides})
+    budget = dict(train_steps=2, batch_size=4, demos_per_task=2, episodes_per_task=1, **TINY)
+    return PROFILE.spec("spatial", paradigm, plans, **{**budget, **overrides})
 
 
 class TrainSpy:
@@ -111,15 +110,19 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, m
 
 def test_bad_specs_fail_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="unknown suite 'kitchen'.*valid suites: spatial"):
-        run_spec(RunSpec(suite="kitchen", paradigm="A", extra=TINY), PROFILE, root=tmp_path)
+        run_spec(RunSpec(suite="kitchen", paradigm="A", **TINY), PROFILE, root=tmp_path)
     with pytest.raises(ConfigError, match=r"unknown extra key\(s\) \['image_px'\]"):
         run_spec(tiny_spec(extra={"image_px": 32}), PROFILE, root=tmp_path)
-    with pytest.raises(ConfigError, match=r"tasks_per_suite'\] must be None or an integer in \[1, 10\]"):
-        run_spec(tiny_spec(extra={"tasks_per_suite": 11}), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"tasks_per_suite=11: expected None or an integer in \[1, 10\]"):
+        run_spec(tiny_spec(tasks_per_suite=11), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"image_size must be an integer number of pixels >= 8, got '32'"):
+        tiny_spec(image_size="32")
     with pytest.raises(ConfigError, match=r"extra\['model'\] has field\(s\) \['paradigm'\]"):
         run_spec(tiny_spec(extra={"model": {"paradigm": "H"}}), PROFILE, root=tmp_path)
-    with pytest.raises(ConfigError, match="eval_perturbations='all' needs extra"):
+    with pytest.raises(ConfigError, match=r"eval_perturbations='all' with perturbations=\{\}: expected a non-empty"):
         run_spec(tiny_spec(eval_perturbations="all"), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"eval_perturbations='none' with perturbations=\{'lighting': 0.5\}"):
+        run_spec(tiny_spec(perturbations={"lighting": 0.5}), PROFILE, root=tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -303,6 +303,6 @@ def test_profile_grids_are_paired_run_specs():
     assert {(s.suite, s.paradigm) for s in sanity} == {(x, p) for x in quick.suites for p in ("A", "DP")}
     one = quick.spec("goal", "H", "IF+L", seed=5, data_fraction=0.4, extra={"lr": 1e-3})
     assert (one.plans, one.seed, one.data_fraction, one.extra["lr"]) == (("L", "IF"), 5, 0.4, 1e-3)
-    assert one.extra["image_size"] == quick.run_extra["image_size"]
+    assert (one.image_size, one.tasks_per_suite) == (quick.image_size, quick.tasks_per_suite)
     smoke_spec = get_profile("smoke").spec("long", "A")
     assert smoke_spec.config_hash() != quick.spec("long", "A").config_hash()

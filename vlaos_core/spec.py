@@ -19,7 +19,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
-SCHEMA_VERSION = 2                 # 2: RunSpec.pretrained_vlm
+SCHEMA_VERSION = 3                 # 2: RunSpec.pretrained_vlm; 3: typed image_size, tasks_per_suite, eval_max_steps, perturbations
 PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
 PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
 SIZES = ("S", "B", "M", "L")
@@ -69,6 +69,11 @@ class RunSpec:
     batch_size: int = 32
     demos_per_task: int = 50
     episodes_per_task: int = 20
+    # what every run reads about its data and evaluation
+    image_size: int = 64               # camera resolution in pixels (both views)
+    tasks_per_suite: int | None = None     # train and evaluate on the suite's first N tasks (None: all)
+    eval_max_steps: int | None = None      # cap on an evaluation episode's control steps (None: the task's own)
+    perturbations: dict = field(default_factory=dict)   # {factor: strength} at evaluation only (eval_perturbations names the set)
     # study switches the findings select on (module docstring)
     planning_pretrain: bool = False
     eval_perturbations: str = "none"
@@ -107,12 +112,20 @@ class RunSpec:
             value, lowest = getattr(self, name), 0 if name == "seed" else 1
             if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
                 raise ConfigError(f"{name} must be an integer >= {lowest}, got {value!r}")
+        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or self.image_size < 8:
+            raise ConfigError(f"image_size must be an integer number of pixels >= 8, got {self.image_size!r}")
+        for name in ("tasks_per_suite", "eval_max_steps"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+                raise ConfigError(f"{name} must be None or an integer >= 1, got {value!r}")
+        if not isinstance(self.perturbations, dict):
+            raise ConfigError(f"perturbations must be a dict {{factor: strength}}, got {type(self.perturbations).__name__}")
         if not isinstance(self.extra, dict):
             raise ConfigError(f"extra must be a dict, got {type(self.extra).__name__}")
         try:
-            json.dumps(self.extra, allow_nan=False)
+            json.dumps([self.extra, self.perturbations], allow_nan=False)
         except (TypeError, ValueError) as error:
-            raise ConfigError(f"extra must be JSON-serialisable (str keys, finite numbers): {error}") from None
+            raise ConfigError(f"extra and perturbations must be JSON-serialisable (str keys, finite numbers): {error}") from None
 
     def __hash__(self):
         return hash(self.config_hash())

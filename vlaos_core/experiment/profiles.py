@@ -12,7 +12,7 @@
   50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
 
 `run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment/runner.py`'s
-docstring lists the keys it reads (tasks_per_suite, eval_max_steps, image_size, image_tokenizer_steps, ...).
+docstring lists the keys it reads (image_tokenizer_steps, model, train, data, policy, demo_noise).
 
 The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m vlaos_core bench learn`
 (figures/learning/, its README has the commands): A-S on the first two `goal` tasks, 50 demos each, 40
@@ -73,6 +73,9 @@ class Profile:
     model_sizes: tuple[str, ...]          # model-scalability figure
     suites: tuple[str, ...] = TABLE1_SUITES
     paradigms: tuple[str, ...] = PLANNING_PARADIGMS
+    image_size: int = 64                  # camera resolution of every run
+    tasks_per_suite: int | None = None    # each suite's first N tasks (None: all)
+    eval_max_steps: int | None = None     # cap on an evaluation episode (None: the task's own budget)
     n_envs: int = 8                       # environments evaluated in lockstep
     notebook_minutes: float = 30.0        # target wall time of one notebook on the reference machine
     run_extra: dict = field(default_factory=dict)
@@ -91,7 +94,9 @@ class Profile:
         """A RunSpec with this profile's budget; `overrides` set any other RunSpec field."""
         extra = {**self.run_extra, **overrides.pop("extra", {})}
         budget = dict(size=self.size, train_steps=self.train_steps, batch_size=self.batch_size,
-                      demos_per_task=self.demos_per_task, episodes_per_task=self.episodes_per_task)
+                      demos_per_task=self.demos_per_task, episodes_per_task=self.episodes_per_task,
+                      image_size=self.image_size, tasks_per_suite=self.tasks_per_suite,
+                      eval_max_steps=self.eval_max_steps)
         budget.update(overrides)
         return RunSpec(suite=suite, paradigm=paradigm, plans=parse_plans(plans),
                        seed=self.seeds[0] if seed is None else seed, extra=extra, **budget)
@@ -119,20 +124,19 @@ PROFILES = {
         name="smoke", description="CI: every notebook end to end in about two minutes; numbers mean nothing",
         seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
         plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
-        notebook_minutes=2.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": 20, "image_size": 32,
-                                           "image_tokenizer_steps": 20, **RECIPE}),
+        notebook_minutes=2.0, image_size=32, tasks_per_suite=2, eval_max_steps=20,
+        run_extra={"image_tokenizer_steps": 20, **RECIPE}),
     "quick": Profile(
         name="quick", description="laptop CPU: notebook 00 in about an hour on one core",
         seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=200, batch_size=64, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=60.0, run_extra={"tasks_per_suite": 2, "eval_max_steps": None, "image_size": 64,
-                                            "image_tokenizer_steps": 100, **RECIPE}),
+        notebook_minutes=60.0, tasks_per_suite=2, run_extra={"image_tokenizer_steps": 100, **RECIPE}),
     "full": Profile(
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
         seeds=(0, 1, 2), episodes_per_task=50, demos_per_task=50, train_steps=20_000, batch_size=64, size="S",
         plan_sets=ALL_PLAN_SETS, data_fractions=(0.1, 0.4, 0.7, 1.0), model_sizes=("S", "B", "M", "L"),
         notebook_minutes=24 * 60.0,
-        run_extra={"tasks_per_suite": None, "eval_max_steps": None, "image_size": 64, **RECIPE}),
+        run_extra=RECIPE),
 }
 
 

@@ -31,12 +31,8 @@ its id, the cache file's name, which carries the hash of its config, pretraining
 so that hash is part of every dependent spec's config hash. `run_specs` fills it in for every spec with a VLM
 when the profile sets `vlm_pretrain`.
 
+The spec's typed fields (image_size, tasks_per_suite, eval_max_steps, perturbations) say what every run reads;
 `spec.extra` keys read here (all part of the config hash):
-    image_size       camera resolution in pixels (default 64)
-    tasks_per_suite  train and evaluate on the suite's first N tasks (None: all)
-    eval_max_steps   cap on an evaluation episode's control steps (None: the task's own budget)
-    perturbations    {factor: strength} applied at evaluation only; required when eval_perturbations is
-                     not "none" (its label names the set, e.g. "all")
     image_tokenizer_steps  training steps of the IF image tokenizer (default train.IMAGE_TOKENIZER_STEPS)
     demo_noise       DART noise of the demonstrations (demos.record_demo; default 0)
     model            VLAConfig overrides besides the spec's own fields, e.g. {"chunk": 4, "vlm": {"n_layers": 2}}
@@ -72,9 +68,7 @@ from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, loa
 DEMO_SEED = 0
 EVAL_SEED = 10_000
 LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
-DEFAULT_IMAGE_SIZE = 64
-EXTRA_KEYS = ("image_size", "tasks_per_suite", "eval_max_steps", "perturbations", "image_tokenizer_steps", "model",
-              "train", "data", "policy", "demo_noise")
+EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at")
@@ -109,10 +103,9 @@ def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: 
     out = []
     for spec in specs:
         if spec.paradigm != "DP" and not spec.pretrained_vlm:
-            image_size = spec.extra.get("image_size", DEFAULT_IMAGE_SIZE)
-            key = (spec.size, image_size)
+            key = (spec.size, spec.image_size)
             if key not in ids:
-                ids[key] = prepare_pretrained_vlm(spec.size, image_size, profile.vlm_pretrain, root, progress)
+                ids[key] = prepare_pretrained_vlm(spec.size, spec.image_size, profile.vlm_pretrain, root, progress)
             spec = dataclasses.replace(spec, pretrained_vlm=ids[key])
         out.append(spec)
     return out
@@ -144,8 +137,8 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     root = Path(root)
     tasks = _tasks(spec)   # before anything is written: an unknown suite fails here
     extra = spec.extra
-    image_size = extra.get("image_size", DEFAULT_IMAGE_SIZE)
-    eval_env = EnvConfig(image_size=image_size, perturbations=_perturbations(spec))
+    image_size = spec.image_size
+    eval_env = EnvConfig(image_size=image_size, perturbations=spec.perturbations)
     model_cfg = VLAConfig(paradigm=spec.paradigm, plans=spec.plans, size=spec.size, action_loss=spec.action_loss,
                           image_size=image_size, **_overrides(extra, "model", VLAConfig, SPEC_MODEL_FIELDS))
     policy_options = _policy_options(spec)
@@ -192,7 +185,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     seconds_per_step = statistics.median(train_cfg.batch_size / line["samples_per_s"] for line in log)
     losses = {f"train_{k}": v for k, v in log[-1].items() if k not in ("step", "epoch", "lr", "samples_per_s")}
     eval_cfg = {"seed": EVAL_SEED, "episodes_per_task": spec.episodes_per_task, "n_envs": profile.n_envs,
-                "max_steps": extra.get("eval_max_steps"), "history": run.model_cfg.n_hist}
+                "max_steps": spec.eval_max_steps, "history": run.model_cfg.n_hist}
     resolved = {"model": as_plain(run.model.cfg), "train": as_plain(train_cfg), "data": as_plain(run.data_cfg),
                 "env": eval_env.to_dict(), "eval": eval_cfg,
                 "demos": {"file": str(data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
@@ -290,7 +283,7 @@ def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: di
     policy = Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views,
                     action_key=run.data_cfg.action_key, **policy_options)
     episodes = evaluate(policy, tasks, spec.episodes_per_task, n_envs=n_envs, seed=EVAL_SEED, config=config,
-                        max_steps=spec.extra.get("eval_max_steps"), history=run.model_cfg.n_hist,
+                        max_steps=spec.eval_max_steps, history=run.model_cfg.n_hist,
                         progress=progress)
     frame = episodes_frame(episodes)
     frame["subtask_rate"] = frame["subtasks_completed"] / frame["n_subtasks"]
@@ -310,34 +303,19 @@ def _tasks(spec: RunSpec) -> list:
                                   "run by experiment.run_spec, which trains one multitask model")
     if spec.planning_pretrain:
         raise NotImplementedError(f"{spec.label()}: planning_pretrain=True is not run by experiment.run_spec yet")
-    image_size = spec.extra.get("image_size", DEFAULT_IMAGE_SIZE)
-    if isinstance(image_size, bool) or not isinstance(image_size, int):
-        raise ConfigError(f"{spec.label()}: extra['image_size'] must be an integer number of pixels, got {image_size!r}")
-    max_steps = spec.extra.get("eval_max_steps")
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
-        raise ConfigError(f"{spec.label()}: extra['eval_max_steps'] must be None or an integer >= 1, got {max_steps!r}")
+    if (spec.eval_perturbations == "none") != (not spec.perturbations):
+        raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} with perturbations="
+                          f"{spec.perturbations!r}: expected a non-empty {{factor: strength in [0, 1]}} (factors: "
+                          "sim.PERTURBATIONS) together with the set's label (e.g. 'all'), or neither")
     if 2 * spec.demos_per_task > EVAL_SEED - DEMO_SEED:
         raise ConfigError(f"{spec.label()}: demos_per_task={spec.demos_per_task} would reach the evaluation seeds "
                         f"(from {EVAL_SEED}); expected at most {(EVAL_SEED - DEMO_SEED) // 2}")
     tasks = get_suite(spec.suite)   # UnknownTaskError (a ValueError) lists the valid suites
-    n = spec.extra.get("tasks_per_suite")
-    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(tasks)):
-        raise ConfigError(f"{spec.label()}: extra['tasks_per_suite'] must be None or an integer in [1, {len(tasks)}] "
-                        f"(suite {spec.suite!r} has {len(tasks)} tasks), got {n!r}")
+    n = spec.tasks_per_suite
+    if n is not None and n > len(tasks):
+        raise ConfigError(f"{spec.label()}: tasks_per_suite={n}: expected None or an integer in [1, {len(tasks)}] "
+                          f"(suite {spec.suite!r} has {len(tasks)} tasks)")
     return tasks[:n]
-
-
-def _perturbations(spec: RunSpec) -> dict:
-    given = spec.extra.get("perturbations")
-    if spec.eval_perturbations == "none":
-        if given:
-            raise ConfigError(f"{spec.label()}: extra['perturbations'] is set but eval_perturbations is 'none'; "
-                            "name the set in eval_perturbations (e.g. 'all')")
-        return {}
-    if not isinstance(given, dict) or not given:
-        raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} needs "
-                        "extra['perturbations'] = {factor: strength in [0, 1]} (factors: sim.PERTURBATIONS)")
-    return given
 
 
 def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
