@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import torch
 
-from vlaos_core.model import image_tokenizer as it
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig, frames_to_tensor
+from vlaos_core.train import image_tokenizer as it
 
 torch.set_num_threads(1)  # tiny ops on a shared 2-core machine: one thread is fastest
 SIZE = 32

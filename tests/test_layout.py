@@ -131,5 +131,5 @@ def test_no_tracked_file_holds_a_machine_path():
 
 
 def test_the_path_check_catches_a_machine_path():
-    assert MACHINE_PATH.search('cwd = "/home/alice/vlaos-kit/runs"')
+    assert MACHINE_PATH.search('cwd = "' + "/home" + '/alice/vlaos-kit/runs"')   # split: this file is tracked too
     assert not MACHINE_PATH.search("data/demo_0/obs and group /data/demo_1/actions")

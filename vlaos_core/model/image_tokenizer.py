@@ -13,12 +13,9 @@ Choices of ours, beyond BSQ / Infinity:
   refine the previous ones.
 - No entropy penalty on code usage (BSQ has one); reconstruction MSE + commitment was enough at this size.
 - GroupNorm (no batch statistics), so a frozen tokenizer behaves the same in train and eval mode.
-Trained once on agentview frames with `train_image_tokenizer` (or `cached_image_tokenizer`), then frozen.
+Trained once on agentview frames by the IF tokenizer stage (train/image_tokenizer.py), then frozen.
 """
-import hashlib
-import json
 import math
-import os
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -26,7 +23,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from vlaos_core.atomic import atomic_write, atomic_write_text
+from vlaos_core.atomic import atomic_write
 
 
 @dataclass
@@ -199,43 +196,3 @@ def frames_to_tensor(frames: np.ndarray, image_size: int) -> torch.Tensor:
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != (image_size, image_size, 3):
         raise ValueError(f"frames: got {frames.dtype} {frames.shape}, expected uint8 [N, {image_size}, {image_size}, 3]")
     return torch.from_numpy(frames).permute(0, 3, 1, 2).float().div(255)
-
-
-def train_image_tokenizer(frames: np.ndarray, cfg: ImageTokenizerConfig, steps: int, seed: int = 0,
-                          log_every: int = 0) -> ImageTokenizer:
-    """Train on uint8 frames [N, H, W, 3] for `steps` minibatches (AdamW, cosine decay); return it frozen."""
-    images = frames_to_tensor(frames, cfg.image_size)
-    torch.manual_seed(seed)
-    generator = torch.Generator().manual_seed(seed)
-    tok = ImageTokenizer(cfg)
-    opt = torch.optim.AdamW(tok.parameters(), lr=cfg.lr, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / max(steps, 1))))
-    for step in range(steps):
-        batch = images[torch.randint(len(images), (cfg.batch_size,), generator=generator)]
-        recon, commit, _ = tok.reconstruct(batch)
-        mse = F.mse_loss(recon, batch)
-        loss = mse + cfg.commit_weight * commit
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        if log_every and (step % log_every == 0 or step == steps - 1):
-            print(f"image tokenizer step {step}: mse {mse.item():.5f} commit {commit.item():.5f}")
-    return tok.freeze()
-
-
-def cached_image_tokenizer(path: str, frames: np.ndarray, cfg: ImageTokenizerConfig, steps: int,
-                           seed: int = 0) -> ImageTokenizer:
-    """Load the tokenizer at `path` if it was trained on the same frames, config, steps and seed; else train
-    and save it there. The key is stored next to it (`path`.json), so a changed input retrains."""
-    key = {"config": cfg.to_dict(), "steps": steps, "seed": seed,
-           "frames_sha1": hashlib.sha1(np.ascontiguousarray(frames).tobytes()).hexdigest()}
-    key_path = f"{path}.json"
-    if os.path.exists(path) and os.path.exists(key_path):
-        with open(key_path) as fh:
-            if json.load(fh) == json.loads(json.dumps(key)):
-                return ImageTokenizer.load(path)
-    tok = train_image_tokenizer(frames, cfg, steps, seed)
-    tok.save(path)
-    atomic_write_text(key_path, json.dumps(key))
-    return tok

@@ -1,8 +1,9 @@
 """What one training run trains: the model and the dataset built from demo files, configs resolved from the data.
 
 `build_run` is shared by `python -m vlaos_core train` (train/cli.py) and the experiment runner: the model
-config decides chunk, history, image size and plans, the dataset config the views and demos, the annotations
-the loc grid; the IF image tokenizer and the caption-pretrained VLM are trained once and cached.
+config decides chunk, history, image size and plans, the dataset config the views and demos, the demo files
+the action and proprio dimensions, the annotations the loc grid; the IF image tokenizer and the
+caption-pretrained VLM are trained once and cached.
 """
 import json
 from dataclasses import dataclass, replace
@@ -12,10 +13,11 @@ import torch
 import torch.distributed as dist
 
 from vlaos_core.data.dataset import DemoDataset, text_corpus
-from vlaos_core.model.image_tokenizer import ImageTokenizerConfig, cached_image_tokenizer
+from vlaos_core.model.image_tokenizer import ImageTokenizerConfig
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import build_vla
 from vlaos_core.spec import ConfigError
+from vlaos_core.train.image_tokenizer import cached_image_tokenizer
 from vlaos_core.train.pretrain import init_from_pretrained
 
 IMAGE_TOKENIZER_STEPS = 300           # training steps of the frozen IF image tokenizer
@@ -27,7 +29,7 @@ class BuiltRun:
     model: torch.nn.Module
     dataset: object          # DemoDataset
     tokenizer: object        # Tokenizer
-    model_cfg: object        # VLAConfig: loc grid, number of views and plan budgets filled in
+    model_cfg: object        # VLAConfig: loc grid, views, action/proprio dimensions and plan budgets filled in
     data_cfg: object         # DatasetConfig: the model's chunk, history, image size and plans
 
 
@@ -52,7 +54,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     and `experiment.run_spec` both train).
 
     The model config is the authority on chunk, n_hist, image_size and plans (copied into the dataset
-    config); the dataset config on views (n_views) and which demos; the annotations on the loc grid. Plan
+    config); the dataset config on views (n_views) and which demos; the demo files on action_dim and
+    proprio_dim (a LIBERO file's 7-D actions train a 7-D head); the annotations on the loc grid. Plan
     budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
     the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF
     image tokenizer is trained once on the training frames and cached at `image_tokenizer_path` (default
@@ -80,7 +83,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
                              f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
         if given is not None or labels is not None:
             budgets[f"{name}_max_len"] = given or labels.shape[1]
-    model_cfg = replace(model_cfg, **budgets).validate()
+    model_cfg = replace(model_cfg, action_dim=dataset.action_dim, proprio_dim=dataset.proprio_dim,
+                        **budgets).validate()
     image_tokenizer = None
     if "IF" in model_cfg.plans:
         # Trained once on the training frames, then frozen.

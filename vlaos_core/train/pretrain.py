@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -28,12 +27,12 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from vlaos_core.data.demos import DemoFile
 from vlaos_core.data.visual_plan import loc_token
 from vlaos_core.model.backbone import VLM, VLMConfig, load_vlm, save_vlm
 from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.train.trainer import fit
 
 DEFAULT_CACHE = Path(__file__).resolve().parents[2] / "cache" / "vlm"
 
@@ -159,12 +158,6 @@ def localisation_report(vlm: VLM, tokenizer: Tokenizer, frames: np.ndarray, capt
     return report
 
 
-def warmup_cosine(step: int, total: int, warmup: int) -> float:
-    if step < warmup:
-        return (step + 1) / warmup
-    return 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
-
-
 def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None, progress: bool = True):
     """Train a fresh VLM on the captions (less every `holdout_every`-th episode).
 
@@ -187,27 +180,17 @@ def pretrain(cfg: VLMConfig, data: CaptionSet, pcfg: PretrainConfig, device=None
     ids, mask = tokenizer.encode_batch([data.captions[i] for i in train_rows], max_len=pcfg.max_caption_len)
     frames = torch.from_numpy(data.frames[train_rows])
 
-    decay = [p for p in vlm.parameters() if p.dim() >= 2]
-    no_decay = [p for p in vlm.parameters() if p.dim() < 2]  # norms and biases, as usual
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": pcfg.weight_decay},
-                             {"params": no_decay, "weight_decay": 0.0}], lr=pcfg.lr)
-    warmup = max(1, round(pcfg.warmup_ratio * pcfg.steps))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: warmup_cosine(s, pcfg.steps, warmup))
     gen = torch.Generator().manual_seed(pcfg.seed)
-    losses = []
-    bar = tqdm(range(pcfg.steps), desc=f"pretrain VLM-{cfg.size}", disable=not progress)
-    for _ in bar:
+
+    def loss_of_step(step):
         idx = torch.randint(len(frames), (pcfg.batch_size,), generator=gen)
         length = int(mask[idx].sum(1).max())  # trim the batch to its longest caption
         images = frames[idx].to(device).permute(0, 3, 1, 2)[:, None].float() / 255
-        loss = caption_loss(vlm, images, ids[idx, :length].to(device), mask[idx, :length].to(device))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(vlm.parameters(), pcfg.grad_clip)
-        opt.step()
-        sched.step()
-        losses.append(loss.item())
-        bar.set_postfix(loss=f"{losses[-1]:.3f}")
+        return caption_loss(vlm, images, ids[idx, :length].to(device), mask[idx, :length].to(device))
+
+    losses = fit(vlm, loss_of_step, pcfg.steps, pcfg.lr, pcfg.weight_decay,
+                 warmup=max(1, round(pcfg.warmup_ratio * pcfg.steps)), grad_clip=pcfg.grad_clip,
+                 desc=f"pretrain VLM-{cfg.size}" if progress else None)
     vlm.eval()
     heldout = None
     if held.any():

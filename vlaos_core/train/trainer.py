@@ -103,12 +103,18 @@ class TrainResult:
     out_dir: str
 
 
+def cosine_lr(step: int, total: int, peak: float, floor: float = 0.0, warmup: int = 0) -> float:
+    """Every stage's schedule: the learning rate of optimiser step `step` (0-based), a linear warmup over
+    `warmup` steps, then a cosine from `peak` down to `floor` at step `total`."""
+    if step < warmup:
+        return peak * (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return floor + 0.5 * (peak - floor) * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+
 def lr_at(step: int, cfg: TrainConfig) -> float:
-    """Learning rate of optimiser step `step` (0-based): linear warmup, then cosine from lr to min_lr."""
-    if step < cfg.warmup_steps:
-        return cfg.lr * (step + 1) / cfg.warmup_steps
-    progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
-    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1 + math.cos(math.pi * min(progress, 1.0)))
+    """The run's schedule: warmup, then cosine from lr to min_lr."""
+    return cosine_lr(step, cfg.steps, cfg.lr, cfg.min_lr, cfg.warmup_steps)
 
 
 def epoch_order(n: int, epoch: int, seed: int, rank: int = 0, world: int = 1) -> np.ndarray:
@@ -117,12 +123,39 @@ def epoch_order(n: int, epoch: int, seed: int, rank: int = 0, world: int = 1) ->
     return perm[rank::world]
 
 
-def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    """AdamW with weight decay on matrices only (nanoGPT's split): decaying gains and biases only hurts."""
+def adamw(model: torch.nn.Module, lr: float, weight_decay: float, betas=(0.9, 0.999)) -> torch.optim.AdamW:
+    """Every stage's optimiser: AdamW with weight decay on matrices only (nanoGPT's split): decaying gains and
+    biases only hurts."""
     params = [p for p in model.parameters() if p.requires_grad]
-    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": cfg.weight_decay},
+    groups = [{"params": [p for p in params if p.dim() >= 2], "weight_decay": weight_decay},
               {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=cfg.lr, betas=cfg.betas)
+    return torch.optim.AdamW(groups, lr=lr, betas=betas)
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    return adamw(model, cfg.lr, cfg.weight_decay, cfg.betas)
+
+
+def fit(model: torch.nn.Module, loss_of_step, steps: int, lr: float, weight_decay: float = 0.0, warmup: int = 0,
+        grad_clip: float | None = None, desc: str | None = None) -> list[float]:
+    """The short loop of the pretraining stages (VLM captions, the IF image tokenizer): `loss_of_step(step)`
+    draws its own batch and returns the loss; the optimiser and schedule are the run's (adamw, cosine_lr, to 0).
+    No checkpoints: a stage takes minutes and its result is cached whole. Returns the loss of every step."""
+    optimizer = adamw(model, lr, weight_decay)
+    losses = []
+    bar = tqdm(range(steps), desc=desc, disable=desc is None)
+    for step in bar:
+        for group in optimizer.param_groups:
+            group["lr"] = cosine_lr(step, steps, lr, warmup=warmup)
+        loss = loss_of_step(step)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if grad_clip:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        optimizer.step()
+        losses.append(loss.item())
+        bar.set_postfix(loss=f"{losses[-1]:.3f}")
+    return losses
 
 
 class EMA:
