@@ -162,6 +162,20 @@ def test_state_dict_round_trip_gives_identical_outputs(variant, tokenizer, image
     assert torch.equal(model(batch)["loss"], loaded(batch)["loss"])
 
 
+@pytest.mark.parametrize("variant", [("A", ()), ("I-E", ("V", "IF")), ("H", ("L", "V")), ("DP", ())], ids=variant_id)
+def test_action_and_proprio_widths_come_from_the_config(variant, tokenizer, image_tokenizer):
+    """Any widths (a LIBERO file's 7-D actions here, and a proprio width unlike it, so a swap shows): every
+    paradigm trains on them and predicts chunks of that width; inputs of the kit's widths are refused by name."""
+    model = tiny_model(tokenizer, image_tokenizer, *variant, action_dim=7, proprio_dim=6)
+    batch = batch_for(model, tokenizer, size=2)
+    assert batch["actions"].shape[-1] == 7 and batch["proprio"].shape[-1] == 6
+    model(batch)["loss"].backward()
+    assert model.eval().predict_chunk(inference_inputs(batch)).shape == (2, 4, 7)
+    kit_widths = batch_for(tiny_model(tokenizer, image_tokenizer, *variant), tokenizer, size=2)
+    with pytest.raises(ValueError, match="expected \\[B, n_hist=1, proprio_dim=6\\]"):
+        model.predict_chunk(inference_inputs(kit_widths))
+
+
 def test_from_integrated_copies_the_trunk_and_rejects_other_plans(tokenizer, image_tokenizer):
     integrated = tiny_model(tokenizer, image_tokenizer, "I-E", ("L", "V"), seed=0)
     hierarchical = tiny_model(tokenizer, image_tokenizer, "H", ("L", "V"), seed=1)
@@ -215,6 +229,8 @@ def test_policy_protocol_and_select_action_queue(tokenizer, image_tokenizer):
         Policy(model, tokenizer, stats, execute=5)
     with pytest.raises(ConfigError, match="action_key='joints'"):
         Policy(model, tokenizer, stats, action_key="joints")
+    with pytest.raises(ConfigError, match="norm stats are for 7-D actions and 5-D proprio, the model for 5-D"):
+        Policy(model, tokenizer, NormStats([-1.0] * 7, [1.0] * 7, [-1.0] * 5, [1.0] * 5))
 
 
 def test_absolute_targets_become_the_deltas_that_reach_them():
@@ -239,6 +255,8 @@ def test_absolute_targets_become_the_deltas_that_reach_them():
     (dict(image_size=60, loc_grid=16), "image_size"),
     (dict(size="XL"), "size"),
     (dict(chunk=0), "chunk"),
+    (dict(action_dim=0), "action_dim"),
+    (dict(proprio_dim=5.0), "proprio_dim"),
     (dict(action_loss="l2"), "action_loss"),
     (dict(head_dim=30, head_heads=4), "head_dim"),
     (dict(dropout=1.0), "dropout"),

@@ -291,12 +291,13 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
     assert tokenizer.loc_grid == 4
     config = json.loads((tmp_path / "ie" / "config.json").read_text())
     assert config["model"]["paradigm"] == "I-E" and config["data"]["plans"] == ["L", "V"]
+    assert (config["model"]["action_dim"], config["model"]["proprio_dim"]) == (5, 5)   # the kit file's widths
     longest = max(len(tokenizer.encode(text)) for text in text_corpus(data)[0] if text.startswith("TASK"))
     assert config["model"]["lang_max_len"] == longest  # the plan budget defaults to the longest label
 
     bad = [(["--paradigm", "A", "--plan", "L"], "VLAConfig.plans=('L',)"),
            (["--paradigm", "X"], "VLAConfig.paradigm='X'"),
-           (["--paradigm", "I-I", "--plan", "L,Q"], "unknown 'Q'"),
+           (["--paradigm", "I-I", "--plan", "L,Q"], "unknown planning representation(s) ['Q']"),
            (["--image-size", "10"], "VLAConfig.image_size=10: expected a multiple of loc_grid=4"),
            (["--steps", "0"], "TrainConfig.steps=0"),
            (["--paradigm", "I-I", "--plan", "L", "--lang-max-len", "3"], "--lang-max-len=3 is shorter than")]

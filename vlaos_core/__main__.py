@@ -15,6 +15,7 @@ COMMANDS = {
     "bench model": ("vlaos_core.bench.model", "main", "parameter counts, train/infer speed"),
     "bench learn": ("vlaos_core.bench.learn", "main", "closed-loop success against training CPU-minutes"),
     "train": ("vlaos_core.train.cli", "main", "train a VLA-OS model"),
+    "eval": ("vlaos_core.experiment.evaluate_run", "main", "evaluate a trained checkpoint"),
     "reproduce": ("vlaos_core.report.reproduce", "main", "the main job"),
 }
 

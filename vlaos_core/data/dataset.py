@@ -15,6 +15,14 @@ HDF5 read. Each (demo, step) pair is one sample:
     (the planning heads generate until EOS), `goal_image` [3, H, W] ("IF": the agentview frame at the
     annotated foresight index).
 
+Shapes come from the files, not from the code: `action_dim` A is the width of the file's actions, 5 for the
+kit's (dx, dy, dz, dyaw, gripper) and 7 for LIBERO's (position and axis-angle deltas, gripper); `proprio_dim`
+E+1 follows one rule for both layouts, ee_states plus the opening: 5 from the kit's ee_states [x, y, z, yaw],
+7 from LIBERO's [x, y, z, axis-angle]. LIBERO's joint_states are left out: the rule keeps to what both layouts
+(and the kit's closed-loop observations) carry, so each proprio dimension means the same on either. Views and
+image size are the file's cameras at the configured (or the file's) size; train/build.py copies these shapes
+into the model config.
+
 Normalisation follows OpenVLA / VLA-OS: per dimension, the 1st and 99th percentiles over the training
 actions (and proprio) map to -1 and +1 and values outside are clipped. The bounds (`NormStats`) are computed
 once per dataset from its selected demos; the trainer saves them in its checkpoint and in
@@ -30,7 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlaos_core.data.demos import DemoFile, DemoFormatError
+from vlaos_core.data.demos import KIT_SPEC, DemoFile, DemoFormatError
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
 from vlaos_core.spec import PLANS
 
@@ -39,6 +47,9 @@ PLAN_ANNOTATION = {"L": "language", "V": "visual", "IF": "foresight_index"}
 ACTION_KEYS = ("actions", "abs_actions")
 QUANTILES = (0.01, 0.99)
 MIN_SPAN = 1e-6  # a dimension whose q01..q99 range is narrower than this is constant: it maps to 0
+# The kit's own files' shapes: the model configs' defaults, for models built without a demo file.
+KIT_ACTION_DIM = KIT_SPEC["actions"][0][0]
+KIT_PROPRIO_DIM = KIT_SPEC["obs/ee_states"][0][0] + 1   # + the gripper opening (proprio_vector)
 
 
 class DatasetError(ValueError):
@@ -198,7 +209,9 @@ def _select_demos(paths: list[Path], cfg: DatasetConfig) -> list[tuple[Path, str
 
 def _annotations(demos: DemoFile, name: str, plans: tuple[str, ...]) -> dict:
     """The demo's annotations, or an error naming the plan that needs them and how to make them."""
-    fix = f"run `python -m vlaos_core annotate {demos.path}`"
+    fix = (f"run `python -m vlaos_core annotate {demos.path}`" if not demos.is_libero else
+           "a LIBERO file carries none and the annotator cannot add them (it replays the kit's simulator states); "
+           "train paradigm A or DP on it")
     if not demos.has_annotations(name):
         plan = plans[0]
         raise DatasetError(f"plan {plan!r} needs data/{name}/annotations/{PLAN_ANNOTATION[plan]}, "

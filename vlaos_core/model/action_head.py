@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 import torch
 import torch.nn as nn
 
+from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
+
 from .blocks import HeadBlock, block_causal_mask, sinusoidal_embedding
 
 LOSSES = ("l1", "flow")
@@ -29,8 +31,8 @@ class ActionHeadConfig:
     dim: int
     n_heads: int
     chunk: int = 8
-    action_dim: int = 5
-    proprio_dim: int = 5
+    action_dim: int = KIT_ACTION_DIM   # the data's (DemoDataset.action_dim), filled in through VLAConfig
+    proprio_dim: int = KIT_PROPRIO_DIM
     n_hist: int = 1
     loss: str = "l1"
     flow_steps: int = 10

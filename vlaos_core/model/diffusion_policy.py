@@ -24,6 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, split_heads
 from vlaos_core.spec import ConfigError
 
@@ -35,8 +36,8 @@ class DPConfig:
     n_hist: int = 1
     n_views: int = 2
     image_size: int = 64
-    action_dim: int = 5
-    proprio_dim: int = 5
+    action_dim: int = KIT_ACTION_DIM   # the data's, as VLAConfig's
+    proprio_dim: int = KIT_PROPRIO_DIM
     width: int = 128                 # every token's width
     layers: int = 5                  # denoiser layers (5: VLA-OS-A-S's parameter count)
     heads: int = 4
@@ -181,6 +182,9 @@ class DiffusionPolicy(nn.Module):
         if images.shape[1:] != expected:
             raise ValueError(f"DiffusionPolicy: images have shape {tuple(images.shape)}, expected [B, n_hist, "
                              f"n_views, 3, image_size, image_size] = [B, {', '.join(map(str, expected))}]")
+        if batch["proprio"].shape[1:] != (cfg.n_hist, cfg.proprio_dim):
+            raise ValueError(f"DiffusionPolicy: proprio has shape {tuple(batch['proprio'].shape)}, "
+                             f"expected [B, n_hist={cfg.n_hist}, proprio_dim={cfg.proprio_dim}]")
         b = images.shape[0]
         views = [encoder(self.crop(images[:, :, i].flatten(0, 1))).view(b, cfg.n_hist, -1)
                  for i, encoder in enumerate(self.view_encoders)]

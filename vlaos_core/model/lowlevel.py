@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
+from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.blocks import HeadBlock, split_heads
 
@@ -29,8 +30,8 @@ class LowLevelConfig:
     dim: int = 64
     n_heads: int = 4
     chunk: int = 8
-    action_dim: int = 5
-    proprio_dim: int = 5
+    action_dim: int = KIT_ACTION_DIM   # the data's, as VLAConfig's
+    proprio_dim: int = KIT_PROPRIO_DIM
     n_hist: int = 1
     n_views: int = 2
     loss: str = "l1"

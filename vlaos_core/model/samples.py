@@ -36,11 +36,11 @@ def synthetic_batch(cfg: VLAConfig, tokenizer: Tokenizer, batch_size: int, seed:
     g = torch.Generator().manual_seed(seed)
     b, s = batch_size, cfg.image_size
     text_ids, text_mask = tokenizer.encode_batch([f"What action should the robot take to {instruction}?"] * b)
-    actions = torch.rand(b, cfg.chunk, 5, generator=g) * 2 - 1
+    actions = torch.rand(b, cfg.chunk, cfg.action_dim, generator=g) * 2 - 1
     action_is_pad = torch.zeros(b, cfg.chunk, dtype=torch.bool)
     action_is_pad[: b // 2, cfg.chunk - cfg.chunk // 4:] = True   # half the rows end inside the chunk
     batch = {"images": torch.rand(b, cfg.n_hist, cfg.n_views, 3, s, s, generator=g),
-             "proprio": torch.randn(b, cfg.n_hist, 5, generator=g).clamp(-1, 1),
+             "proprio": torch.randn(b, cfg.n_hist, cfg.proprio_dim, generator=g).clamp(-1, 1),
              "text_ids": text_ids, "text_mask": text_mask, "actions": actions, "action_is_pad": action_is_pad}
     if "L" in cfg.plans:
         batch["lang_ids"], batch["lang_mask"] = tokenizer.encode_batch([language] * b, cfg.lang_max_len)

@@ -13,7 +13,8 @@ Paradigms differ only by composition: `PlannerVLM` (VLM + any subset of the head
 Losses: plan_weight * sum(plan losses) + action_weight * action loss; `forward` returns every part.
 Actions are in the dataset's normalised space ([-1, 1]); `Policy` converts raw observations and actions.
 Paradigm "DP" is no VLA: `build_vla` builds the from-scratch Diffusion Policy baseline of Table 1
-(`diffusion_policy.py`) with the config's data shape (chunk, n_hist, n_views, image_size) and dropout.
+(`diffusion_policy.py`) with the config's data shape (chunk, n_hist, n_views, image_size, action and proprio
+dimensions) and dropout.
 """
 import time
 from collections import deque
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from vlaos_core.data.dataset import observation_batch
+from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM, observation_batch
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
@@ -46,6 +47,8 @@ class VLAConfig:
     n_hist: int = 1
     n_views: int = 2
     image_size: int = 64
+    action_dim: int = KIT_ACTION_DIM     # the data's (DemoDataset.action_dim): train/build.py fills it in
+    proprio_dim: int = KIT_PROPRIO_DIM   # the data's (DemoDataset.proprio_dim), likewise
     loc_grid: int = 16               # P: <loc_i> bins per image side
     head_dim: int = 64               # width of every head; one width for all sizes, as the paper's tables
     head_heads: int = 4
@@ -85,8 +88,8 @@ class VLAConfig:
             fail("size", self.size, f"one of {SIZES}")
         if self.action_loss not in ACTION_LOSSES:
             fail("action_loss", self.action_loss, f"one of {ACTION_LOSSES}")
-        for name in ("chunk", "n_hist", "n_views", "image_size", "loc_grid", "head_dim", "head_heads",
-                     "flow_steps"):
+        for name in ("chunk", "n_hist", "n_views", "image_size", "action_dim", "proprio_dim", "loc_grid",
+                     "head_dim", "head_heads", "flow_steps"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 fail(name, value, "an integer >= 1")
@@ -230,8 +233,9 @@ class IntegratedVLA(PlannerVLM):
         super().__init__(cfg, tokenizer, image_tokenizer)
         context_dims = [self.vlm.kv_dim] + ([cfg.head_dim] * len(cfg.plans) if cfg.explicit else [])
         head_cfg = ActionHeadConfig(n_layers=self.vlm.cfg.n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
-                                    chunk=cfg.chunk, n_hist=cfg.n_hist, loss=cfg.action_loss,
-                                    flow_steps=cfg.flow_steps, dropout=cfg.dropout)
+                                    chunk=cfg.chunk, action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim,
+                                    n_hist=cfg.n_hist, loss=cfg.action_loss, flow_steps=cfg.flow_steps,
+                                    dropout=cfg.dropout)
         self.action_head = ActionHead(head_cfg, context_dims)
         self.last_timing = {}
 
@@ -274,7 +278,8 @@ class HierarchicalVLA(nn.Module):
         self.high = PlannerVLM(cfg, tokenizer, image_tokenizer)
         vlm = self.high.vlm
         low_cfg = LowLevelConfig(n_layers=vlm.cfg.n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
-                                 chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views, loss=cfg.action_loss,
+                                 chunk=cfg.chunk, action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim,
+                                 n_hist=cfg.n_hist, n_views=cfg.n_views, loss=cfg.action_loss,
                                  flow_steps=cfg.flow_steps, dropout=cfg.dropout, image_size=cfg.image_size,
                                  plans=cfg.plans)
         self.low = LowLevelPolicy(low_cfg, vlm_kv_dim=vlm.kv_dim, text_dim=vlm.cfg.d_model)
@@ -346,12 +351,19 @@ class HierarchicalVLA(nn.Module):
 
         canvases = []
         for row, row_mask in zip(ids.tolist(), mask.tolist()):
-            text = self.high.tokenizer.decode([i for i, keep in zip(row, row_mask) if keep])
-            for key in VISUAL_KEYS:   # the tokenizer lower-cases; the parser looks for the upper-case keys
-                text = text.replace(key.lower(), key)
-            plan = parse_visual_plan(text, self.cfg.loc_grid, strict=False)
+            plan = decode_visual_plan(self.high.tokenizer, [i for i, keep in zip(row, row_mask) if keep],
+                                      self.cfg.loc_grid)
             canvases.append(torch.as_tensor(draw_visual_plan(plan, self.cfg.image_size, self.cfg.loc_grid)))
         return torch.stack(canvases).to(device).permute(0, 3, 1, 2).float() / 255.0
+
+
+def decode_visual_plan(tokenizer, ids, loc_grid: int) -> dict:
+    """Visual-plan token ids (generated or a label's) -> parse_visual_plan's dict, keeping whatever
+    well-formed parts it finds."""
+    text = tokenizer.decode(ids)
+    for key in VISUAL_KEYS:   # the tokenizer lower-cases; the parser looks for the upper-case keys
+        text = text.replace(key.lower(), key)
+    return parse_visual_plan(text, loc_grid, strict=False)
 
 
 def _combine(cfg: VLAConfig, plan_losses: dict, action_loss) -> dict:
@@ -375,7 +387,8 @@ def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:
     if cfg.paradigm == "DP":
 
         return DiffusionPolicy(DPConfig(chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views,
-                                        image_size=cfg.image_size, dropout=cfg.dropout), tokenizer)
+                                        image_size=cfg.image_size, action_dim=cfg.action_dim,
+                                        proprio_dim=cfg.proprio_dim, dropout=cfg.dropout), tokenizer)
     if cfg.paradigm == "H":
         return HierarchicalVLA(cfg, tokenizer, image_tokenizer)
     return IntegratedVLA(cfg, tokenizer, image_tokenizer)
@@ -422,6 +435,11 @@ class Policy:
             raise ConfigError(f"Policy execute={execute}: expected None or 1..chunk ({model.cfg.chunk})")
         if action_key not in ("actions", "abs_actions"):
             raise ConfigError(f"Policy action_key={action_key!r}: expected 'actions' or 'abs_actions'")
+        dims = (len(stats.action_low), len(stats.proprio_low))
+        model_dims = (model.cfg.action_dim, model.cfg.proprio_dim)
+        if dims != model_dims:
+            raise ConfigError(f"Policy: the norm stats are for {dims[0]}-D actions and {dims[1]}-D proprio, the model "
+                              f"for {model_dims[0]}-D and {model_dims[1]}-D; expected the stats of its training data")
         self.model, self.tokenizer, self.stats, self.views = model.eval(), tokenizer, stats, tuple(views)
         self.execute, self.absolute = execute, action_key == "abs_actions"
         self.device = torch.device(device) if device else next(model.parameters()).device
@@ -444,6 +462,19 @@ class Policy:
             pose = np.asarray(batch_obs["ee_states"])
             actions = targets_to_deltas(actions, pose[:, -1] if pose.ndim == 3 else pose)   # the newest pose
         return actions[:, :self.execute]
+
+    def last_plans(self, row: int = 0) -> dict:
+        """The plans the last predicted chunk acted on, for batch row `row`: {"L": text, "V": parse_visual_plan's
+        dict, "IF": goal image uint8 [H, W, 3]} for the heads a model runs at inference (I-E, H); {} otherwise."""
+        out = {}
+        for plan, value in (getattr(self.model, "last_plans", None) or {}).items():
+            if plan == "IF":
+                out[plan] = value[row].clamp(0, 1).mul(255).byte().permute(1, 2, 0).cpu().numpy()
+                continue
+            ids = [i for i, keep in zip(value[0][row].tolist(), value[1][row].tolist()) if keep]
+            out[plan] = (decode_visual_plan(self.tokenizer, ids, self.model.cfg.loc_grid) if plan == "V"
+                         else self.tokenizer.decode(ids))
+        return out
 
     def select_action(self, obs: dict, instruction: str) -> np.ndarray:
         """One environment's next action [A]; a new chunk is predicted only when the queue is empty."""

@@ -1,0 +1,114 @@
+"""A LIBERO/robomimic-layout file trains end to end: shapes (7-D actions, 7-D proprio, views, image size) come from
+the file through the real train CLI, the trained model predicts 7-D chunks, and planning heads, which need
+annotations a LIBERO file does not carry, are refused by name."""
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from vlaos_core.data.dataset import DatasetConfig, DemoDataset, NormStats, proprio_vector
+from vlaos_core.data.demos import DemoFile
+from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.model.vla import Policy, VLAConfig, build_vla
+from vlaos_core.train import cli as train_cli
+from vlaos_core.train.trainer import CHECKPOINT, load_weights
+
+T, SIZE, IMAGE_SIZE, CHUNK = 12, 128, 32, 4
+INSTRUCTION = "put the black bowl on the plate"
+TINY_VLM = json.dumps({"n_layers": 2, "d_model": 32, "n_heads": 2, "n_kv_heads": 1, "mlp_hidden": 64,
+                       "vit_dim": 32, "vit_layers": 1, "conv_dim": 32})
+
+
+def write_libero_file(path, n_demos=2):
+    """LIBERO's layout as its released files have it: 7-D actions (position and axis-angle deltas, gripper),
+    128 px frames, ee_states [pos, axis-angle], finger pair, joints; the instruction only in problem_info; no
+    planning annotations. Actions follow the end effector, so they carry signal in all 7 dimensions."""
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs.update({"env_name": "Libero_Tabletop_Manipulation", "num_demos": n_demos, "total": n_demos * T,
+                           "bddl_file_name": "libero/bddl_files/libero_spatial/put_the_black_bowl_on_the_plate.bddl",
+                           "problem_info": json.dumps({"language_instruction": INSTRUCTION,
+                                                       "problem_name": "libero_tabletop_manipulation"}),
+                           "env_args": json.dumps({"type": 1, "env_name": "Libero_Tabletop_Manipulation"})})
+        for d in range(n_demos):
+            demo = data.create_group(f"demo_{d}")
+            demo.attrs.update({"num_samples": T, "model_file": "<mujoco/>", "init_state": np.zeros(10)})
+            ee = np.cumsum(rng.uniform(-0.05, 0.05, (T, 6)), axis=0)
+            gripper = np.where(np.arange(T) < T // 2, -1.0, 1.0)
+            demo["actions"] = np.concatenate([np.clip(np.diff(ee, axis=0, append=ee[-1:]) * 20, -1, 1),
+                                              gripper[:, None]], axis=1)
+            demo["states"] = rng.normal(size=(T, 10))
+            demo["robot_states"] = rng.normal(size=(T, 9))
+            demo["rewards"] = np.r_[np.zeros(T - 1), 1.0]
+            demo["dones"] = np.r_[np.zeros(T - 1), 1].astype(np.uint8)
+            obs = demo.create_group("obs")
+            obs["agentview_rgb"] = rng.integers(0, 255, (T, SIZE, SIZE, 3), dtype=np.uint8)
+            obs["eye_in_hand_rgb"] = rng.integers(0, 255, (T, SIZE, SIZE, 3), dtype=np.uint8)
+            obs["ee_states"] = ee
+            obs["gripper_states"] = np.stack([0.04 - 0.003 * gripper, -0.04 + 0.003 * gripper], axis=1)
+            obs["joint_states"] = rng.normal(size=(T, 7))
+    return path
+
+
+@pytest.fixture(scope="module")
+def libero_file(tmp_path_factory):
+    torch.set_num_threads(1)
+    return write_libero_file(tmp_path_factory.mktemp("libero") / "libero_spatial_demo.hdf5")
+
+
+def common_args(path):
+    return ["--data", str(path), "--vlm", TINY_VLM, "--chunk", str(CHUNK), "--image-size", str(IMAGE_SIZE),
+            "--steps", "4", "--batch-size", "4", "--warmup-steps", "1", "--log-every", "2", "--no-progress"]
+
+
+def test_paradigm_a_trains_on_a_libero_file_and_predicts_7d_chunks(libero_file, tmp_path, capsys):
+    out = tmp_path / "a"
+    assert train_cli.main([*common_args(libero_file), "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["step"] == 4
+    config = json.loads((out / "config.json").read_text())
+    assert (config["model"]["action_dim"], config["model"]["proprio_dim"]) == (7, 7)   # from the file, not 5
+    assert (config["model"]["image_size"], config["model"]["n_views"]) == (IMAGE_SIZE, 2)
+    stats = NormStats.from_dict(json.loads((out / "norm_stats.json").read_text()))
+    assert len(stats.action_low) == 7 and len(stats.proprio_low) == 7
+
+    # The trained model, loaded back from the run folder alone.
+    tokenizer = Tokenizer.load(out / "tokenizer.json")
+    model = build_vla(VLAConfig.from_dict(config["model"]), tokenizer)
+    load_weights(model, out / CHECKPOINT)
+    model.eval()
+    dataset = DemoDataset(str(libero_file), DatasetConfig.from_dict(config["data"]), tokenizer, stats=stats)
+    assert (dataset.action_dim, dataset.proprio_dim, dataset.image_size) == (7, 7, IMAGE_SIZE)
+    batch = dataset.get_batch([0, T - 1, T])
+    inputs = {k: batch[k] for k in ("images", "proprio", "text_ids", "text_mask")}
+    chunk = model.predict_chunk(inputs)
+    assert chunk.shape == (3, CHUNK, 7) and torch.isfinite(chunk).all()
+
+    # Proprio is ee_states (6) plus the gripper opening, normalised: the rule the dataset docstring states.
+    with DemoFile(libero_file) as demos:
+        obs = demos.demo("demo_1")["obs"]
+    raw = proprio_vector(obs["ee_states"], obs["gripper_states"])
+    np.testing.assert_allclose(dataset.proprio[T:2 * T], stats.normalize_proprio(raw), atol=1e-6)
+
+    # Closed-loop inputs built from raw LIBERO observations give the chunk the training batch gives.
+    frames = dataset.images[T].transpose(0, 2, 3, 1)   # step 0 of demo_1 at the model's size, [V, H, W, 3]
+    observation = {"agentview_rgb": frames[None, 0], "eye_in_hand_rgb": frames[None, 1],
+                   "ee_states": obs["ee_states"][:1], "gripper_states": obs["gripper_states"][:1]}
+    actions = Policy(model, tokenizer, stats)(observation, [INSTRUCTION])
+    expected = stats.unnormalize_actions(chunk[2:].clamp(-1, 1).numpy())
+    assert actions.shape == (1, CHUNK, 7)
+    np.testing.assert_allclose(actions, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("plan, annotation", [("L", "language"), ("V", "visual"), ("IF", "foresight_index")])
+def test_a_planning_head_on_a_libero_file_is_refused_naming_the_missing_annotation(libero_file, tmp_path, capsys,
+                                                                                   plan, annotation):
+    out = tmp_path / "planned"
+    assert train_cli.main([*common_args(libero_file), "--out", str(out), "--paradigm", "I-I", "--plan", plan]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1
+    assert f"plan {plan!r} needs data/demo_0/annotations/{annotation}" in err
+    assert "a LIBERO file carries none" in err and "train paradigm A or DP" in err
+    assert not (out / CHECKPOINT).exists()

@@ -1,0 +1,290 @@
+"""`python -m vlaos_core eval RUN_DIR`: evaluate a trained checkpoint in closed loop, as the harness does.
+
+    python -m vlaos_core eval runs/quick/runs/<config hash> --suite goal --tasks put_red_cube_in_bowl \
+        --episodes 16 --perturb lighting=0.5 --video figures/eval --json
+
+RUN_DIR is a folder `python -m vlaos_core train --out` or the experiment runner wrote: checkpoint.pt (its
+evaluated weights: the EMA when the run kept one), config.json (the resolved model and data configs) and
+tokenizer.json. Episode i of every task starts from seed runner.EVAL_SEED + i, the harness's evaluation
+seeds, so the rates compare with its records (which evaluate the run's first `tasks_per_suite` tasks).
+
+--perturb SET: "none", or comma-separated factors of sim.PERTURBATIONS with an optional strength in [0, 1]
+(default 1), e.g. "lighting=0.5,distractors"; "all" stands for every factor. Applied at evaluation only,
+seeded by the episode seed, as the harness's eval_perturbations.
+
+--video DIR: one GIF per task of its first episode (seed EVAL_SEED), run again on one environment so that
+every control step's agentview frame is rendered (the evaluator renders only when the policy asks for a
+chunk). The frame is upscaled to about VIDEO_SIZE pixels, the plan the model acts on is drawn on it (I-E, H:
+the visual plan's boxes in red, the end-effector flow in green, the affordance in blue; the foresight image
+in the corner) and the instruction and the language plan's first words are written below. The re-run's own
+outcome is in the last frame and the JSON (a model batched with other episodes can act slightly differently).
+"""
+import argparse
+import json
+import sys
+import textwrap
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image, ImageDraw, ImageFont
+
+from vlaos_core import paths
+from vlaos_core.atomic import atomic_write
+from vlaos_core.data.dataset import NormStats
+from vlaos_core.data.visual_plan import loc_center
+from vlaos_core.evaluate.metrics import wilson_interval
+from vlaos_core.evaluate.rollouts import evaluate, success_table
+from vlaos_core.experiment.runner import EVAL_SEED
+from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
+from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.model.vla import Policy, VLAConfig, build_vla
+from vlaos_core.sim import PERTURBATIONS, EnvConfig, Task, UnknownTaskError, get_suite, list_suites, make_env
+from vlaos_core.spec import ConfigError
+from vlaos_core.train.trainer import CHECKPOINT, PREVIOUS_CHECKPOINT, load_weights
+
+VIDEO_SIZE = 256            # GIF frames are upscaled by a whole factor to about this many pixels
+FRAME_MS = 100              # one control step (10 Hz) per GIF frame: real time
+CAPTION_LINES = 4           # the instruction, the language plan, the step or the outcome
+PLAN_WORDS = 16             # words of the language plan written below the frame
+FONT = ImageFont.load_default(size=11)
+LINE_HEIGHT = 14
+
+
+@dataclass
+class LoadedRun:
+    """What `load_policy` returns."""
+    policy: Policy
+    model_cfg: VLAConfig     # as the run resolved it (paradigm, plans, image size, history, loc grid)
+    step: int                # training steps behind the checkpoint
+
+
+def load_policy(run_dir) -> LoadedRun:
+    """The Policy of a run folder, with the checkpoint's evaluated weights (the previous checkpoint when the
+    latest cannot be read, as train.load_checkpoint does)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise paths.PathError(f"RUN_DIR {run_dir} is not a folder; expected a run folder (checkpoint.pt, "
+                              "config.json, tokenizer.json) as `python -m vlaos_core train --out` writes")
+    missing = [name for name in ("config.json", "tokenizer.json") if not (run_dir / name).is_file()]
+    if not any((run_dir / name).is_file() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
+        missing.insert(0, CHECKPOINT)
+    if missing:
+        raise paths.PathError(f"RUN_DIR {run_dir} is not a run folder: it has no {', '.join(missing)}; expected "
+                              "the folder `python -m vlaos_core train --out` (or the harness, runs/<profile>/runs/"
+                              "<config hash>) writes")
+    config = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
+    if not isinstance(config, dict) or not {"model", "data"} <= config.keys():
+        raise ConfigError(f"{run_dir / 'config.json'} has no 'model' and 'data' configs; expected the trainer's "
+                          "config.json")
+    model_cfg = VLAConfig.from_dict(config["model"])
+    tokenizer = Tokenizer.load(run_dir / "tokenizer.json")
+    # build_run trains the IF tokenizer with this config; its frozen weights are in the checkpoint.
+    image_tokenizer = (ImageTokenizer(ImageTokenizerConfig(image_size=model_cfg.image_size)).freeze()
+                       if "IF" in model_cfg.plans else None)
+    model = build_vla(model_cfg, tokenizer, image_tokenizer)
+    try:
+        ckpt = load_weights(model, run_dir / CHECKPOINT)
+    except RuntimeError as error:   # load_state_dict: missing, unexpected or misshapen weights
+        raise ConfigError(f"{run_dir / CHECKPOINT} does not hold the model its config.json describes "
+                          f"({str(error).splitlines()[0]}); expected the checkpoint of that run") from None
+    policy = Policy(model, tokenizer, NormStats.from_dict(ckpt["norm_stats"]), views=tuple(config["data"]["views"]),
+                    action_key=config["data"]["action_key"])
+    return LoadedRun(policy, model_cfg, int(ckpt["step"]))
+
+
+def select_tasks(suite: str, names: str | None, all_tasks: bool) -> list[Task]:
+    """--tasks a,b (names within the suite, with or without the '<suite>/' prefix) or --all-tasks."""
+    tasks = get_suite(suite)   # UnknownTaskError lists the valid suites
+    slugs = [t.name.split("/", 1)[1] for t in tasks]
+    if all_tasks:
+        return tasks
+    by_slug = dict(zip(slugs, tasks))
+    chosen = []
+    for name in filter(None, (n.strip() for n in (names or "").split(","))):
+        slug = name.removeprefix(f"{suite}/")
+        if slug not in by_slug:
+            raise UnknownTaskError(f"--tasks: unknown task {name!r} in suite {suite!r}; expected names among "
+                                   f"{', '.join(slugs)}")
+        chosen.append(by_slug[slug])
+    if not chosen:
+        raise ConfigError(f"name the tasks to evaluate: --tasks a,b (suite {suite!r} has {', '.join(slugs)}) "
+                          "or --all-tasks")
+    return list(dict.fromkeys(chosen))
+
+
+def parse_perturbations(text: str) -> dict:
+    """--perturb SET -> {factor: strength}: "none", or "factor[=strength],..." ("all": every factor)."""
+    if text == "none":
+        return {}
+    factors = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, _, strength = item.partition("=")
+        if name != "all" and name not in PERTURBATIONS:
+            raise ConfigError(f"--perturb {text!r}: unknown perturbation {name!r}; expected 'none' or factors among "
+                              f"{', '.join(PERTURBATIONS)} (or 'all'), each with an optional =strength in [0, 1]")
+        try:
+            value = float(strength) if strength else 1.0
+            valid = 0.0 <= value <= 1.0
+        except ValueError:
+            valid = False
+        if not valid:
+            raise ConfigError(f"--perturb {text!r}: strength {strength!r} of {name!r}; expected a number in [0, 1]")
+        factors.update(dict.fromkeys(PERTURBATIONS if name == "all" else (name,), value))
+    if not factors:
+        raise ConfigError(f"--perturb {text!r}: expected 'none' or factors among {', '.join(PERTURBATIONS)}")
+    return factors
+
+
+def rate_row(successes: int, episodes: int) -> dict:
+    low, high = wilson_interval(successes, episodes)
+    return {"successes": successes, "episodes": episodes, "rate": successes / episodes, "ci": [low, high]}
+
+
+def record_first_episode(run: LoadedRun, task: Task, config: EnvConfig, max_steps: int | None) -> tuple[list, bool]:
+    """Episode 0 of `task` (seed EVAL_SEED) on one environment, every step rendered -> (GIF frames, success)."""
+    policy, loc_grid = run.policy, run.model_cfg.loc_grid
+    env = make_env(task, config)   # renders its cameras at every step
+    try:
+        ts = env.reset(seed=EVAL_SEED)
+        policy.reset(1)
+        torch.manual_seed(EVAL_SEED)   # a flow action head samples noise: the same GIF every time
+        frames, limit = [], max_steps or task.max_steps
+        for step in range(1, limit + 1):
+            action = policy.select_action(ts.observation, task.instruction)
+            frames.append(draw_frame(ts.observation["agentview_rgb"], task.instruction, policy.last_plans(),
+                                     loc_grid, f"step {step} / {limit}"))
+            ts = env.step(action)
+            if ts.last():
+                break
+        success = bool(env.success())
+        outcome = f"{'success' if success else 'failure'} after {step} steps"
+        frames.append(draw_frame(ts.observation["agentview_rgb"], task.instruction, policy.last_plans(), loc_grid,
+                                 outcome))
+        return frames, success
+    finally:
+        env.close()
+
+
+def draw_frame(rgb: np.ndarray, instruction: str, plans: dict, loc_grid: int, status: str) -> Image.Image:
+    """One GIF frame: the upscaled agentview with the plans drawn on it, and a caption below."""
+    size = rgb.shape[0]
+    scale = max(1, round(VIDEO_SIZE / size))
+    side = size * scale
+    frame = Image.new("RGB", (side, side + CAPTION_LINES * LINE_HEIGHT + 4), "black")
+    frame.paste(Image.fromarray(rgb).resize((side, side), Image.NEAREST))
+    draw = ImageDraw.Draw(frame)
+    if "V" in plans:
+        draw_visual_plan_overlay(draw, plans["V"], size, loc_grid, scale)
+    if "IF" in plans:   # the predicted goal image, a quarter of the frame, top right
+        inset = side // 4
+        frame.paste(Image.fromarray(plans["IF"]).resize((inset, inset), Image.NEAREST), (side - inset - 2, 2))
+        draw.rectangle([side - inset - 3, 1, side - 2, inset + 2], outline="white")
+    words = plans["L"].split()[:PLAN_WORDS] if "L" in plans else []
+    width = max(10, side // 6)   # characters per caption line at this font
+    lines = textwrap.wrap(instruction, width)[:2]
+    if words:
+        lines += textwrap.wrap("plan: " + " ".join(words), width)[:CAPTION_LINES - 1 - len(lines)]
+    lines.append(status)
+    for i, line in enumerate(lines):
+        draw.text((3, side + 2 + i * LINE_HEIGHT), line, fill="white", font=FONT)
+    return frame
+
+
+def draw_visual_plan_overlay(draw: ImageDraw.ImageDraw, plan: dict, size: int, loc_grid: int, scale: int) -> None:
+    """parse_visual_plan's dict drawn at `scale`: boxes red (with their names), flow green, affordance blue."""
+    half = size / loc_grid / 2
+
+    def centre(i):
+        u, v = loc_center(i, size, loc_grid)
+        return u * scale, v * scale
+
+    for name, (top_left, bottom_right) in plan["bboxes"].items():
+        (u0, v0), (u1, v1) = centre(top_left), centre(bottom_right)
+        box = [min(u0, u1) - half * scale, min(v0, v1) - half * scale, max(u0, u1) + half * scale,
+               max(v0, v1) + half * scale]
+        draw.rectangle(box, outline=(255, 60, 60), width=2)
+        draw.text((box[0] + 2, box[1] + 1), name, fill=(255, 60, 60))
+    flow = [centre(i) for i in plan["flow"]]
+    if len(flow) > 1:
+        draw.line(flow, fill=(60, 255, 60), width=2)
+    for points, colour in ((flow, (60, 255, 60)), ([centre(i) for i in plan["affordance"]], (80, 160, 255))):
+        for u, v in points:
+            draw.ellipse([u - 3, v - 3, u + 3, v + 3], fill=colour)
+
+
+def write_gif(path: Path, frames: list) -> Path:
+    return atomic_write(path, lambda f: frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:],
+                                                       duration=FRAME_MS, loop=0))
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m vlaos_core eval", description="Evaluate a trained checkpoint in "
+                                "closed loop on the harness's evaluation seeds (see the module docstring).")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="run folder: checkpoint.pt, config.json, tokenizer.json")
+    p.add_argument("--suite", required=True, help=f"one of {', '.join(list_suites())}")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--tasks", help="comma-separated task names of the suite, e.g. put_red_cube_in_bowl")
+    which.add_argument("--all-tasks", action="store_true", help="every task of the suite")
+    p.add_argument("--episodes", type=int, required=True, help="episodes per task (seeds EVAL_SEED + i)")
+    p.add_argument("--perturb", default="none", help="'none', or factor[=strength],... of sim.PERTURBATIONS, 'all'")
+    p.add_argument("--video", help="folder for one GIF per task of its first episode")
+    p.add_argument("--json", action="store_true", help="print the report as one JSON line (last line)")
+    p.add_argument("--n-envs", type=int, default=8, help="environments evaluated in lockstep")
+    p.add_argument("--max-steps", type=int, help="cap on an episode's control steps (default: the task's budget)")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        for flag, value, lowest in (("--episodes", args.episodes, 1), ("--n-envs", args.n_envs, 1),
+                                    ("--max-steps", args.max_steps, 1)):
+            if value is not None and value < lowest:
+                raise ConfigError(f"{flag} {value}: expected an integer >= {lowest}")
+        tasks = select_tasks(args.suite, args.tasks, args.all_tasks)
+        perturbations = parse_perturbations(args.perturb)
+        video_dir = paths.output_dir("--video", args.video) if args.video else None
+        run = load_policy(args.run_dir)
+    except ValueError as error:   # ConfigError, PathError, UnknownTaskError, an unreadable checkpoint
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    cfg = run.model_cfg
+    config = EnvConfig(image_size=cfg.image_size, perturbations=perturbations)
+    torch.manual_seed(EVAL_SEED)   # a flow action head samples noise: the same numbers every time
+    episodes = evaluate(run.policy, tasks, args.episodes, n_envs=args.n_envs, seed=EVAL_SEED, config=config,
+                        max_steps=args.max_steps, history=cfg.n_hist)
+    table = success_table(episodes)
+    per_task = {row.task: rate_row(int(row.successes), int(row.episodes)) for row in table.itertuples()}
+    report = {"run": str(args.run_dir), "step": run.step, "suite": args.suite, "tasks": per_task,
+              "overall": rate_row(int(table["successes"].sum()), int(table["episodes"].sum())),
+              "settings": {"paradigm": cfg.paradigm, "plans": list(cfg.plans), "size": cfg.size,
+                           "episodes_per_task": args.episodes, "seed": EVAL_SEED, "perturb": args.perturb,
+                           "perturbations": perturbations, "n_envs": args.n_envs, "max_steps": args.max_steps,
+                           "history": cfg.n_hist, "image_size": cfg.image_size}}
+    if video_dir:
+        report["videos"] = {}
+        for task in tasks:
+            frames, success = record_first_episode(run, task, config, args.max_steps)
+            path = write_gif(video_dir / f"{task.name.replace('/', '-')}.gif", frames)
+            report["videos"][task.name] = {"path": str(path), "seed": EVAL_SEED, "frames": len(frames),
+                                           "success": success}
+    print_table(report)
+    if args.json:
+        print(json.dumps(report))
+    return 0
+
+
+def print_table(report: dict) -> None:
+    settings = report["settings"]
+    print(f"{report['run']} (step {report['step']}): suite {report['suite']}, {settings['episodes_per_task']} "
+          f"episodes per task from seed {settings['seed']}, perturbations {settings['perturb']}")
+    print(f"{'task':<36} {'successes':>9} {'rate':>6}  95% interval (Wilson)")
+    rows = [*report["tasks"].items(), ("overall", report["overall"])]
+    for name, row in rows:
+        low, high = row["ci"]
+        print(f"{name:<36} {row['successes']:>4} / {row['episodes']:<3} {row['rate']:>6.2f}  [{low:.2f}, {high:.2f}]")
+    for name, video in report.get("videos", {}).items():
+        print(f"video {name}: {video['path']} ({video['frames']} frames, "
+              f"{'success' if video['success'] else 'failure'})")
