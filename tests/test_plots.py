@@ -3,7 +3,6 @@ the table alone, with stats.py's intervals (seeds as units), the paper's are lab
 tex, the heatmap prints the table's differences, and the attention-mask picture is the mask the action head
 really uses."""
 import math
-import os
 import re
 from pathlib import Path
 
@@ -23,8 +22,8 @@ from vlaos_core.report.stats import binomial_variance, clopper_pearson
 from vlaos_core.report.viz import save_figure
 from vlaos_core.spec import RunSpec
 
-# The paper's LaTeX source, when a developer has it (VLAOS_PAPER_TEX): the transcription is checked against it.
-TEX = Path(os.environ.get("VLAOS_PAPER_TEX", "vla-os-paper.tex"))
+# The rows of the paper's Tables 1 and 2, verbatim from its LaTeX source: the transcription is checked against them.
+TEX = Path(__file__).parent / "data" / "vla-os-table-rows.tex"
 
 
 def record(suite, paradigm, plans=(), seed=0, successes=(5, 5), latency_ms=20.0, planning_ms=None,
@@ -193,7 +192,6 @@ def test_attention_mask_figure_draws_the_mask_the_action_head_uses():
     assert not drawn[0, 4] and drawn[3, 4]                  # time cannot see proprio; actions can
 
 
-@pytest.mark.skipif(not TEX.is_file(), reason="set VLAOS_PAPER_TEX to the paper's LaTeX source to check the transcription")
 def test_paper_numbers_are_the_papers():
     lines = TEX.read_text().splitlines()
 
