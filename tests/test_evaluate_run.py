@@ -9,7 +9,8 @@ from PIL import Image
 
 from vlaos_core.__main__ import main
 from vlaos_core.data.collect import collect
-from vlaos_core.experiment.evaluate_run import VIDEO_SIZE, load_policy
+from vlaos_core.experiment.evaluate_run import VIDEO_SIZE
+from vlaos_core.experiment.run_folder import load_run
 from vlaos_core.experiment.runner import EVAL_SEED
 from vlaos_core.sim import EnvConfig, get_task, make_env
 
@@ -63,17 +64,18 @@ def test_eval_reports_rates_with_intervals_and_writes_a_gif_per_task(run_dir, tm
 
 
 def test_a_run_folder_loads_into_a_policy_that_exposes_its_plans(run_dir):
-    run = load_policy(run_dir)
+    run = load_run(run_dir)
     assert (run.model_cfg.paradigm, run.step) == ("I-E", 2)
+    policy = run.policy()
     env = make_env(get_task(f"goal/{TASKS[0]}"), EnvConfig(image_size=IMAGE))
     try:
         obs = env.reset(seed=EVAL_SEED).observation
     finally:
         env.close()
-    assert run.policy.last_plans() == {}                    # nothing predicted yet
-    action = run.policy.select_action(obs, env.task.instruction)
+    assert policy.last_plans() == {}                    # nothing predicted yet
+    action = policy.select_action(obs, env.task.instruction)
     assert action.shape == (5,) and np.isfinite(action).all()
-    plans = run.policy.last_plans()
+    plans = policy.last_plans()
     assert set(plans) == {"L", "V", "IF"} and isinstance(plans["L"], str)
     assert set(plans["V"]) == {"bboxes", "flow", "affordance"}
     assert plans["IF"].dtype == np.uint8 and plans["IF"].shape == (IMAGE, IMAGE, 3)

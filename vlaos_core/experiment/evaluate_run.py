@@ -23,7 +23,6 @@ import argparse
 import json
 import sys
 import textwrap
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,17 +31,13 @@ from PIL import Image, ImageDraw, ImageFont
 
 from vlaos_core import paths
 from vlaos_core.atomic import atomic_write
-from vlaos_core.data.dataset import NormStats
 from vlaos_core.data.visual_plan import loc_center
 from vlaos_core.evaluate.metrics import wilson_interval
 from vlaos_core.evaluate.rollouts import evaluate, success_table
+from vlaos_core.experiment.run_folder import TrainedRun, load_run
 from vlaos_core.experiment.runner import EVAL_SEED
-from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
-from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import Policy, VLAConfig, build_vla
 from vlaos_core.sim import PERTURBATIONS, EnvConfig, Task, UnknownTaskError, get_suite, list_suites, make_env
 from vlaos_core.spec import ConfigError
-from vlaos_core.train.trainer import CHECKPOINT, PREVIOUS_CHECKPOINT, load_weights
 
 VIDEO_SIZE = 256            # GIF frames are upscaled by a whole factor to about this many pixels
 FRAME_MS = 100              # one control step (10 Hz) per GIF frame: real time
@@ -50,48 +45,6 @@ CAPTION_LINES = 4           # the instruction, the language plan, the step or th
 PLAN_WORDS = 16             # words of the language plan written below the frame
 FONT = ImageFont.load_default(size=11)
 LINE_HEIGHT = 14
-
-
-@dataclass
-class LoadedRun:
-    """What `load_policy` returns."""
-    policy: Policy
-    model_cfg: VLAConfig     # as the run resolved it (paradigm, plans, image size, history, loc grid)
-    step: int                # training steps behind the checkpoint
-
-
-def load_policy(run_dir) -> LoadedRun:
-    """The Policy of a run folder, with the checkpoint's evaluated weights (the previous checkpoint when the
-    latest cannot be read, as train.load_checkpoint does)."""
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise paths.PathError(f"RUN_DIR {run_dir} is not a folder; expected a run folder (checkpoint.pt, "
-                              "config.json, tokenizer.json) as `python -m vlaos_core train --out` writes")
-    missing = [name for name in ("config.json", "tokenizer.json") if not (run_dir / name).is_file()]
-    if not any((run_dir / name).is_file() for name in (CHECKPOINT, PREVIOUS_CHECKPOINT)):
-        missing.insert(0, CHECKPOINT)
-    if missing:
-        raise paths.PathError(f"RUN_DIR {run_dir} is not a run folder: it has no {', '.join(missing)}; expected "
-                              "the folder `python -m vlaos_core train --out` (or the harness, runs/<profile>/runs/"
-                              "<config hash>) writes")
-    config = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
-    if not isinstance(config, dict) or not {"model", "data"} <= config.keys():
-        raise ConfigError(f"{run_dir / 'config.json'} has no 'model' and 'data' configs; expected the trainer's "
-                          "config.json")
-    model_cfg = VLAConfig.from_dict(config["model"])
-    tokenizer = Tokenizer.load(run_dir / "tokenizer.json")
-    # build_run trains the IF tokenizer with this config; its frozen weights are in the checkpoint.
-    image_tokenizer = (ImageTokenizer(ImageTokenizerConfig(image_size=model_cfg.image_size)).freeze()
-                       if "IF" in model_cfg.plans else None)
-    model = build_vla(model_cfg, tokenizer, image_tokenizer)
-    try:
-        ckpt = load_weights(model, run_dir / CHECKPOINT)
-    except RuntimeError as error:   # load_state_dict: missing, unexpected or misshapen weights
-        raise ConfigError(f"{run_dir / CHECKPOINT} does not hold the model its config.json describes "
-                          f"({str(error).splitlines()[0]}); expected the checkpoint of that run") from None
-    policy = Policy(model, tokenizer, NormStats.from_dict(ckpt["norm_stats"]), views=tuple(config["data"]["views"]),
-                    action_key=config["data"]["action_key"])
-    return LoadedRun(policy, model_cfg, int(ckpt["step"]))
 
 
 def select_tasks(suite: str, names: str | None, all_tasks: bool) -> list[Task]:
@@ -142,9 +95,10 @@ def rate_row(successes: int, episodes: int) -> dict:
     return {"successes": successes, "episodes": episodes, "rate": successes / episodes, "ci": [low, high]}
 
 
-def record_first_episode(run: LoadedRun, task: Task, config: EnvConfig, max_steps: int | None) -> tuple[list, bool]:
+def record_first_episode(run: TrainedRun, task: Task, config: EnvConfig, max_steps: int | None) -> tuple[list, bool]:
     """Episode 0 of `task` (seed EVAL_SEED) on one environment, every step rendered -> (GIF frames, success)."""
-    policy, loc_grid = run.policy, run.model_cfg.loc_grid
+    policy = run.policy()
+    loc_grid = getattr(run.model_cfg, "loc_grid", None)   # the DP baseline plans nothing, so has no loc grid
     env = make_env(task, config)   # renders its cameras at every step
     try:
         ts = env.reset(seed=EVAL_SEED)
@@ -246,20 +200,21 @@ def main(argv: list[str]) -> int:
         tasks = select_tasks(args.suite, args.tasks, args.all_tasks)
         perturbations = parse_perturbations(args.perturb)
         video_dir = paths.output_dir("--video", args.video) if args.video else None
-        run = load_policy(args.run_dir)
+        run = load_run(args.run_dir)
     except ValueError as error:   # ConfigError, PathError, UnknownTaskError, an unreadable checkpoint
         print(f"error: {error}", file=sys.stderr)
         return 2
     cfg = run.model_cfg
     config = EnvConfig(image_size=cfg.image_size, perturbations=perturbations)
     torch.manual_seed(EVAL_SEED)   # a flow action head samples noise: the same numbers every time
-    episodes = evaluate(run.policy, tasks, args.episodes, n_envs=args.n_envs, seed=EVAL_SEED, config=config,
+    episodes = evaluate(run.policy(), tasks, args.episodes, n_envs=args.n_envs, seed=EVAL_SEED, config=config,
                         max_steps=args.max_steps, history=cfg.n_hist)
     table = success_table(episodes)
     per_task = {row.task: rate_row(int(row.successes), int(row.episodes)) for row in table.itertuples()}
     report = {"run": str(args.run_dir), "step": run.step, "suite": args.suite, "tasks": per_task,
               "overall": rate_row(int(table["successes"].sum()), int(table["episodes"].sum())),
-              "settings": {"paradigm": cfg.paradigm, "plans": list(cfg.plans), "size": cfg.size,
+              "settings": {"paradigm": cfg.paradigm, "plans": list(getattr(cfg, "plans", ())),   # DP: none
+                           "size": getattr(cfg, "size", None),
                            "episodes_per_task": args.episodes, "seed": EVAL_SEED, "perturb": args.perturb,
                            "perturbations": perturbations, "n_envs": args.n_envs, "max_steps": args.max_steps,
                            "history": cfg.n_hist, "image_size": cfg.image_size}}

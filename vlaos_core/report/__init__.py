@@ -4,6 +4,7 @@
     findings.py       the paper's findings as claims over records, each with a verdict and its statistic
     plots.py          Tables 1-2 and their figures
     viz.py            contact sheets and annotation overlays (`python -m vlaos_core figures`)
+    look_inside.py    a trained run's batch, plans, foresight and chunk timing, drawn for the notebooks
     paper_numbers.py  the paper's own numbers, labelled as such wherever they appear
     notebook.py       what a notebook cell calls
     reproduce.py      the main job: run the notebooks top to bottom (`python -m vlaos_core reproduce`)
