@@ -310,3 +310,21 @@ def test_drawn_shifts_are_seeded_bounded_and_move_the_drawn_visual_plan(demo_pat
         DatasetConfig(shift=8, image_size=16).validate()
     with pytest.raises(DatasetError, match="shift=-1"):
         DatasetConfig(shift=-1).validate()
+
+
+def test_proprio_dropout_zeroes_whole_samples_seeded_and_leaves_the_rest(demo_path, tokenizer):
+    plain = DemoDataset(demo_path, DatasetConfig(chunk=2, n_hist=2), tokenizer)
+    dropped = DemoDataset(demo_path, DatasetConfig(chunk=2, n_hist=2, proprio_dropout=0.5), tokenizer, stats=plain.stats)
+    indices = list(range(len(plain)))
+    torch.manual_seed(3)
+    a = dropped.get_batch(indices)
+    torch.manual_seed(3)
+    assert torch.equal(a["proprio"], dropped.get_batch(indices)["proprio"])        # seeded by torch's generator
+    reference = plain.get_batch(indices)
+    zero = (a["proprio"] == 0).flatten(1).all(1)
+    assert 0 < zero.sum() < len(indices)                                         # about half of the samples
+    assert torch.equal(a["proprio"][~zero], reference["proprio"][~zero])         # the others are untouched
+    assert (reference["proprio"][zero] != 0).any()                               # the zeros are the dropout's
+    assert torch.equal(a["images"], reference["images"]) and torch.equal(a["actions"], reference["actions"])
+    with pytest.raises(DatasetError, match=r"proprio_dropout=1.5; expected a share of samples in \[0, 1\]"):
+        DatasetConfig(proprio_dropout=1.5).validate()

@@ -140,6 +140,7 @@ class DatasetConfig:
     data_fraction: float = 1.0             # fraction of each task's demos, chosen by `seed`
     seed: int = 0
     shift: int = 0                         # random-shift augmentation: up to this many pixels (0: off)
+    proprio_dropout: float = 0.0           # share of samples whose proprio (all history steps) reads 0
 
     def validate(self) -> "DatasetConfig":
         if self.chunk < 1 or self.n_hist < 1:
@@ -160,6 +161,8 @@ class DatasetConfig:
         if not isinstance(self.shift, int) or self.shift < 0 or (self.image_size and 2 * self.shift >= self.image_size):
             raise DatasetError(f"shift={self.shift!r}; expected an integer number of pixels >= 0 and below half "
                                f"the image size ({self.image_size})")
+        if not isinstance(self.proprio_dropout, (int, float)) or not 0.0 <= self.proprio_dropout <= 1.0:
+            raise DatasetError(f"proprio_dropout={self.proprio_dropout!r}; expected a share of samples in [0, 1]")
         return self
 
     def to_dict(self) -> dict:
@@ -358,7 +361,10 @@ class DemoDataset(torch.utils.data.Dataset):
         """Samples `indices` stacked into one batch, with vectorised numpy indexing.
 
         With `cfg.shift > 0` every sample's views are randomly shifted (see `shift_frames`); `shifts`
-        int [B, n_views, 2] (dy, dx pixels) sets the shifts instead of drawing them from torch's generator."""
+        int [B, n_views, 2] (dy, dx pixels) sets the shifts instead of drawing them from torch's generator.
+        With `cfg.proprio_dropout > 0` that share of the samples (drawn from torch's generator after the shifts)
+        get an all-zero proprio, the middle of its normalised range: a policy that can lean on the gripper's
+        own state copies it instead of reading the images (the "copycat" failure of behaviour cloning)."""
         steps = np.asarray(indices, dtype=np.int64)
         if steps.ndim != 1 or (len(steps) and (steps.min() < -len(self) or steps.max() >= len(self))):
             raise IndexError(f"indices must be a 1-D list within [0, {len(self)}), got {indices!r}")
@@ -389,6 +395,8 @@ class DemoDataset(torch.utils.data.Dataset):
             shifts = torch.randint(-s, s + 1, (len(steps), len(self.cfg.views), 2))
         if shifts is not None:
             self._shift(batch, torch.as_tensor(shifts, dtype=torch.int64))
+        if self.cfg.proprio_dropout:
+            batch["proprio"][torch.rand(len(steps)) < self.cfg.proprio_dropout] = 0.0
         for key in ("images", "goal_image", "visual_plan_image"):   # uint8 until here: shifting bytes is cheaper
             if key in batch:
                 batch[key] = batch[key].float().div_(255)
