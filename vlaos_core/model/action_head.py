@@ -19,10 +19,9 @@ import torch
 import torch.nn as nn
 
 from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
+from vlaos_core.spec import ACTION_LOSSES
 
 from .blocks import HeadBlock, block_causal_mask, sinusoidal_embedding
-
-LOSSES = ("l1", "flow")
 
 
 @dataclass
@@ -39,8 +38,8 @@ class ActionHeadConfig:
     dropout: float = 0.1
 
     def __post_init__(self):
-        if self.loss not in LOSSES:
-            raise ValueError(f"ActionHeadConfig.loss={self.loss!r}: expected one of {LOSSES}")
+        if self.loss not in ACTION_LOSSES:
+            raise ValueError(f"ActionHeadConfig.loss={self.loss!r}: expected one of {ACTION_LOSSES}")
         for name in ("n_layers", "dim", "n_heads", "chunk", "action_dim", "proprio_dim", "n_hist", "flow_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"ActionHeadConfig.{name}={getattr(self, name)}: expected a positive integer")

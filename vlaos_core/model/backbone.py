@@ -28,9 +28,10 @@ import torch.nn as nn
 
 from vlaos_core.atomic import atomic_write
 from vlaos_core.model.blocks import RMSNorm, SwiGLU, apply_rope, attention, merge_heads, rope_tables, split_heads
+from vlaos_core.spec import SIZES, ConfigError
 
-# size: (n_layers, d_model, n_heads, n_kv_heads, mlp_hidden)
-SIZES = {
+# spec.SIZES -> (n_layers, d_model, n_heads, n_kv_heads, mlp_hidden)
+DECODER_SHAPES = {
     "S": (4, 128, 4, 2, 704),
     "B": (5, 224, 8, 2, 1280),
     "M": (6, 288, 8, 2, 1536),
@@ -90,8 +91,8 @@ class VLMConfig:
     @classmethod
     def for_size(cls, size: str, **overrides) -> "VLMConfig":
         if size not in SIZES:
-            raise ValueError(f"VLMConfig size must be one of {list(SIZES)}, got {size!r}")
-        n_layers, d_model, n_heads, n_kv_heads, mlp_hidden = SIZES[size]
+            raise ConfigError(f"VLMConfig size must be one of {list(SIZES)}, got {size!r}")
+        n_layers, d_model, n_heads, n_kv_heads, mlp_hidden = DECODER_SHAPES[size]
         return cls(size=size, n_layers=n_layers, d_model=d_model, n_heads=n_heads, n_kv_heads=n_kv_heads,
                    mlp_hidden=mlp_hidden, **overrides)
 
@@ -392,7 +393,7 @@ def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 
 
-def param_table(vocab_size: int = 1024, sizes=tuple(SIZES)) -> list[tuple[str, str, int]]:
+def param_table(vocab_size: int = 1024, sizes=SIZES) -> list[tuple[str, str, int]]:
     """(size, part, params) rows for the backbone parts, built on the meta device (no memory, instant).
 
     Parts: vision_vit, vision_conv, projector (with the per-image embeddings), decoder (with the tied
