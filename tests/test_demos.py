@@ -212,7 +212,6 @@ def test_collect_drops_failed_demos(tmp_path):
             demos.annotations("demo_0")
 
 
-
 def test_a_killed_collection_resumes_from_its_finished_tasks(tmp_path, monkeypatch):
     import vlaos_core.data.collect as collect_module
     from vlaos_core.data.collect import collect

@@ -49,5 +49,6 @@ def main(argv: list[str]) -> int:
     print(f"\nerror: {problem}", file=sys.stderr)
     return 2
 
+
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))

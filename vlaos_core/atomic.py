@@ -1,10 +1,13 @@
-"""Atomic file writes, for every file the kit produces: a temp file beside the target, fsync, os.replace.
+"""Atomic file writes, for every file the kit produces: a temp file beside the target, fsync, os.replace;
+and the lock under which parallel workers build a shared file once.
 
 A crash or a kill mid-write leaves the previous file (or none) and no temp file: a reader never sees half a
 checkpoint, record or figure.
 """
+import fcntl
 import os
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -33,3 +36,18 @@ def atomic_write(path, write, binary: bool = True, keep_previous=None) -> Path:
 
 def atomic_write_text(path, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text), binary=False)
+
+
+@contextmanager
+def file_lock(path):
+    """Hold an exclusive lock on `.<name>.lock` beside `path` while the block runs: of several workers that
+    need one shared file (demos, an image tokenizer, a trained source run), one builds it and the others
+    wait, then find it built. The OS drops the lock when its process dies, so a killed worker leaves none."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.parent / f".{path.name}.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)

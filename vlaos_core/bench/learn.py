@@ -164,7 +164,6 @@ def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
     """(built run, train config without its step count, evaluation tasks, CPU seconds of its pretrained VLM's
     pretraining: 0 when it starts from scratch)."""
 
-
     model_cfg, data_cfg, train_cfg = resolved_configs(cfg, bench)
     tasks = get_suite(bench.suite)[:bench.tasks]
     data_path = demo_file(bench.suite, tasks, bench.demos_per_task, bench.image_size, root / "data", progress=True,
@@ -224,7 +223,6 @@ def evaluate_point(run, cfg: LearnConfig, tasks, bench: BenchSettings, checkpoin
 
 def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, peak_gflops) -> dict:
     """Train one configuration for the budget with evaluations along the way; resumes a killed bench."""
-
 
     # What the points depend on (the name and note do not change them): its folder's name.
     identity = {"config": {k: v for k, v in asdict(cfg).items() if k not in ("name", "note")},

@@ -25,6 +25,7 @@ from vlaos_core.model.vla import PLAN_NAMES, VLAConfig, build_vla, head_ratios, 
 VARIANTS = [("A", ())] + [(p, plans) for p in ("I-I", "I-E", "H")
                           for plans in (("L",), ("V",), ("IF",), ("L", "V", "IF"))]
 
+
 def to_device(batch: dict, device) -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 

@@ -17,6 +17,7 @@ VISUAL_KEYS = ("VISUAL OBJECT BBOXES", "VISUAL EE FLOW", "VISUAL AFFORDANCE")
 
 # ----------------------------------------------------------------------------- location tokens
 
+
 def loc_tokens(uv: np.ndarray, image_size: int, P: int) -> np.ndarray:
     """Bin index (row * P + col) of each pixel coordinate uv [..., 2]; points off the image clip to the border."""
     cell = image_size / P

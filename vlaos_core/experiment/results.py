@@ -25,6 +25,7 @@ from-scratch Diffusion-Policy-style baseline of Table 1.
 import dataclasses
 import json
 import math
+import multiprocessing
 import os
 import platform
 import re
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import time
 import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from functools import lru_cache
@@ -344,7 +346,7 @@ class ResultStore:
 
 
 def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
-                   use_cache: bool = True) -> list[ResultRecord]:
+                   use_cache: bool = True, jobs: int = 1) -> list[ResultRecord]:
     """Run every spec that has no valid record yet; return the records of all specs, in order.
 
     `run_fn(spec) -> ResultRecord` trains and evaluates one spec. Each record is written atomically as soon
@@ -352,26 +354,63 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
     once. A phase "total" (the run_fn's wall time) is added unless the run_fn reported one. A record file
     that exists but cannot be used is named in a ResultsWarning and rerun; use_cache=False reruns every
     spec and replaces its record.
+
+    jobs > 1 runs the specs in that many worker processes (spawned: a forked torch can deadlock); `run_fn`
+    must then be picklable (a module-level function or a functools.partial of one). Only this process
+    writes records, so a worker that dies leaves none half-written; the specs whose runs failed are named
+    in one SweepError once every other spec has finished.
     """
     specs = list(specs)
     bad = [s for s in specs if not isinstance(s, RunSpec)]
     if bad:
         raise ConfigError(f"run_experiment expects RunSpecs, got {type(bad[0]).__name__}: {bad[0]!r:.80}")
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise ConfigError(f"jobs={jobs!r}: expected a number of worker processes >= 1")
     unique = list({s.config_hash(): s for s in specs}.values())
-    done, ran = {}, 0
+    done = {}
     with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:
         for spec in unique:
-            bar.set_postfix_str(spec.label())
             record = _cached(store, spec) if use_cache else None
-            if record is None:
-                record = _run_one(spec, run_fn)
-                store.write(record)
-                ran += 1
+            if record is not None:
+                done[spec.config_hash()] = record
+                bar.update(1)
+        todo = [s for s in unique if s.config_hash() not in done]
+        for spec, record in _runs(todo, run_fn, jobs, bar):
+            store.write(record)
             done[spec.config_hash()] = record
-            bar.update(1)
     if progress:
-        print(f"experiment: {ran} run(s), {len(unique) - ran} from cache in {store.root}", file=sys.stderr)
+        print(f"experiment: {len(todo)} run(s), {len(unique) - len(todo)} from cache in {store.root}",
+              file=sys.stderr)
     return [done[s.config_hash()] for s in specs]
+
+
+class SweepError(RuntimeError):
+    """Some specs of a parallel sweep failed; the records of the others are written."""
+
+
+def _runs(specs: list[RunSpec], run_fn, jobs: int, bar):
+    """(spec, record) of each spec as its run finishes: in this process, or in `jobs` spawned workers."""
+    if jobs == 1:
+        for spec in specs:
+            bar.set_postfix_str(spec.label())
+            yield spec, _run_one(spec, run_fn)
+            bar.update(1)
+        return
+    failed = []
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_run_one, spec, run_fn): spec for spec in specs}
+        for future in as_completed(futures):
+            spec = futures[future]
+            try:
+                record = future.result()
+            except Exception as error:   # the run raised, or its worker died (BrokenProcessPool)
+                failed.append(f"{spec.label()}: {type(error).__name__}: {(str(error).strip().splitlines() or [''])[0]}")
+                continue
+            bar.update(1)
+            yield spec, record
+    if failed:
+        raise SweepError(f"{len(failed)} of {len(specs)} run(s) failed; rerun the same command to retry them:\n  "
+                         + "\n  ".join(failed))
 
 
 def _cached(store: ResultStore, spec: RunSpec) -> ResultRecord | None:

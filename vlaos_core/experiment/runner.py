@@ -41,7 +41,9 @@ The spec's typed fields (image_size, tasks_per_suite, eval_max_steps, perturbati
     policy           Policy options at evaluation, e.g. {"execute": 4}
 """
 import dataclasses
+import functools
 import json
+import os
 import shutil
 import statistics
 import sys
@@ -52,6 +54,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vlaos_core.atomic import file_lock
 from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
@@ -78,20 +81,35 @@ POLICY_OPTIONS = ("execute",)
 H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's high level starts from
 
 
-def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True):
+def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True, jobs: int = 1):
     """Run every spec without a record in `root/<profile>/results` (all of them with use_cache=False, which
-    also retrains from scratch); return (records in spec order, their tidy table: one row per run x task)."""
+    also retrains from scratch); return (records in spec order, their tidy table: one row per run x task).
+
+    jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
+    cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs run after the
+    others, so the integrated runs their high levels start from are done first; shared files (demos, image
+    tokenizers, an H source outside the grid) are built once under a file lock."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     specs = with_pretrained_vlm(list(specs), profile, root, progress)
     store = ResultStore(Path(root) / profile.name / "results")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(profile.threads or threads)
-    try:
-        records = run_experiment(specs, lambda spec: run_spec(spec, profile, root, progress, retrain=not use_cache),
-                                 store, progress=progress, use_cache=use_cache)
-    finally:
-        torch.set_num_threads(threads)
+    threads = profile.threads or (max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else torch.get_num_threads())
+    run_fn = functools.partial(_run_with_threads, threads=threads, profile=profile, root=root,
+                               progress=progress and jobs == 1, retrain=not use_cache)
+    waves = [[s for s in specs if s.paradigm != "H"], [s for s in specs if s.paradigm == "H"]]
+    for wave in waves:
+        run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs)
+    records = run_experiment(specs, run_fn, store, progress=False)   # all cached now: in spec order
     return records, records_table(records)
+
+
+def _run_with_threads(spec: RunSpec, threads: int, **kwargs) -> ResultRecord:
+    """run_spec with `threads` torch threads (restored after): what one worker of run_specs runs."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return run_spec(spec, **kwargs)
+    finally:
+        torch.set_num_threads(before)
 
 
 def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: bool = True) -> list[RunSpec]:
@@ -212,11 +230,12 @@ def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir,
     path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px{suffix}.hdf5"
     settings = dict(seed=DEMO_SEED, config=EnvConfig(image_size=image_size), tasks=tasks, progress=progress,
                     noise=noise)
-    try:
-        summary = collect(suite, demos_per_task, path, overwrite=False, **settings)
-    except CollectionMismatch as error:
-        _log(progress, f"{path}: {error.reason}; collecting it again")
-        summary = collect(suite, demos_per_task, path, overwrite=True, **settings)
+    with file_lock(path):   # parallel workers (run_specs' jobs) collect a shared file once
+        try:
+            summary = collect(suite, demos_per_task, path, overwrite=False, **settings)
+        except CollectionMismatch as error:
+            _log(progress, f"{path}: {error.reason}; collecting it again")
+            summary = collect(suite, demos_per_task, path, overwrite=True, **settings)
     _log(progress, f"demos: {'reusing' if summary['reused'] else 'collected'} {path}")
     return path
 
@@ -258,9 +277,10 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> 
     store = ResultStore(Path(root) / profile.name / "results")
     folder = Path(root) / profile.name / "runs" / source.config_hash()
     checkpoint = folder / "checkpoint.pt"
-    if not (store.has(source) and checkpoint.is_file()):
-        _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
-        store.write(run_spec(source, profile, root, progress))
+    with file_lock(folder):   # two H runs of one source in parallel workers train it once
+        if not (store.has(source) and checkpoint.is_file()):
+            _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
+            store.write(run_spec(source, profile, root, progress))
     ckpt, _ = load_checkpoint(checkpoint)
     return {"spec": source, "checkpoint": str(checkpoint), "tokenizer": Tokenizer.load(folder / "tokenizer.json"),
             "state": evaluated_state(ckpt)}

@@ -3,7 +3,7 @@
 Executes `notebooks/NN_*.ipynb` top to bottom with nbclient, papermill-style: right after the cell tagged
 `parameters` (the notebook's defaults) an injected cell, tagged `injected-parameters`, sets
 
-    profile = "<profile>"; runs_dir = "<runs>"; figures_dir = "<figures>/<profile>"; use_cache = True
+    profile = "<profile>"; runs_dir = "<runs>"; figures_dir = "<figures>/<profile>"; use_cache = True; jobs = 1
 
 (absolute paths, so the kernel's working directory does not matter). The executed copies go to
 `<runs>/executed/<profile>/` (outside git); the notebooks write their figures, tables and findings into
@@ -145,6 +145,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--notebook-dir", default=str(REPO / "notebooks"), help="where the NN_*.ipynb files are")
     p.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
     p.add_argument("--cell-timeout", type=int, help="seconds a cell may run (default: no limit)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes for the notebooks' runs (default 1)")
     return p
 
 
@@ -154,13 +155,15 @@ def main(argv: list[str]) -> int:
         if args.profile not in PROFILES:
             raise ReproduceError(f"unknown profile {args.profile!r}; valid: {', '.join(PROFILES)}")
         notebooks = select_notebooks(find_notebooks(args.notebook_dir), args.notebooks)
+        if args.jobs < 1:
+            raise ReproduceError(f"--jobs {args.jobs}: expected a number of worker processes >= 1")
     except ReproduceError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
     executed_dir = runs / "executed" / args.profile
     parameters = {"profile": args.profile, "runs_dir": str(runs), "figures_dir": str(figures),
-                  "use_cache": not args.no_cache}
+                  "use_cache": not args.no_cache, "jobs": args.jobs}
     manifest = Manifest(figures / "manifest.json", args.profile)
     failed = []
     for path in notebooks:

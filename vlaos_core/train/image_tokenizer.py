@@ -8,7 +8,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlaos_core.atomic import atomic_write_text
+from vlaos_core.atomic import atomic_write_text, file_lock
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig, frames_to_tensor
 from vlaos_core.train.trainer import fit
 
@@ -36,11 +36,12 @@ def cached_image_tokenizer(path: str, frames: np.ndarray, cfg: ImageTokenizerCon
     key = {"config": cfg.to_dict(), "steps": steps, "seed": seed,
            "frames_sha1": hashlib.sha1(np.ascontiguousarray(frames).tobytes()).hexdigest()}
     key_path = f"{path}.json"
-    if os.path.exists(path) and os.path.exists(key_path):
-        with open(key_path) as fh:
-            if json.load(fh) == json.loads(json.dumps(key)):
-                return ImageTokenizer.load(path)
-    tok = train_image_tokenizer(frames, cfg, steps, seed)
-    tok.save(path)
-    atomic_write_text(key_path, json.dumps(key))
+    with file_lock(path):   # the variants of a seed share one tokenizer: parallel workers train it once
+        if os.path.exists(path) and os.path.exists(key_path):
+            with open(key_path) as fh:
+                if json.load(fh) == json.loads(json.dumps(key)):
+                    return ImageTokenizer.load(path)
+        tok = train_image_tokenizer(frames, cfg, steps, seed)
+        tok.save(path)
+        atomic_write_text(key_path, json.dumps(key))
     return tok
