@@ -19,8 +19,10 @@ The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m
 closed-loop episodes per point, 5 CPU-minutes per configuration. The old recipe (batch 16, lr 3e-4, delta
 actions) and batch 64 at lr 1e-3 with delta actions both ended at 1/40; absolute end-effector targets at
 8/40; with random-shift augmentation (4 px) 7/40 (best 9/40); with the EMA (warmed up) 10/40 (best 11/40;
-mean over the five points 0.5% -> 10% -> 11% -> 14.5%). DART noise in the demos (0/40) and executing 4 of
-8 actions (4/40) did not help; the caption-pretrained VLM was level (15% mean) and stays off.
+mean over the five points 0.5% -> 10% -> 11% -> 14.5%). DART noise in the demos (0/40), executing 4 of
+8 actions (4/40), 100 or 200 demos per task instead of 50 (peaks 9/40 and 8/40 against 12/40 over 12
+CPU-minutes) and proprio dropout (1/40) did not help; the caption-pretrained VLM was level (15% mean) and
+stays off.
 
 Calibration of quick (2-core CPU, 2026-12-15). A run of the recipe costs about 0.6 CPU-s a step of batch 64;
 Table 1 is 4 suites x 2 paradigms x 3 seeds = 24 runs, so 200 steps a run (2 CPU-minutes) keep notebook 00
