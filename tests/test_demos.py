@@ -11,20 +11,32 @@ from vlaos_core.data.collect import noop_mask
 from vlaos_core.data.demos import DemoFile, DemoFormatError
 
 
-def write_libero_file(path, T=6, size=8):
-    """A small file in the layout of a real LIBERO hdf5 (robosuite frames are stored rotated by 180 degrees)."""
+def write_libero_file(path, T=6, size=8, n_demos=2, instruction="turn on the stove",
+                      task_file="libero_10/KITCHEN_SCENE3_turn_on_the_stove.bddl", follow_ee=False):
+    """A small file in the layout of a real LIBERO hdf5 (robosuite frames are stored rotated by 180 degrees):
+    7-D actions, ee_states [pos, axis-angle], a finger pair, joints; the instruction only in problem_info; no
+    planning annotations. follow_ee: the actions are the deltas of a smooth end-effector path (signal in all
+    7 dimensions, for training), otherwise noise."""
     rng = np.random.default_rng(0)
     with h5py.File(path, "w") as f:
         data = f.create_group("data")
-        data.attrs.update({"env_name": "Libero_Tabletop_Manipulation", "num_demos": 2, "total": 2 * T,
-                           "bddl_file_name": "libero/bddl_files/libero_10/KITCHEN_SCENE3_turn_on_the_stove.bddl",
-                           "problem_info": json.dumps({"language_instruction": "turn on the stove",
+        data.attrs.update({"env_name": "Libero_Tabletop_Manipulation", "num_demos": n_demos, "total": n_demos * T,
+                           "bddl_file_name": f"libero/bddl_files/{task_file}",
+                           "problem_info": json.dumps({"language_instruction": instruction,
                                                        "problem_name": "libero_kitchen_tabletop_manipulation"}),
                            "env_args": json.dumps({"type": 1, "env_name": "Libero_Tabletop_Manipulation"})})
-        for i in range(2):
+        for i in range(n_demos):
             demo = data.create_group(f"demo_{i}")
             demo.attrs.update({"num_samples": T, "model_file": "<mujoco/>", "init_state": np.zeros(10)})
-            demo["actions"] = rng.uniform(-1, 1, (T, 7))
+            if follow_ee:
+                ee = np.cumsum(rng.uniform(-0.05, 0.05, (T, 6)), axis=0)
+                gripper = np.where(np.arange(T) < T // 2, -1.0, 1.0)
+                demo["actions"] = np.concatenate([np.clip(np.diff(ee, axis=0, append=ee[-1:]) * 20, -1, 1),
+                                                  gripper[:, None]], axis=1)
+                fingers = np.stack([0.04 - 0.003 * gripper, -0.04 + 0.003 * gripper], axis=1)
+            else:
+                ee, fingers = rng.normal(size=(T, 6)), rng.normal(size=(T, 2))
+                demo["actions"] = rng.uniform(-1, 1, (T, 7))
             demo["states"] = rng.normal(size=(T, 10))
             demo["robot_states"] = rng.normal(size=(T, 9))
             demo["rewards"] = np.r_[np.zeros(T - 1), 1.0]
@@ -32,11 +44,11 @@ def write_libero_file(path, T=6, size=8):
             obs = demo.create_group("obs")
             obs["agentview_rgb"] = rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)
             obs["eye_in_hand_rgb"] = rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)
-            obs["ee_states"] = rng.normal(size=(T, 6))
-            obs["ee_pos"] = rng.normal(size=(T, 3))
-            obs["ee_ori"] = rng.normal(size=(T, 3))
-            obs["gripper_states"] = rng.normal(size=(T, 2))
+            obs["ee_states"] = ee
+            obs["ee_pos"], obs["ee_ori"] = ee[:, :3], ee[:, 3:]
+            obs["gripper_states"] = fingers
             obs["joint_states"] = rng.normal(size=(T, 7))
+    return path
 
 
 def test_libero_layout_opens_and_yields_obs_and_actions(tmp_path):

@@ -2,8 +2,9 @@
 the file through the real train CLI, the trained model predicts 7-D chunks, and planning heads, which need
 annotations a LIBERO file does not carry, are refused by name."""
 import json
+import sys
+from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 import torch
@@ -15,48 +16,21 @@ from vlaos_core.model.vla import Policy, VLAConfig, build_vla
 from vlaos_core.train import cli as train_cli
 from vlaos_core.train.trainer import CHECKPOINT, load_weights
 
+sys.path.insert(0, str(Path(__file__).parent))
+from test_demos import write_libero_file  # noqa: E402
+
 T, SIZE, IMAGE_SIZE, CHUNK = 12, 128, 32, 4
 INSTRUCTION = "put the black bowl on the plate"
 TINY_VLM = json.dumps({"n_layers": 2, "d_model": 32, "n_heads": 2, "n_kv_heads": 1, "mlp_hidden": 64,
                        "vit_dim": 32, "vit_layers": 1, "conv_dim": 32})
 
 
-def write_libero_file(path, n_demos=2):
-    """LIBERO's layout as its released files have it: 7-D actions (position and axis-angle deltas, gripper),
-    128 px frames, ee_states [pos, axis-angle], finger pair, joints; the instruction only in problem_info; no
-    planning annotations. Actions follow the end effector, so they carry signal in all 7 dimensions."""
-    rng = np.random.default_rng(0)
-    with h5py.File(path, "w") as f:
-        data = f.create_group("data")
-        data.attrs.update({"env_name": "Libero_Tabletop_Manipulation", "num_demos": n_demos, "total": n_demos * T,
-                           "bddl_file_name": "libero/bddl_files/libero_spatial/put_the_black_bowl_on_the_plate.bddl",
-                           "problem_info": json.dumps({"language_instruction": INSTRUCTION,
-                                                       "problem_name": "libero_tabletop_manipulation"}),
-                           "env_args": json.dumps({"type": 1, "env_name": "Libero_Tabletop_Manipulation"})})
-        for d in range(n_demos):
-            demo = data.create_group(f"demo_{d}")
-            demo.attrs.update({"num_samples": T, "model_file": "<mujoco/>", "init_state": np.zeros(10)})
-            ee = np.cumsum(rng.uniform(-0.05, 0.05, (T, 6)), axis=0)
-            gripper = np.where(np.arange(T) < T // 2, -1.0, 1.0)
-            demo["actions"] = np.concatenate([np.clip(np.diff(ee, axis=0, append=ee[-1:]) * 20, -1, 1),
-                                              gripper[:, None]], axis=1)
-            demo["states"] = rng.normal(size=(T, 10))
-            demo["robot_states"] = rng.normal(size=(T, 9))
-            demo["rewards"] = np.r_[np.zeros(T - 1), 1.0]
-            demo["dones"] = np.r_[np.zeros(T - 1), 1].astype(np.uint8)
-            obs = demo.create_group("obs")
-            obs["agentview_rgb"] = rng.integers(0, 255, (T, SIZE, SIZE, 3), dtype=np.uint8)
-            obs["eye_in_hand_rgb"] = rng.integers(0, 255, (T, SIZE, SIZE, 3), dtype=np.uint8)
-            obs["ee_states"] = ee
-            obs["gripper_states"] = np.stack([0.04 - 0.003 * gripper, -0.04 + 0.003 * gripper], axis=1)
-            obs["joint_states"] = rng.normal(size=(T, 7))
-    return path
-
-
 @pytest.fixture(scope="module")
 def libero_file(tmp_path_factory):
     torch.set_num_threads(1)
-    return write_libero_file(tmp_path_factory.mktemp("libero") / "libero_spatial_demo.hdf5")
+    return write_libero_file(tmp_path_factory.mktemp("libero") / "libero_spatial_demo.hdf5", T=T, size=SIZE,
+                             instruction=INSTRUCTION, task_file="libero_spatial/put_the_black_bowl_on_the_plate.bddl",
+                             follow_ee=True)
 
 
 def common_args(path):
