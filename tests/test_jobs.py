@@ -1,5 +1,6 @@
-"""Parallel sweeps (run_specs / reproduce --jobs): the same records as one process, a killed sweep resumes
-with every spec run once, a failing spec is named while the others land, bad input is refused."""
+"""Parallel and cluster sweeps (run_specs / reproduce --jobs, --launcher): the same records as one process, a
+killed sweep resumes with every spec run once, a failing spec is named while the others land, bad input is
+refused."""
 import json
 import os
 import signal
@@ -9,9 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 
+from vlaos_core.experiment.launch import Launcher, SweepError
 from vlaos_core.experiment.profiles import get_profile
-from vlaos_core.experiment.results import ResultStore, SweepError, run_experiment
+from vlaos_core.experiment.results import ResultStore
 from vlaos_core.experiment.runner import run_specs
 from vlaos_core.report import reproduce
 from vlaos_core.spec import ConfigError
@@ -73,20 +76,12 @@ def test_a_killed_sweep_resumes_and_runs_every_spec_once(tmp_path):
     assert all(after[name] == mtime for name, mtime in before.items())   # finished specs were not run again
 
 
-def _fails_on_seed_1(spec):   # module level: the workers unpickle it by name
-    from vlaos_core.experiment.runner import run_spec
-    if spec.seed == 1:
-        raise ValueError("this spec's run breaks on purpose")
-    return run_spec(spec, PROFILE, root=os.environ["JOBS_TEST_ROOT"], progress=False)
-
-
-def test_a_failing_spec_is_named_and_the_others_land(tmp_path, monkeypatch):
-    monkeypatch.setenv("JOBS_TEST_ROOT", str(tmp_path))
-    specs = [PROFILE.spec("spatial", "A", (), seed=seed, **TINY) for seed in range(2)]
+def test_a_failing_spec_is_named_and_the_others_land(tmp_path):
+    good, bad = PROFILE.spec("spatial", "A", (), **TINY), PROFILE.spec("spatial", "A", (), seed=1, extra={"bogus": 1}, **TINY)
+    with pytest.raises(SweepError, match=r"(?s)1 of 2 run\(s\) failed.*spatial A S seed1: ConfigError: .*unknown extra"):
+        run_specs([good, bad], PROFILE, root=tmp_path, progress=False, jobs=2)
     store = ResultStore(tmp_path / "smoke" / "results")
-    with pytest.raises(SweepError, match=r"(?s)1 of 2 run\(s\) failed.*spatial A S seed1: ValueError: this spec's run"):
-        run_experiment(specs, _fails_on_seed_1, store, progress=False, jobs=2)
-    assert store.has(specs[0]) and not store.has(specs[1])
+    assert store.has(good) and not store.has(bad)
 
 
 def test_bad_jobs_are_refused(tmp_path, capsys):
@@ -94,3 +89,44 @@ def test_bad_jobs_are_refused(tmp_path, capsys):
         run_specs(grid()[:1], PROFILE, root=tmp_path, progress=False, jobs=0)
     assert reproduce.main(["--profile", "smoke", "--jobs", "0", "--runs", str(tmp_path)]) == 2
     assert "--jobs 0: expected a number of worker processes >= 1" in capsys.readouterr().err
+
+
+def test_submitit_local_executor_runs_a_smoke_spec_end_to_end(tmp_path):
+    spec = PROFILE.spec("spatial", "A", (), **TINY)
+    here, _ = run_specs([spec], PROFILE, root=tmp_path / "here", progress=False)
+    (job,), _ = run_specs([spec], PROFILE, root=tmp_path / "jobs", progress=False,
+                          launcher={"kind": "local", "folder": str(tmp_path / "submitit")})
+    assert summary([job]) == summary(here) and ResultStore(tmp_path / "jobs" / "smoke" / "results").has(spec)
+    assert any((tmp_path / "submitit").rglob("*_log.err"))   # the job's own logs
+
+
+def test_a_failed_cluster_job_is_named_with_its_log(tmp_path):
+    good, bad = PROFILE.spec("spatial", "A", (), **TINY), PROFILE.spec("spatial", "A", (), seed=1, extra={"bogus": 1}, **TINY)
+    launcher = Launcher(kind="local", folder=str(tmp_path / "submitit"))
+    with pytest.raises(SweepError, match=r"(?s)1 of 2 job\(s\) failed.*spatial A S seed1 \(job \d+, log .*_log.err\): "
+                                         r"vlaos_core.spec.ConfigError: .*unknown extra key"):
+        run_specs([good, bad], PROFILE, root=tmp_path, progress=False, launcher=launcher)
+    store = ResultStore(tmp_path / "smoke" / "results")
+    assert store.has(good) and not store.has(bad)
+
+
+def test_bad_devices_and_launchers_are_refused(tmp_path, capsys):
+    with pytest.raises(ConfigError, match=r"launcher kind='pbs': expected one of \('slurm', 'local'\)"):
+        Launcher(kind="pbs")
+    with pytest.raises(ConfigError, match=r"device='tpu': expected 'auto', 'cpu', 'cuda' or 'cuda:N'"):
+        run_specs(grid()[:1], PROFILE, root=tmp_path, progress=False, device="tpu")
+    with pytest.raises(SystemExit):
+        reproduce.main(["--profile", "smoke", "--launcher", "pbs", "--runs", str(tmp_path)])
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match=r"device='cuda': CUDA is not available on this machine"):
+            run_specs(grid()[:1], PROFILE, root=tmp_path, progress=False, device="cuda")
+        assert reproduce.main(["--profile", "smoke", "--device", "cuda", "--runs", str(tmp_path)]) == 2
+        assert "--device cuda: CUDA is not available on this machine" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="on a GPU machine the check runs for real (minutes)")
+def test_the_gpu_check_says_it_needs_a_gpu():
+    done = subprocess.run([sys.executable, "scripts/gpu_check.py"], cwd=REPO, capture_output=True, text=True)
+    assert done.returncode == 2
+    assert json.loads(done.stdout.splitlines()[-1]) == {
+        "cuda": False, "error": "CUDA is not available on this machine; this check needs a GPU"}

@@ -23,6 +23,7 @@ metrics (e.g. the bottleneck study's dcs / ifs) go in `TaskResult.metrics`. Para
 from-scratch Diffusion-Policy-style baseline of Table 1.
 """
 import dataclasses
+import functools
 import json
 import math
 import multiprocessing
@@ -44,6 +45,7 @@ from tqdm import tqdm
 
 from vlaos_core.atomic import atomic_write_text  # noqa: F401  (re-exported: the harness's writer)
 from vlaos_core.evaluate.metrics import wilson_interval
+from vlaos_core.experiment.launch import Launcher, SweepError, cluster_runs
 from vlaos_core.spec import SCHEMA_VERSION, ConfigError, RunSpec, plans_label
 
 
@@ -346,7 +348,7 @@ class ResultStore:
 
 
 def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
-                   use_cache: bool = True, jobs: int = 1) -> list[ResultRecord]:
+                   use_cache: bool = True, jobs: int = 1, launcher: Launcher | None = None) -> list[ResultRecord]:
     """Run every spec that has no valid record yet; return the records of all specs, in order.
 
     `run_fn(spec) -> ResultRecord` trains and evaluates one spec. Each record is written atomically as soon
@@ -358,7 +360,8 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
     jobs > 1 runs the specs in that many worker processes (spawned: a forked torch can deadlock); `run_fn`
     must then be picklable (a module-level function or a functools.partial of one). Only this process
     writes records, so a worker that dies leaves none half-written; the specs whose runs failed are named
-    in one SweepError once every other spec has finished.
+    in one SweepError once every other spec has finished. `launcher` (launch.Launcher) submits each spec as
+    a cluster job instead, with the same guarantees.
     """
     specs = list(specs)
     bad = [s for s in specs if not isinstance(s, RunSpec)]
@@ -375,7 +378,7 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
                 done[spec.config_hash()] = record
                 bar.update(1)
         todo = [s for s in unique if s.config_hash() not in done]
-        for spec, record in _runs(todo, run_fn, jobs, bar):
+        for spec, record in _runs(todo, run_fn, jobs, bar, launcher):
             store.write(record)
             done[spec.config_hash()] = record
     if progress:
@@ -384,12 +387,14 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
     return [done[s.config_hash()] for s in specs]
 
 
-class SweepError(RuntimeError):
-    """Some specs of a parallel sweep failed; the records of the others are written."""
-
-
-def _runs(specs: list[RunSpec], run_fn, jobs: int, bar):
-    """(spec, record) of each spec as its run finishes: in this process, or in `jobs` spawned workers."""
+def _runs(specs: list[RunSpec], run_fn, jobs: int, bar, launcher: Launcher | None):
+    """(spec, record) of each spec as its run finishes: in this process, in `jobs` spawned workers, or as
+    cluster jobs."""
+    if launcher is not None:
+        for spec, record in cluster_runs(specs, functools.partial(_run_one, run_fn=run_fn), launcher):
+            bar.update(1)
+            yield spec, record
+        return
     if jobs == 1:
         for spec in specs:
             bar.set_postfix_str(spec.label())

@@ -58,6 +58,7 @@ from vlaos_core.atomic import file_lock
 from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
+from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
 from vlaos_core.model.tokenizer import Tokenizer
@@ -74,42 +75,59 @@ LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one war
 EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
-SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at")
+SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at", "device")
 SPEC_DATA_FIELDS = ("chunk", "n_hist", "image_size", "plans", "visual_plan_image", "tasks", "data_fraction", "seed",
                     "views")
 POLICY_OPTIONS = ("execute",)
 H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's high level starts from
 
 
-def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True, jobs: int = 1):
+def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True, jobs: int = 1,
+              device: str = "auto", launcher: Launcher | dict | None = None):
     """Run every spec without a record in `root/<profile>/results` (all of them with use_cache=False, which
     also retrains from scratch); return (records in spec order, their tidy table: one row per run x task).
 
     jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
     cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs run after the
     others, so the integrated runs their high levels start from are done first; shared files (demos, image
-    tokenizers, an H source outside the grid) are built once under a file lock."""
+    tokenizers, an H source outside the grid) are built once under a file lock. device "cuda" with several
+    visible GPUs places the runs round-robin on them. `launcher` (launch.Launcher, or its fields as a dict)
+    submits each spec as a cluster job instead of running it here."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     specs = with_pretrained_vlm(list(specs), profile, root, progress)
     store = ResultStore(Path(root) / profile.name / "results")
+    launcher = Launcher(**launcher) if isinstance(launcher, dict) else launcher
     threads = profile.threads or (max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else torch.get_num_threads())
-    run_fn = functools.partial(_run_with_threads, threads=threads, profile=profile, root=root,
-                               progress=progress and jobs == 1, retrain=not use_cache)
+    devices = _devices(device, specs)
+    run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
+                               progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
     waves = [[s for s in specs if s.paradigm != "H"], [s for s in specs if s.paradigm == "H"]]
     for wave in waves:
-        run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs)
+        run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     records = run_experiment(specs, run_fn, store, progress=False)   # all cached now: in spec order
     return records, records_table(records)
 
 
-def _run_with_threads(spec: RunSpec, threads: int, **kwargs) -> ResultRecord:
-    """run_spec with `threads` torch threads (restored after): what one worker of run_specs runs."""
+def _run_with_threads(spec: RunSpec, threads: int, devices: dict, **kwargs) -> ResultRecord:
+    """run_spec with `threads` torch threads (restored after) on its device: what one worker of run_specs runs."""
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return run_spec(spec, **kwargs)
+        return run_spec(spec, device=devices[spec.config_hash()], **kwargs)
     finally:
         torch.set_num_threads(before)
+
+
+def _devices(device: str, specs: list[RunSpec]) -> dict[str, str]:
+    """Each spec's device: `device` itself, or with "cuda" and several visible GPUs, cuda:0, cuda:1, ... in turn."""
+    if device not in ("auto", "cpu") and not device.startswith("cuda"):
+        raise ConfigError(f"device={device!r}: expected 'auto', 'cpu', 'cuda' or 'cuda:N'")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device={device!r}: CUDA is not available on this machine; expected 'auto' or 'cpu'")
+    unique = list(dict.fromkeys(s.config_hash() for s in specs))
+    if device == "cuda" and torch.cuda.device_count() > 1:
+        return {h: f"cuda:{i % torch.cuda.device_count()}" for i, h in enumerate(unique)}
+    return {h: device for h in unique}
 
 
 def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: bool = True) -> list[RunSpec]:
@@ -146,8 +164,11 @@ def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="run
     return cache_path(cfg, captions, pcfg, root / "cache" / "vlm").stem
 
 
-def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain: bool = False) -> ResultRecord:
-    """Collect (or reuse) the demos, train (resuming a checkpoint unless `retrain`), evaluate, time inference."""
+def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain: bool = False,
+             device: str = "auto") -> ResultRecord:
+    """Collect (or reuse) the demos, train (resuming a checkpoint unless `retrain`), evaluate, time inference.
+    `device` ("auto", "cpu", "cuda", "cuda:1") is where it trains and evaluates; on CUDA training runs under
+    bf16 autocast unless the spec's extra["train"] says otherwise. The record notes the device."""
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
     if not isinstance(profile, Profile):
@@ -163,9 +184,10 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     out_dir = root / profile.name / "runs" / spec.config_hash()
     train_cfg = TrainConfig(**{"warmup_steps": round(0.05 * spec.train_steps),
                                "ckpt_every": max(1, min(spec.train_steps // 10, 500)),   # a kill loses <= 10%
+                               "bf16": device.startswith("cuda"),
                                **_overrides(extra, "train", TrainConfig, SPEC_TRAIN_FIELDS)},
                             steps=spec.train_steps, batch_size=spec.batch_size, seed=spec.seed,
-                            out_dir=str(out_dir), progress=progress).validate()
+                            out_dir=str(out_dir), progress=progress, device=device).validate()
     phases = {}
 
     start = time.perf_counter()
@@ -180,7 +202,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                              **_overrides(extra, "data", DatasetConfig, SPEC_DATA_FIELDS))
     # The frozen IF tokenizer depends only on the training frames and seed: one per seed serves every variant.
     tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
-    source = integrated_source(spec, profile, root, progress) if spec.paradigm == "H" else None
+    source = integrated_source(spec, profile, root, progress, device) if spec.paradigm == "H" else None
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
                     image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
                     tokenizer=source["tokenizer"] if source else None)
@@ -212,6 +234,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                 "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
                 "latency": {"calls": LATENCY_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
                 "threads": torch.get_num_threads(),
+                "device": str(next(run.model.parameters()).device),
                 "policy": policy_options,
                 "init": ({"from_integrated": source["spec"].label(), "checkpoint": source["checkpoint"]} if source
                          else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),
@@ -269,7 +292,7 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     return statistics.median(totals), statistics.median(planning)
 
 
-def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> dict:
+def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, device: str = "auto") -> dict:
     """The trained integrated model H's high level starts from: the H_SOURCE spec with the same plans, size,
     seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
 
@@ -280,7 +303,7 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool) -> 
     with file_lock(folder):   # two H runs of one source in parallel workers train it once
         if not (store.has(source) and checkpoint.is_file()):
             _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
-            store.write(run_spec(source, profile, root, progress))
+            store.write(run_spec(source, profile, root, progress, device=device))
     ckpt, _ = load_checkpoint(checkpoint)
     return {"spec": source, "checkpoint": str(checkpoint), "tokenizer": Tokenizer.load(folder / "tokenizer.json"),
             "state": evaluated_state(ckpt)}

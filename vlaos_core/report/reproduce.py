@@ -3,7 +3,8 @@
 Executes `notebooks/NN_*.ipynb` top to bottom with nbclient, papermill-style: right after the cell tagged
 `parameters` (the notebook's defaults) an injected cell, tagged `injected-parameters`, sets
 
-    profile = "<profile>"; runs_dir = "<runs>"; figures_dir = "<figures>/<profile>"; use_cache = True; jobs = 1
+    profile = "<profile>"; runs_dir = "<runs>"; figures_dir = "<figures>/<profile>"; use_cache = True
+    jobs = 1; device = "auto"; launcher = None   # from --jobs, --device, --launcher
 
 (absolute paths, so the kernel's working directory does not matter). The executed copies go to
 `<runs>/executed/<profile>/` (outside git); the notebooks write their figures, tables and findings into
@@ -16,6 +17,7 @@ Each notebook's own runs are cached in `<runs>/<profile>/`, so rerunning after a
 was not finished (`--no-cache` recomputes everything).
 """
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -23,8 +25,12 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+import torch
+
+from vlaos_core.experiment.launch import KINDS, Launcher
 from vlaos_core.experiment.profiles import PROFILES
 from vlaos_core.experiment.results import atomic_write_text, git_commit, machine_info
+from vlaos_core.spec import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_PROFILE = "quick"
@@ -146,6 +152,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
     p.add_argument("--cell-timeout", type=int, help="seconds a cell may run (default: no limit)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes for the notebooks' runs (default 1)")
+    p.add_argument("--device", default="auto", help="where the runs train and evaluate: auto, cpu, cuda (default auto)")
+    p.add_argument("--launcher", choices=KINDS, help="submit each run as a cluster job through submitit: slurm, "
+                   "or local (submitit's local executor, the same path without a cluster)")
+    p.add_argument("--partition", help="SLURM partition (--launcher slurm)")
+    p.add_argument("--gpus-per-job", type=int, default=0, help="GPUs of each cluster job (default 0)")
+    p.add_argument("--time-min", type=int, default=120, help="time limit of each cluster job in minutes (default 120)")
     return p
 
 
@@ -157,13 +169,20 @@ def main(argv: list[str]) -> int:
         notebooks = select_notebooks(find_notebooks(args.notebook_dir), args.notebooks)
         if args.jobs < 1:
             raise ReproduceError(f"--jobs {args.jobs}: expected a number of worker processes >= 1")
-    except ReproduceError as error:
+        launcher = None
+        if args.launcher:
+            launcher = Launcher(kind=args.launcher, partition=args.partition, gpus_per_job=args.gpus_per_job,
+                                time_min=args.time_min, folder=str(Path(args.runs).resolve() / "jobs"))
+        if args.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ReproduceError(f"--device {args.device}: CUDA is not available on this machine; expected auto or cpu")
+    except (ReproduceError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
     executed_dir = runs / "executed" / args.profile
     parameters = {"profile": args.profile, "runs_dir": str(runs), "figures_dir": str(figures),
-                  "use_cache": not args.no_cache, "jobs": args.jobs}
+                  "use_cache": not args.no_cache, "jobs": args.jobs, "device": args.device,
+                  "launcher": dataclasses.asdict(launcher) if launcher else None}
     manifest = Manifest(figures / "manifest.json", args.profile)
     failed = []
     for path in notebooks:
