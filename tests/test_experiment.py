@@ -166,6 +166,44 @@ def test_h_starts_from_the_trained_integrated_model_and_reuses_its_record(root, 
     assert len(spy.started) == 1
 
 
+class StartSpy(StateSpy):
+    """StateSpy that also records each TrainResult."""
+
+    def __init__(self):
+        super().__init__()
+        self.results = []
+
+    def __call__(self, model, dataset, cfg):
+        result = super().__call__(model, dataset, cfg)
+        self.results.append((cfg.out_dir, result.start_step, result.step))
+        return result
+
+
+def test_planning_pretraining_trains_the_planning_parts_once_and_both_paradigms_start_from_them(root, monkeypatch):
+    spy = StartSpy()
+    monkeypatch.setattr(experiment, "train", spy)
+    extra = {"planning_pretrain": {"demos_per_task": 1, "steps": 3}}
+    ii, h = (tiny_spec(p, ("V",), planning_pretrain=True, extra=extra) for p in ("I-I", "H"))
+    (r_ii, r_h), _ = run_specs([ii, h], PROFILE, root=root, progress=False)
+    (folder,) = [f for f in (root / "smoke" / "planning").iterdir() if f.is_dir()]   # one stage 1 for both
+    stage1 = [(start, step) for out, start, step in spy.results if out == str(folder)]
+    assert stage1 == [(0, 3), (3, 3)]              # trained once to its 3 steps; H found it finished
+    assert r_ii.resolved_config["init"]["planning_pretrain"] == r_h.resolved_config["init"]["planning_pretrain"] \
+        == str(folder) and r_ii.resolved_config["init"]["demos"].endswith("pretrain-44x1-32px.hdf5")
+    saved = torch.load(folder / "checkpoint.pt", weights_only=False)
+    trained = saved["ema"] if saved["ema"] is not None else saved["model"]
+    trunk = [k for k in trained if not k.startswith("action_head.")]
+    ii_start, h_start = spy.started[1], spy.started[3]     # stage 1, I-I; stage 1 (finished), H
+    assert trunk and all(torch.equal(ii_start[k], trained[k]) for k in trunk)
+    assert any(not torch.equal(ii_start[k], trained[k]) for k in trained if k.startswith("action_head."))  # fresh
+    assert all(torch.equal(h_start[f"high.{k}"], trained[k]) for k in trunk)
+    with pytest.raises(ConfigError, match=r"extra\['planning_pretrain'\] sets stage 1.*spec.planning_pretrain is False"):
+        run_spec(tiny_spec("I-I", ("V",), extra=extra), PROFILE, root=root)
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['epochs'\]"):
+        run_spec(tiny_spec("I-I", ("V",), planning_pretrain=True, extra={"planning_pretrain": {"epochs": 1}}),
+                 PROFILE, root=root)
+
+
 def test_data_and_policy_extras_reach_the_dataset_and_the_evaluator(root):
     spec = tiny_spec(extra={"data": {"shift": 2, "action_key": "abs_actions"}, "policy": {"execute": 3}})
     (record,), _ = run_specs([spec], PROFILE, root=root, progress=False)

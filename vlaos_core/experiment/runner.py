@@ -39,9 +39,18 @@ The spec's typed fields (image_size, tasks_per_suite, eval_max_steps, perturbati
     train            TrainConfig overrides, e.g. {"lr": 1e-3, "ema": 0.999}
     data             DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
     policy           Policy options at evaluation, e.g. {"execute": 4}
+    bottleneck       {"seeds": n}: the bottleneck study's dcs / ifs per task (experiment/bottleneck.py)
+    planning_pretrain  stage 1's settings when spec.planning_pretrain: {"demos_per_task": 5, "steps": N}
+
+Planning pretraining (`spec.planning_pretrain`, Table 3's last row): `planning_stage` trains the VLM and the
+planning heads alone on the `pretrain` suite first (cached, shared by the paradigms), then the spec's own
+run fine-tunes from it; H fine-tunes it as its high level (instead of the trained I-I model) while its low
+level trains, which is how the kit reads the paper's "fine-tune the pretrained VLM and planning heads
+together with the action head".
 """
 import dataclasses
 import functools
+import hashlib
 import json
 import os
 import shutil
@@ -56,8 +65,9 @@ import torch
 
 from vlaos_core.atomic import file_lock
 from vlaos_core.data.collect import CollectionMismatch, collect
-from vlaos_core.data.dataset import DatasetConfig, observation_batch
+from vlaos_core.data.dataset import DatasetConfig, observation_batch, text_corpus
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
+from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
 from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
@@ -72,7 +82,8 @@ from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, loa
 DEMO_SEED = 0
 EVAL_SEED = 10_000
 LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
-EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise")
+EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise", "planning_pretrain",
+              "bottleneck")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at", "device")
@@ -80,6 +91,7 @@ SPEC_DATA_FIELDS = ("chunk", "n_hist", "image_size", "plans", "visual_plan_image
                     "views")
 POLICY_OPTIONS = ("execute",)
 H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's high level starts from
+PLANNING_PRETRAIN = {"demos_per_task": 5, "steps": None}   # stage 1 of planning pretraining (None: train_steps)
 
 
 def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True, jobs: int = 1,
@@ -178,16 +190,10 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     extra = spec.extra
     image_size = spec.image_size
     eval_env = EnvConfig(image_size=image_size, perturbations=spec.perturbations)
-    model_cfg = VLAConfig(paradigm=spec.paradigm, plans=spec.plans, size=spec.size, action_loss=spec.action_loss,
-                          image_size=image_size, **_overrides(extra, "model", VLAConfig, SPEC_MODEL_FIELDS))
+    model_cfg = _model_config(spec)
     policy_options = _policy_options(spec)
     out_dir = root / profile.name / "runs" / spec.config_hash()
-    train_cfg = TrainConfig(**{"warmup_steps": round(0.05 * spec.train_steps),
-                               "ckpt_every": max(1, min(spec.train_steps // 10, 500)),   # a kill loses <= 10%
-                               "bf16": device.startswith("cuda"),
-                               **_overrides(extra, "train", TrainConfig, SPEC_TRAIN_FIELDS)},
-                            steps=spec.train_steps, batch_size=spec.batch_size, seed=spec.seed,
-                            out_dir=str(out_dir), progress=progress, device=device).validate()
+    train_cfg = _train_config(spec, spec.train_steps, out_dir, progress, device)
     phases = {}
 
     start = time.perf_counter()
@@ -202,12 +208,15 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                              **_overrides(extra, "data", DatasetConfig, SPEC_DATA_FIELDS))
     # The frozen IF tokenizer depends only on the training frames and seed: one per seed serves every variant.
     tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
-    source = integrated_source(spec, profile, root, progress, device) if spec.paradigm == "H" else None
+    if spec.planning_pretrain:
+        source = planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
+    else:
+        source = integrated_source(spec, profile, root, progress, device) if spec.paradigm == "H" else None
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
                     image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
-                    tokenizer=source["tokenizer"] if source else None)
+                    tokenizer=source["tokenizer"] if source else None, **(source or {}).get("budgets", {}))
     if source:
-        run.model.from_integrated(source["state"])
+        load_trunk(run.model, source["state"])
     elif spec.pretrained_vlm:
         init_pretrained_vlm(run, spec.pretrained_vlm, root, spec.label())
     result = train(run.model, run.dataset, train_cfg)
@@ -217,6 +226,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
 
     start = time.perf_counter()
     task_results = _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress)
+    task_results = with_bottleneck_scores(task_results, out_dir, spec, tasks, eval_env, EVAL_SEED, profile.n_envs)
     latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
     phases["eval"] = time.perf_counter() - start
 
@@ -236,7 +246,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                 "threads": torch.get_num_threads(),
                 "device": str(next(run.model.parameters()).device),
                 "policy": policy_options,
-                "init": ({"from_integrated": source["spec"].label(), "checkpoint": source["checkpoint"]} if source
+                "init": (source["init"] if source
                          else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),
                 "profile": profile.to_dict()}
     return ResultRecord(spec=spec, tasks=task_results, profile=profile.name, phase_seconds=phases,
@@ -296,7 +306,9 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, dev
     """The trained integrated model H's high level starts from: the H_SOURCE spec with the same plans, size,
     seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
 
-    source = dataclasses.replace(spec, paradigm=H_SOURCE)
+    # the bottleneck study scores H alone: its source is the plain integrated run (shared with the grid's)
+    source = dataclasses.replace(spec, paradigm=H_SOURCE,
+                                 extra={k: v for k, v in spec.extra.items() if k != "bottleneck"})
     store = ResultStore(Path(root) / profile.name / "results")
     folder = Path(root) / profile.name / "runs" / source.config_hash()
     checkpoint = folder / "checkpoint.pt"
@@ -305,8 +317,78 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, dev
             _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
             store.write(run_spec(source, profile, root, progress, device=device))
     ckpt, _ = load_checkpoint(checkpoint)
-    return {"spec": source, "checkpoint": str(checkpoint), "tokenizer": Tokenizer.load(folder / "tokenizer.json"),
-            "state": evaluated_state(ckpt)}
+    return {"init": {"from_integrated": source.label(), "checkpoint": str(checkpoint)},
+            "tokenizer": Tokenizer.load(folder / "tokenizer.json"), "state": evaluated_state(ckpt)}
+
+
+def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_cfg: DatasetConfig, progress: bool,
+                   device: str = "auto") -> dict:
+    """Stage 1 of planning pretraining (the paper's Table 3, last row): the planning parts alone, the VLM and
+    the spec's planning heads, trained with the planning losses only (an I-I model with action_weight 0) on
+    the `pretrain` suite, LIBERO-90's role. Cached in root/<profile>/planning/<hash>/ and shared by every
+    paradigm with the same plans, size, seed and budget: I-I and I-E fine-tune it whole with a fresh action
+    head, H fine-tunes it as its high level while its low level trains (stage 2 is the spec's own run, on
+    its own suite). One tokenizer, fitted on both suites' texts, serves both stages; the IF head keeps stage
+    1's frozen image tokenizer, so its bit labels mean the same in both. extra["planning_pretrain"]:
+    {"demos_per_task": 5, "steps": the spec's train_steps}. -> {init, tokenizer, state}."""
+    settings = {**PLANNING_PRETRAIN, **spec.extra.get("planning_pretrain", {})}
+    unknown = sorted(set(settings) - set(PLANNING_PRETRAIN))
+    if unknown:
+        raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] has unknown key(s) {unknown}; expected "
+                          f"some of {sorted(PLANNING_PRETRAIN)}")
+    steps = settings["steps"] or spec.train_steps
+    pretrain_path = demo_file("pretrain", get_suite("pretrain"), settings["demos_per_task"], spec.image_size,
+                              Path(root) / "data", progress)
+    text_cfg = dataclasses.replace(data_cfg, plans=spec.plans).validate()
+    texts, loc_grid = text_corpus(str(pretrain_path), text_cfg)
+    texts += text_corpus(str(data_path), text_cfg)[0]
+    tokenizer = Tokenizer.fit(texts, loc_grid=loc_grid or 16)
+    # The plan heads' position tables must fit both suites' labels: the longest text of either bounds them.
+    longest = max(len(tokenizer.encode(text)) for text in texts)
+    budgets = {name: longest for name, plan in (("lang_max_len", "L"), ("visual_max_len", "V")) if plan in spec.plans}
+    stage = dataclasses.replace(spec, suite="pretrain", paradigm="I-I", planning_pretrain=False, train_steps=steps,
+                                demos_per_task=settings["demos_per_task"], tasks_per_suite=None,
+                                extra={k: v for k, v in spec.extra.items() if k != "planning_pretrain"})
+    identity = json.dumps({"stage": stage.to_dict(), "vocabulary": tokenizer.to_dict()}, sort_keys=True)
+    folder = Path(root) / profile.name / "planning" / hashlib.sha256(identity.encode()).hexdigest()[:16]
+    with file_lock(folder):   # the paradigms sharing it may run in parallel workers
+        model_cfg = dataclasses.replace(_model_config(stage), action_weight=0.0)
+        run = build_run(str(pretrain_path), model_cfg, data_cfg, folder, seed=spec.seed, tokenizer=tokenizer,
+                        image_tokenizer_steps=spec.extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
+                        **budgets)
+        _log(progress, f"{spec.label()}: planning pretraining on the pretrain suite ({steps} steps) in {folder}")
+        result = train(run.model, run.dataset, _train_config(stage, steps, folder, progress, device))
+    ckpt, _ = load_checkpoint(result.checkpoint)
+    return {"init": {"planning_pretrain": str(folder), "steps": steps, "demos": str(pretrain_path)},
+            "tokenizer": tokenizer, "state": evaluated_state(ckpt), "budgets": budgets}
+
+
+def load_trunk(model, state: dict) -> None:
+    """Start `model` from a trained integrated model's state without its action head: H's high level
+    (from_integrated), or an I-I / I-E model's VLM and planning heads (its own action head stays fresh)."""
+    if model.cfg.paradigm == "H":
+        model.from_integrated(state)
+        return
+    trunk = {k: v for k, v in state.items() if not k.startswith("action_head.")}
+    missing, unexpected = model.load_state_dict(trunk, strict=False)
+    wrong = [k for k in missing if not k.startswith("action_head.")] + list(unexpected)
+    if wrong:
+        raise ConfigError(f"the pretrained planning parts do not match {model.cfg.paradigm} with plans "
+                          f"{model.cfg.plans}: {wrong[:5]}")
+
+
+def _model_config(spec: RunSpec) -> VLAConfig:
+    return VLAConfig(paradigm=spec.paradigm, plans=spec.plans, size=spec.size, action_loss=spec.action_loss,
+                     image_size=spec.image_size, **_overrides(spec.extra, "model", VLAConfig, SPEC_MODEL_FIELDS))
+
+
+def _train_config(spec: RunSpec, steps: int, out_dir: Path, progress: bool, device: str) -> TrainConfig:
+    return TrainConfig(**{"warmup_steps": round(0.05 * steps),
+                          "ckpt_every": max(1, min(steps // 10, 500)),   # a kill loses <= 10%
+                          "bf16": device.startswith("cuda"),
+                          **_overrides(spec.extra, "train", TrainConfig, SPEC_TRAIN_FIELDS)},
+                       steps=steps, batch_size=spec.batch_size, seed=spec.seed, out_dir=str(out_dir),
+                       progress=progress, device=device).validate()
 
 
 def init_pretrained_vlm(run, vlm_id: str, root, who: str) -> Path:
@@ -341,11 +423,13 @@ def _tasks(spec: RunSpec) -> list:
     unknown = sorted(set(spec.extra) - set(EXTRA_KEYS))
     if unknown:
         raise ConfigError(f"{spec.label()}: unknown extra key(s) {unknown}; run_spec reads {list(EXTRA_KEYS)}")
+    check_bottleneck(spec)
+    if "planning_pretrain" in spec.extra and not spec.planning_pretrain:
+        raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] sets stage 1 of planning pretraining, but "
+                          "spec.planning_pretrain is False; expected both or neither")
     if spec.protocol != "multitask":
         raise NotImplementedError(f"{spec.label()}: protocol {spec.protocol!r} (sequential fine-tuning) is not "
                                   "run by experiment.run_spec, which trains one multitask model")
-    if spec.planning_pretrain:
-        raise NotImplementedError(f"{spec.label()}: planning_pretrain=True is not run by experiment.run_spec yet")
     if (spec.eval_perturbations == "none") != (not spec.perturbations):
         raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} with perturbations="
                           f"{spec.perturbations!r}: expected a non-empty {{factor: strength in [0, 1]}} (factors: "
