@@ -1,6 +1,8 @@
 """Evaluation: closed-loop rollouts of a policy in lockstep environments, per-task success.
 
-    rollouts.py  `evaluate(policy, tasks, ...)` and the episodes table
+    rollouts.py    `evaluate(policy, tasks, ...)` and the episodes table
+    metrics.py     a success rate's interval
+    continual.py   FWT / NBT / AUC of a sequential fine-tuning run's success matrix
 
 May import: spec, sim (a policy is anything with reset / act over observation batches).
 """
