@@ -1,6 +1,7 @@
 """The run function behind every notebook: a real spec end to end (demos, VLA training, closed-loop
 evaluation, latency) at a tiny budget, the cache hit, resume after a run dies mid-training, early errors."""
 import dataclasses
+import json
 
 import pytest
 import torch
@@ -260,3 +261,37 @@ def test_a_pretrained_vlm_of_another_size_or_vocabulary_is_refused_by_name(root,
         tiny_spec(size="B", pretrained_vlm=pretrained[2])
     with pytest.raises(ConfigError, match="not in"):
         run_spec(tiny_spec(pretrained_vlm="S-000000000000"), PROFILE, root=root, progress=False)
+
+
+def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating_a_point(tmp_path, monkeypatch):
+    spec = tiny_spec(protocol="continual", tasks_per_suite=2, train_steps=4, extra={"continual": {"points": 3}})
+    calls = []
+    real = experiment._evaluate
+
+    def evaluate_then_die(run, spec, tasks, *args):   # a kill after the second task's first training segment
+        calls.append([t.name for t in tasks])
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return real(run, spec, tasks, *args)
+
+    monkeypatch.setattr(experiment, "_evaluate", evaluate_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        run_spec(spec, PROFILE, root=tmp_path, progress=False)
+    first, second = (t.name for t in get_suite("spatial")[:2])
+    assert calls == [[first]] * 3 + [[first, second]] * 2   # points 0, 1, 2 of task 0; task 1's point 0, then 1
+    monkeypatch.setattr(experiment, "_evaluate", lambda run, spec, tasks, *a: calls.append("again") or real(run, spec, tasks, *a))
+    record = run_spec(spec, PROFILE, root=tmp_path, progress=False)
+    assert calls[5:] == ["again"] * 3   # task 1's points 1 and 2, then the final evaluation: nothing repeated
+    folder = tmp_path / "smoke" / "runs" / spec.config_hash()
+    progress = json.loads((folder / "progress.json").read_text())
+    assert progress["order"] == [first, second] and sorted(progress["points"]) == ["0/0", "0/1", "0/2", "1/0", "1/1", "1/2"]
+    matrix = record.resolved_config["continual"]["matrix"]
+    assert matrix[0][1] == [None, None, None] and all(0 <= v <= 1 for v in matrix[1][0] + matrix[1][1])
+    assert {"fwt", "nbt", "auc", "nbt_libero"} <= set(record.metrics) and record.steps_trained == 8
+    assert [t.task for t in record.tasks] == [first, second]
+    for bad, match in ((dict(tasks_per_suite=1), r"tasks_per_suite >= 2, got 1"),
+                       (dict(extra={"continual": {"points": 9}}), r"points'\]=9: expected an integer in \[2, train_steps")):
+        with pytest.raises(ConfigError, match=match):
+            run_spec(tiny_spec(protocol="continual", **{"tasks_per_suite": 2, **bad}), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"extra\['continual'\] sets .* expected protocol='continual'"):
+        run_spec(tiny_spec(extra={"continual": {"points": 2}}), PROFILE, root=tmp_path)

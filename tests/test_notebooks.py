@@ -1,4 +1,4 @@
-"""Notebooks 00 and 01 executed top to bottom at profile smoke, as the main job runs them (reproduce's
+"""Notebooks 00, 01 and 03 executed top to bottom at profile smoke, as the main job runs them (reproduce's
 parameter injection), with runs and figures in a temporary folder: every figure, table and findings section
 they promise is written. Plus the committed form: no outputs, the parameters cell first."""
 import nbformat
@@ -8,18 +8,20 @@ import pytest
 from vlaos_core.report import reproduce
 
 NOTEBOOKS = reproduce.REPO / "notebooks"
-PARAMETERS = {"profile": "smoke", "seeds": None, "use_cache": True, "runs_dir": "runs", "figures_dir": None}
+PARAMETERS = {"profile": "smoke", "seeds": None, "use_cache": True, "jobs": 1, "device": "auto", "launcher": None,
+              "runs_dir": "runs", "figures_dir": None}
 EXPECTED = {
     "00_tour": ["contact_sheet_spatial.png", "contact_sheet_object.png", "contact_sheet_goal.png",
                 "contact_sheet_long.png", "rollout_strip.png", "annotation_overlay.png", "attention_mask.png",
                 "table1_success.png", "table1.csv", "table1_runs.csv"],
     "01_representations": ["table2_heatmap.png", "representation_time.png", "table2.csv", "table2_runs.csv"],
+    "03_bottleneck": ["bottleneck_subtask_starts.png", "bottleneck_foresight.png", "table4.csv", "table4_runs.csv"],
 }
 
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
-    """Both notebooks, in order, sharing one runs folder (01 reuses 00's demos and its A run on long)."""
+    """The notebooks, in order, sharing one runs folder (01 reuses 00's demos and its A run on long, 03 01's I-I)."""
     root = tmp_path_factory.mktemp("smoke")
     parameters = {"profile": "smoke", "runs_dir": str(root / "runs"), "figures_dir": str(root / "figures"),
                   "use_cache": True}
@@ -44,12 +46,18 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         assert table1.paper_success_pct.notna().all() and table1.ours_success_pct.between(0, 100).all()
         assert "A-S - DP, average over suites:" in text and "Finding 1: NOT TESTABLE" in text
         assert "## Notebook 00: sanity check (Table 1), profile smoke" in findings
-    else:
+    elif name == "01_representations":
         table2 = pd.read_csv(figures / "table2.csv")
         assert len(table2) == 1 + 3 * 7 and table2.ours_diff_pp.notna().sum() == 3   # smoke runs L+V+IF only
         for n in (2, 3, 4, 10):
             assert f"Finding {n}: " in text and f"### Finding {n}: " in findings
         assert "## Notebook 00" in findings   # 00's section survives 01's write
+    else:
+        table4 = pd.read_csv(figures / "table4.csv")
+        scored = table4[table4.paradigm.isin(["I-E", "H"])]
+        assert set(table4.paradigm) == {"I-E", "H", "I-I"} and table4[table4.paradigm == "I-I"].dcs.isna().all()
+        assert (scored.subtasks > 0).all() and scored.dcs.between(0, 1).all() and scored.ifs.between(0, 1).all()
+        assert "verdicts: {" in text and "Finding 8: " in text and "### Finding 9: " in findings
 
 
 @pytest.mark.parametrize("name", list(EXPECTED))

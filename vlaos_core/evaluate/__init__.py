@@ -3,6 +3,7 @@
     rollouts.py    `evaluate(policy, tasks, ...)` and the episodes table
     metrics.py     a success rate's interval
     continual.py   FWT / NBT / AUC of a sequential fine-tuning run's success matrix
+    bottleneck.py  the bottleneck study's subtask starts with their labels, and when a plan is correct
 
 May import: spec, sim (a policy is anything with reset / act over observation batches).
 """

@@ -5,6 +5,7 @@
     runner.py        one RunSpec -> one ResultRecord: demos, model, training, evaluation, latency
     run_folder.py    a trained run's folder read back: model, tokenizer, stats, configs, Policy, dataset
     evaluate_run.py  `python -m vlaos_core eval`: a run folder's success rates and videos
+    bottleneck.py    DCS / IFS of a trained run (Table 4) and their hook into its record
 
 May import: spec, sim, data, model, train, evaluate.
 """

@@ -68,6 +68,8 @@ from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch, text_corpus
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
+from vlaos_core.experiment.continual import run_sequence
+from vlaos_core.experiment.continual import settings as continual_settings
 from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
@@ -83,7 +85,7 @@ DEMO_SEED = 0
 EVAL_SEED = 10_000
 LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
 EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise", "planning_pretrain",
-              "bottleneck")
+              "bottleneck", "continual")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at", "device")
@@ -219,18 +221,30 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
         load_trunk(run.model, source["state"])
     elif spec.pretrained_vlm:
         init_pretrained_vlm(run, spec.pretrained_vlm, root, spec.label())
-    result = train(run.model, run.dataset, train_cfg)
-    load_weights(run.model, result.checkpoint)   # the EMA weights when the run keeps an EMA
+    sequence = None
+    if spec.protocol == "continual":   # the tasks one after another, evaluated along the way (continual.py)
+        sequence = run_sequence(
+            spec, run, tasks, out_dir,
+            lambda steps, stop, folder: dataclasses.replace(_train_config(spec, steps, folder, progress, device),
+                                                            stop_at=stop),
+            lambda model, subset: _evaluate(run, spec, subset, eval_env, profile.n_envs, policy_options, False),
+            train, progress)
+        log_dir, steps_trained = out_dir / f"task_{len(tasks) - 1}", len(tasks) * spec.train_steps
+    else:
+        result = train(run.model, run.dataset, train_cfg)
+        load_weights(run.model, result.checkpoint)   # the EMA weights when the run keeps an EMA
+        log_dir, steps_trained = out_dir, result.step
     phases["train"] = time.perf_counter() - start
-    _log(progress, f"{spec.label()}: trained to step {result.step} (from step {result.start_step}) in {out_dir}")
+    _log(progress, f"{spec.label()}: trained {steps_trained} steps in {out_dir}")
 
     start = time.perf_counter()
-    task_results = _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress)
+    task_results = (sequence["final"] if sequence else
+                    _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress))
     task_results = with_bottleneck_scores(task_results, out_dir, spec, tasks, eval_env, EVAL_SEED, profile.n_envs)
     latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
     phases["eval"] = time.perf_counter() - start
 
-    log = [json.loads(line) for line in (out_dir / "metrics.jsonl").read_text().splitlines() if line]
+    log = [json.loads(line) for line in (log_dir / "metrics.jsonl").read_text().splitlines() if line]
     # Median log window: robust to the first window's warm-up and to a window cut by a resume.
     seconds_per_step = statistics.median(train_cfg.batch_size / line["samples_per_s"] for line in log)
     losses = {f"train_{k}": v for k, v in log[-1].items() if k not in ("step", "epoch", "lr", "samples_per_s")}
@@ -249,8 +263,11 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                 "init": (source["init"] if source
                          else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),
                 "profile": profile.to_dict()}
+    if sequence:
+        resolved["continual"] = {k: sequence[k] for k in ("order", "stops", "matrix")}
+        losses |= sequence["metrics"]
     return ResultRecord(spec=spec, tasks=task_results, profile=profile.name, phase_seconds=phases,
-                        steps_trained=result.step, seconds_per_step=seconds_per_step, latency_ms=latency_ms,
+                        steps_trained=steps_trained, seconds_per_step=seconds_per_step, latency_ms=latency_ms,
                         planning_ms=planning_ms, metrics=losses, resolved_config=resolved)
 
 
@@ -427,9 +444,11 @@ def _tasks(spec: RunSpec) -> list:
     if "planning_pretrain" in spec.extra and not spec.planning_pretrain:
         raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] sets stage 1 of planning pretraining, but "
                           "spec.planning_pretrain is False; expected both or neither")
-    if spec.protocol != "multitask":
-        raise NotImplementedError(f"{spec.label()}: protocol {spec.protocol!r} (sequential fine-tuning) is not "
-                                  "run by experiment.run_spec, which trains one multitask model")
+    if spec.protocol == "continual":
+        continual_settings(spec)
+    elif "continual" in spec.extra:
+        raise ConfigError(f"{spec.label()}: extra['continual'] sets the continual protocol's evaluation points, but "
+                          f"protocol is {spec.protocol!r}; expected protocol='continual'")
     if (spec.eval_perturbations == "none") != (not spec.perturbations):
         raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} with perturbations="
                           f"{spec.perturbations!r}: expected a non-empty {{factor: strength in [0, 1]}} (factors: "
@@ -442,6 +461,9 @@ def _tasks(spec: RunSpec) -> list:
     if n is not None and n > len(tasks):
         raise ConfigError(f"{spec.label()}: tasks_per_suite={n}: expected None or an integer in [1, {len(tasks)}] "
                           f"(suite {spec.suite!r} has {len(tasks)} tasks)")
+    if spec.protocol == "continual" and len(tasks[:n]) < 2:
+        raise ConfigError(f"{spec.label()}: the continual protocol learns tasks one after another; expected "
+                          f"tasks_per_suite >= 2, got {n}")
     return tasks[:n]
 
 

@@ -449,13 +449,14 @@ class Policy:
         self.queue = deque()
         self.history = deque(maxlen=self.model.cfg.n_hist)
 
-    def __call__(self, batch_obs: dict, instructions: list[str]) -> np.ndarray:
-
+    def __call__(self, batch_obs: dict, instructions: list[str], plans: dict | None = None) -> np.ndarray:
+        """plans: I-E / H only, plans to act on instead of the model's own (generate_plans' form, on its device)."""
         batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.views)
         if batch["images"].shape[1] != self.model.cfg.n_hist:
             raise ConfigError(f"Policy: observations carry a history of {batch['images'].shape[1]} steps, the "
                               f"model expects n_hist={self.model.cfg.n_hist} (evaluate(..., history=n_hist))")
-        chunk = self.model.predict_chunk({k: v.to(self.device) for k, v in batch.items()})
+        batch = {k: v.to(self.device) for k, v in batch.items()}
+        chunk = self.model.predict_chunk(batch) if plans is None else self.model.predict_chunk(batch, plans=plans)
         chunk = chunk.float().clamp(-1, 1).cpu().numpy()   # training targets live in [-1, 1]
         actions = np.asarray(self.stats.unnormalize_actions(chunk), dtype=np.float32)
         if self.absolute:
