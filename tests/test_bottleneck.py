@@ -134,16 +134,19 @@ def test_bottleneck_scores_land_in_the_record_well_formed(trained):
         ("H", "L+V+IF", metrics["subtasks"], metrics["dcs"], metrics["ifs"])
 
 
-def test_integrated_implicit_has_no_scores(trained):
+def test_integrated_implicit_is_judged_on_its_heads_plans_and_has_no_ifs(trained):
     root, spec, record, _ = trained
     source = load_run(run_folder(root, record).parent / tiny_spec("I-I", ("L", "V", "IF")).config_hash())
-    (row,) = bottleneck_scores(source.policy(), [TASK], [EVAL_SEED], SMALL).to_dict("records")
-    assert math.isnan(row["dcs"]) and math.isnan(row["ifs"]) and row["subtasks"] == 0
+    policy = source.policy()
+    (row,) = bottleneck_scores(policy, [TASK], [EVAL_SEED], SMALL).to_dict("records")
+    assert row["subtasks"] == len(TASK.plan) and row["dcs"] == row["plans_correct"] / row["subtasks"]
+    assert math.isnan(row["ifs"]) and row["executed"] == 0   # Table 4's "--": I-I never acts on a plan
+    assert set(policy.last_plans()) == {"L", "V", "IF"}      # its heads did generate, without acting
 
 
 def test_bad_requests_are_refused_naming_them(trained):
     root, spec, record, _ = trained
-    with pytest.raises(ConfigError, match="needs a paradigm that plans at inference .* A has no DCS"):
+    with pytest.raises(ConfigError, match="needs a paradigm with planning heads .* A has no DCS"):
         run_specs([tiny_spec("A", (), bottleneck={"seeds": 1})], PROFILE, root=root, progress=False)
     with pytest.raises(ConfigError, match="expected \\{'seeds': n\\}"):
         run_specs([tiny_spec("H", ("L",), bottleneck={"seeds": 0})], PROFILE, root=root, progress=False)

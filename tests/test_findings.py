@@ -95,7 +95,7 @@ def f7(h=0.4, wobble=0.0, perturbations="all"):
 
 def f8(h=0.8, wobble=0.0, metric="dcs"):
     return table(*[runs(p, plans, task_metrics={metric: value}, wobble=w) for plans in ("L", "V")
-                   for p, value, w in (("H", h, wobble), ("I-E", 0.6, 0.0))])
+                   for p, value, w in (("H", h, wobble), ("I-I", 0.6, 0.0))])
 
 
 def f9(visual=0.8, wobble=0.0, metric="ifs"):

@@ -12,7 +12,8 @@ Who gets what:
     H    DCS from its high level's plans, IFS with ground-truth plans fed to its low level: at each chunk
          request the labels of the expert's step j into the subtask, j = the steps the episode has executed
          (held at the expert's last step of the subtask once the episode outlasts it);
-    I-I  plans only in training, so no DCS and no IFS: NaN (Table 4's "--"), with zero counts;
+    I-I  DCS from its planning heads run at the start state (they only train: nothing acts on them), as
+         Table 4 scores I-I; no IFS (Table 4's "--"): NaN with zero counts;
     A, DP  no planning heads: BottleneckError.
 Columns: task, subtasks (reset points), plans_correct, dcs, dcs_<plan> per representation (a model with
 several is correct when all are), executed, ifs.
@@ -35,7 +36,8 @@ from vlaos_core.model.vla import Policy
 from vlaos_core.sim import EnvConfig, get_task, make_env
 from vlaos_core.spec import ConfigError, RunSpec
 
-PLANNING_AT_INFERENCE = ("I-E", "H")
+PLANNED = ("I-I", "I-E", "H")         # the paradigms with planning heads: DCS
+ACTS_ON_PLANS = ("I-E", "H")          # the ones whose actions follow their plans: IFS
 COUNTS = ("subtasks", "plans_correct", "executed")
 
 
@@ -49,9 +51,9 @@ def check_bottleneck(spec: RunSpec) -> None:
             or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"{spec.label()}: extra['bottleneck']={settings!r}; expected {{'seeds': n}} with n >= 1 "
                           "start-state seeds per task")
-    if spec.paradigm not in PLANNING_AT_INFERENCE:
-        raise ConfigError(f"{spec.label()}: extra['bottleneck'] needs a paradigm that plans at inference "
-                          f"{PLANNING_AT_INFERENCE}; {spec.paradigm} has no DCS / IFS (I-I plans only in training, "
+    if spec.paradigm not in PLANNED:
+        raise ConfigError(f"{spec.label()}: extra['bottleneck'] needs a paradigm with planning heads "
+                          f"{PLANNED}; {spec.paradigm} has no DCS / IFS ("
                           "A and DP have no planning heads)")
 
 
@@ -75,15 +77,11 @@ def bottleneck_scores(policy: Policy, tasks, seeds, config: EnvConfig | None = N
     plans = tuple(getattr(cfg, "plans", ()))
     if not plans:
         raise BottleneckError(f"paradigm {cfg.paradigm} has no planning heads, so no plan to score; the bottleneck "
-                              f"study expects a model that plans at inference {PLANNING_AT_INFERENCE}")
+                              f"study expects a model with planning heads {PLANNED}")
     config = config or EnvConfig(image_size=cfg.image_size)
     annotation = AnnotationConfig(P=cfg.loc_grid)
     rows = []
     for task in [get_task(t) if isinstance(t, str) else t for t in tasks]:
-        if cfg.paradigm not in PLANNING_AT_INFERENCE:   # I-I: Table 4's "--"
-            rows.append({"task": task.name, "subtasks": 0, "plans_correct": 0, "dcs": np.nan, "executed": 0,
-                         "ifs": np.nan})
-            continue
         references = subtask_references(task, seeds, config, annotation)
         if not references:
             raise BottleneckError(f"{task.name}: the scripted expert solved none of the seeds {list(seeds)}; "
@@ -91,13 +89,16 @@ def bottleneck_scores(policy: Policy, tasks, seeds, config: EnvConfig | None = N
         verdicts = pd.DataFrame([plan_verdicts(plans, reference, cfg.loc_grid) for plans, reference
                                  in zip(plans_at_starts(policy, references, config), references)])
         correct = verdicts.all(axis=1)
-        actor = GroundTruthPlans(policy, references, n_envs) if cfg.paradigm == "H" else policy
-        episodes = evaluate(actor, init_states=[r.init for r in references], n_envs=n_envs, config=config,
-                            max_steps=max_steps, history=cfg.n_hist, until="subtask", progress=progress)
-        executed = sum(e.success for e in episodes)
-        rows.append({"task": task.name, "subtasks": len(references), "plans_correct": int(correct.sum()),
-                     "dcs": float(correct.mean()), **{f"dcs_{plan}": float(verdicts[plan].mean()) for plan in plans},
-                     "executed": int(executed), "ifs": executed / len(episodes)})
+        row = {"task": task.name, "subtasks": len(references), "plans_correct": int(correct.sum()),
+               "dcs": float(correct.mean()), **{f"dcs_{plan}": float(verdicts[plan].mean()) for plan in plans},
+               "executed": 0, "ifs": np.nan}   # I-I: Table 4's "--"
+        if cfg.paradigm in ACTS_ON_PLANS:
+            actor = GroundTruthPlans(policy, references, n_envs) if cfg.paradigm == "H" else policy
+            episodes = evaluate(actor, init_states=[r.init for r in references], n_envs=n_envs, config=config,
+                                max_steps=max_steps, history=cfg.n_hist, until="subtask", progress=progress)
+            row["executed"] = sum(e.success for e in episodes)
+            row["ifs"] = row["executed"] / len(episodes)
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -120,17 +121,19 @@ def plans_at_starts(policy: Policy, references, config: EnvConfig) -> list[dict]
     """The model's plans at each reference's start state (Policy.last_plans' form), from one call on all."""
     policy.reset(len(references))
     instructions = [get_task(r.init.task).instruction for r in references]
-    policy(start_observations(references, config, policy.model.cfg.n_hist), instructions)
+    observations = start_observations(references, config, policy.model.cfg.n_hist)
+    policy.plan(observations, instructions) if policy.model.cfg.paradigm == "I-I" else policy(observations, instructions)
     return [policy.last_plans(row) for row in range(len(references))]
 
 
 def table4_frame(table: pd.DataFrame) -> pd.DataFrame:
     """Table 4 from the results table: per paradigm and planning set, DCS and IFS pooled over the runs' tasks
-    and seeds (correct / reset points, with both counts); rows without scores (I-I) read NaN, the "--"."""
+    and seeds (correct / reset points, with both counts); I-I's IFS reads NaN, the "--"."""
     scored = table.reindex(columns=["paradigm", "plans", *COUNTS])   # a table without the study: all NaN
     scored[list(COUNTS)] = scored[list(COUNTS)].apply(pd.to_numeric, errors="coerce")
     pooled = scored.groupby(["paradigm", "plans"], sort=False)[list(COUNTS)].sum(min_count=1).reset_index()
-    return pooled.assign(dcs=pooled["plans_correct"] / pooled["subtasks"], ifs=pooled["executed"] / pooled["subtasks"])
+    ifs = (pooled["executed"] / pooled["subtasks"]).where(pooled["paradigm"].isin(ACTS_ON_PLANS))   # I-I: "--"
+    return pooled.assign(dcs=pooled["plans_correct"] / pooled["subtasks"], ifs=ifs)
 
 
 class GroundTruthPlans:

@@ -451,11 +451,7 @@ class Policy:
 
     def __call__(self, batch_obs: dict, instructions: list[str], plans: dict | None = None) -> np.ndarray:
         """plans: I-E / H only, plans to act on instead of the model's own (generate_plans' form, on its device)."""
-        batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.views)
-        if batch["images"].shape[1] != self.model.cfg.n_hist:
-            raise ConfigError(f"Policy: observations carry a history of {batch['images'].shape[1]} steps, the "
-                              f"model expects n_hist={self.model.cfg.n_hist} (evaluate(..., history=n_hist))")
-        batch = {k: v.to(self.device) for k, v in batch.items()}
+        batch = self._batch(batch_obs, instructions)
         chunk = self.model.predict_chunk(batch) if plans is None else self.model.predict_chunk(batch, plans=plans)
         chunk = chunk.float().clamp(-1, 1).cpu().numpy()   # training targets live in [-1, 1]
         actions = np.asarray(self.stats.unnormalize_actions(chunk), dtype=np.float32)
@@ -463,6 +459,20 @@ class Policy:
             pose = np.asarray(batch_obs["ee_states"])
             actions = targets_to_deltas(actions, pose[:, -1] if pose.ndim == 3 else pose)   # the newest pose
         return actions[:, :self.execute]
+
+    def _batch(self, batch_obs: dict, instructions: list[str]) -> dict:
+        batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.views)
+        if batch["images"].shape[1] != self.model.cfg.n_hist:
+            raise ConfigError(f"Policy: observations carry a history of {batch['images'].shape[1]} steps, the "
+                              f"model expects n_hist={self.model.cfg.n_hist} (evaluate(..., history=n_hist))")
+        return {k: v.to(self.device) for k, v in batch.items()}
+
+    @torch.no_grad()
+    def plan(self, batch_obs: dict, instructions: list[str]) -> None:
+        """Run the planning heads on an observation batch without acting; `last_plans` reads the plans. This is
+        how I-I's heads, which only train, are asked for a plan (the bottleneck study's DCS of I-I)."""
+        planner = getattr(self.model, "high", self.model)
+        self.model.last_plans = planner.generate_plans(planner.encode(self._batch(batch_obs, instructions)))
 
     def last_plans(self, row: int = 0) -> dict:
         """The plans the last predicted chunk acted on, for batch row `row`: {"L": text, "V": parse_visual_plan's

@@ -34,8 +34,7 @@ Success rows come from the main condition unless a finding varies it: eval_pertu
 planning pretraining, protocol "multitask", data_fraction 1.
 
 The paper calls its integrated paradigm "VLA-OS-I"; the findings use I-I (the better integrated variant
-in Table 2) for it unless a function's `integrated` argument says otherwise, except Finding 8, which
-scores plans at inference and so uses I-E (I-I runs no planning head at inference).
+in Table 2) for it unless a function's `integrated` argument says otherwise.
 """
 import fcntl
 import os
@@ -89,7 +88,7 @@ PAPER_EVIDENCE = {
     5: "Table 3: I +1.3..+7.3 and H +0.9..+8.2 over A on six benchmarks; I and H within ~2 points",
     6: "Table 3: planning-head pretraining +5.8 (I), +5.6 (H)",
     7: "Table 3, COLOSSEUM all-perturbation: A 6.1, I 6.2, H 7.4",
-    8: "Table 4: DCS of H 0.81/0.86/0.94 vs Integrated 0.79/0.83/0.92 (L/V/IF)",
+    8: "Table 4: DCS of H 0.81/0.86/0.94 vs I-I 0.79/0.83/0.92 (L/V/IF)",
     9: "Table 4: IFS of H: L 0.84, V 0.93, IF 0.90",
     10: "Fig. representation_time: the language head has the largest training cost and inference time",
     11: "Fig. data scalability: success rises from 10% to 100% of LIBERO-Long for every paradigm",
@@ -368,15 +367,15 @@ def finding_7(table, options: Options = Options(), perturbations: str = "all", p
                 "kit's seeded COLOSSEUM-style factors)")
 
 
-def finding_8(table, options: Options = Options(), suite: str = "long", integrated: str = "I-E") -> Verdict:
+def finding_8(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
     check_table(table)
     single = tuple(p for p in table["plans"].unique() if p in ("L", "V", "IF"))
     return judge(8, [compare(table, f"DCS: H - {integrated}", ">0", dict(suite=suite, paradigm="H", plans=single),
                              dict(suite=suite, paradigm=integrated, plans=single), options, value="dcs",
                              unit=UNIT + ("plans",))],
                  options, f"DCS = share of subtask starts (the expert's, from evaluation seeds) where the model's "
-                          f"plan is correct, paired per planning set, H against {integrated} (I-E by default: I-I "
-                          "plans only in training, so it has no DCS). "
+                          f"plan is correct, paired per planning set, H against {integrated} (I-I by default, as "
+                          "Table 4: its heads, which only train, are run at the start state to be judged). "
                           f"Correct: L, the SUBTASK section equals the label's (case, spaces, punctuation "
                           f"ignored); V, the target's box IoU >= {BOX_IOU:g} and the flow's endpoint within "
                           f"{FLOW_CELLS:g} loc cells of the label's; IF, mean absolute pixel error to the true "
