@@ -54,9 +54,9 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         assert "## Notebook 00" in findings   # 00's section survives 01's write
     else:
         table4 = pd.read_csv(figures / "table4.csv")
-        scored = table4[table4.paradigm.isin(["I-E", "H"])]
-        assert set(table4.paradigm) == {"I-E", "H", "I-I"} and table4[table4.paradigm == "I-I"].dcs.isna().all()
-        assert (scored.subtasks > 0).all() and scored.dcs.between(0, 1).all() and scored.ifs.between(0, 1).all()
+        acting = table4[table4.paradigm.isin(["I-E", "H"])]
+        assert set(table4.paradigm) == {"I-E", "H", "I-I"} and table4[table4.paradigm == "I-I"].ifs.isna().all()
+        assert (table4.subtasks > 0).all() and table4.dcs.between(0, 1).all() and acting.ifs.between(0, 1).all()
         assert "verdicts: {" in text and "Finding 8: " in text and "### Finding 9: " in findings
 
 

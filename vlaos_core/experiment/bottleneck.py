@@ -65,8 +65,9 @@ def with_bottleneck_scores(task_results: list[TaskResult], folder, spec: RunSpec
         return task_results
     seeds = range(seed, seed + spec.extra["bottleneck"]["seeds"])
     scores = bottleneck_scores(load_run(folder).policy(), tasks, seeds, config, spec.eval_max_steps, n_envs)
-    metrics = scores.set_index("task").to_dict("index")
-    return [TaskResult(r.task, r.episodes, r.successes, {**r.metrics, **metrics[r.task]}) for r in task_results]
+    scored = {row["task"]: {k: v for k, v in row.items() if k != "task" and pd.notna(v)}   # I-I: no ifs ("--")
+              for row in scores.to_dict("records")}
+    return [TaskResult(r.task, r.episodes, r.successes, {**r.metrics, **scored[r.task]}) for r in task_results]
 
 
 def bottleneck_scores(policy: Policy, tasks, seeds, config: EnvConfig | None = None, max_steps: int | None = None,
