@@ -316,7 +316,7 @@ def write_rows(path: Path, rows: list[dict], columns) -> None:
 
 
 def curves_figure(results: list[dict], title: str):
-    import matplotlib
+    import matplotlib  # here: the headless backend has to be chosen before pyplot loads
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

@@ -107,7 +107,7 @@ def machine_info() -> dict:
 
 
 @lru_cache(maxsize=1)
-def _machine_info() -> dict:  # cached: importing torch takes seconds
+def _machine_info() -> dict:  # cached, and torch imported here: it costs 1.5 s, which a records reader never needs
     info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(), "python": platform.python_version()}
     try:

@@ -25,7 +25,10 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+import nbformat
 import torch
+from nbclient import NotebookClient
+from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 
 from vlaos_core.experiment.launch import KINDS, Launcher
 from vlaos_core.experiment.profiles import PROFILES
@@ -64,8 +67,6 @@ def select_notebooks(available: dict[str, Path], wanted: str | None) -> list[Pat
 
 def inject_parameters(nb, parameters: dict):
     """Insert a cell assigning `parameters` after the cell tagged `parameters` (at the top if none is)."""
-    import nbformat
-
     source = "# Parameters injected by `python -m vlaos_core reproduce`\n" + "".join(
         f"{name} = {value!r}\n" for name, value in parameters.items())
     cell = nbformat.v4.new_code_cell(source, metadata={"tags": ["injected-parameters"]})
@@ -79,10 +80,6 @@ def inject_parameters(nb, parameters: dict):
 def execute_notebook(path: Path, out: Path, parameters: dict, cell_timeout: int | None = None) -> dict:
     """Execute a copy of the notebook at `path` with `parameters` injected, write it to `out` (also when
     it fails) and return {"status", "wall_seconds"} plus, on failure, {"cell", "error"}."""
-    import nbformat
-    from nbclient import NotebookClient
-    from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
-
     nb = inject_parameters(nbformat.read(path, as_version=4), parameters)
     client = NotebookClient(nb, timeout=cell_timeout, kernel_name="python3",
                             resources={"metadata": {"path": str(REPO)}})
