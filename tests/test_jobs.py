@@ -121,7 +121,7 @@ def test_bad_devices_and_launchers_are_refused(tmp_path, capsys):
         with pytest.raises(ConfigError, match=r"device='cuda': CUDA is not available on this machine"):
             run_specs(grid()[:1], PROFILE, root=tmp_path, progress=False, device="cuda")
         assert reproduce.main(["--profile", "smoke", "--device", "cuda", "--runs", str(tmp_path)]) == 2
-        assert "--device cuda: CUDA is not available on this machine" in capsys.readouterr().err
+        assert "device='cuda': CUDA is not available on this machine" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="on a GPU machine the check runs for real (minutes)")

@@ -118,3 +118,10 @@ def draw_visual_plan(plan: dict, image_size: int, P: int) -> np.ndarray:
             row, col = divmod(i, P)
             canvas[row * cell:(row + 1) * cell, col * cell:(col + 1) * cell, channel] = 255
     return canvas
+
+
+def overlay_visual_plan(frame: np.ndarray, plan: dict, P: int) -> np.ndarray:
+    """The plan's canvas (draw_visual_plan: red boxes, green flow, blue affordance) over a dimmed uint8 frame
+    [H, W, 3] of the plan's image size: how the notebooks and `eval`'s videos show a plan."""
+    canvas = draw_visual_plan(plan, frame.shape[0], P)
+    return np.where(canvas.any(axis=-1, keepdims=True), canvas, (0.55 * frame).astype(np.uint8))

@@ -21,7 +21,7 @@ several is correct when all are), executed, ifs.
 Records. A spec with `extra["bottleneck"] = {"seeds": n}` (n start-state seeds from the evaluation seeds
 on; the key is part of the config hash, so specs without it keep theirs) gets each task's dcs, ifs and
 their counts in TaskResult.metrics, where findings 8 and 9 read them (`with_bottleneck_scores`, called by
-runner.run_spec). The IFS episodes execute whole chunks (a run's `policy.execute` option is not applied).
+runner.run_spec, with the run's own policy and its options).
 """
 import numpy as np
 import pandas as pd
@@ -31,7 +31,6 @@ from vlaos_core.data.annotate import AnnotationConfig
 from vlaos_core.evaluate.bottleneck import BottleneckError, plan_verdicts, subtask_references
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment.results import TaskResult
-from vlaos_core.experiment.run_folder import load_run
 from vlaos_core.model.vla import Policy
 from vlaos_core.sim import EnvConfig, get_task, make_env
 from vlaos_core.spec import ConfigError, RunSpec
@@ -57,14 +56,14 @@ def check_bottleneck(spec: RunSpec) -> None:
                           "A and DP have no planning heads)")
 
 
-def with_bottleneck_scores(task_results: list[TaskResult], folder, spec: RunSpec, tasks, config: EnvConfig,
+def with_bottleneck_scores(task_results: list[TaskResult], policy: Policy, spec: RunSpec, tasks, config: EnvConfig,
                            seed: int, n_envs: int = 8) -> list[TaskResult]:
     """The run's task results with dcs / ifs and their counts added to each task's metrics (no-op without
-    extra["bottleneck"]); `folder` is the run's trained folder, `seed` the first start-state seed."""
+    extra["bottleneck"]); `policy` is the trained run's, `seed` the first start-state seed."""
     if "bottleneck" not in spec.extra:
         return task_results
     seeds = range(seed, seed + spec.extra["bottleneck"]["seeds"])
-    scores = bottleneck_scores(load_run(folder).policy(), tasks, seeds, config, spec.eval_max_steps, n_envs)
+    scores = bottleneck_scores(policy, tasks, seeds, config, spec.eval_max_steps, n_envs)
     scored = {row["task"]: {k: v for k, v in row.items() if k != "task" and pd.notna(v)}   # I-I: no ifs ("--")
               for row in scores.to_dict("records")}
     return [TaskResult(r.task, r.episodes, r.successes, {**r.metrics, **scored[r.task]}) for r in task_results]

@@ -31,7 +31,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from vlaos_core import paths
 from vlaos_core.atomic import atomic_write
-from vlaos_core.data.visual_plan import loc_center
+from vlaos_core.data.visual_plan import overlay_visual_plan
 from vlaos_core.evaluate.metrics import wilson_interval
 from vlaos_core.evaluate.rollouts import evaluate, success_table
 from vlaos_core.experiment.run_folder import TrainedRun, load_run
@@ -127,10 +127,9 @@ def draw_frame(rgb: np.ndarray, instruction: str, plans: dict, loc_grid: int, st
     scale = max(1, round(VIDEO_SIZE / size))
     side = size * scale
     frame = Image.new("RGB", (side, side + CAPTION_LINES * LINE_HEIGHT + 4), "black")
-    frame.paste(Image.fromarray(rgb).resize((side, side), Image.NEAREST))
+    shown = overlay_visual_plan(rgb, plans["V"], loc_grid) if "V" in plans else rgb
+    frame.paste(Image.fromarray(shown).resize((side, side), Image.NEAREST))
     draw = ImageDraw.Draw(frame)
-    if "V" in plans:
-        draw_visual_plan_overlay(draw, plans["V"], size, loc_grid, scale)
     if "IF" in plans:   # the predicted goal image, a quarter of the frame, top right
         inset = side // 4
         frame.paste(Image.fromarray(plans["IF"]).resize((inset, inset), Image.NEAREST), (side - inset - 2, 2))
@@ -144,28 +143,6 @@ def draw_frame(rgb: np.ndarray, instruction: str, plans: dict, loc_grid: int, st
     for i, line in enumerate(lines):
         draw.text((3, side + 2 + i * LINE_HEIGHT), line, fill="white", font=FONT)
     return frame
-
-
-def draw_visual_plan_overlay(draw: ImageDraw.ImageDraw, plan: dict, size: int, loc_grid: int, scale: int) -> None:
-    """parse_visual_plan's dict drawn at `scale`: boxes red (with their names), flow green, affordance blue."""
-    half = size / loc_grid / 2
-
-    def centre(i):
-        u, v = loc_center(i, size, loc_grid)
-        return u * scale, v * scale
-
-    for name, (top_left, bottom_right) in plan["bboxes"].items():
-        (u0, v0), (u1, v1) = centre(top_left), centre(bottom_right)
-        box = [min(u0, u1) - half * scale, min(v0, v1) - half * scale, max(u0, u1) + half * scale,
-               max(v0, v1) + half * scale]
-        draw.rectangle(box, outline=(255, 60, 60), width=2)
-        draw.text((box[0] + 2, box[1] + 1), name, fill=(255, 60, 60))
-    flow = [centre(i) for i in plan["flow"]]
-    if len(flow) > 1:
-        draw.line(flow, fill=(60, 255, 60), width=2)
-    for points, colour in ((flow, (60, 255, 60)), ([centre(i) for i in plan["affordance"]], (80, 160, 255))):
-        for u, v in points:
-            draw.ellipse([u - 3, v - 3, u + 3, v + 3], fill=colour)
 
 
 def write_gif(path: Path, frames: list) -> Path:

@@ -74,7 +74,7 @@ from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import Policy, VLAConfig, vlm_config
+from vlaos_core.model.vla import TIMED_CALLS, Policy, VLAConfig, time_chunk, vlm_config
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
@@ -83,7 +83,6 @@ from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, loa
 
 DEMO_SEED = 0
 EVAL_SEED = 10_000
-LATENCY_CALLS = 5          # timed predict_chunk calls at batch 1 (after one warm-up call); the median is kept
 EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise", "planning_pretrain",
               "bottleneck", "continual")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
@@ -132,12 +131,17 @@ def _run_with_threads(spec: RunSpec, threads: int, devices: dict, **kwargs) -> R
         torch.set_num_threads(before)
 
 
-def _devices(device: str, specs: list[RunSpec]) -> dict[str, str]:
-    """Each spec's device: `device` itself, or with "cuda" and several visible GPUs, cuda:0, cuda:1, ... in turn."""
+def check_device(device: str) -> None:
+    """A device the runs can use: auto, cpu, or cuda / cuda:N on a machine with CUDA."""
     if device not in ("auto", "cpu") and not device.startswith("cuda"):
         raise ConfigError(f"device={device!r}: expected 'auto', 'cpu', 'cuda' or 'cuda:N'")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={device!r}: CUDA is not available on this machine; expected 'auto' or 'cpu'")
+
+
+def _devices(device: str, specs: list[RunSpec]) -> dict[str, str]:
+    """Each spec's device: `device` itself, or with "cuda" and several visible GPUs, cuda:0, cuda:1, ... in turn."""
+    check_device(device)
     unique = list(dict.fromkeys(s.config_hash() for s in specs))
     if device == "cuda" and torch.cuda.device_count() > 1:
         return {h: f"cuda:{i % torch.cuda.device_count()}" for i, h in enumerate(unique)}
@@ -240,7 +244,8 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     start = time.perf_counter()
     task_results = (sequence["final"] if sequence else
                     _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress))
-    task_results = with_bottleneck_scores(task_results, out_dir, spec, tasks, eval_env, EVAL_SEED, profile.n_envs)
+    task_results = with_bottleneck_scores(task_results, _policy(run, policy_options), spec, tasks, eval_env,
+                                          EVAL_SEED, profile.n_envs)
     latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
     phases["eval"] = time.perf_counter() - start
 
@@ -256,7 +261,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                           "demos_per_task": spec.demos_per_task, "demos_used": run.dataset.num_demos,
                           "samples": len(run.dataset)},
                 "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
-                "latency": {"calls": LATENCY_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
+                "latency": {"calls": TIMED_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
                 "threads": torch.get_num_threads(),
                 "device": str(next(run.model.parameters()).device),
                 "policy": policy_options,
@@ -293,7 +298,7 @@ def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir,
 @torch.no_grad()
 def chunk_latency(run, task, config) -> tuple[float, float]:
     """(ms per action chunk, ms of it spent planning) at batch 1 on one real observation of `task`: the
-    median of LATENCY_CALLS predict_chunk calls after a warm-up. Planning time is the model's own timing
+    median of TIMED_CALLS predict_chunk calls after a warm-up (vla.time_chunk). Planning time is the model's own timing
     breakdown (vla.py's last_timing); a model that reports none (DP) does not plan."""
 
     env = make_env(task, config)
@@ -306,17 +311,8 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     batch = observation_batch({k: np.stack([obs[k]] * n_hist)[None] for k in keys}, [task.instruction],
                               run.tokenizer, run.dataset.stats, run.data_cfg.views)
     device = next(model.parameters()).device
-    batch = {k: v.to(device) for k, v in batch.items()}
-    totals, planning = [], []
-    for call in range(LATENCY_CALLS + 1):
-        _sync(device)
-        start = time.perf_counter()
-        model.predict_chunk(batch)
-        _sync(device)
-        if call:   # call 0 warms up
-            totals.append(1000 * (time.perf_counter() - start))
-            planning.append(getattr(model, "last_timing", {}).get("planning_ms", 0.0))
-    return statistics.median(totals), statistics.median(planning)
+    timing = time_chunk(model, {k: v.to(device) for k, v in batch.items()})
+    return timing["total_ms"], timing.get("planning_ms", 0.0)
 
 
 def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, device: str = "auto") -> dict:
@@ -419,11 +415,15 @@ def init_pretrained_vlm(run, vlm_id: str, root, who: str) -> Path:
     return path
 
 
+def _policy(run, policy_options: dict) -> Policy:
+    """The trained model in memory (its evaluated weights loaded) as the evaluator's policy."""
+    return Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views,
+                  action_key=run.data_cfg.action_key, **policy_options)
+
+
 def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: dict,
               progress: bool) -> list[TaskResult]:
-
-    policy = Policy(run.model, run.tokenizer, run.dataset.stats, views=run.data_cfg.views,
-                    action_key=run.data_cfg.action_key, **policy_options)
+    policy = _policy(run, policy_options)
     episodes = evaluate(policy, tasks, spec.episodes_per_task, n_envs=n_envs, seed=EVAL_SEED, config=config,
                         max_steps=spec.eval_max_steps, history=run.model_cfg.n_hist,
                         progress=progress)
@@ -485,11 +485,6 @@ def _policy_options(spec: RunSpec) -> dict:
     if not isinstance(given, dict) or set(given) - set(POLICY_OPTIONS):
         raise ConfigError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among {POLICY_OPTIONS}")
     return given
-
-
-def _sync(device: torch.device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
 
 
 def _log(progress: bool, message: str) -> None:

@@ -16,6 +16,7 @@ Paradigm "DP" is no VLA: `build_vla` builds the from-scratch Diffusion Policy ba
 (`diffusion_policy.py`) with the config's data shape (chunk, n_hist, n_views, image_size, action and proprio
 dimensions) and dropout.
 """
+import statistics
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -379,6 +380,24 @@ def _combine(cfg: VLAConfig, plan_losses: dict, action_loss) -> dict:
 def _timing(start, backbone_done, planning_done, end) -> dict:
     return {"backbone_ms": 1000 * (backbone_done - start), "planning_ms": 1000 * (planning_done - backbone_done),
             "action_ms": 1000 * (end - planning_done)}
+
+
+TIMED_CALLS = 5   # predict_chunk calls timed after one warm-up; their median is kept
+
+
+@torch.no_grad()
+def time_chunk(model, batch, calls: int = TIMED_CALLS) -> dict:
+    """Milliseconds of one action chunk at this batch: the median over `calls` predict_chunk calls after a
+    warm-up, of the total and of each part the model times itself (last_timing: backbone, planning, action
+    head; DP reports none)."""
+    timings = []
+    for call in range(calls + 1):
+        start = _now(batch["images"].device)
+        model.predict_chunk(batch)
+        total = 1000 * (_now(batch["images"].device) - start)
+        if call:   # call 0 warms up
+            timings.append({"total_ms": total, **(getattr(model, "last_timing", None) or {})})
+    return {key: statistics.median(t[key] for t in timings) for key in timings[0]}
 
 
 def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:

@@ -11,9 +11,7 @@ Every function returns a matplotlib Figure (`Notebook.save` writes and shows it)
 steps the simulator: the models are the runner's checkpoints (EMA weights, as evaluated), the samples are the
 dataset's, without augmentation.
 """
-import statistics
 import textwrap
-import time
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -21,16 +19,15 @@ import torch
 
 from vlaos_core.data.dataset import DemoDataset, observation_batch
 from vlaos_core.data.demos import DemoFile
-from vlaos_core.data.visual_plan import draw_visual_plan
+from vlaos_core.data.visual_plan import overlay_visual_plan
 from vlaos_core.experiment.run_folder import TrainedRun, load_run, run_folder
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import decode_visual_plan
+from vlaos_core.model.vla import TIMED_CALLS, decode_visual_plan, time_chunk
 from vlaos_core.spec import ConfigError, plans_label
 
 ACTION_DIMS = {"actions": ("dx", "dy", "dz", "dyaw", "gripper"), "abs_actions": ("x", "y", "z", "yaw", "gripper")}
 TIMING_PARTS = (("backbone_ms", "backbone (VLM)", "#4c72b0"), ("planning_ms", "planning", "#c44e52"),
                 ("action_ms", "action head", "#55a868"))
-TIMED_CALLS = 5   # predict_chunk calls after one warm-up; the median is shown, as the runner's chunk_latency
 
 
 def trained_runs(records, runs_dir, suite: str, seed: int | None = None) -> dict[str, TrainedRun]:
@@ -101,13 +98,6 @@ def show_batch(dataset: DemoDataset, indices=None) -> plt.Figure:
     return fig
 
 
-def _frame_with_plan(frame: np.ndarray, plan: dict, P: int) -> np.ndarray:
-    """The plan's canvas (red boxes, green flow, blue affordance) over a dimmed frame."""
-    canvas = draw_visual_plan(plan, frame.shape[0], P)
-    drawn = canvas.any(axis=-1, keepdims=True)
-    return np.where(drawn, canvas / 255.0, 0.55 * frame)
-
-
 def _language_text(tokenizer: Tokenizer, ids: torch.Tensor, mask: torch.Tensor, width: int = 60) -> str:
     return textwrap.fill(tokenizer.decode(ids[mask].tolist()) or "(empty)", width, max_lines=18,
                          placeholder=" ...")
@@ -138,7 +128,8 @@ def show_plans(run: TrainedRun, dataset: DemoDataset, index: int | None = None) 
             ax = axes[row, col]
             if plan == "V":
                 decoded = decode_visual_plan(run.tokenizer, ids[mask].tolist(), P)
-                ax.imshow(_frame_with_plan(frame, decoded, P), interpolation="nearest")
+                ax.imshow(overlay_visual_plan((frame * 255).round().astype(np.uint8), decoded, P) / 255.0,
+                          interpolation="nearest")
                 _blank(ax, f"visual plan, {who}: {len(decoded['bboxes'])} boxes, {len(decoded['flow'])} flow "
                            f"points,\n{len(decoded['affordance'])} affordance bins (red / green / blue)")
             else:
@@ -198,16 +189,7 @@ def show_chunk_timing(runs: dict[str, TrainedRun], calls: int = TIMED_CALLS) -> 
     if not runs or calls < 1:
         raise ConfigError(f"show_chunk_timing needs at least one run and calls >= 1, got {len(runs)} runs, "
                           f"calls={calls}")
-    parts = {}
-    for label, run in runs.items():
-        inputs, timings = _first_inputs(run), []
-        for call in range(calls + 1):
-            start = time.perf_counter()
-            run.model.predict_chunk(inputs)
-            total = {"total_ms": 1000 * (time.perf_counter() - start)}
-            if call:   # call 0 warms up
-                timings.append(getattr(run.model, "last_timing", None) or total)
-        parts[label] = {key: statistics.median(t[key] for t in timings) for key in timings[0]}
+    parts = {label: time_chunk(run.model, _first_inputs(run), calls) for label, run in runs.items()}
     fig, ax = plt.subplots(figsize=(8, 0.6 * len(runs) + 1.8))
     for row, (label, ms) in enumerate(parts.items()):
         left = 0.0

@@ -26,13 +26,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import nbformat
-import torch
 from nbclient import NotebookClient
 from nbclient.exceptions import CellExecutionError, CellTimeoutError, DeadKernelError
 
 from vlaos_core.experiment.launch import KINDS, Launcher
 from vlaos_core.experiment.profiles import PROFILES
 from vlaos_core.experiment.results import atomic_write_text, git_commit, machine_info
+from vlaos_core.experiment.runner import check_device
 from vlaos_core.spec import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -170,8 +170,7 @@ def main(argv: list[str]) -> int:
         if args.launcher:
             launcher = Launcher(kind=args.launcher, partition=args.partition, gpus_per_job=args.gpus_per_job,
                                 time_min=args.time_min, folder=str(Path(args.runs).resolve() / "jobs"))
-        if args.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ReproduceError(f"--device {args.device}: CUDA is not available on this machine; expected auto or cpu")
+        check_device(args.device)
     except (ReproduceError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
