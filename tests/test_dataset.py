@@ -3,6 +3,7 @@
 The demo files are small synthetic ones written here in the demo-file layout (h5py + the annotator's own
 writer), with values that encode (demo, step) so every slice can be checked exactly.
 """
+import dataclasses
 import json
 
 import h5py
@@ -21,6 +22,7 @@ from vlaos_core.data.dataset import (
     shift_frames,
     text_corpus,
 )
+from vlaos_core.data.replay import ReplayMix, _same_width, replay_buffer
 from vlaos_core.data.visual_plan import draw_visual_plan, format_visual_plan, parse_visual_plan
 from vlaos_core.model.tokenizer import Tokenizer
 
@@ -328,3 +330,30 @@ def test_proprio_dropout_zeroes_whole_samples_seeded_and_leaves_the_rest(demo_pa
     assert torch.equal(a["images"], reference["images"]) and torch.equal(a["actions"], reference["actions"])
     with pytest.raises(DatasetError, match=r"proprio_dropout=1.5; expected a share of samples in \[0, 1\]"):
         DatasetConfig(proprio_dropout=1.5).validate()
+
+
+def test_replay_mix_joins_each_batch_with_an_equal_batch_from_the_earlier_tasks_buffer(demo_path, tokenizer):
+    cfg = DatasetConfig(plans=("L", "V"))
+    current = DemoDataset(demo_path, dataclasses.replace(cfg, tasks=("suite/b",)), tokenizer)
+    memory = DemoDataset(demo_path, dataclasses.replace(cfg, tasks=("suite/a",)), tokenizer, stats=current.stats)
+    buffer = replay_buffer(memory, per_task=3)
+    assert buffer.tolist() == [0, 1, 2]   # the first three samples of task a: demo 0, steps 0-2
+    mixed = ReplayMix(current, memory, buffer, tokenizer.pad_id)
+    assert len(mixed) == len(current) and mixed.stats is current.stats
+    torch.manual_seed(0)
+    batch = mixed.get_batch([0, 1, 2, 3])
+    assert all(len(v) == 8 for v in batch.values())
+    codes = (batch["images"][:, 0, 0, 0, 0, 0] * 255).round().int().tolist()
+    assert codes[:4] == [pixel_code(2, s) for s in range(4)]               # task b starts at demo 2
+    assert set(codes[4:]) <= {pixel_code(0, s) for s in range(3)}          # replayed from the buffer only
+    torch.manual_seed(0)
+    assert torch.equal(mixed.get_batch([0, 1, 2, 3])["images"], batch["images"])   # drawn from torch's generator
+    with pytest.raises(DatasetError, match="replay per_task=0"):
+        replay_buffer(memory, per_task=0)
+
+
+def test_token_tensors_of_two_widths_are_padded_to_one():
+    ids, padded = _same_width(torch.ones(2, 3, dtype=torch.int64), torch.ones(1, 5, dtype=torch.int64), 9)
+    assert ids.tolist() == [[1, 1, 1, 9, 9]] * 2 and padded.shape == (1, 5)
+    mask, _ = _same_width(torch.ones(1, 2, dtype=torch.bool), torch.ones(1, 4, dtype=torch.bool), False)
+    assert mask.tolist() == [[True, True, False, False]]

@@ -295,3 +295,24 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
             run_spec(tiny_spec(protocol="continual", **{"tasks_per_suite": 2, **bad}), PROFILE, root=tmp_path)
     with pytest.raises(ConfigError, match=r"extra\['continual'\] sets .* expected protocol='continual'"):
         run_spec(tiny_spec(extra={"continual": {"points": 2}}), PROFILE, root=tmp_path)
+
+
+def test_experience_replay_mixes_earlier_tasks_into_later_batches_and_continual_h_starts_from_scratch(tmp_path,
+                                                                                                      monkeypatch):
+    seen = []
+
+    def spy(model, dataset, cfg):
+        seen.append((type(dataset).__name__, len(dataset.get_batch([0, 1])["actions"])))
+        return trainer.train(model, dataset, cfg)
+
+    monkeypatch.setattr(experiment, "train", spy)
+    replay = tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2, "replay": 5}})
+    run_spec(replay, PROFILE, root=tmp_path, progress=False)
+    assert seen == [("DemoDataset", 2), ("ReplayMix", 4)]   # task 1's batches carry as many replayed samples
+    seen.clear()
+    h = tiny_spec("H", ("L",), protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2}})
+    record = run_spec(h, PROFILE, root=tmp_path, progress=False)
+    assert seen == [("DemoDataset", 2)] * 2 and record.resolved_config["init"] == "scratch"   # no I-I trained first
+    with pytest.raises(ConfigError, match=r"\['replay'\]=-1: expected an integer number of samples"):
+        run_spec(tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"replay": -1}}), PROFILE,
+                 root=tmp_path)

@@ -8,6 +8,14 @@ best checkpoint on the current task (strict improvement) is kept and carried for
 c[i, j, e] gives FWT / NBT / AUC (evaluate/continual.py); the record carries them as run-level metrics, the
 matrix in resolved_config["continual"], and per task the success after the last task.
 
+Experience replay (extra["continual"]["replay"] = n > 0, LIBERO's ER): from the second task on, every batch
+is joined by an equal-size batch from a buffer of the first n samples of each earlier task (data/replay.py).
+replay = 0 is the Sequential baseline.
+
+Paradigm H learns both levels task by task from the start: the trained integrated model its high level
+starts from in the multitask protocol (runner.integrated_source) has seen every task, which continual
+learning forbids, so here the high level starts where I-I's model does.
+
 One tokenizer and one set of norm stats, from the whole suite file, serve every task. Resume: each task
 trains in its own folder (task_<i>/, the trainer resumes there) and every evaluation point is written to
 progress.json as it is measured, so a run killed between tasks or inside one repeats and skips nothing.
@@ -21,11 +29,13 @@ import torch
 
 from vlaos_core.atomic import atomic_write, atomic_write_text
 from vlaos_core.data.dataset import DemoDataset
+from vlaos_core.data.replay import ReplayMix, replay_buffer
 from vlaos_core.evaluate.continual import continual_metrics
 from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train.trainer import evaluated_state, load_checkpoint
 
-CONTINUAL = {"points": 3}   # evaluation points per task (e = 0 included); the paper's LIBERO runs have 11
+CONTINUAL = {"points": 3,   # evaluation points per task (e = 0 included); the paper's LIBERO runs have 11
+             "replay": 0}   # ER: samples per earlier task in the replay buffer (0: Sequential); LIBERO's ER keeps 1000
 BEST = "best.pt"
 
 
@@ -39,7 +49,16 @@ def settings(spec: RunSpec) -> dict:
     if isinstance(out["points"], bool) or not isinstance(out["points"], int) or not 2 <= out["points"] <= spec.train_steps + 1:
         raise ConfigError(f"{spec.label()}: extra['continual']['points']={out['points']!r}: expected an integer in "
                           f"[2, train_steps + 1 = {spec.train_steps + 1}] (e = 0 and at least the task's end)")
+    if isinstance(out["replay"], bool) or not isinstance(out["replay"], int) or out["replay"] < 0:
+        raise ConfigError(f"{spec.label()}: extra['continual']['replay']={out['replay']!r}: expected an integer "
+                          "number of samples per earlier task >= 0 (0: no replay)")
     return out
+
+
+def task_data(run, tasks: list) -> DemoDataset:
+    """The training samples of `tasks` alone, normalised with the whole suite's stats."""
+    return DemoDataset(run.dataset.paths, replace(run.data_cfg, tasks=tuple(t.name for t in tasks)), run.tokenizer,
+                       stats=run.dataset.stats)
 
 
 def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, evaluate_on, train, progress) -> dict:
@@ -47,7 +66,7 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
     stop_at, folder)` gives a task's TrainConfig, `evaluate_on(model, tasks)` the TaskResults on those tasks,
     `train` is the trainer. -> {"matrix": c as nested lists, "metrics": FWT / NBT / AUC, "final": TaskResults
     of the model after the last task, "order": task names}."""
-    points = settings(spec)["points"]
+    points, replay = (settings(spec)[k] for k in ("points", "replay"))
     stops = np.linspace(0, spec.train_steps, points).round().astype(int).tolist()
     progress_path = out_dir / "progress.json"
     state = json.loads(progress_path.read_text()) if progress_path.exists() else {"order": [t.name for t in tasks],
@@ -60,8 +79,10 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
         folder = out_dir / f"task_{i}"
         if i:   # start from the best checkpoint of the task before
             model.load_state_dict(torch.load(out_dir / f"task_{i - 1}" / BEST, weights_only=False))
-        dataset = DemoDataset(run.dataset.paths, replace(run.data_cfg, tasks=(task.name,)), run.tokenizer,
-                              stats=run.dataset.stats)
+        dataset = task_data(run, [task])
+        if replay and i:
+            memory = task_data(run, tasks[:i])
+            dataset = ReplayMix(dataset, memory, replay_buffer(memory, replay), run.tokenizer.pad_id)
         start_weights = {k: v.clone() for k, v in model.state_dict().items()}
         for e, stop in enumerate(stops):
             key = f"{i}/{e}"

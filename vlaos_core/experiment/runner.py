@@ -22,7 +22,8 @@ Paradigm H. As in the paper's appendix C, H's high level starts from the trained
 the same plans, size, seed and budget (paradigm H_SOURCE, I-I): that spec's record and checkpoint are
 reused when they exist, and it is run first when not. The H run then fine-tunes the high level on its
 planning losses and trains the low level on ground-truth plans, both in one run of `train_steps`: nothing
-the low level reads carries a gradient back into the high level (vla.py detaches it).
+the low level reads carries a gradient back into the high level (vla.py detaches it). Under the continual
+protocol H starts from scratch instead (that integrated model has seen every task; experiment/continual.py).
 
 Pretrained VLM. `spec.pretrained_vlm` names a caption-pretrained VLM in `root/cache/vlm` (the paper's
 LLaVA stage, train/pretrain.py); the run's VLM (H: the high level's, unless it comes from the integrated
@@ -217,7 +218,9 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     if spec.planning_pretrain:
         source = planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
     else:
-        source = integrated_source(spec, profile, root, progress, device) if spec.paradigm == "H" else None
+        # continual H learns both levels task by task (continual.py): no integrated model that saw every task
+        with_source = spec.paradigm == "H" and spec.protocol != "continual"
+        source = integrated_source(spec, profile, root, progress, device) if with_source else None
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
                     image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
                     tokenizer=source["tokenizer"] if source else None, **(source or {}).get("budgets", {}))
