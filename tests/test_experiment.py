@@ -316,3 +316,18 @@ def test_experience_replay_mixes_earlier_tasks_into_later_batches_and_continual_
     with pytest.raises(ConfigError, match=r"\['replay'\]=-1: expected an integer number of samples"):
         run_spec(tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"replay": -1}}), PROFILE,
                  root=tmp_path)
+
+
+def test_a_perturbed_spec_evaluates_its_unperturbed_twins_model_without_training_again(root, finished, monkeypatch):
+    spec, (record,), _ = finished
+    spy = TrainSpy()
+    monkeypatch.setattr(experiment, "train", spy)
+    perturbed = dataclasses.replace(spec, perturbations={"lighting": 1.0}, eval_perturbations="lighting")
+    (again,), _ = run_specs([perturbed], PROFILE, root=root, progress=False)
+    assert spy.results[0].start_step == spy.results[0].step == spec.train_steps   # resumed finished: no step
+    assert again.steps_trained == record.steps_trained and again.config_hash != record.config_hash
+    assert again.resolved_config["env"]["perturbations"] == {"lighting": 1.0}
+    assert not (root / "smoke" / "runs" / perturbed.config_hash()).exists()
+
+    with pytest.raises(ConfigError, match=r"perturbations=\{'fog': 1.0\}: unknown perturbation\(s\) \['fog'\]; expected"):
+        run_specs([dataclasses.replace(spec, perturbations={"fog": 1.0}, eval_perturbations="fog")], PROFILE, root=root)

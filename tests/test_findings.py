@@ -344,3 +344,13 @@ def test_options_are_checked():
     with pytest.raises(ValueError, match="confidence"):
         Options(confidence=95)
     assert FINDINGS[2](f2(), Options(confidence=0.9)).status == "reproduced"
+
+
+def test_continual_findings_read_sequential_runs_only_not_experience_replay():
+    sequential = f13()   # reproduced: I and H have higher FWT and NBT than A
+    replayed = table(runs("A", run_metrics={"fwt": 0.9, "nbt": 0.0, "replay": 1000.0}, protocol="continual"))
+    assert FINDINGS[13](sequential).status == "reproduced"
+    assert FINDINGS[13](pd.concat([sequential, replayed], ignore_index=True)).status == "reproduced"
+    only_replay = table(*[runs(p, plans, run_metrics={"fwt": 0.7, "nbt": 0.5, "replay": 1000.0}, protocol="continual")
+                          for p, plans in (("A", ()), ("I-I", "L+V+IF"), ("H", "L+V+IF"))])
+    assert FINDINGS[13](only_replay).status == "not testable"

@@ -1,4 +1,4 @@
-"""Notebooks 00, 01 and 03 executed top to bottom at profile smoke, as the main job runs them (reproduce's
+"""Every notebook (00-05) executed top to bottom at profile smoke, as the main job runs them (reproduce's
 parameter injection), with runs and figures in a temporary folder: every figure, table and findings section
 they promise is written. Plus the committed form: no outputs, the parameters cell first."""
 import nbformat
@@ -15,13 +15,19 @@ EXPECTED = {
                 "contact_sheet_long.png", "rollout_strip.png", "annotation_overlay.png", "attention_mask.png",
                 "table1_success.png", "table1.csv", "table1_runs.csv"],
     "01_representations": ["table2_heatmap.png", "representation_time.png", "table2.csv", "table2_runs.csv"],
+    "02_paradigms": ["table3_families.csv", "perturbation_factors.png", "generalization.png", "generalization.csv",
+                     "planning_pretraining.csv"],
     "03_bottleneck": ["bottleneck_subtask_starts.png", "bottleneck_foresight.png", "table4.csv", "table4_runs.csv"],
+    "04_scalability": ["data_fraction_demos.png", "data_scalability.png", "data_scalability.csv",
+                       "model_scalability.png", "model_scalability.csv"],
+    "05_continual": ["continual_forgetting.png", "continual_matrices.png", "table5_6.csv", "table5_6_runs.csv"],
 }
 
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
-    """The notebooks, in order, sharing one runs folder (01 reuses 00's demos and its A run on long, 03 01's I-I)."""
+    """The notebooks, in order, sharing one runs folder (01 reuses 00's demos and its A run on long, 02 and 04
+    pick VLA-OS-I and -H from 01's runs, 03 reuses 01's I-I)."""
     root = tmp_path_factory.mktemp("smoke")
     parameters = {"profile": "smoke", "runs_dir": str(root / "runs"), "figures_dir": str(root / "figures"),
                   "use_cache": True}
@@ -52,6 +58,31 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         for n in (2, 3, 4, 10):
             assert f"Finding {n}: " in text and f"### Finding {n}: " in findings
         assert "## Notebook 00" in findings   # 00's section survives 01's write
+    elif name == "02_paradigms":
+        families = pd.read_csv(figures / "table3_families.csv")
+        assert len(families) == 6 * 3 and set(families[families.family == "long"].status) == {"ours"}
+        assert set(families[families.family != "long"].status) == {"not built"}   # listed, never dropped
+        assert families.paper_success_pct.notna().all()
+        generalization = pd.read_csv(figures / "generalization.csv")
+        assert {"none", "all", "lighting", "camera_pose"} <= set(generalization.eval_perturbations)
+        assert set(generalization.role) == {"A", "I", "H"}
+        pretraining = pd.read_csv(figures / "planning_pretraining.csv")
+        assert sorted(pretraining.planning_pretrain.unique()) == [False, True] and set(pretraining.role) == {"I", "H"}
+        assert "VLA-OS-I: I-" in text and "VLA-OS-H: H " in text and "mean success over 1 seed(s)" in text
+        for n in (5, 6, 7):
+            assert f"Finding {n}: " in text and f"### Finding {n}: " in findings
+    elif name == "04_scalability":
+        data = pd.read_csv(figures / "data_scalability.csv")
+        assert sorted(data.data_fraction.unique()) == [0.5, 1.0] and set(data.paradigm) == {"A", "I-I", "H"}
+        sizes = pd.read_csv(figures / "model_scalability.csv")
+        assert set(sizes.paradigm) == {"A", "I-I", "I-E", "H"} and (sizes.parameters > 0).all()
+        assert "Finding 11: " in text and "### Finding 12: " in findings
+    elif name == "05_continual":
+        table = pd.read_csv(figures / "table5_6.csv")
+        assert len(table) == 8 and set(table.method) == {"Sequential", "ER"}
+        assert table[table.method == "Sequential"].paper_fwt.notna().all() and table[table.method == "ER"].paper_fwt.isna().all()
+        assert table[["fwt", "nbt", "auc"]].apply(lambda c: c.between(0, 1)).all().all()
+        assert "task order: " in text and "Finding 13: " in text and "### Finding 14: " in findings
     else:
         table4 = pd.read_csv(figures / "table4.csv")
         acting = table4[table4.paradigm.isin(["I-E", "H"])]

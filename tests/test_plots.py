@@ -195,8 +195,9 @@ def test_attention_mask_figure_draws_the_mask_the_action_head_uses():
 def test_paper_numbers_are_the_papers():
     lines = TEX.read_text().splitlines()
 
-    def cells(prefix):   # the cells after the row's label, up to the row's end (\\)
-        return next(l for l in lines if l.strip().startswith(prefix)).split("\\\\")[0].split("&")[1:]
+    def cells(prefix, table="% Rows"):   # the cells after the row's label (under `table`), up to its end (\\)
+        after = lines[next(i for i, l in enumerate(lines) if l.startswith(table)):]
+        return next(l for l in after if l.strip().startswith(prefix)).split("\\\\")[0].split("&")[1:]
 
     def number(cell):
         return float(re.search(r"\d+\.\d", cell).group())
@@ -213,6 +214,25 @@ def test_paper_numbers_are_the_papers():
             arrow, change = re.search(r"\\(up|down)arrow\$(\d+\.\d)", cell).groups()
             assert round(PAPER["table2"][paradigm][plans] - PAPER["table2"]["A"], 1) == \
                 (1 if arrow == "up" else -1) * float(change)
+    rows = {"long": "LIBERO-LONG", "3d": "The COLOSSEUM", "deformable": "Deformable", "assembly": "FurnitureBench",
+            "articulated": "DexArt", "dual_arm": "PerAct2", "generalization": "Generalization"}
+    for family, prefix in rows.items():
+        assert [number(c) for c in cells(prefix, "% Table 3")] == [PAPER["table3"][family][p] for p in "AIH"]
+    assert [number(c) for c in cells("Planning Head", "% Table 3")[1:]] == \
+        [PAPER["table3"]["planning_pretrain"][p] for p in "IH"]
+
+    def scores(cell_list):
+        return [float(c) if c.strip() != "--" else None for c in (re.sub(r"\\textbf\{(.*)\}", r"\1", c)
+                                                                  for c in cell_list)]
+    for paradigm in ("I-I", "H"):
+        row = scores(cells(rf"\name-{paradigm} ", "% Table 4"))
+        assert row == [PAPER["table4"][paradigm][p].get(m) for p in ("L", "V", "IF") for m in ("dcs", "ifs")]
+    for table, names in (("table5", {"A": r"\name-A", "I": r"\name-I", "H": r"\name-H"}),
+                         ("table6", {"L": "L &", "V": "V &", "IF": "IF &"})):
+        for key, prefix in names.items():
+            heading = "% Table 5" if table == "table5" else "% Table 6"
+            got = scores(cells(prefix.replace(" &", " "), heading))
+            assert got == [PAPER[table][key][m] for m in ("fwt", "nbt", "auc")], (table, key)
 
 
 def test_bad_tables_are_named():

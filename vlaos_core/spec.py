@@ -153,6 +153,12 @@ class RunSpec:
                              sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
+    def training_spec(self) -> "RunSpec":
+        """The spec of what this run trains: perturbations act at evaluation only, so a perturbed spec trains
+        (and shares the folder of) its unperturbed twin, and evaluating a model under perturbation costs no
+        second training run."""
+        return dataclasses.replace(self, perturbations={}, eval_perturbations="none")
+
     def label(self) -> str:
         """Human-readable name, e.g. "long I-E L+V S seed1"."""
         plans = f" {plans_label(self.plans)}" if self.plans else ""

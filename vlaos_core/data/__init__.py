@@ -6,6 +6,7 @@ visual-plan format and the training dataset.
     annotate.py     language / visual / foresight annotations from privileged sim state (`annotate`)
     visual_plan.py  `<loc_i>` tokens: format, parse, draw (shared with the model)
     dataset.py      DemoDataset: frames, normalised actions, plan targets, augmentation
+    replay.py       experience replay: earlier tasks' samples joined to each batch (continual learning)
 
 May import: spec, sim.
 """

@@ -187,8 +187,10 @@ def _paths(path_or_paths) -> list[Path]:
     return paths
 
 
-def _select_demos(paths: list[Path], cfg: DatasetConfig) -> list[tuple[Path, str, str, str]]:
-    """(path, demo name, task, instruction) of the selected demos: task filter, then a seeded fraction per task."""
+def select_demos(path_or_paths, cfg: DatasetConfig = DatasetConfig()) -> list[tuple[Path, str, str, str]]:
+    """(path, demo name, task, instruction) of the demos a dataset with `cfg` trains on: the task filter,
+    then a seeded fraction of each task's demos (at least one per task)."""
+    paths = _paths(path_or_paths)
     by_task: dict[str, list] = {}
     for path in paths:
         with DemoFile(path) as demos:
@@ -230,7 +232,7 @@ def text_corpus(path_or_paths, cfg: DatasetConfig = DatasetConfig()) -> tuple[li
     of the annotations (None when unannotated): what `Tokenizer.fit(texts, loc_grid)` needs."""
     cfg.validate()
     texts, grid = set(), None
-    for path, name, _, instruction in _select_demos(_paths(path_or_paths), cfg):
+    for path, name, _, instruction in select_demos(path_or_paths, cfg):
         texts.add(prompt(instruction))
         with DemoFile(path) as demos:
             if demos.has_annotations(name):
@@ -283,7 +285,7 @@ class DemoDataset(torch.utils.data.Dataset):
                                "Tokenizer.fit(*text_corpus(paths))")
         self.cfg = cfg.validate()
         self.paths = _paths(path_or_paths)
-        demos = _select_demos(self.paths, cfg)
+        demos = select_demos(self.paths, cfg)
         self.tasks = sorted({task for _, _, task, _ in demos})
         self.loc_grid = None
         self.loc_first = tokenizer.loc_id(0) if hasattr(tokenizer, "loc_id") else None  # id of <loc_0>

@@ -6,6 +6,7 @@
     run_folder.py    a trained run's folder read back: model, tokenizer, stats, configs, Policy, dataset
     evaluate_run.py  `python -m vlaos_core eval`: a run folder's success rates and videos
     bottleneck.py    DCS / IFS of a trained run (Table 4) and their hook into its record
+    continual.py     sequential fine-tuning over a suite's tasks (Tables 5-6), with or without replay
 
 May import: spec, sim, data, model, train, evaluate.
 """

@@ -109,5 +109,5 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
             c[i, j, e] = rates[name]
     metrics = continual_metrics(c)
     return {"matrix": np.where(np.isnan(c), None, c).tolist(), "order": names, "stops": stops,
-            "metrics": {k: metrics[k] for k in ("fwt", "nbt", "auc", "nbt_libero")},
+            "metrics": {**{k: metrics[k] for k in ("fwt", "nbt", "auc", "nbt_libero")}, "replay": float(replay)},
             "final": evaluate_on(model, tasks)}

@@ -50,7 +50,7 @@ only, so quick's success verdicts say "inconclusive" unless the variants differ 
 """
 from dataclasses import dataclass, field
 
-from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES, ConfigError, RunSpec, parse_plans
+from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, SIZES, TABLE1_SUITES, ConfigError, RunSpec, parse_plans
 
 # Training choices shared by every profile (measured by bench learn, see the module docstring).
 RECIPE = {"data": {"action_key": "abs_actions", "shift": 4}, "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
@@ -83,12 +83,18 @@ class Profile:
     run_extra: dict = field(default_factory=dict)
     vlm_pretrain: dict | None = None      # {"demos_per_task", "steps"}: every VLM starts caption-pretrained
     threads: int | None = None            # torch CPU threads while its runs train and evaluate (None: torch's)
+    planning_pretrain: dict = field(default_factory=dict)   # notebook 02: stage 1's settings (runner.PLANNING_PRETRAIN)
+    continual_tasks: int = 10             # notebook 05: the first N `long` tasks, learned one after another ...
+    continual_points: int = 11            # ... each evaluated at N points along its training (e = 0 included)
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"profile {self.name}: seeds must be distinct and non-empty, got {self.seeds}")
         for plans in self.plan_sets:
             parse_plans(plans)
+        unknown = [s for s in self.model_sizes if s not in SIZES]
+        if unknown:
+            raise ValueError(f"profile {self.name}: model_sizes {unknown} are not sizes; expected some of {SIZES}")
         if not all(0 < f <= 1 for f in self.data_fractions):
             raise ValueError(f"profile {self.name}: data_fractions must lie in (0, 1], got {self.data_fractions}")
 
@@ -117,6 +123,22 @@ class Profile:
         variants = [("A", ())] + [(p, plans) for p in self.paradigms for plans in self.plan_sets]
         return self.specs(suite, variants)
 
+    def data_grid(self, variants, suite: str = "long") -> list[RunSpec]:
+        """Fig. 6a: each variant trained on each of the profile's shares of every task's demonstrations."""
+        return [spec for fraction in self.data_fractions
+                for spec in self.specs(suite, variants, data_fraction=fraction)]
+
+    def size_grid(self, variants, suite: str = "pretrain") -> list[RunSpec]:
+        """Fig. 6b: each variant at each of the profile's model sizes, with the same steps and batch."""
+        return [spec for size in self.model_sizes for spec in self.specs(suite, variants, size=size)]
+
+    def continual_specs(self, variants, replay: int = 0, suite: str = "long") -> list[RunSpec]:
+        """Tables 5-6: each variant learns the suite's first `continual_tasks` tasks in sequence (train_steps
+        per task), with `replay` samples per earlier task replayed (0: Sequential, the paper's protocol)."""
+        settings = {"points": self.continual_points, **({"replay": replay} if replay else {})}
+        return self.specs(suite, variants, protocol="continual", tasks_per_suite=self.continual_tasks,
+                          extra={"continual": settings})
+
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
@@ -126,18 +148,19 @@ PROFILES = {
         name="smoke", description="CI: every notebook end to end in about two minutes; numbers mean nothing",
         seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
         plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
-        notebook_minutes=2.0, image_size=32, tasks_per_suite=2, eval_max_steps=20,
-        run_extra={"image_tokenizer_steps": 20, **RECIPE}),
+        notebook_minutes=2.0, image_size=32, tasks_per_suite=2, eval_max_steps=20, continual_tasks=2,
+        continual_points=2, planning_pretrain={"demos_per_task": 1}, run_extra={"image_tokenizer_steps": 20, **RECIPE}),
     "quick": Profile(
         name="quick", description="laptop CPU: notebook 00 in about an hour on one core",
         seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=200, batch_size=64, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=60.0, tasks_per_suite=2, run_extra={"image_tokenizer_steps": 100, **RECIPE}),
+        notebook_minutes=60.0, tasks_per_suite=2, continual_tasks=4, continual_points=3,
+        run_extra={"image_tokenizer_steps": 100, **RECIPE}),
     "full": Profile(
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
         seeds=(0, 1, 2), episodes_per_task=50, demos_per_task=50, train_steps=20_000, batch_size=64, size="S",
         plan_sets=ALL_PLAN_SETS, data_fractions=(0.1, 0.4, 0.7, 1.0), model_sizes=("S", "B", "M", "L"),
-        notebook_minutes=24 * 60.0,
+        notebook_minutes=24 * 60.0, planning_pretrain={"demos_per_task": 50},
         run_extra=RECIPE),
 }
 

@@ -52,8 +52,8 @@ class TrainedRun:
 
 
 def run_folder(runs_dir, record) -> Path:
-    """Where the runner trained a record's model: <runs_dir>/<profile>/runs/<config hash>."""
-    return Path(runs_dir) / record.profile / "runs" / record.spec.config_hash()
+    """Where the runner trained a record's model: <runs_dir>/<profile>/runs/<config hash of what it trained>."""
+    return Path(runs_dir) / record.profile / "runs" / record.spec.training_spec().config_hash()
 
 
 def load_run(folder) -> TrainedRun:

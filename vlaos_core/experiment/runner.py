@@ -6,7 +6,8 @@
 Layout under `root`:
     data/<suite>-<tasks>x<demos per task>-<px>px.hdf5     the demos, shared by every profile and spec
     data/image_tokenizers/<demos>-f<fraction>-seed<s>.pt  the frozen IF tokenizer, shared by a seed's variants
-    <profile>/runs/<config hash>/                          the trainer's folder (checkpoint.pt, metrics.jsonl, ...)
+    <profile>/runs/<config hash>/                          the trainer's folder (checkpoint.pt, metrics.jsonl, ...);
+                                                           a perturbed spec's is its unperturbed twin's
     <profile>/results/<label>-<config hash>.json           one record per finished spec (results.ResultStore)
 
 Resume. Demo collection resumes task by task (demos.collect), training from its last checkpoint
@@ -77,6 +78,7 @@ from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult,
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import TIMED_CALLS, Policy, VLAConfig, time_chunk, vlm_config
 from vlaos_core.sim import EnvConfig, get_suite, make_env
+from vlaos_core.sim.perturb import validate as validate_perturbations
 from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
 from vlaos_core.train.pretrain import PretrainConfig, cache_path, init_from_file, pretrained_vlm, scene_captions
@@ -103,7 +105,8 @@ def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: boo
 
     jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
     cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs run after the
-    others, so the integrated runs their high levels start from are done first; shared files (demos, image
+    others, so the integrated runs their high levels start from are done first, and perturbed specs last, so
+    the unperturbed twins whose trained models they evaluate are done; shared files (demos, image
     tokenizers, an H source outside the grid) are built once under a file lock. device "cuda" with several
     visible GPUs places the runs round-robin on them. `launcher` (launch.Launcher, or its fields as a dict)
     submits each spec as a cluster job instead of running it here."""
@@ -115,7 +118,10 @@ def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: boo
     devices = _devices(device, specs)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
-    waves = [[s for s in specs if s.paradigm != "H"], [s for s in specs if s.paradigm == "H"]]
+    # H after the integrated runs it starts from; a perturbed spec after the twin whose folder it evaluates
+    waves = [[s for s in specs if s.paradigm != "H" and not s.perturbations],
+             [s for s in specs if s.paradigm == "H" and not s.perturbations],
+             [s for s in specs if s.perturbations]]
     for wave in waves:
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     records = run_experiment(specs, run_fn, store, progress=False)   # all cached now: in spec order
@@ -199,7 +205,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     eval_env = EnvConfig(image_size=image_size, perturbations=spec.perturbations)
     model_cfg = _model_config(spec)
     policy_options = _policy_options(spec)
-    out_dir = root / profile.name / "runs" / spec.config_hash()
+    out_dir = root / profile.name / "runs" / spec.training_spec().config_hash()   # a perturbed spec: its twin's
     train_cfg = _train_config(spec, spec.train_steps, out_dir, progress, device)
     phases = {}
 
@@ -209,7 +215,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     phases["data"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    if retrain and out_dir.exists():
+    if retrain and out_dir.exists() and not spec.perturbations:   # a perturbed spec evaluates its twin's model
         shutil.rmtree(out_dir)
     data_cfg = DatasetConfig(data_fraction=spec.data_fraction, seed=spec.seed,
                              **_overrides(extra, "data", DatasetConfig, SPEC_DATA_FIELDS))
@@ -323,7 +329,8 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, dev
     seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
 
     # the bottleneck study scores H alone: its source is the plain integrated run (shared with the grid's)
-    source = dataclasses.replace(spec, paradigm=H_SOURCE,
+    # (and a perturbed H's high level is its unperturbed twin's: perturbations act at evaluation only)
+    source = dataclasses.replace(spec.training_spec(), paradigm=H_SOURCE,
                                  extra={k: v for k, v in spec.extra.items() if k != "bottleneck"})
     store = ResultStore(Path(root) / profile.name / "results")
     folder = Path(root) / profile.name / "runs" / source.config_hash()
@@ -456,6 +463,10 @@ def _tasks(spec: RunSpec) -> list:
         raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} with perturbations="
                           f"{spec.perturbations!r}: expected a non-empty {{factor: strength in [0, 1]}} (factors: "
                           "sim.PERTURBATIONS) together with the set's label (e.g. 'all'), or neither")
+    try:
+        validate_perturbations(spec.perturbations)
+    except ValueError as error:
+        raise ConfigError(f"{spec.label()}: perturbations={spec.perturbations!r}: {error}") from None
     if 2 * spec.demos_per_task > EVAL_SEED - DEMO_SEED:
         raise ConfigError(f"{spec.label()}: demos_per_task={spec.demos_per_task} would reach the evaluation seeds "
                         f"(from {EVAL_SEED}); expected at most {(EVAL_SEED - DEMO_SEED) // 2}")

@@ -322,30 +322,33 @@ def finding_4(table, options: Options = Options(), suite: str = "long") -> Verdi
     ], options, f"planning sets with two or more representations, paired per set: {', '.join(multi) or 'none'}")
 
 
-def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integrated: str = "I-I") -> Verdict:
+def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integrated: str = "I-I",
+              h_plans: str | None = None) -> Verdict:
     check_table(table)
-    suites = sorted(select(table, **MAIN, paradigm="H", plans=plans)["suite"].unique())
+    h_plans = h_plans or plans
+    suites = sorted(select(table, **MAIN, paradigm="H", plans=h_plans)["suite"].unique())
     claims = [
         compare(table, f"{integrated} - A", ">0", dict(paradigm=integrated, plans=plans), dict(paradigm="A"), options),
-        compare(table, "H - A", ">0", dict(paradigm="H", plans=plans), dict(paradigm="A"), options),
-        compare(table, f"H - {integrated}", "~0", dict(paradigm="H", plans=plans),
+        compare(table, "H - A", ">0", dict(paradigm="H", plans=h_plans), dict(paradigm="A"), options),
+        compare(table, f"H - {integrated}", "~0", dict(paradigm="H", plans=h_plans),
                 dict(paradigm=integrated, plans=plans), options),
     ]
     if len(suites) < 2:
         claims.append(Claim("suites covered", ">0", None, f"needs H runs on two or more suites, has {suites}"))
-    return judge(5, claims, options, f"planning set {plans}, pooled over suites {', '.join(suites) or 'none'}; "
+    return judge(5, claims, options, f"{integrated} {plans} and H {h_plans}, pooled over suites {', '.join(suites) or 'none'}; "
                                      f"comparable = within +-{options.margin:.2f}. The paper's 3D, real-world, "
                                      "furniture, dexterous and dual-arm benchmarks are outside the kit; this "
                                      "tests the claim on the kit's tabletop suites only")
 
 
 def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite: str = "long",
-              integrated: str = "I-I") -> Verdict:
+              integrated: str = "I-I", h_plans: str | None = None) -> Verdict:
     check_table(table)
     base = {k: v for k, v in MAIN.items() if k != "planning_pretrain"}
 
     def variant(paradigm, pretrain):
-        return dict(suite=suite, paradigm=paradigm, plans=plans, planning_pretrain=pretrain)
+        return dict(suite=suite, paradigm=paradigm, plans=(h_plans or plans) if paradigm == "H" else plans,
+                    planning_pretrain=pretrain)
 
     claims = [compare(table, f"{p}: pretrained - scratch", ">0", variant(p, True), variant(p, False), options,
                       base=base) for p in (integrated, "H")]
@@ -356,11 +359,11 @@ def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite:
 
 
 def finding_7(table, options: Options = Options(), perturbations: str = "all", plans: str = "L+V+IF",
-              integrated: str = "I-I") -> Verdict:
+              integrated: str = "I-I", h_plans: str | None = None) -> Verdict:
     check_table(table)
     base = {**MAIN, "eval_perturbations": perturbations}
     return judge(7, [
-        compare(table, f"H - {other} (perturbed)", ">0", dict(paradigm="H", plans=plans),
+        compare(table, f"H - {other} (perturbed)", ">0", dict(paradigm="H", plans=h_plans or plans),
                 dict(paradigm=other, **({} if other == "A" else {"plans": plans})), options, base=base)
         for other in ("A", integrated)
     ], options, f"trained without perturbations, evaluated with eval_perturbations={perturbations!r} (the "
@@ -450,10 +453,20 @@ def finding_12(table, options: Options = Options(), suite: str = "pretrain", sma
                                       "of the claim, not the 0.5B threshold")
 
 
+def sequential(table: pd.DataFrame) -> pd.DataFrame:
+    """The table with every run's replay buffer size (`replay`, samples per earlier task; 0, the Sequential
+    baseline Findings 13 and 14 are about, where a run has no replay column: multitask runs, older records)."""
+    replay = table["replay"] if "replay" in table.columns else pd.Series(float("nan"), index=table.index)
+    return table.assign(replay=pd.to_numeric(replay, errors="coerce").fillna(0.0))
+
+
+CONTINUAL = {**MAIN, "protocol": "continual", "replay": 0.0}   # sequential fine-tuning, no experience replay
+
+
 def finding_13(table, options: Options = Options(), suite: str = "long", plans: str = "L+V+IF",
                integrated: str = "I-I") -> Verdict:
     check_table(table)
-    base = {**MAIN, "protocol": "continual"}
+    table, base = sequential(table), CONTINUAL
     claims = [compare(table, f"{metric.upper()}: {p} - A", ">0", dict(suite=suite, paradigm=p, plans=plans),
                       dict(suite=suite, paradigm="A"), options, value=metric, unit=RUN_UNIT, base=base)
               for metric in ("fwt", "nbt") for p in (integrated, "H")]
@@ -462,7 +475,7 @@ def finding_13(table, options: Options = Options(), suite: str = "long", plans: 
 
 def finding_14(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
     check_table(table)
-    base = {**MAIN, "protocol": "continual"}
+    table, base = sequential(table), CONTINUAL
     visual, language = dict(suite=suite, paradigm=integrated, plans=VISUAL), dict(suite=suite, paradigm=integrated,
                                                                                    plans="L")
     return judge(14, [
