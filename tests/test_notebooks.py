@@ -89,6 +89,7 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         assert set(table4.paradigm) == {"I-E", "H", "I-I"} and table4[table4.paradigm == "I-I"].ifs.isna().all()
         assert (table4.subtasks > 0).all() and table4.dcs.between(0, 1).all() and acting.ifs.between(0, 1).all()
         assert "verdicts: {" in text and "Finding 8: " in text and "### Finding 9: " in findings
+        assert {"paper_dcs", "paper_ifs"} <= set(table4.columns)   # smoke's L+V+IF has no paper row: NaN
 
 
 @pytest.mark.parametrize("name", list(EXPECTED))

@@ -282,3 +282,11 @@ def test_inference_table_counts_what_each_paradigm_runs():
     assert runs["I-E"] == f"VLM x1 -> L head x{plan_tokens + 1} -> action head x1"
     assert runs["DP"] == "image encoders x1 -> denoiser x10"   # DDIM inference steps
     assert table.loc["I-E", "planning ms"] > 0 and table.loc["A", "planning ms"] == 0
+
+
+def test_table4_gets_the_papers_scores_where_the_paper_has_the_row():
+    frame = pd.DataFrame({"paradigm": ["I-I", "H", "I-E", "H"], "plans": ["V", "IF", "L", "L+V+IF"],
+                          "dcs": [0.5] * 4, "ifs": [None, 0.4, 0.3, 0.2]})
+    out = plots.table4_with_paper(frame)
+    assert out.paper_dcs.tolist()[:2] == [0.83, 0.94] and out.paper_dcs.iloc[2:].isna().all()
+    assert pd.isna(out.paper_ifs.iloc[0]) and out.paper_ifs.iloc[1] == 0.90 and out.paper_ifs.iloc[2:].isna().all()

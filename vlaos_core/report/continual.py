@@ -25,6 +25,8 @@ VARIANT = ["paradigm", "plans", "method"]
 def continual_runs(table: pd.DataFrame) -> pd.DataFrame:
     """One row per continual run: its variant, seed and metrics."""
     rows = sequential(table[table["protocol"] == "continual"])
+    if rows.empty:
+        raise ValueError("no continual runs in the table (protocol='continual'); run profile.continual_specs first")
     rows = rows.assign(method=np.where(rows["replay"] > 0, "ER", "Sequential"))
     return rows.drop_duplicates("config_hash")[VARIANT + ["seed", "replay", *METRICS]].reset_index(drop=True)
 
@@ -43,8 +45,6 @@ def paper_row(paradigm: str, plans: str, method: str) -> dict:
 def continual_table(table: pd.DataFrame) -> pd.DataFrame:
     """Tables 5-6: per variant, each metric's mean over seeds with its 95% t interval, the paper's beside it."""
     runs = continual_runs(table)
-    if runs.empty:
-        raise ValueError("no continual runs in the table (protocol='continual'); run profile.continual_specs first")
     out = []
     for key, group in runs.groupby(VARIANT, sort=False):
         row = {**dict(zip(VARIANT, key)), "seeds": len(group)}

@@ -383,3 +383,12 @@ def attention_mask_figure(chunk: int | None = None, n_hist: int | None = None, n
                  "all action tokens are predicted in one pass", fontsize=8, pad=28)
     fig.tight_layout()
     return fig
+
+
+# ----------------------------------------------------------------------------------------------- Table 4
+def table4_with_paper(frame: pd.DataFrame) -> pd.DataFrame:
+    """Table 4 (experiment.bottleneck.table4_frame: DCS / IFS per paradigm and planning set) with the paper's
+    scores beside ours, labelled paper_*; the paper has rows for I-I and H on L, V and IF only."""
+    def paper(metric):
+        return [PAPER["table4"].get(p, {}).get(plans, {}).get(metric) for p, plans in zip(frame["paradigm"], frame["plans"])]
+    return frame.assign(paper_dcs=pd.to_numeric(paper("dcs")), paper_ifs=pd.to_numeric(paper("ifs")))
