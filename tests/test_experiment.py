@@ -313,6 +313,14 @@ def test_experience_replay_mixes_earlier_tasks_into_later_batches_and_continual_
     h = tiny_spec("H", ("L",), protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2}})
     record = run_spec(h, PROFILE, root=tmp_path, progress=False)
     assert seen == [("DemoDataset", 2)] * 2 and record.resolved_config["init"] == "scratch"   # no I-I trained first
+    for order, match in (([0, 0], r"order'\]=\[0, 0\]: repeated \[0\]; expected each of the 2 task indices"),
+                         ([0, 5], r"unknown \[5\]; expected each of the 2 task indices 0..1 exactly once")):
+        with pytest.raises(ConfigError, match=match):
+            run_spec(tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"order": order}}),
+                     PROFILE, root=tmp_path)
+    backwards = tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2, "order": [1, 0]}})
+    record = run_spec(backwards, PROFILE, root=tmp_path, progress=False)
+    assert record.resolved_config["continual"]["order"] == [t.name for t in get_suite("spatial")[1::-1]]
     with pytest.raises(ConfigError, match=r"\['replay'\]=-1: expected an integer number of samples"):
         run_spec(tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"replay": -1}}), PROFILE,
                  root=tmp_path)

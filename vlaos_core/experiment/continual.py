@@ -1,6 +1,7 @@
 """Sequential fine-tuning over a suite's tasks (`RunSpec.protocol="continual"`, the paper's Tables 5-6).
 
-The tasks are the spec's (the suite's first `tasks_per_suite`), learned one after another in that order, as
+The tasks are the spec's (the suite's first `tasks_per_suite`), learned one after another in that order (or in
+extra["continual"]["order"], a permutation of their indices), as
 LIBERO's Sequential baseline learns them: each task gets a fresh AdamW and cosine schedule for `train_steps`
 steps, starting from the weights the previous task ended with. At `points` evaluation points along a task
 (the first before any update, e = 0) the model is evaluated in closed loop on every task seen so far; the
@@ -34,8 +35,9 @@ from vlaos_core.evaluate.continual import continual_metrics
 from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train.trainer import evaluated_state, load_checkpoint
 
-CONTINUAL = {"points": 3,   # evaluation points per task (e = 0 included); the paper's LIBERO runs have 11
-             "replay": 0}   # ER: samples per earlier task in the replay buffer (0: Sequential); LIBERO's ER keeps 1000
+CONTINUAL = {"points": 3,      # evaluation points per task (e = 0 included); the paper's LIBERO runs have 11
+             "replay": 0,      # ER: samples per earlier task in the replay buffer (0: Sequential); LIBERO's ER keeps 1000
+             "order": None}    # the learning order, a permutation of the task indices (None: as the suite lists them)
 BEST = "best.pt"
 
 
@@ -53,6 +55,24 @@ def settings(spec: RunSpec) -> dict:
         raise ConfigError(f"{spec.label()}: extra['continual']['replay']={out['replay']!r}: expected an integer "
                           "number of samples per earlier task >= 0 (0: no replay)")
     return out
+
+
+def ordered(spec: RunSpec, tasks: list) -> list:
+    """The spec's tasks in the order they are learned: extra['continual']['order'] (a permutation of their
+    indices, like LIBERO's fixed task orders), or as listed."""
+    order, n = settings(spec)["order"], len(tasks)
+    if order is None:
+        return list(tasks)
+    if not isinstance(order, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in order):
+        raise ConfigError(f"{spec.label()}: extra['continual']['order']={order!r}: expected a list of task indices")
+    repeated = sorted({i for i in order if order.count(i) > 1})
+    unknown = [i for i in order if not 0 <= i < n]
+    if repeated or unknown or len(order) != n:
+        problems = [f"repeated {repeated}"] * bool(repeated) + [f"unknown {unknown}"] * bool(unknown)
+        raise ConfigError(f"{spec.label()}: extra['continual']['order']={order}: "
+                          f"{', '.join(problems) or f'{len(order)} indices'}; expected each of the {n} task indices "
+                          f"0..{n - 1} exactly once ({[t.name for t in tasks]})")
+    return [tasks[i] for i in order]
 
 
 def task_data(run, tasks: list) -> DemoDataset:

@@ -70,7 +70,7 @@ from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch, text_corpus
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
-from vlaos_core.experiment.continual import run_sequence
+from vlaos_core.experiment.continual import ordered, run_sequence
 from vlaos_core.experiment.continual import settings as continual_settings
 from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
@@ -236,6 +236,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
         init_pretrained_vlm(run, spec.pretrained_vlm, root, spec.label())
     sequence = None
     if spec.protocol == "continual":   # the tasks one after another, evaluated along the way (continual.py)
+        tasks = ordered(spec, tasks)
         sequence = run_sequence(
             spec, run, tasks, out_dir,
             lambda steps, stop, folder: dataclasses.replace(_train_config(spec, steps, folder, progress, device),
@@ -478,6 +479,8 @@ def _tasks(spec: RunSpec) -> list:
     if spec.protocol == "continual" and len(tasks[:n]) < 2:
         raise ConfigError(f"{spec.label()}: the continual protocol learns tasks one after another; expected "
                           f"tasks_per_suite >= 2, got {n}")
+    if spec.protocol == "continual":
+        ordered(spec, tasks[:n])   # a bad learning order fails here, before any work
     return tasks[:n]
 
 
