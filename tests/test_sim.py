@@ -232,5 +232,6 @@ def test_bench_prints_json_last(capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["suites"]["goal"]["tasks"] == 10
     assert report["suites"]["goal"]["min_task_success"] == 1.0
-    for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px", "demos_per_s"):
+    for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px", "demos_per_s",
+                "ms_per_point_cloud_512_64px"):
         assert report[key] > 0

@@ -2,7 +2,8 @@
 
 Expert success runs with rendering off (the expert reads privileged state); throughput is timed on one
 process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
-whole scripted demonstrations (reset + expert + both cameras every step).
+whole scripted demonstrations (reset + expert + both cameras every step), and one point cloud (both cameras'
+depth, segmentation and colour back-projected, POINTS points farthest-point sampled; sim/pointcloud.py).
 
 Rates are per core: they divide by the CPU time of this process (every thread, the software renderer's
 included), so a busy shared machine does not distort them. The `*_wall` twins divide by wall-clock time.
@@ -16,6 +17,8 @@ import numpy as np
 from tqdm import tqdm
 
 from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
+
+POINTS = 512   # points per cloud in the timing
 
 
 def run_expert(env, expert, seed: int) -> tuple[bool, int, float, float]:
@@ -73,8 +76,15 @@ def throughput(episodes: int) -> dict:
     for _ in range(renders):
         env.render("agentview")
     render_cpu, render_wall = time.process_time() - cpu, time.perf_counter() - wall
+    clouds = 20
+    cpu, wall = time.process_time(), time.perf_counter()
+    for seed in range(clouds):
+        env.point_cloud(POINTS, seed=seed)
+    cloud_cpu, cloud_wall = time.process_time() - cpu, time.perf_counter() - wall
     env.close()
     return {"control_steps_per_s_2cam_64px": steps / cpu_time, "ms_per_render_64px": render_cpu / renders * 1e3,
+            f"ms_per_point_cloud_{POINTS}_64px": cloud_cpu / clouds * 1e3,
+            f"ms_per_point_cloud_{POINTS}_64px_wall": cloud_wall / clouds * 1e3,
             "demos_per_s": episodes / demo_cpu, "control_steps_per_s_2cam_64px_wall": steps / wall_time,
             "ms_per_render_64px_wall": render_wall / renders * 1e3, "demos_per_s_wall": episodes / demo_wall}
 
@@ -87,7 +97,8 @@ def print_table(result: dict) -> None:
             if rate < 0.98:
                 print(f"    below 0.98: {name} {rate:.2f}")
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px",
-                "demos_per_s", "control_steps_per_s_2cam_64px_wall", "ms_per_render_64px_wall", "demos_per_s_wall"):
+                f"ms_per_point_cloud_{POINTS}_64px", "demos_per_s", "control_steps_per_s_2cam_64px_wall",
+                "ms_per_render_64px_wall", f"ms_per_point_cloud_{POINTS}_64px_wall", "demos_per_s_wall"):
         print(f"{key:<32} {result[key]:10.2f}")
 
 

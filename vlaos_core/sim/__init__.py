@@ -1,4 +1,5 @@
-"""MuJoCo tabletop benchmark: scene, tasks and suites, perturbations, dm_env environment, scripted expert.
+"""MuJoCo tabletop benchmark: scene, tasks and suites, perturbations, dm_env environment, scripted expert,
+point clouds from the cameras' depth (pointcloud.py).
 
 May import: spec. Imports neither torch nor any later stage.
 """

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 from dm_env import specs
 
-from . import perturb, scene
+from . import perturb, pointcloud, scene
 from .tasks import Task, get_task
 
 CAMERAS = ("agentview", "eye_in_hand")
@@ -125,6 +125,7 @@ class TabletopEnv(dm_env.Environment):
             self._handle_site = self._id("site", "handle")
             self._interior_site = self._id("site", "drawer_interior")
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
+        self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor")]   # not in point clouds
 
     # ------------------------------------------------------------------ dm_env API
     def action_spec(self):
@@ -286,7 +287,8 @@ class TabletopEnv(dm_env.Environment):
         finally:
             r.disable_depth_rendering()
 
-    def segmentation(self, camera: str = "agentview") -> np.ndarray:
+    def geom_ids(self, camera: str = "agentview") -> np.ndarray:
+        """[H, W] int: the MuJoCo geom each pixel shows, -1 for the background."""
         r = self._renderer_for_size()
         r.enable_segmentation_rendering()
         try:
@@ -294,8 +296,32 @@ class TabletopEnv(dm_env.Environment):
             seg = r.render()
         finally:
             r.disable_segmentation_rendering()
-        geom_ids = np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
-        return self._geom_to_prop[geom_ids]     # -1 indexes the "no prop" slot
+        return np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
+
+    def segmentation(self, camera: str = "agentview") -> np.ndarray:
+        """[H, W] int: the prop each pixel shows (its index in object_names), -1 for anything else."""
+        return self._geom_to_prop[self.geom_ids(camera)]     # -1 indexes the "no prop" slot
+
+    def surface_points(self, cameras=CAMERAS) -> dict:
+        """Every pixel of `cameras` that shows a prop or the gripper inside the workspace, back-projected into
+        the world: {"xyz" [M, 3] metres, "rgb" [M, 3] in [0, 1], "geom" [M] geom ids}. The table, the floor
+        and the background are dropped by segmentation (pointcloud.py)."""
+        parts = []
+        for camera in cameras:
+            cid = self._cam[camera]
+            xyz = pointcloud.backproject(self.depth(camera), self.model.cam_fovy[cid], self.data.cam_xpos[cid],
+                                         self.data.cam_xmat[cid])
+            geoms, rgb = self.geom_ids(camera), self.render(camera)
+            keep = (geoms >= 0) & ~np.isin(geoms, self._scenery) & pointcloud.in_workspace(xyz)
+            parts.append((xyz[keep], rgb[keep] / 255.0, geoms[keep]))
+        return {key: np.concatenate([part[k] for part in parts]) for k, key in enumerate(("xyz", "rgb", "geom"))}
+
+    def point_cloud(self, n_points: int, seed: int = 0) -> np.ndarray:
+        """[n_points, 6] float32, xyz (world, m) + rgb: both cameras' surface points, farthest-point sampled
+        (the first point drawn by `seed`). More points than the cameras see is a PointCloudError."""
+        points = self.surface_points()
+        keep = pointcloud.farthest_point_sample(points["xyz"], n_points, seed)
+        return np.concatenate([points["xyz"][keep], points["rgb"][keep]], axis=1).astype(np.float32)
 
     def _observation(self) -> dict:
         d = self.data
