@@ -335,8 +335,8 @@ def test_proprio_dropout_zeroes_whole_samples_seeded_and_leaves_the_rest(demo_pa
 def test_replay_mix_joins_each_batch_with_an_equal_batch_from_the_earlier_tasks_buffer(demo_path, tokenizer):
     cfg = DatasetConfig(plans=("L", "V"))
     current = DemoDataset(demo_path, dataclasses.replace(cfg, tasks=("suite/b",)), tokenizer)
-    memory = DemoDataset(demo_path, dataclasses.replace(cfg, tasks=("suite/a",)), tokenizer, stats=current.stats)
-    buffer = replay_buffer(memory, per_task=3)
+    memory = DemoDataset(demo_path, cfg, tokenizer, stats=current.stats)   # the whole suite, as continual.py passes
+    buffer = replay_buffer(memory, ["suite/a"], per_task=3)
     assert buffer.tolist() == [0, 1, 2]   # the first three samples of task a: demo 0, steps 0-2
     mixed = ReplayMix(current, memory, buffer, tokenizer.pad_id)
     assert len(mixed) == len(current) and mixed.stats is current.stats
@@ -349,7 +349,9 @@ def test_replay_mix_joins_each_batch_with_an_equal_batch_from_the_earlier_tasks_
     torch.manual_seed(0)
     assert torch.equal(mixed.get_batch([0, 1, 2, 3])["images"], batch["images"])   # drawn from torch's generator
     with pytest.raises(DatasetError, match="replay per_task=0"):
-        replay_buffer(memory, per_task=0)
+        replay_buffer(memory, ["suite/a"], per_task=0)
+    with pytest.raises(DatasetError, match=r"missing \['suite/z'\]"):
+        replay_buffer(memory, ["suite/z"], per_task=3)
 
 
 def test_token_tensors_of_two_widths_are_padded_to_one():

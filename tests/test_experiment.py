@@ -339,3 +339,13 @@ def test_a_perturbed_spec_evaluates_its_unperturbed_twins_model_without_training
 
     with pytest.raises(ConfigError, match=r"perturbations=\{'fog': 1.0\}: unknown perturbation\(s\) \['fog'\]; expected"):
         run_specs([dataclasses.replace(spec, perturbations={"fog": 1.0}, eval_perturbations="fog")], PROFILE, root=root)
+
+
+def test_a_perturbed_spec_alone_gets_its_twin_trained_and_recorded_first_and_continual_trains_its_own(tmp_path):
+    twin = tiny_spec()
+    perturbed = dataclasses.replace(twin, perturbations={"lighting": 1.0}, eval_perturbations="lighting")
+    (record,), _ = run_specs([perturbed], PROFILE, root=tmp_path, progress=False)
+    assert ResultStore(tmp_path / "smoke" / "results").has(twin) and record.steps_trained == twin.train_steps
+    continual = tiny_spec(protocol="continual", tasks_per_suite=2, perturbations={"lighting": 1.0},
+                          eval_perturbations="lighting")
+    assert continual.training_spec() == continual   # its evaluations pick the checkpoint it carries forward

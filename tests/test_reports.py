@@ -45,8 +45,8 @@ def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_ro
                                            ("lighting", {"lighting": 1.0}, 0.3))]
     frame = paradigms.generalization_frame(records_table(records), chosen)
     assert list(dict.fromkeys(frame.eval_perturbations)) == ["none", "lighting", "all"]
-    paper = frame[frame.eval_perturbations == "all"].set_index("role").paper_success_pct
-    assert paper.to_dict() == {"A": 6.1, "H": 7.4, "I": 6.2} and frame[frame.eval_perturbations != "all"].paper_success_pct.isna().all()
+    paper = frame[frame.eval_perturbations == "all"].set_index("role").paper_colosseum_all_pct
+    assert paper.to_dict() == {"A": 6.1, "H": 7.4, "I": 6.2} and frame[frame.eval_perturbations != "all"].paper_colosseum_all_pct.isna().all()
 
 
 def continual_record(paradigm, plans, seed, fwt, nbt, replay=0.0):

@@ -17,6 +17,7 @@ from vlaos_core.sim import (
     make_env,
     render_backend,
 )
+from vlaos_core.sim.env import CAMERAS
 from vlaos_core.sim.tasks import all_tasks
 
 ALL_TASKS = all_tasks()
@@ -99,7 +100,8 @@ def test_same_seed_same_arrays_different_seed_different():
 
 
 def test_state_restore_is_exact_even_in_a_fresh_env():
-    cfg = EnvConfig(perturbations={"object_color": 1.0, "camera_pose": 0.5, "object_size": 1.0})
+    cfg = EnvConfig(perturbations={"manipulated_color": 1.0, "camera_pose": 0.5, "manipulated_size": 1.0,
+                                   "background_texture": 1.0})
     env = make_env("long/put_red_cube_in_bowl_then_close_drawer", cfg)
     expert = ScriptedExpert(env)
     ts = env.reset(seed=11)
@@ -169,12 +171,24 @@ def test_projection_lands_on_the_object_in_segmentation():
     assert 0 <= u < 96 and 0 <= v < 96
 
 
+INVISIBLE = ("mass", "friction")                 # change the physics only
+PHYSICAL = INVISIBLE + ("manipulated_size", "distractors")   # the ones allowed to change the physics
+
+
 def scene_signature(env, seed, factor):
-    """What a factor changes: the first frame, or (mass/friction, invisible) the props' physical parameters."""
+    """What a factor changes: the first frame, or (mass, friction: invisible) the props' physical parameters."""
     frame = env.reset(seed=seed).observation["agentview_rgb"]
-    if factor == "mass_friction":
+    if factor in INVISIBLE:
         return np.concatenate([env.model.body_mass, env.model.geom_friction[:, 0]])
     return frame
+
+
+def physics_trace(env, seed):
+    """The gripper's and props' joint positions over a few fixed actions: what the physics does."""
+    env.render_observations = False
+    env.reset(seed=seed)
+    action = np.array([0.5, 0.3, -0.4, 0.2, 1.0], np.float32)
+    return np.stack([env.step(action) and env.data.qpos.copy() for _ in range(6)])
 
 
 @pytest.mark.parametrize("factor", PERTURBATIONS)
@@ -187,6 +201,17 @@ def test_each_perturbation_is_seeded_and_changes_the_scene(factor):
     assert not np.array_equal(first, other_seed), f"{factor} did not depend on the seed"
     if factor == "distractors":
         assert sum(n.startswith("distractor") for n in env.object_names) == 3
+
+
+@pytest.mark.parametrize("factor", [f for f in PERTURBATIONS if f != "distractors"])
+def test_each_perturbation_changes_what_it_names_and_nothing_else(factor):
+    plain, perturbed = make_env(SHORT_TASK), make_env(SHORT_TASK, EnvConfig(perturbations={factor: 1.0}))
+    if factor in INVISIBLE:   # mass and friction leave every pixel alone (their parameters change: test above)
+        views = [e.reset(seed=7).observation[f"{cam}_rgb"] for e in (plain, perturbed) for cam in CAMERAS]
+        np.testing.assert_array_equal(views[:2], views[2:])
+        return
+    same_physics = np.array_equal(physics_trace(plain, 7), physics_trace(perturbed, 7))
+    assert same_physics == (factor not in PHYSICAL), f"{factor}: physics {'unchanged' if same_physics else 'changed'}"
 
 
 def test_perturbations_compose_and_the_expert_still_succeeds():

@@ -156,7 +156,10 @@ class RunSpec:
     def training_spec(self) -> "RunSpec":
         """The spec of what this run trains: perturbations act at evaluation only, so a perturbed spec trains
         (and shares the folder of) its unperturbed twin, and evaluating a model under perturbation costs no
-        second training run."""
+        second training run. Not under the continual protocol, whose evaluations choose the checkpoint each
+        task carries forward: there a perturbed run trains a model of its own."""
+        if self.protocol == "continual":
+            return self
         return dataclasses.replace(self, perturbations={}, eval_perturbations="none")
 
     def label(self) -> str:

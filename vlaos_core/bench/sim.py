@@ -1,6 +1,7 @@
 """`python -m vlaos_core bench sim`: scripted-expert success per task and suite, and simulator throughput.
 
-Expert success runs with rendering off (the expert reads privileged state); throughput is timed on one
+Expert success runs with rendering off (the expert reads privileged state), on the plain scenes and, with
+--perturbations each, under each perturbation factor at strength 1 and all of them at once; throughput is timed on one
 process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
 whole scripted demonstrations (reset + expert + both cameras every step), and one point cloud (both cameras'
 depth, segmentation and colour back-projected, POINTS points farthest-point sampled; sim/pointcloud.py).
@@ -16,7 +17,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
+from vlaos_core.sim import PERTURBATIONS, EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
 
 POINTS = 512   # points per cloud in the timing
 
@@ -36,12 +37,21 @@ def run_expert(env, expert, seed: int) -> tuple[bool, int, float, float]:
     return env.success(), steps, cpu_time, wall_time
 
 
-def expert_success(suites, episodes: int, progress) -> tuple[dict, float]:
+def perturbation_sets(which: str) -> dict[str, dict]:
+    """--perturbations: "none" (the plain scenes), "all" (every factor at strength 1), or "each" (every factor
+    alone at strength 1, then all of them at once)."""
+    every = {factor: 1.0 for factor in PERTURBATIONS}
+    sets = {"none": {"none": {}}, "all": {"all": every},
+            "each": {**{factor: {factor: 1.0} for factor in PERTURBATIONS}, "all": every}}
+    return sets[which]
+
+
+def expert_success(suites, episodes: int, progress, perturbations: dict | None = None) -> tuple[dict, float]:
     report, total_steps, total_time = {}, 0, 0.0
     for suite in suites:
         per_task = {}
         for task in get_suite(suite):
-            env = make_env(task, EnvConfig())
+            env = make_env(task, EnvConfig(perturbations=perturbations or {}))
             env.render_observations = False
             expert = ScriptedExpert(env)
             successes = 0
@@ -108,6 +118,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--suites", nargs="+", default=list_suites(), help=f"subset of {list_suites()}")
     parser.add_argument("--throughput-episodes", type=int, default=5,
                         help="rendered scripted episodes timed for the throughput numbers")
+    parser.add_argument("--perturbations", choices=("none", "each", "all"), default="none",
+                        help="expert success also under each perturbation factor at strength 1 and all at once "
+                             "(each), or under all at once (all)")
     parser.add_argument("--json", action="store_true", help="print the report as one JSON line (last line)")
     args = parser.parse_args(argv)
     if args.episodes_per_task < 1 or args.throughput_episodes < 1:
@@ -116,15 +129,28 @@ def main(argv: list[str]) -> int:
     if unknown:
         print(f"error: --suites: unknown suite(s) {unknown}; expected some of {list_suites()}", file=sys.stderr)
         return 2
-    n_episodes = sum(len(get_suite(s)) for s in args.suites) * args.episodes_per_task
+    sets = perturbation_sets(args.perturbations)
+    runs = 1 + sum(1 for factors in sets.values() if factors)   # the plain scenes, then each perturbed set
+    n_episodes = sum(len(get_suite(s)) for s in args.suites) * args.episodes_per_task * runs
     with tqdm(total=n_episodes, desc="expert episodes", file=sys.stderr) as progress:
         suites, physics_rate = expert_success(args.suites, args.episodes_per_task, progress)
+        perturbed = {label: expert_success(args.suites, args.episodes_per_task, progress, factors)[0]
+                     for label, factors in sets.items() if factors}
     result = {"suites": suites, "control_steps_per_s_physics": physics_rate, **throughput(args.throughput_episodes)}
+    if perturbed:
+        result["perturbed"] = perturbed
     if args.json:
         for suite, r in suites.items():
             print(f"{suite}: {r['tasks']} tasks, expert success mean {r['expert_success']:.3f}, "
                   f"min {r['min_task_success']:.3f}")
+        for label, report in perturbed.items():
+            for suite, r in report.items():
+                print(f"{suite} under {label}: expert success mean {r['expert_success']:.3f}, "
+                      f"min {r['min_task_success']:.3f}")
         print(json.dumps(result))
     else:
         print_table(result)
+        for label, report in perturbed.items():
+            print(f"under {label}: " + ", ".join(f"{suite} mean {r['expert_success']:.3f} min {r['min_task_success']:.3f}"
+                                                  for suite, r in report.items()))
     return 0

@@ -1,7 +1,7 @@
 """Experience replay for continual learning, as LIBERO's ER baseline does it (`libero/lifelong/algos/er.py`).
 
-    memory = replay_buffer(DemoDataset(paths, cfg_of_earlier_tasks, tokenizer, stats), per_task=1000)
-    mixed = ReplayMix(current_task_dataset, memory, pad_id=tokenizer.pad_id)
+    buffer = replay_buffer(suite_dataset, earlier_task_names, per_task=1000)
+    mixed = ReplayMix(current_task_dataset, suite_dataset, buffer, pad_id=tokenizer.pad_id)
     train(model, mixed, cfg)      # each batch: B samples of the current task + B replayed ones
 
 The buffer keeps the first `per_task` samples (in demo order) of every earlier task, and every batch of the
@@ -15,20 +15,27 @@ import torch
 from vlaos_core.data.dataset import DatasetError, DemoDataset
 
 
-def replay_buffer(memory: DemoDataset, per_task: int) -> np.ndarray:
-    """Sample indices of `memory`'s buffer: the first `per_task` samples of each of its tasks."""
+def replay_buffer(memory: DemoDataset, tasks, per_task: int) -> np.ndarray:
+    """Sample indices into `memory` (a dataset holding the earlier tasks, e.g. the whole suite's): the first
+    `per_task` samples of each of `tasks`."""
     if isinstance(per_task, bool) or not isinstance(per_task, int) or per_task < 1:
         raise DatasetError(f"replay per_task={per_task!r}; expected an integer number of samples >= 1")
+    missing = sorted(set(tasks) - set(memory.tasks))
+    if missing or not tasks:
+        raise DatasetError(f"replay tasks {list(tasks)}: expected a non-empty list of tasks the memory holds "
+                           f"({memory.tasks}); missing {missing}")
     task_of_sample = np.asarray(memory.demo_task)[memory.step_demo]
-    return np.concatenate([np.flatnonzero(task_of_sample == task)[:per_task] for task in memory.tasks])
+    return np.concatenate([np.flatnonzero(task_of_sample == task)[:per_task] for task in tasks])
 
 
-class ReplayMix(torch.utils.data.Dataset):
-    """The current task's samples, each batch joined by an equal-size batch from the replay buffer."""
+class ReplayMix:
+    """The current task's samples, each batch joined by an equal-size batch from the replay buffer. Batches
+    only (get_batch, what the trainer reads): a single item has no replay partner."""
 
     def __init__(self, current: DemoDataset, memory: DemoDataset, buffer: np.ndarray, pad_id: int):
-        if current.cfg.plans != memory.cfg.plans or current.cfg.views != memory.cfg.views:
-            raise DatasetError("the replay memory must hold the same plans and views as the current task's data")
+        if (current.cfg.plans, current.cfg.views) != (memory.cfg.plans, memory.cfg.views):
+            raise DatasetError(f"the replay memory holds plans {memory.cfg.plans} and views {memory.cfg.views}, the "
+                               f"current task's data {current.cfg.plans} and {current.cfg.views}; expected the same")
         self.current, self.memory, self.buffer, self.pad_id = current, memory, np.asarray(buffer), pad_id
         self.cfg, self.paths, self.stats = current.cfg, current.paths, current.stats   # what the trainer reads
 
@@ -43,9 +50,6 @@ class ReplayMix(torch.utils.data.Dataset):
 
     def _pad(self, key: str):
         return self.pad_id if key.endswith("_ids") else False
-
-    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        return self.current[index]
 
 
 def _same_width(a: torch.Tensor, b: torch.Tensor, pad) -> tuple[torch.Tensor, torch.Tensor]:

@@ -75,9 +75,9 @@ def ordered(spec: RunSpec, tasks: list) -> list:
     return [tasks[i] for i in order]
 
 
-def task_data(run, tasks: list) -> DemoDataset:
-    """The training samples of `tasks` alone, normalised with the whole suite's stats."""
-    return DemoDataset(run.dataset.paths, replace(run.data_cfg, tasks=tuple(t.name for t in tasks)), run.tokenizer,
+def task_data(run, task) -> DemoDataset:
+    """The training samples of `task` alone, normalised with the whole suite's stats."""
+    return DemoDataset(run.dataset.paths, replace(run.data_cfg, tasks=(task.name,)), run.tokenizer,
                        stats=run.dataset.stats)
 
 
@@ -99,10 +99,10 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
         folder = out_dir / f"task_{i}"
         if i:   # start from the best checkpoint of the task before
             model.load_state_dict(torch.load(out_dir / f"task_{i - 1}" / BEST, weights_only=False))
-        dataset = task_data(run, [task])
-        if replay and i:
-            memory = task_data(run, tasks[:i])
-            dataset = ReplayMix(dataset, memory, replay_buffer(memory, replay), run.tokenizer.pad_id)
+        dataset = task_data(run, task)
+        if replay and i:   # the whole suite's dataset is the memory: no second copy of the earlier tasks' frames
+            buffer = replay_buffer(run.dataset, [t.name for t in tasks[:i]], replay)
+            dataset = ReplayMix(dataset, run.dataset, buffer, run.tokenizer.pad_id)
         start_weights = {k: v.clone() for k, v in model.state_dict().items()}
         for e, stop in enumerate(stops):
             key = f"{i}/{e}"

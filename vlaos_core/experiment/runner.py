@@ -105,8 +105,8 @@ def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: boo
 
     jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
     cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs run after the
-    others, so the integrated runs their high levels start from are done first, and perturbed specs last, so
-    the unperturbed twins whose trained models they evaluate are done; shared files (demos, image
+    others, so the integrated runs their high levels start from are done first, and perturbed specs last, after
+    the unperturbed twins whose trained models they evaluate (run as well, and recorded, when not listed); shared files (demos, image
     tokenizers, an H source outside the grid) are built once under a file lock. device "cuda" with several
     visible GPUs places the runs round-robin on them. `launcher` (launch.Launcher, or its fields as a dict)
     submits each spec as a cluster job instead of running it here."""
@@ -115,13 +115,15 @@ def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: boo
     store = ResultStore(Path(root) / profile.name / "results")
     launcher = Launcher(**launcher) if isinstance(launcher, dict) else launcher
     threads = profile.threads or (max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else torch.get_num_threads())
-    devices = _devices(device, specs)
+    # H after the integrated runs it starts from; a perturbed spec after the twin whose model it evaluates (run
+    # too when the list lacks it: then no two perturbed workers train one folder at once)
+    twins = [s.training_spec() for s in specs if s.training_spec() != s]
+    trained = list(dict.fromkeys(s for s in specs + twins if s.training_spec() == s))
+    devices = _devices(device, specs + twins)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
-    # H after the integrated runs it starts from; a perturbed spec after the twin whose folder it evaluates
-    waves = [[s for s in specs if s.paradigm != "H" and not s.perturbations],
-             [s for s in specs if s.paradigm == "H" and not s.perturbations],
-             [s for s in specs if s.perturbations]]
+    waves = [[s for s in trained if s.paradigm != "H"], [s for s in trained if s.paradigm == "H"],
+             [s for s in specs if s.training_spec() != s]]
     for wave in waves:
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     records = run_experiment(specs, run_fn, store, progress=False)   # all cached now: in spec order
@@ -215,7 +217,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     phases["data"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    if retrain and out_dir.exists() and not spec.perturbations:   # a perturbed spec evaluates its twin's model
+    if retrain and out_dir.exists() and spec.training_spec() == spec:   # a perturbed spec evaluates its twin's model
         shutil.rmtree(out_dir)
     data_cfg = DatasetConfig(data_fraction=spec.data_fraction, seed=spec.seed,
                              **_overrides(extra, "data", DatasetConfig, SPEC_DATA_FIELDS))
@@ -370,7 +372,7 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     # The plan heads' position tables must fit both suites' labels: the longest text of either bounds them.
     longest = max(len(tokenizer.encode(text)) for text in texts)
     budgets = {name: longest for name, plan in (("lang_max_len", "L"), ("visual_max_len", "V")) if plan in spec.plans}
-    stage = dataclasses.replace(spec, suite="pretrain", paradigm="I-I", planning_pretrain=False, train_steps=steps,
+    stage = dataclasses.replace(spec.training_spec(), suite="pretrain", paradigm="I-I", planning_pretrain=False, train_steps=steps,
                                 demos_per_task=settings["demos_per_task"], tasks_per_suite=None,
                                 extra={k: v for k, v in spec.extra.items() if k != "planning_pretrain"})
     identity = json.dumps({"stage": stage.to_dict(), "vocabulary": tokenizer.to_dict()}, sort_keys=True)

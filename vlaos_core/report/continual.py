@@ -13,25 +13,27 @@ import numpy as np
 import pandas as pd
 
 from vlaos_core.evaluate.continual import continual_metrics
-from vlaos_core.report.findings import sequential
+from vlaos_core.report.findings import MAIN, select, sequential
 from vlaos_core.report.paper_numbers import PAPER
+from vlaos_core.report.plots import variant_label
 from vlaos_core.report.stats import seed_interval
 from vlaos_core.spec import plans_label
 
 METRICS = ("fwt", "nbt", "nbt_libero", "auc")
-VARIANT = ["paradigm", "plans", "method"]
+VARIANT = ["paradigm", "plans", "method", "replay"]
 
 
 def continual_runs(table: pd.DataFrame) -> pd.DataFrame:
-    """One row per continual run: its variant, seed and metrics."""
-    rows = sequential(table[table["protocol"] == "continual"])
+    """One row per continual run of the main condition (no perturbation or planning pretraining, all the data):
+    its variant (with its replay buffer size), seed and metrics."""
+    rows = sequential(select(table, **{**MAIN, "protocol": "continual"}))
     if rows.empty:
         raise ValueError("no continual runs in the table (protocol='continual'); run profile.continual_specs first")
     rows = rows.assign(method=np.where(rows["replay"] > 0, "ER", "Sequential"))
-    return rows.drop_duplicates("config_hash")[VARIANT + ["seed", "replay", *METRICS]].reset_index(drop=True)
+    return rows.drop_duplicates("config_hash")[VARIANT + ["seed", *METRICS]].reset_index(drop=True)
 
 
-def paper_row(paradigm: str, plans: str, method: str) -> dict:
+def paper_row(paradigm: str, plans: str, method: str, replay: float = 0.0) -> dict:
     """The paper's FWT / NBT / AUC for this variant (Table 5 or 6), or {} where it has none."""
     if method != "Sequential":
         return {}
@@ -65,7 +67,7 @@ def _matrices(records) -> dict[str, list[np.ndarray]]:
         if record.spec.protocol != "continual":
             continue
         replay = record.spec.extra.get("continual", {}).get("replay", 0)
-        label = f"{record.spec.paradigm} {plans_label(record.spec.plans)}".replace(" none", "") + (" ER" if replay else "")
+        label = variant_label(record.spec.paradigm, plans_label(record.spec.plans)) + (f" ER {replay}" if replay else "")
         c = np.array(record.resolved_config["continual"]["matrix"], dtype=float)
         out.setdefault(label, []).append(c)
     if not out:
@@ -107,7 +109,7 @@ def forgetting_figure(records, task: int = 0) -> plt.Figure:
     for label, seeds in matrices.items():
         curve = np.mean([c[task:, task, :].reshape(-1) for c in seeds], axis=0)
         ax.plot(np.arange(len(curve)), curve, marker="o", markersize=3, label=label)
-    k, points = seeds[0].shape[0], seeds[0].shape[2]
+    k, points = next(iter(matrices.values()))[0].shape[1:]   # every variant runs the same tasks and points
     for boundary in range(1, k - task):
         ax.axvline(boundary * points - 0.5, color="grey", lw=0.6, ls=":")
     ax.set_xticks([i * points for i in range(k - task)], [f"task {task + i + 1}" for i in range(k - task)], fontsize=8)

@@ -460,13 +460,13 @@ def sequential(table: pd.DataFrame) -> pd.DataFrame:
     return table.assign(replay=pd.to_numeric(replay, errors="coerce").fillna(0.0))
 
 
-CONTINUAL = {**MAIN, "protocol": "continual", "replay": 0.0}   # sequential fine-tuning, no experience replay
+SEQUENTIAL_RUNS = {**MAIN, "protocol": "continual", "replay": 0.0}   # sequential fine-tuning, no experience replay
 
 
 def finding_13(table, options: Options = Options(), suite: str = "long", plans: str = "L+V+IF",
                integrated: str = "I-I") -> Verdict:
     check_table(table)
-    table, base = sequential(table), CONTINUAL
+    table, base = sequential(table), SEQUENTIAL_RUNS
     claims = [compare(table, f"{metric.upper()}: {p} - A", ">0", dict(suite=suite, paradigm=p, plans=plans),
                       dict(suite=suite, paradigm="A"), options, value=metric, unit=RUN_UNIT, base=base)
               for metric in ("fwt", "nbt") for p in (integrated, "H")]
@@ -475,7 +475,7 @@ def finding_13(table, options: Options = Options(), suite: str = "long", plans: 
 
 def finding_14(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
     check_table(table)
-    table, base = sequential(table), CONTINUAL
+    table, base = sequential(table), SEQUENTIAL_RUNS
     visual, language = dict(suite=suite, paradigm=integrated, plans=VISUAL), dict(suite=suite, paradigm=integrated,
                                                                                    plans="L")
     return judge(14, [

@@ -19,7 +19,7 @@ from vlaos_core.experiment.profiles import Profile
 from vlaos_core.experiment.results import ResultStore, records_table
 from vlaos_core.report.findings import MAIN, select
 from vlaos_core.report.paper_numbers import PAPER
-from vlaos_core.report.plots import COLORS
+from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
 from vlaos_core.report.viz import first_frame
 from vlaos_core.sim import EnvConfig
@@ -36,7 +36,8 @@ ROLES = ("A", "I", "H")
 def choose_variants(table: pd.DataFrame, suite: str = "long") -> tuple[dict, str]:
     """VLA-OS-I (the best integrated variant, I-I or I-E, over every planning set) and VLA-OS-H (the best
     H planning set) by mean success over seeds and tasks on `suite`'s main runs, as the paper picks them from
-    Table 2; ties go to L+V+IF, then to I-I. No runs of a role: the default (L+V+IF). -> (choice, what it rests on)."""
+    Table 2; ties go to L+V+IF, then to I-I. The choice is made on the same runs that later compare I and H
+    with A, so those comparisons favour the chosen variants (the best of several noisy means). No runs of a role: the default (L+V+IF). -> (choice, what it rests on)."""
     rows = select(table, suite=suite, **MAIN) if len(table) else table
     chosen, lines = dict(DEFAULT), []
     for role, paradigms in (("I", ("I-I", "I-E")), ("H", ("H",))):
@@ -65,8 +66,12 @@ def chosen_from_runs(profile: Profile, runs_dir) -> tuple[dict, str]:
 
 def perturbation_figure(task, sets: dict, seed: int = 0, image_size: int = 128) -> plt.Figure:
     """`task`'s first agentview frame (episode `seed`) under each perturbation set {label: {factor: strength}}."""
-    fig, axes = plt.subplots(1, len(sets), figsize=(1.9 * len(sets), 2.3), squeeze=False)
-    for ax, (label, factors) in zip(axes[0], sets.items()):
+    cols = min(8, len(sets))
+    rows = -(-len(sets) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(1.9 * cols, 2.1 * rows + 0.3), squeeze=False)
+    for ax in axes.flat[len(sets):]:
+        ax.axis("off")
+    for ax, (label, factors) in zip(axes.flat, sets.items()):
         ax.imshow(first_frame(task, EnvConfig(image_size=image_size, perturbations=factors), seed))
         ax.set_title(label.replace("_", " "), fontsize=8)
         ax.axis("off")
@@ -85,7 +90,7 @@ def _summary(rows: pd.DataFrame, chosen: dict, by: list[str]) -> pd.DataFrame:
     for role, (paradigm, plans) in _variants(chosen).items():
         mine = select(rows, paradigm=paradigm, plans=plans)
         if len(mine):
-            parts.append(success_summary(mine, by).assign(role=role, variant=f"{paradigm} {plans}".replace(" none", "")))
+            parts.append(success_summary(mine, by).assign(role=role, variant=variant_label(paradigm, plans)))
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=[*by, "role", "rate"])
 
 
@@ -96,8 +101,8 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
     rows = []
     for family, name in FAMILIES.items():
         for role in ROLES:
-            row = {"family": family, "paper_benchmark": name, "role": role, "variant": " ".join(_variants(chosen)[role]).replace(" none", ""),
-                   "paper_success_pct": PAPER["table3"][family][role]}
+            row = {"family": family, "paper_benchmark": name, "role": role,
+                   "variant": variant_label(*_variants(chosen)[role]), "paper_success_pct": PAPER["table3"][family][role]}
             hit = ours[(ours["suite"] == family) & (ours["role"] == role)] if len(ours) else ours
             if family not in SUITES:
                 row["status"] = "not built"
@@ -113,7 +118,8 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
 
 
 def generalization_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
-    """Success per evaluation-perturbation set ("none", each factor, "all") and role, trained unperturbed."""
+    """Success per evaluation-perturbation set ("none", each factor, "all") and role, trained unperturbed; the
+    paper's COLOSSEUM all-perturbation success (another benchmark than ours) beside our "all" rows."""
     base = {k: v for k, v in MAIN.items() if k != "eval_perturbations"}
     frame = _summary(select(table, suite=suite, **base), chosen, ["eval_perturbations"])
     if frame.empty:
@@ -121,8 +127,8 @@ def generalization_frame(table: pd.DataFrame, chosen: dict, suite: str = "long")
     order = ["none"] + sorted(set(frame["eval_perturbations"]) - {"none", "all"}) + ["all"]
     frame["order"] = frame["eval_perturbations"].map({k: i for i, k in enumerate(order)})
     frame = frame.sort_values(["order", "role"]).drop(columns="order").reset_index(drop=True)
-    return frame.assign(paper_success_pct=[PAPER["table3"]["generalization"][r] if p == "all" else np.nan
-                                           for p, r in zip(frame["eval_perturbations"], frame["role"])])
+    return frame.assign(paper_colosseum_all_pct=[PAPER["table3"]["generalization"][r] if p == "all" else np.nan
+                                                 for p, r in zip(frame["eval_perturbations"], frame["role"])])
 
 
 def generalization_figure(frame: pd.DataFrame) -> plt.Figure:
@@ -134,12 +140,9 @@ def generalization_figure(frame: pd.DataFrame) -> plt.Figure:
     for k, role in enumerate(roles):
         rows = frame[frame["role"] == role].set_index("eval_perturbations").reindex(sets)
         x = np.arange(len(sets)) - 0.4 + width * (k + 0.5)
-        rate, low, high = (100 * rows[c].to_numpy(dtype=float) for c in ("rate", "ci_low", "ci_high"))
         variant = rows["variant"].dropna().iloc[0]
-        paradigm = variant.split()[0]
-        ax.bar(x, rate, width, color=COLORS.get(paradigm), label=f"{role}: {variant}")
-        ax.errorbar(x, rate, yerr=[np.nan_to_num(rate - low), np.nan_to_num(high - rate)], fmt="none",
-                    ecolor="black", capsize=2, lw=0.8)
+        ax.bar(x, 100 * rows["rate"], width, color=COLORS.get(variant.split()[0]), label=f"{role}: {variant}")
+        whiskers(ax, x, rows, fmt="none", ecolor="black", lw=0.8)
     ax.set_xticks(np.arange(len(sets)), [s.replace("_", "\n") for s in sets], fontsize=8)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)
@@ -155,7 +158,7 @@ def pretraining_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") ->
     """Success of I and H trained from scratch and after planning pretraining, with the paper's pretrained
     success (Table 3's last row: its gains are +5.8 for I, +5.6 for H)."""
     base = {k: v for k, v in MAIN.items() if k != "planning_pretrain"}
-    frame = _summary(select(table, suite=suite, **base), {r: v for r, v in chosen.items()}, ["planning_pretrain"])
+    frame = _summary(select(table, suite=suite, **base), chosen, ["planning_pretrain"])
     frame = frame[frame["role"] != "A"].reset_index(drop=True)
     return frame.assign(paper_success_pct=[PAPER["table3"]["planning_pretrain"][r] if p else np.nan
                                            for p, r in zip(frame["planning_pretrain"], frame["role"])])

@@ -37,6 +37,18 @@ COLORS = {"A": "#4c72b0", "DP": "#dd8452", "I-I": "#55a868", "I-E": "#c44e52", "
 TABLE1_UNIT = ("suite", "seed", "task")   # A - DP pairs over the same suite, seed and task
 
 
+def variant_label(paradigm: str, plans: str) -> str:
+    """"I-I L+V+IF"; a paradigm without plans by its name alone ("A")."""
+    return paradigm if plans in ("", "none") else f"{paradigm} {plans}"
+
+
+def whiskers(ax, x, rows: pd.DataFrame, **style) -> None:
+    """95% whiskers of `rows`' success (rate, ci_low, ci_high as fractions) in percent at `x`; none where a
+    rate has no interval (one seed)."""
+    rate, low, high = (100 * rows[c].to_numpy(dtype=float) for c in ("rate", "ci_low", "ci_high"))
+    ax.errorbar(x, rate, yerr=[np.nan_to_num(rate - low), np.nan_to_num(high - rate)], capsize=3, **style)
+
+
 def _main_rows(table: pd.DataFrame, columns, who: str) -> pd.DataFrame:
     """The table's rows of the main condition (no perturbation, no planning pretraining, multitask, all the
     data: findings.MAIN), after checking it is a results table with `columns`."""

@@ -1,6 +1,6 @@
 """Notebook 04's figures: success against the share of the data (Fig. 6a) and against model size (Fig. 6b).
 
-    frame = data_scaling_frame(table)             # per variant x data fraction: success [95% CI], demos used
+    frame = data_scaling_frame(table)             # per variant x data fraction: success [95% CI]
     fig = scaling_figure(frame, "data_fraction")  # one line per variant, whiskers: the seeds' 95% interval
     frame = model_scaling_frame(table, records)   # per variant x size: success [95% CI] and parameter count
     fig = demos_kept_figure(path, fractions)      # which demonstrations a fraction keeps, per task
@@ -14,7 +14,7 @@ import pandas as pd
 
 from vlaos_core.data.dataset import DatasetConfig, select_demos
 from vlaos_core.report.findings import MAIN, select
-from vlaos_core.report.plots import COLORS
+from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
 from vlaos_core.spec import SIZES
 
@@ -29,7 +29,7 @@ def _rows(table: pd.DataFrame, free: str, suite: str) -> pd.DataFrame:
 
 
 def data_scaling_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
-    """Success per paradigm x planning set x data fraction on `suite`, with the demonstrations each run used."""
+    """Success per paradigm x planning set x data fraction on `suite` (demos_kept says how many demos that is)."""
     frame = success_summary(_rows(table, "data_fraction", suite), VARIANT + ["data_fraction"])
     return frame.sort_values(VARIANT + ["data_fraction"]).reset_index(drop=True)
 
@@ -52,10 +52,7 @@ def scaling_figure(frame: pd.DataFrame, x: str, title: str) -> plt.Figure:
     whiskers (none with one seed)."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     for (paradigm, plans), rows in frame.groupby(VARIANT, sort=False):
-        label = paradigm if plans == "none" else f"{paradigm} {plans}"
-        rate, low, high = (100 * rows[c].to_numpy(dtype=float) for c in ("rate", "ci_low", "ci_high"))
-        ax.errorbar(rows[x], rate, yerr=[np.nan_to_num(rate - low), np.nan_to_num(high - rate)], marker="o",
-                    capsize=3, color=COLORS.get(paradigm), label=label)
+        whiskers(ax, rows[x], rows, marker="o", color=COLORS.get(paradigm), label=variant_label(paradigm, plans))
         if x == "parameters":
             for _, row in rows.iterrows():
                 ax.annotate(row["size"], (row["parameters"], 100 * row["rate"]), textcoords="offset points",

@@ -77,7 +77,8 @@ class TabletopEnv(dm_env.Environment):
         self.data = mujoco.MjData(self.model)
         self._cache_ids()
         self.perturber = perturb.Perturber(self.model, self._prop_geoms, self._graspable,
-                                           [self._id("geom", "table"), self._id("geom", "floor")])
+                                           [self._id("geom", "table")],
+                                           [self._id("geom", g) for g in ("floor", *scene.BACKDROP)])
         self._renderer = None
         self._physics_version, self._pad_cache_key, self._pad_cache = 0, -1, set()
         self.seed = None
@@ -125,7 +126,7 @@ class TabletopEnv(dm_env.Environment):
             self._handle_site = self._id("site", "handle")
             self._interior_site = self._id("site", "drawer_interior")
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
-        self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor")]   # not in point clouds
+        self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
     # ------------------------------------------------------------------ dm_env API
     def action_spec(self):

@@ -8,15 +8,23 @@ Factors edit model parameters from a snapshot of their unperturbed values, so ap
 import mujoco
 import numpy as np
 
-from .scene import AGENTVIEW_POS, AGENTVIEW_TARGET, look_at_xyaxes
+from .scene import AGENTVIEW_POS, AGENTVIEW_TARGET, BACKDROP_BOXES, PERTURB_TEXTURES, look_at_xyaxes
 
-PERTURBATIONS = ("object_color", "object_size", "table_color", "lighting", "distractors", "camera_pose",
-                 "mass_friction")
-MAX_DISTRACTORS = 3
+# COLOSSEUM's factors (its docs/source/overview.rst), by the kit's names: "manipulated" props are the ones a
+# gripper can move (cubes, cans, and the distractors), "receivers" the fixed ones (containers, zones, the
+# cabinet). COLOSSEUM's receiver-object size is not built (the success predicates use fixed container radii);
+# `lighting` (intensity and direction, beside COLOSSEUM's light colour) is the kit's own.
+PERTURBATIONS = ("manipulated_color", "manipulated_texture", "manipulated_size", "receiver_color",
+                 "receiver_texture", "light_color", "lighting", "table_color", "table_texture", "background_texture",
+                 "distractors", "camera_pose", "mass", "friction")
+MAX_DISTRACTORS = 3          # COLOSSEUM places up to 2; strength 1 here gives 3
+SIZE_RANGE = 0.25            # manipulated_size scales by 1 +- 0.25 x strength (COLOSSEUM: x0.75-1.25)
+FRICTION_RANGE = (0.75, 1.0)   # friction scale at strength 1 (COLOSSEUM's range)
+MASS_RANGE = 2.0             # mass scale within [1/2, 2] at strength 1
 
 # Model fields the factors write; snapshotted once so every reset starts from the unperturbed values.
-_FIELDS = ("geom_rgba", "geom_size", "geom_rbound", "geom_aabb", "geom_friction", "body_mass", "body_inertia",
-           "light_diffuse", "light_dir", "cam_pos", "cam_quat")
+_FIELDS = ("geom_rgba", "geom_matid", "geom_group", "geom_pos", "geom_size", "geom_rbound", "geom_aabb", "geom_friction", "body_mass",
+           "body_inertia", "light_diffuse", "light_dir", "cam_pos", "cam_quat")
 
 
 def validate(factors: dict) -> dict:
@@ -35,13 +43,17 @@ def num_distractors(factors: dict) -> int:
 
 class Perturber:
     def __init__(self, model: mujoco.MjModel, prop_geoms: dict[str, list[int]], graspable: list[str],
-                 table_geoms: list[int]):
+                 table_geoms: list[int], background_geoms: list[int]):
+        """background_geoms: the floor, then the backdrop's geoms in scene.BACKDROP order."""
         self.model = model
         self.prop_geoms = prop_geoms          # prop name -> its geom ids
-        self.graspable = graspable            # props whose size/mass may change
-        self.table_geoms = table_geoms
+        self.graspable = graspable            # the manipulated props: their size, mass and friction may change
+        self.receivers = [name for name in prop_geoms if name not in graspable]
+        self.table_geoms, self.background_geoms = table_geoms, background_geoms
         self.defaults = {f: getattr(model, f).copy() for f in _FIELDS}
         self.agentview = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "agentview")
+        self.textures = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"perturb_mat{i}")
+                         for i in range(PERTURB_TEXTURES)]
         self.size_scale = {name: 1.0 for name in graspable}
 
     def apply(self, factors: dict, seed: int) -> None:
@@ -56,15 +68,51 @@ class Perturber:
                 rng = np.random.default_rng([seed, index, 7919])
                 getattr(self, "_" + name)(strength, rng)
 
-    def _object_color(self, s, rng):
-        for geoms in self.prop_geoms.values():
-            rgb = rng.uniform(0, 1, 3)
-            for g in geoms:
-                self.model.geom_rgba[g, :3] = (1 - s) * self.model.geom_rgba[g, :3] + s * rgb
+    def _recolor(self, geoms, s, rng):
+        rgb = rng.uniform(0, 1, 3)
+        for g in geoms:
+            self.model.geom_rgba[g, :3] = (1 - s) * self.model.geom_rgba[g, :3] + s * rgb
 
-    def _object_size(self, s, rng):
+    def _retexture(self, geoms, s, rng):
+        """With probability s, the geoms take one of the scene's textured materials (scene.PERTURB_TEXTURES),
+        drawn in white so the texture shows its own colours."""
+        if rng.uniform() < s:
+            self.model.geom_matid[geoms] = self.textures[rng.integers(len(self.textures))]
+            self.model.geom_rgba[geoms] = 1.0
+
+    def _manipulated_color(self, s, rng):
         for name in self.graspable:
-            scale = 1.0 + s * rng.uniform(-0.2, 0.2)
+            self._recolor(self.prop_geoms[name], s, rng)
+
+    def _receiver_color(self, s, rng):
+        for name in self.receivers:
+            self._recolor(self.prop_geoms[name], s, rng)
+
+    def _manipulated_texture(self, s, rng):
+        for name in self.graspable:
+            self._retexture(self.prop_geoms[name], s, rng)
+
+    def _receiver_texture(self, s, rng):
+        for name in self.receivers:
+            self._retexture(self.prop_geoms[name], s, rng)
+
+    def _table_texture(self, s, rng):
+        self._retexture(self.table_geoms, s, rng)
+
+    def _background_texture(self, s, rng):
+        """With probability s the backdrop (a hidden speck otherwise, scene.py) takes its place behind the table
+        and, with the floor, one of the textures."""
+        if rng.uniform() < s:
+            m = self.model
+            for g, (size, pos) in zip(self.background_geoms[1:], BACKDROP_BOXES):
+                m.geom_size[g], m.geom_pos[g], m.geom_group[g] = size, pos, 0
+                m.geom_rbound[g] = np.linalg.norm(size)
+                m.geom_aabb[g] = [0, 0, 0, *size]
+            self._retexture(self.background_geoms, 1.0, rng)
+
+    def _manipulated_size(self, s, rng):
+        for name in self.graspable:
+            scale = 1.0 + s * rng.uniform(-SIZE_RANGE, SIZE_RANGE)
             self.size_scale[name] = scale
             for g in self.prop_geoms[name]:
                 self.model.geom_size[g] *= scale
@@ -72,14 +120,15 @@ class Perturber:
                 self.model.geom_aabb[g] *= scale    # centre and half extents (local frame), used by collision
 
     def _table_color(self, s, rng):
-        rgb = rng.uniform(0, 1, 3)
-        for g in self.table_geoms:
-            self.model.geom_rgba[g, :3] = (1 - s) * self.model.geom_rgba[g, :3] + s * rgb
+        self._recolor(self.table_geoms, s, rng)
+
+    def _light_color(self, s, rng):
+        m = self.model
+        m.light_diffuse[:] *= 1.0 + s * rng.uniform(-0.5, 0.5, size=m.light_diffuse.shape)   # a tint per channel
 
     def _lighting(self, s, rng):
         m = self.model
-        m.light_diffuse[:] *= 1.0 + s * rng.uniform(-0.6, 0.6, size=(m.nlight, 1))
-        m.light_diffuse[:] *= 1.0 + s * rng.uniform(-0.25, 0.25, size=m.light_diffuse.shape)  # tint
+        m.light_diffuse[:] *= 1.0 + s * rng.uniform(-0.6, 0.6, size=(m.nlight, 1))   # brighter or dimmer
         tilted = m.light_dir + s * rng.uniform(-0.6, 0.6, size=m.light_dir.shape)
         m.light_dir[:] = tilted / np.linalg.norm(tilted, axis=1, keepdims=True)
 
@@ -94,12 +143,15 @@ class Perturber:
         self.model.cam_pos[self.agentview] = pos
         self.model.cam_quat[self.agentview] = quat
 
-    def _mass_friction(self, s, rng):
+    def _mass(self, s, rng):
         for name in self.graspable:
-            mass_scale = np.exp(s * rng.uniform(-np.log(2), np.log(2)))
-            friction_scale = 1.0 + s * rng.uniform(-0.3, 0.3)
+            scale = np.exp(s * rng.uniform(-np.log(MASS_RANGE), np.log(MASS_RANGE)))
             body = self.model.geom_bodyid[self.prop_geoms[name][0]]
-            self.model.body_mass[body] *= mass_scale
-            self.model.body_inertia[body] *= mass_scale
-            for g in self.prop_geoms[name]:
-                self.model.geom_friction[g, 0] *= friction_scale
+            self.model.body_mass[body] *= scale
+            self.model.body_inertia[body] *= scale
+
+    def _friction(self, s, rng):
+        low, high = FRICTION_RANGE
+        for name in self.graspable:
+            scale = 1.0 - s * (1.0 - rng.uniform(low, high))
+            self.model.geom_friction[self.prop_geoms[name], 0] *= scale

@@ -239,6 +239,17 @@ def _add_cabinet_geoms(body, name, rgba):
     drawer.add("site", name="drawer_interior", pos=[0, centre_y, DRAWER_BOTTOM_Z], size=[0.004], group=4)
 
 
+# Textured materials the texture perturbations (perturb.py) switch geoms to: (builtin, rgb1, rgb2).
+TEXTURES = (("checker", [0.85, 0.3, 0.2], [0.95, 0.85, 0.3]), ("gradient", [0.2, 0.45, 0.85], [0.9, 0.9, 0.95]),
+            ("checker", [0.25, 0.6, 0.3], [0.15, 0.15, 0.2]), ("flat", [0.7, 0.4, 0.75], [0.3, 0.3, 0.3]),
+            ("gradient", [0.95, 0.6, 0.1], [0.3, 0.1, 0.05]), ("checker", [0.9, 0.9, 0.9], [0.4, 0.45, 0.5]))
+PERTURB_TEXTURES = len(TEXTURES)
+HIDDEN_GROUP = 5   # geoms the renderer skips (MuJoCo draws groups 0-2 by default)
+BACKDROP = ("backdrop", "backdrop_left", "backdrop_right")
+BACKDROP_BOXES = (([1.2, 0.01, 0.6], [0, 0.75, 0.3]), ([0.01, 0.8, 0.6], [-0.9, 0, 0.3]),   # (half size, centre)
+                  ([0.01, 0.8, 0.6], [0.9, 0, 0.3]))
+
+
 def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.RootElement:
     """props: (name, kind, colour) for each prop the task's layout needs (distractors included)."""
     root = mjcf.RootElement(model="vlaos_tabletop")
@@ -263,6 +274,10 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
     root.asset.add("texture", name="floor_tex", type="2d", builtin="checker", width=64, height=64,
                    rgb1=[0.3, 0.32, 0.35], rgb2=[0.25, 0.27, 0.3])
     root.asset.add("material", name="floor_mat", texture="floor_tex", texrepeat=[8, 8])
+    for i, (builtin, rgb1, rgb2) in enumerate(TEXTURES):   # unused until a texture perturbation picks one
+        root.asset.add("texture", name=f"perturb_tex{i}", type="2d", builtin=builtin, width=32, height=32,
+                       rgb1=rgb1, rgb2=rgb2, mark="random", random=0.05)
+        root.asset.add("material", name=f"perturb_mat{i}", texture=f"perturb_tex{i}", texrepeat=[4, 4])
     root.worldbody.add("light", name="main_light", pos=[0.3, -0.4, 1.2], dir=[-0.25, 0.35, -1],
                        directional=True, castshadow=False, diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1])
     # A plane is drawn as a grid of quads at its third size (the spacing); at 5 cm that grid cost a quarter
@@ -274,6 +289,12 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
                        rgba=[0.62, 0.5, 0.38, 1], contype=0, conaffinity=0)
     root.worldbody.add("geom", name="table_surface", type="plane", size=[0.45, 0.4, 0.01], pos=[0, 0.05, 0],
                        group=3)
+    # A backdrop behind the table that only background_texture shows (perturb.py moves it into place from a
+    # speck under the table, in a geom group the cameras do not draw). Built at full size it would enlarge the
+    # model's extent, which scales the depth range, and change every unperturbed image by a few pixels.
+    for name in BACKDROP:
+        root.worldbody.add("geom", name=name, type="box", size=[0.001] * 3, pos=[0, 0, -0.1], rgba=[0.4, 0.4, 0.42, 1],
+                           group=HIDDEN_GROUP, contype=0, conaffinity=0)
     root.worldbody.add("camera", name="agentview", pos=list(AGENTVIEW_POS), fovy=AGENTVIEW_FOVY,
                        xyaxes=look_at_xyaxes(AGENTVIEW_POS, AGENTVIEW_TARGET))
     _add_gripper(root)
