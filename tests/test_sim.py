@@ -253,8 +253,11 @@ def test_render_backend_respects_user_choice_and_names_packages(monkeypatch):
 
 
 def test_bench_prints_json_last(capsys):
-    assert sim_bench.main(["--episodes-per-task", "1", "--suites", "goal", "--throughput-episodes", "1", "--json"]) == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert sim_bench.main(["--episodes-per-task", "1", "--suites", "goal", "--throughput-episodes", "1",
+                           "--perturbations", "all", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    report = json.loads(out[-1])
+    assert report["perturbed"]["all"]["goal"]["tasks"] == 10 and "goal under all: expert success mean" in out[-2]
     assert report["suites"]["goal"]["tasks"] == 10
     assert report["suites"]["goal"]["min_task_success"] == 1.0
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px", "demos_per_s",
