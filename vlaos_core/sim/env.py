@@ -214,7 +214,7 @@ class TabletopEnv(dm_env.Environment):
         placed = [(xy[name], self._radius(name)) for name in xy]
         for name, kind, _ in self._prop_specs:
             if name not in xy:     # a distractor
-                xy[name] = self._free_spot(distractor_rng, placed, self._radius(name))
+                xy[name] = self._free_spot(distractor_rng, placed, self._radius(name), xy.get(self._cabinet))
                 placed.append((xy[name], self._radius(name)))
             x, y = xy[name]
             if name in self._graspable:
@@ -248,22 +248,22 @@ class TabletopEnv(dm_env.Environment):
         raise RuntimeError(f"task {self.task.name}: its layout leaves no room between props at this jitter; "
                            f"move the nominal positions apart")
 
-    def _free_spot(self, rng, placed, radius):
-        """A table spot clear of the task's props (and the drawer's sweep), for a distractor."""
+    def _free_spot(self, rng, placed, radius, cabinet_xy=None):
+        """A table spot clear of the task's props (and of the drawer's sweep in front of the cabinet placed at
+        `cabinet_xy`), for a distractor."""
         for _ in range(500):
             xy = rng.uniform([-0.27, -0.2], [0.27, 0.27])
             clear = all(np.linalg.norm(xy - other) > radius + r + 0.02 for other, r in placed)
-            if clear and not self._in_drawer_sweep(xy, radius):
+            if clear and (cabinet_xy is None or not self._in_drawer_sweep(xy, radius, cabinet_xy)):
                 return xy
         raise RuntimeError(f"task {self.task.name}: no free table spot for a distractor; use fewer distractors")
 
-    def _in_drawer_sweep(self, xy, radius):
-        if not self._cabinet:
-            return False
-        cab = self.task.prop(self._cabinet).xy
+    @staticmethod
+    def _in_drawer_sweep(xy, radius, cab):
+        """In the open drawer's travel or where the gripper comes down to push it shut (10 cm in front of it)."""
         half_x, half_y = scene.CABINET_HALF[0] + 0.05, scene.CABINET_HALF[1]
         return (abs(xy[0] - cab[0]) < half_x + radius
-                and cab[1] - half_y - scene.DRAWER_TRAVEL - 0.06 - radius < xy[1] < cab[1] + half_y + radius)
+                and cab[1] - half_y - scene.DRAWER_TRAVEL - 0.10 - radius < xy[1] < cab[1] + half_y + radius)
 
     # ------------------------------------------------------------------ observations and rendering
     def _renderer_for_size(self) -> mujoco.Renderer:
