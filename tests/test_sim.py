@@ -263,3 +263,11 @@ def test_bench_prints_json_last(capsys):
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px", "demos_per_s",
                 "ms_per_point_cloud_512_64px"):
         assert report[key] > 0
+
+
+def test_distractors_leave_the_tasks_own_layout_as_it_is():
+    plain, crowded = make_env(SHORT_TASK), make_env(SHORT_TASK, EnvConfig(perturbations={"distractors": 1.0}))
+    plain.reset(seed=4), crowded.reset(seed=4)
+    for name in plain.object_names:   # the same draws (a solver with more bodies settles them a hair apart)
+        np.testing.assert_allclose(plain.object_pos(name), crowded.object_pos(name), atol=1e-4, err_msg=name)
+    np.testing.assert_allclose(plain.observe()["ee_states"], crowded.observe()["ee_states"], atol=1e-4)

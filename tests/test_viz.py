@@ -6,7 +6,7 @@ import pytest
 from PIL import Image
 
 from vlaos_core.report import viz
-from vlaos_core.sim import get_suite
+from vlaos_core.sim import PERTURBATIONS, get_suite
 
 
 def png_size(path):
@@ -34,7 +34,7 @@ def test_rollout_strip_and_cli(tmp_path):
 
     assert viz.main(["--out", str(tmp_path / "figs"), "--image-size", "32", "--suites", "goal"]) == 0
     written = sorted(p.name for p in (tmp_path / "figs").iterdir())
-    assert written == ["annotation_overlay.png", "contact_sheet_goal.png", "expert_rollout.png"]
+    assert written == ["annotation_overlay.png", "contact_sheet_goal.png", "expert_rollout.png", "perturbations.png"]
     assert all((tmp_path / "figs" / name).stat().st_size > 10_000 for name in written)
 
 
@@ -84,3 +84,12 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys):
             viz.main(argv + ["--out", str(tmp_path)])
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_perturbation_sheet_has_one_panel_per_factor_plus_none_and_all():
+    sets = viz.perturbation_sets()
+    assert list(sets)[0] == "none" and list(sets)[-1] == "all" and len(sets) == len(PERTURBATIONS) + 2
+    assert all(sets[f] == {f: 1.0} for f in PERTURBATIONS) and sets["all"] == {f: 1.0 for f in PERTURBATIONS}
+    fig = viz.perturbation_figure(get_suite("goal")[0], {k: sets[k] for k in ("none", "table_texture")}, image_size=32)
+    left, right = (ax.get_images()[0].get_array() for ax in fig.axes[:2])
+    assert not np.array_equal(left, right)

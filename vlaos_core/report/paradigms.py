@@ -6,7 +6,6 @@ perturbation, and after planning pretraining; and the choice of VLA-OS-I and VLA
     frame = families_frame(table, chosen)            # Table 3's benchmark rows; a family not built says so
     frame = generalization_frame(table, chosen)      # success per perturbation factor and paradigm
     fig = generalization_figure(frame)               # one bar group per factor
-    fig = perturbation_figure(task, sets)            # one task's first frame under each perturbation set
     frame = pretraining_frame(table, chosen)         # scratch vs planning-pretrained, per paradigm
 """
 from pathlib import Path
@@ -21,8 +20,6 @@ from vlaos_core.report.findings import MAIN, select
 from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
-from vlaos_core.report.viz import first_frame
-from vlaos_core.sim import EnvConfig
 from vlaos_core.spec import SUITES
 
 # The paper's benchmark families (Table 3) by the kit's names; the paper's benchmark in parentheses.
@@ -62,22 +59,6 @@ def chosen_from_runs(profile: Profile, runs_dir) -> tuple[dict, str]:
     store = ResultStore(Path(runs_dir) / profile.name / "results")
     records = [store.read(store.path_for(spec)) for spec in profile.representation_grid() if store.has(spec)]
     return choose_variants(records_table(records))
-
-
-def perturbation_figure(task, sets: dict, seed: int = 0, image_size: int = 128) -> plt.Figure:
-    """`task`'s first agentview frame (episode `seed`) under each perturbation set {label: {factor: strength}}."""
-    cols = min(8, len(sets))
-    rows = -(-len(sets) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(1.9 * cols, 2.1 * rows + 0.3), squeeze=False)
-    for ax in axes.flat[len(sets):]:
-        ax.axis("off")
-    for ax, (label, factors) in zip(axes.flat, sets.items()):
-        ax.imshow(first_frame(task, EnvConfig(image_size=image_size, perturbations=factors), seed))
-        ax.set_title(label.replace("_", " "), fontsize=8)
-        ax.axis("off")
-    fig.suptitle(f"{task.name}, episode seed {seed}: the same scene under each perturbation", fontsize=9)
-    fig.tight_layout()
-    return fig
 
 
 def _variants(chosen: dict) -> dict:

@@ -26,7 +26,7 @@ from vlaos_core.atomic import atomic_write  # noqa: E402
 from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_demo  # noqa: E402
 from vlaos_core.data.collect import record_demo  # noqa: E402
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
-from vlaos_core.sim import EnvConfig, ScriptedExpert, Task, get_suite, get_task, list_suites, make_env  # noqa: E402
+from vlaos_core.sim import PERTURBATIONS, EnvConfig, ScriptedExpert, Task, get_suite, get_task, list_suites, make_env  # noqa: E402
 
 DPI = 100
 CELL_IN = 2.4          # width of one contact-sheet cell, inches
@@ -231,6 +231,28 @@ def language_block(text: str, width: int = 62) -> str:
     return "\n".join(paragraphs)
 
 
+def perturbation_sets(strength: float = 1.0) -> dict[str, dict]:
+    """{label: {factor: strength}}: none, each factor alone, then all at once (the paper's protocol)."""
+    return {"none": {}, **{factor: {factor: strength} for factor in PERTURBATIONS},
+            "all": {factor: strength for factor in PERTURBATIONS}}
+
+
+def perturbation_figure(task, sets: dict, seed: int = 0, image_size: int = 128) -> plt.Figure:
+    """`task`'s first agentview frame (episode `seed`) under each perturbation set {label: {factor: strength}}."""
+    cols = min(8, len(sets))
+    rows = -(-len(sets) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(1.9 * cols, 2.1 * rows + 0.3), squeeze=False)
+    for ax in axes.flat[len(sets):]:
+        ax.axis("off")
+    for ax, (label, factors) in zip(axes.flat, sets.items()):
+        ax.imshow(first_frame(task, EnvConfig(image_size=image_size, perturbations=factors), seed))
+        ax.set_title(label.replace("_", " "), fontsize=8)
+        ax.axis("off")
+    fig.suptitle(f"{task.name}, episode seed {seed}: the same scene under each perturbation", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m vlaos_core figures", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="figures/benchmark", help="output folder")
@@ -246,7 +268,8 @@ def main(argv: list[str]) -> int:
     if unknown:
         parser.error(f"unknown suite(s) {unknown}; expected some of {list_suites()}")
     out = Path(args.out)
-    names = [f"contact_sheet_{suite}.png" for suite in suites] + ["annotation_overlay.png", "expert_rollout.png"]
+    names = [f"contact_sheet_{suite}.png" for suite in suites] + ["annotation_overlay.png", "expert_rollout.png",
+                                                                  "perturbations.png"]
     try:
         paths.output_dir("--out", out)
     except paths.PathError as error:
@@ -262,4 +285,6 @@ def main(argv: list[str]) -> int:
     long_task = get_suite("long")[0]
     print(annotation_overlay(long_task, args.seed, None, out / "annotation_overlay.png", args.image_size))
     print(rollout_strip(long_task, args.seed, out / "expert_rollout.png", image_size=args.image_size))
+    print(save_figure(perturbation_figure(long_task, perturbation_sets(), args.seed, args.image_size),
+                      out / "perturbations.png"))
     return 0

@@ -213,12 +213,14 @@ class TabletopEnv(dm_env.Environment):
         distractor_rng = np.random.default_rng([self.seed, 2])
         placed = [(xy[name], self._radius(name)) for name in xy]
         for name, kind, _ in self._prop_specs:
-            if name not in xy:     # a distractor
+            draw = rng
+            if name not in xy:     # a distractor: its own stream, so the task's layout draws stay as without it
                 xy[name] = self._free_spot(distractor_rng, placed, self._radius(name), xy.get(self._cabinet))
                 placed.append((xy[name], self._radius(name)))
+                draw = distractor_rng
             x, y = xy[name]
             if name in self._graspable:
-                yaw = rng.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range) if kind == "cube" else 0.0
+                yaw = draw.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range) if kind == "cube" else 0.0
                 adr = self._qpos_adr[name]
                 self.data.qpos[adr:adr + 3] = [x, y, self.prop_half_height(name)]
                 self.data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
