@@ -263,14 +263,16 @@ def test_a_pretrained_vlm_of_another_size_or_vocabulary_is_refused_by_name(root,
         run_spec(tiny_spec(pretrained_vlm="S-000000000000"), PROFILE, root=root, progress=False)
 
 
-def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating_a_point(tmp_path, monkeypatch):
+@pytest.mark.parametrize("kill_at", [4, 5], ids=["between tasks", "inside a task"])
+def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating_a_point(tmp_path, monkeypatch,
+                                                                                         kill_at):
     spec = tiny_spec(protocol="continual", tasks_per_suite=2, train_steps=4, extra={"continual": {"points": 3}})
     calls = []
     real = experiment._evaluate
 
-    def evaluate_then_die(run, spec, tasks, *args):   # a kill after the second task's first training segment
+    def evaluate_then_die(run, spec, tasks, *args):   # evaluation 4: task 1's point 0, before it trains; 5: after
         calls.append([t.name for t in tasks])
-        if len(calls) == 5:
+        if len(calls) == kill_at:
             raise KeyboardInterrupt
         return real(run, spec, tasks, *args)
 
@@ -278,10 +280,11 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
     with pytest.raises(KeyboardInterrupt):
         run_spec(spec, PROFILE, root=tmp_path, progress=False)
     first, second = (t.name for t in get_suite("spatial")[:2])
-    assert calls == [[first]] * 3 + [[first, second]] * 2   # points 0, 1, 2 of task 0; task 1's point 0, then 1
+    assert calls == ([[first]] * 3 + [[first, second]] * 2)[:kill_at]   # task 0's points 0-2, then task 1's
     monkeypatch.setattr(experiment, "_evaluate", lambda run, spec, tasks, *a: calls.append("again") or real(run, spec, tasks, *a))
     record = run_spec(spec, PROFILE, root=tmp_path, progress=False)
-    assert calls[5:] == ["again"] * 3   # task 1's points 1 and 2, then the final evaluation: nothing repeated
+    # the points not measured before the kill (6 in all), then the final evaluation: nothing repeated or skipped
+    assert calls[kill_at:] == ["again"] * (6 - (kill_at - 1) + 1)
     folder = tmp_path / "smoke" / "runs" / spec.config_hash()
     progress = json.loads((folder / "progress.json").read_text())
     assert progress["order"] == [first, second] and sorted(progress["points"]) == ["0/0", "0/1", "0/2", "1/0", "1/1", "1/2"]
@@ -289,6 +292,8 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
     assert matrix[0][1] == [None, None, None] and all(0 <= v <= 1 for v in matrix[1][0] + matrix[1][1])
     assert {"fwt", "nbt", "auc", "nbt_libero"} <= set(record.metrics) and record.steps_trained == 8
     assert [t.task for t in record.tasks] == [first, second]
+    if kill_at == 5:
+        return   # the bad-input checks below need to run once
     for bad, match in ((dict(tasks_per_suite=1), r"tasks_per_suite >= 2, got 1"),
                        (dict(extra={"continual": {"points": 9}}), r"points'\]=9: expected an integer in \[2, train_steps")):
         with pytest.raises(ConfigError, match=match):
