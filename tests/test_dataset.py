@@ -229,6 +229,29 @@ def test_a_real_collected_and_annotated_file_gives_consistent_batches(tmp_path):
     assert batch["visual_plan_image"].amax() == 1.0 and batch["lang_mask"].sum(1).min() > 2
 
 
+def test_point_clouds_are_recorded_with_the_demos_and_batched_and_a_file_without_them_is_refused_by_name(tmp_path):
+    from vlaos_core.data.collect import collect, collect_settings
+    from vlaos_core.sim import EnvConfig, get_suite
+
+    task = get_suite("spatial")[0]
+    path = tmp_path / "points.hdf5"
+    collect("spatial", 1, path, config=EnvConfig(image_size=32, point_cloud=64), tasks=[task.name], progress=False,
+            annotate=False)
+    ds = DemoDataset(path, DatasetConfig(point_cloud=True), Tokenizer.fit(text_corpus(path)[0], loc_grid=16))
+    batch = ds.get_batch([0, len(ds) - 1])
+    assert batch["points"].shape == (2, 1, 64, 6) and batch["points"].dtype == torch.float32
+    with h5py.File(path) as f:
+        stored = f["data/demo_0/obs/point_cloud"][()]
+    assert stored.shape == (len(ds), 64, 6) and torch.equal(batch["points"][0, 0], torch.from_numpy(stored[0]))
+    assert (stored[..., 2] > -0.01).all() and (0 <= stored[..., 3:]).all() and (stored[..., 3:] <= 1).all()
+    plain = tmp_path / "plain.hdf5"
+    collect("spatial", 1, plain, config=EnvConfig(image_size=32), tasks=[task.name], progress=False, annotate=False)
+    with pytest.raises(DatasetError, match=r"demo_0 has no obs/point_cloud.*collect --point-cloud N"):
+        DemoDataset(plain, DatasetConfig(point_cloud=True), Tokenizer.fit(text_corpus(plain)[0], loc_grid=16))
+    # files collected before the field existed keep matching: a config without points has no point_cloud key
+    assert "point_cloud" not in collect_settings("spatial", [task], EnvConfig(), 0, 1, 1e-4, 0.0, None)["env"]
+
+
 # ---------------------------------------------------------------- random-shift augmentation
 
 def test_shift_frames_is_an_edge_padded_translation():

@@ -56,3 +56,14 @@ def test_farthest_point_sampling_covers_the_cloud_before_repeating_a_region():
     assert sorted(farthest_point_sample(clusters, 400)) == list(range(400))
     with pytest.raises(PointCloudError, match="expected 1 <= n <= 400"):
         farthest_point_sample(clusters, 0)
+
+
+def test_the_point_cloud_observation_follows_its_spec_and_the_config_checks_its_count():
+    env = make_env(TASK, EnvConfig(image_size=32, cameras=("agentview",), point_cloud=32))
+    cloud = env.reset(seed=0).observation["point_cloud"]
+    spec = env.observation_spec()["point_cloud"]
+    assert cloud.shape == spec.shape == (32, 6) and cloud.dtype == spec.dtype
+    assert EnvConfig.from_dict(EnvConfig(point_cloud=8).to_dict()) == EnvConfig(point_cloud=8)
+    assert "point_cloud" not in EnvConfig().to_dict()   # absent means 0: older files' settings still match
+    with pytest.raises(ValueError, match=r"point_cloud=-1: expected a number of points >= 0"):
+        EnvConfig(point_cloud=-1)

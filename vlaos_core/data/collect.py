@@ -10,7 +10,6 @@ is either absent, the previous version, or complete. The command never replaces 
 `--overwrite`.
 """
 import argparse
-import dataclasses
 import hashlib
 import json
 import os
@@ -26,7 +25,7 @@ from tqdm import tqdm
 from vlaos_core import paths
 from vlaos_core.data import annotate
 from vlaos_core.data.annotate import AnnotationConfig
-from vlaos_core.data.demos import ACTION_RANGE, FORMAT, OBS_KEYS, STEP_KEYS, demo_number, write_demo
+from vlaos_core.data.demos import ACTION_RANGE, EXTRA_OBS_KEYS, FORMAT, OBS_KEYS, STEP_KEYS, demo_number, write_demo
 from vlaos_core.diff import settings_diff
 from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, get_task, make_env
 
@@ -56,7 +55,7 @@ def record_demo(env, expert, seed: int, noop_tol: float = 1e-4, noise: float = 0
     expert.reset()
     rng = np.random.default_rng([seed, 1])
     steps = {key: [] for key in STEP_KEYS}
-    obs = {key: [] for key in OBS_KEYS}
+    obs = {key: [] for key in OBS_KEYS + tuple(k for k in EXTRA_OBS_KEYS if k in ts.observation)}
     while not ts.last():
         observation = ts.observation
         steps["states"].append(env.get_state())
@@ -64,7 +63,7 @@ def record_demo(env, expert, seed: int, noop_tol: float = 1e-4, noise: float = 0
         action = expert.act(ts)
         steps["actions"].append(action)
         steps["abs_actions"].append(np.array(expert.abs_target, dtype=np.float32))
-        for key in OBS_KEYS:
+        for key in obs:
             source = "ee_yaw" if key == "ee_ori" else key
             obs[key].append(observation[source])
         if noise and rng.random() < NOISE_PROBABILITY:
@@ -265,6 +264,8 @@ def main_collect(argv: list[str]) -> int:
     parser.add_argument("--tasks", default=None, help="comma-separated task names (default: the whole suite)")
     parser.add_argument("--noise", type=float, default=0.0,
                         help="DART noise: std of the noise added to the executed actions (labels stay clean)")
+    parser.add_argument("--point-cloud", type=int, default=0, metavar="N",
+                        help="also record a point cloud of N points per step (obs/point_cloud [T, N, 6]; 0: none)")
     parser.add_argument("--no-annotate", action="store_true", help="skip the planning annotations")
     parser.add_argument("--P", type=int, default=None, help="loc grid of the annotations (default 16)")
     parser.add_argument("--K", type=int, default=None, help="foresight horizon of the annotations (default 8)")
@@ -276,7 +277,7 @@ def main_collect(argv: list[str]) -> int:
     overrides = {k: v for k, v in (("P", args.P), ("K", args.K)) if v is not None}
     try:
         summary = collect(args.suite, args.demos_per_task, args.out, seed=args.seed,
-                          config=dataclasses.replace(EnvConfig(), image_size=args.image_size),
+                          config=EnvConfig(image_size=args.image_size, point_cloud=args.point_cloud),
                           annotate=not args.no_annotate, progress=not args.no_progress,
                           tasks=args.tasks.split(",") if args.tasks else None,
                           annotation_config=AnnotationConfig(**overrides), noise=args.noise,

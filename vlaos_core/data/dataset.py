@@ -141,6 +141,7 @@ class DatasetConfig:
     seed: int = 0
     shift: int = 0                         # random-shift augmentation: up to this many pixels (0: off)
     proprio_dropout: float = 0.0           # share of samples whose proprio (all history steps) reads 0
+    point_cloud: bool = False              # also `points` [n_hist, N, 6] from obs/point_cloud (a 3D model's input)
 
     def validate(self) -> "DatasetConfig":
         if self.chunk < 1 or self.n_hist < 1:
@@ -289,7 +290,7 @@ class DemoDataset(torch.utils.data.Dataset):
         self.tasks = sorted({task for _, _, task, _ in demos})
         self.loc_grid = None
         self.loc_first = tokenizer.loc_id(0) if hasattr(tokenizer, "loc_id") else None  # id of <loc_0>
-        frames, proprio, actions, goal_frames, prompts = [], [], [], [], []
+        frames, proprio, actions, goal_frames, prompts, points = [], [], [], [], [], []
         lang, visual, goal_index, starts, size = [], [], [], [0], cfg.image_size
         with contextlib.ExitStack() as stack:
             files = {path: stack.enter_context(DemoFile(path)) for path in self.paths}
@@ -299,6 +300,11 @@ class DemoDataset(torch.utils.data.Dataset):
                 size = size or demo["obs"][f"{cfg.views[0]}_rgb"].shape[1]  # the first demo's, unless configured
                 frames.append(self._frames(demo, path, name, size))
                 proprio.append(proprio_vector(demo["obs"]["ee_states"], demo["obs"]["gripper_states"]))
+                if cfg.point_cloud:
+                    if "point_cloud" not in demo["obs"]:
+                        raise DatasetError(f"{path}: {name} has no obs/point_cloud, which point_cloud=True (a 3D "
+                                           "model) reads; collect the demos with `collect --point-cloud N`")
+                    points.append(demo["obs"]["point_cloud"].astype(np.float32))
                 actions.append(demo[cfg.action_key].astype(np.float32))
                 prompts.append(prompt(instruction))
                 n = len(actions[-1])
@@ -317,6 +323,11 @@ class DemoDataset(torch.utils.data.Dataset):
         self.stats = stats or NormStats.compute(raw_actions, raw_proprio)
         self.actions = self.stats.normalize_actions(raw_actions).astype(np.float32)
         self.proprio = self.stats.normalize_proprio(raw_proprio).astype(np.float32)
+        if cfg.point_cloud:
+            counts = sorted({p.shape[1] for p in points})
+            if len(counts) != 1:
+                raise DatasetError(f"the demos' point clouds have {counts} points; expected one count in every file")
+            self.points = np.concatenate(points)
         self.action_dim, self.proprio_dim = raw_actions.shape[1], raw_proprio.shape[1]
         self.demo_start, self.demo_end = np.asarray(starts[:-1]), np.asarray(starts[1:])
         self.step_demo = np.repeat(np.arange(len(demos)), self.demo_end - self.demo_start)
@@ -378,6 +389,7 @@ class DemoDataset(torch.utils.data.Dataset):
         batch = {
             "images": torch.from_numpy(self.images[hist]),
             "proprio": torch.from_numpy(self.proprio[hist]),
+            **({"points": torch.from_numpy(self.points[hist])} if self.cfg.point_cloud else {}),
             "text_ids": torch.from_numpy(self.prompt_ids[demo]),
             "text_mask": torch.from_numpy(self.prompt_mask[demo]),
             "actions": torch.from_numpy(self.actions[np.minimum(future, end - 1)]),

@@ -29,6 +29,7 @@ import numpy as np
 FORMAT = "vlaos-kit/1"
 STEP_KEYS = ("actions", "abs_actions", "states", "dones", "rewards", "subtask_index")
 OBS_KEYS = ("agentview_rgb", "eye_in_hand_rgb", "ee_states", "ee_pos", "ee_ori", "gripper_states")
+EXTRA_OBS_KEYS = ("point_cloud",)   # recorded when the env observes them (EnvConfig.point_cloud): [T, N, 6]
 
 # key -> (trailing shape (None = any size), allowed dtype kinds or exact dtype); T must agree across keys.
 KIT_SPEC = {

@@ -34,6 +34,7 @@ class EnvConfig:
     depth: bool = False
     segmentation: bool = False
     perturbations: dict = field(default_factory=dict)
+    point_cloud: int = 0          # points of the "point_cloud" observation [N, 6] (xyz + rgb); 0: none
 
     def __post_init__(self):
         self.cameras = tuple(self.cameras)
@@ -43,10 +44,14 @@ class EnvConfig:
         if not isinstance(self.image_size, int) or not 16 <= self.image_size <= 1024:
             raise ValueError(f"EnvConfig.image_size={self.image_size!r}: expected an int in [16, 1024]")
         self.perturbations = perturb.validate(dict(self.perturbations))
+        if isinstance(self.point_cloud, bool) or not isinstance(self.point_cloud, int) or self.point_cloud < 0:
+            raise ValueError(f"EnvConfig.point_cloud={self.point_cloud!r}: expected a number of points >= 0 (0: none)")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["cameras"] = list(self.cameras)
+        if not self.point_cloud:   # added later: absent means 0, so the settings of files collected before match
+            del d["point_cloud"]
         return d
 
     @classmethod
@@ -140,6 +145,8 @@ class TabletopEnv(dm_env.Environment):
             obs["agentview_depth"] = specs.Array((s, s), np.float32, "agentview_depth")
         if self.config.segmentation:
             obs["agentview_seg"] = specs.Array((s, s), np.int32, "agentview_seg")
+        if self.config.point_cloud:
+            obs["point_cloud"] = specs.Array((self.config.point_cloud, 6), np.float32, "point_cloud")
         for key, n in (("ee_pos", 3), ("ee_yaw", 1), ("gripper_states", 2), ("ee_states", 4)):
             obs[key] = specs.Array((n,), np.float32, key)
         return obs
@@ -343,6 +350,8 @@ class TabletopEnv(dm_env.Environment):
             images["agentview_depth"] = self.depth("agentview")
         if self.config.segmentation:
             images["agentview_seg"] = self.segmentation("agentview")
+        if self.config.point_cloud:
+            images["point_cloud"] = self.point_cloud(self.config.point_cloud)
         return images
 
     def observe(self) -> dict:
