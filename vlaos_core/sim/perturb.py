@@ -80,21 +80,22 @@ class Perturber:
             self.model.geom_matid[geoms] = self.textures[rng.integers(len(self.textures))]
             self.model.geom_rgba[geoms] = 1.0
 
+    def _per_prop(self, names, change, s, rng):
+        """`change` (_recolor or _retexture) on each prop's geoms in turn: a draw of its own per prop."""
+        for name in names:
+            change(self.prop_geoms[name], s, rng)
+
     def _manipulated_color(self, s, rng):
-        for name in self.graspable:
-            self._recolor(self.prop_geoms[name], s, rng)
+        self._per_prop(self.graspable, self._recolor, s, rng)
 
     def _receiver_color(self, s, rng):
-        for name in self.receivers:
-            self._recolor(self.prop_geoms[name], s, rng)
+        self._per_prop(self.receivers, self._recolor, s, rng)
 
     def _manipulated_texture(self, s, rng):
-        for name in self.graspable:
-            self._retexture(self.prop_geoms[name], s, rng)
+        self._per_prop(self.graspable, self._retexture, s, rng)
 
     def _receiver_texture(self, s, rng):
-        for name in self.receivers:
-            self._retexture(self.prop_geoms[name], s, rng)
+        self._per_prop(self.receivers, self._retexture, s, rng)
 
     def _table_texture(self, s, rng):
         self._retexture(self.table_geoms, s, rng)
