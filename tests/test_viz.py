@@ -6,7 +6,7 @@ import pytest
 from PIL import Image
 
 from vlaos_core.report import viz
-from vlaos_core.sim import PERTURBATIONS, get_suite
+from vlaos_core.sim import PERTURBATIONS, get_suite, perturbation_sets
 
 
 def png_size(path):
@@ -87,7 +87,7 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys):
 
 
 def test_the_perturbation_sheet_has_one_panel_per_factor_plus_none_and_all():
-    sets = viz.perturbation_sets()
+    sets = perturbation_sets()
     assert list(sets)[0] == "none" and list(sets)[-1] == "all" and len(sets) == len(PERTURBATIONS) + 2
     assert all(sets[f] == {f: 1.0} for f in PERTURBATIONS) and sets["all"] == {f: 1.0 for f in PERTURBATIONS}
     fig = viz.perturbation_figure(get_suite("goal")[0], {k: sets[k] for k in ("none", "table_texture")}, image_size=32)

@@ -17,7 +17,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from vlaos_core.sim import PERTURBATIONS, EnvConfig, ScriptedExpert, get_suite, list_suites, make_env
+from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env, perturbation_sets
 
 POINTS = 512   # points per cloud in the timing
 
@@ -37,13 +37,11 @@ def run_expert(env, expert, seed: int) -> tuple[bool, int, float, float]:
     return env.success(), steps, cpu_time, wall_time
 
 
-def perturbation_sets(which: str) -> dict[str, dict]:
-    """--perturbations: "none" (the plain scenes), "all" (every factor at strength 1), or "each" (every factor
-    alone at strength 1, then all of them at once)."""
-    every = {factor: 1.0 for factor in PERTURBATIONS}
-    sets = {"none": {"none": {}}, "all": {"all": every},
-            "each": {**{factor: {factor: 1.0} for factor in PERTURBATIONS}, "all": every}}
-    return sets[which]
+def perturbed_sets(which: str) -> dict[str, dict]:
+    """The perturbed scenes --perturbations asks for, beside the plain ones: none, "all" (every factor at
+    strength 1), or "each" (every factor alone at strength 1, then all at once)."""
+    sets = {label: factors for label, factors in perturbation_sets(1.0).items() if factors}
+    return {"none": {}, "all": {"all": sets["all"]}, "each": sets}[which]
 
 
 def expert_success(suites, episodes: int, progress, perturbations: dict | None = None) -> tuple[dict, float]:
@@ -129,13 +127,12 @@ def main(argv: list[str]) -> int:
     if unknown:
         print(f"error: --suites: unknown suite(s) {unknown}; expected some of {list_suites()}", file=sys.stderr)
         return 2
-    sets = perturbation_sets(args.perturbations)
-    runs = 1 + sum(1 for factors in sets.values() if factors)   # the plain scenes, then each perturbed set
-    n_episodes = sum(len(get_suite(s)) for s in args.suites) * args.episodes_per_task * runs
+    sets = perturbed_sets(args.perturbations)
+    n_episodes = sum(len(get_suite(s)) for s in args.suites) * args.episodes_per_task * (1 + len(sets))
     with tqdm(total=n_episodes, desc="expert episodes", file=sys.stderr) as progress:
         suites, physics_rate = expert_success(args.suites, args.episodes_per_task, progress)
         perturbed = {label: expert_success(args.suites, args.episodes_per_task, progress, factors)[0]
-                     for label, factors in sets.items() if factors}
+                     for label, factors in sets.items()}
     result = {"suites": suites, "control_steps_per_s_physics": physics_rate, **throughput(args.throughput_episodes)}
     if perturbed:
         result["perturbed"] = perturbed

@@ -26,7 +26,16 @@ from vlaos_core.atomic import atomic_write  # noqa: E402
 from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_demo  # noqa: E402
 from vlaos_core.data.collect import record_demo  # noqa: E402
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
-from vlaos_core.sim import PERTURBATIONS, EnvConfig, ScriptedExpert, Task, get_suite, get_task, list_suites, make_env  # noqa: E402
+from vlaos_core.sim import (  # noqa: E402
+    EnvConfig,
+    ScriptedExpert,
+    Task,
+    get_suite,
+    get_task,
+    list_suites,
+    make_env,
+    perturbation_sets,
+)
 
 DPI = 100
 CELL_IN = 2.4          # width of one contact-sheet cell, inches
@@ -229,12 +238,6 @@ def language_block(text: str, width: int = 62) -> str:
     paragraphs = [textwrap.fill(text[pos:end].strip(), width, subsequent_indent="  ")
                   for (pos, _), end in zip(starts, ends)]
     return "\n".join(paragraphs)
-
-
-def perturbation_sets(strength: float = 1.0) -> dict[str, dict]:
-    """{label: {factor: strength}}: none, each factor alone, then all at once (the paper's protocol)."""
-    return {"none": {}, **{factor: {factor: strength} for factor in PERTURBATIONS},
-            "all": {factor: strength for factor in PERTURBATIONS}}
 
 
 def perturbation_figure(task, sets: dict, seed: int = 0, image_size: int = 128) -> plt.Figure:

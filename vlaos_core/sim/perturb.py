@@ -37,6 +37,13 @@ def validate(factors: dict) -> dict:
     return {name: float(s) for name, s in factors.items()}
 
 
+def perturbation_sets(strength: float = 1.0) -> dict[str, dict]:
+    """{label: {factor: strength}}: "none", each factor alone, then "all" of them at once (the paper's protocol:
+    train unperturbed, evaluate per factor and all at once)."""
+    return {"none": {}, **{factor: {factor: strength} for factor in PERTURBATIONS},
+            "all": {factor: strength for factor in PERTURBATIONS}}
+
+
 def num_distractors(factors: dict) -> int:
     return int(np.ceil(factors.get("distractors", 0.0) * MAX_DISTRACTORS))
 
