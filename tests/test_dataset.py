@@ -22,7 +22,7 @@ from vlaos_core.data.dataset import (
     shift_frames,
     text_corpus,
 )
-from vlaos_core.data.replay import ReplayMix, _same_width, replay_buffer
+from vlaos_core.data.replay import TaskBatches, replay_buffer, task_samples
 from vlaos_core.data.visual_plan import draw_visual_plan, format_visual_plan, parse_visual_plan
 from vlaos_core.model.tokenizer import Tokenizer
 
@@ -355,14 +355,15 @@ def test_proprio_dropout_zeroes_whole_samples_seeded_and_leaves_the_rest(demo_pa
         DatasetConfig(proprio_dropout=1.5).validate()
 
 
-def test_replay_mix_joins_each_batch_with_an_equal_batch_from_the_earlier_tasks_buffer(demo_path, tokenizer):
+def test_task_batches_join_each_batch_with_an_equal_batch_from_the_earlier_tasks_buffer(demo_path, tokenizer):
     cfg = DatasetConfig(plans=("L", "V"))
-    current = DemoDataset(demo_path, dataclasses.replace(cfg, tasks=("suite/b",)), tokenizer)
-    memory = DemoDataset(demo_path, cfg, tokenizer, stats=current.stats)   # the whole suite, as continual.py passes
+    memory = DemoDataset(demo_path, cfg, tokenizer)   # the whole suite, as continual.py passes
+    samples = task_samples(memory, ["suite/b"])
+    assert samples.tolist() == list(range(20, 40))   # task b: demos 2 and 3, 10 steps each
     buffer = replay_buffer(memory, ["suite/a"], per_task=3)
     assert buffer.tolist() == [0, 1, 2]   # the first three samples of task a: demo 0, steps 0-2
-    mixed = ReplayMix(current, memory, buffer, tokenizer.pad_id)
-    assert len(mixed) == len(current) and mixed.stats is current.stats
+    mixed = TaskBatches(memory, samples, dataclasses.replace(cfg, tasks=("suite/b",)), buffer)
+    assert len(mixed) == len(samples) and mixed.stats is memory.stats and mixed.cfg.tasks == ("suite/b",)
     torch.manual_seed(0)
     batch = mixed.get_batch([0, 1, 2, 3])
     assert all(len(v) == 8 for v in batch.values())
@@ -371,14 +372,21 @@ def test_replay_mix_joins_each_batch_with_an_equal_batch_from_the_earlier_tasks_
     assert set(codes[4:]) <= {pixel_code(0, s) for s in range(3)}          # replayed from the buffer only
     torch.manual_seed(0)
     assert torch.equal(mixed.get_batch([0, 1, 2, 3])["images"], batch["images"])   # drawn from torch's generator
+    plain = TaskBatches(memory, samples, cfg).get_batch([0, 1, 2, 3])       # no buffer: the task's samples only
+    assert torch.equal(plain["images"], batch["images"][:4])
     with pytest.raises(DatasetError, match="replay per_task=0"):
         replay_buffer(memory, ["suite/a"], per_task=0)
     with pytest.raises(DatasetError, match=r"missing \['suite/z'\]"):
         replay_buffer(memory, ["suite/z"], per_task=3)
 
 
-def test_token_tensors_of_two_widths_are_padded_to_one():
-    ids, padded = _same_width(torch.ones(2, 3, dtype=torch.int64), torch.ones(1, 5, dtype=torch.int64), 9)
-    assert ids.tolist() == [[1, 1, 1, 9, 9]] * 2 and padded.shape == (1, 5)
-    mask, _ = _same_width(torch.ones(1, 2, dtype=torch.bool), torch.ones(1, 4, dtype=torch.bool), False)
-    assert mask.tolist() == [[True, True, False, False]]
+def test_a_replayed_batch_is_the_one_datasets_own_so_its_token_tensors_share_one_width(demo_path, tokenizer):
+    memory = DemoDataset(demo_path, DatasetConfig(plans=("L", "V")), tokenizer)
+    mixed = TaskBatches(memory, task_samples(memory, ["suite/b"]), memory.cfg, replay_buffer(memory, ["suite/a"], 3))
+    torch.manual_seed(0)
+    batch = mixed.get_batch([0, 1])
+    torch.manual_seed(0)
+    drawn = np.array([0, 1, 2])[torch.randint(3, (2,)).numpy()]
+    expected = memory.get_batch(np.concatenate([[20, 21], drawn]))
+    for key in ("lang_ids", "lang_mask", "visual_ids", "visual_mask", "text_ids"):
+        assert batch[key].shape[1] == expected[key].shape[1] and torch.equal(batch[key], expected[key]), key

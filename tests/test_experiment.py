@@ -313,11 +313,11 @@ def test_experience_replay_mixes_earlier_tasks_into_later_batches_and_continual_
     monkeypatch.setattr(experiment, "train", spy)
     replay = tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2, "replay": 5}})
     run_spec(replay, PROFILE, root=tmp_path, progress=False)
-    assert seen == [("DemoDataset", 2), ("ReplayMix", 4)]   # task 1's batches carry as many replayed samples
+    assert seen == [("TaskBatches", 2), ("TaskBatches", 4)]   # task 1's batches carry as many replayed samples
     seen.clear()
     h = tiny_spec("H", ("L",), protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2}})
     record = run_spec(h, PROFILE, root=tmp_path, progress=False)
-    assert seen == [("DemoDataset", 2)] * 2 and record.resolved_config["init"] == "scratch"   # no I-I trained first
+    assert seen == [("TaskBatches", 2)] * 2 and record.resolved_config["init"] == "scratch"   # no I-I trained first
     for order, match in (([0, 0], r"order'\]=\[0, 0\]: repeated \[0\]; expected each of the 2 task indices"),
                          ([0, 5], r"unknown \[5\]; expected each of the 2 task indices 0..1 exactly once")):
         with pytest.raises(ConfigError, match=match):

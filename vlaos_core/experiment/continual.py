@@ -10,7 +10,8 @@ c[i, j, e] gives FWT / NBT / AUC (evaluate/continual.py); the record carries the
 matrix in resolved_config["continual"], and per task the success after the last task.
 
 Experience replay (extra["continual"]["replay"] = n > 0, LIBERO's ER): from the second task on, every batch
-is joined by an equal-size batch from a buffer of the first n samples of each earlier task (data/replay.py).
+is joined by an equal-size batch from a buffer of the first n samples of each earlier task (data/replay.py;
+a task's samples and the buffer are both drawn from the one dataset of the whole suite).
 replay = 0 is the Sequential baseline.
 
 Paradigm H learns both levels task by task from the start: the trained integrated model its high level
@@ -29,8 +30,7 @@ import numpy as np
 import torch
 
 from vlaos_core.atomic import atomic_write, atomic_write_text
-from vlaos_core.data.dataset import DemoDataset
-from vlaos_core.data.replay import ReplayMix, replay_buffer
+from vlaos_core.data.replay import TaskBatches, replay_buffer, task_samples
 from vlaos_core.evaluate.continual import continual_metrics
 from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train.trainer import evaluated_state, load_checkpoint
@@ -75,12 +75,6 @@ def ordered(spec: RunSpec, tasks: list) -> list:
     return [tasks[i] for i in order]
 
 
-def task_data(run, task) -> DemoDataset:
-    """The training samples of `task` alone, normalised with the whole suite's stats."""
-    return DemoDataset(run.dataset.paths, replace(run.data_cfg, tasks=(task.name,)), run.tokenizer,
-                       stats=run.dataset.stats)
-
-
 def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, evaluate_on, train, progress) -> dict:
     """Learn `tasks` in order with `run` (build_run's model and dataset of the whole suite). `train_config(steps,
     stop_at, folder)` gives a task's TrainConfig, `evaluate_on(model, tasks)` the TaskResults on those tasks,
@@ -99,10 +93,10 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
         folder = out_dir / f"task_{i}"
         if i:   # start from the best checkpoint of the task before
             model.load_state_dict(torch.load(out_dir / f"task_{i - 1}" / BEST, weights_only=False))
-        dataset = task_data(run, task)
-        if replay and i:   # the whole suite's dataset is the memory: no second copy of the earlier tasks' frames
-            buffer = replay_buffer(run.dataset, [t.name for t in tasks[:i]], replay)
-            dataset = ReplayMix(dataset, run.dataset, buffer, run.tokenizer.pad_id)
+        # the task's samples (and the replay buffer) are views of the suite's dataset: no frame is loaded twice
+        buffer = replay_buffer(run.dataset, [t.name for t in tasks[:i]], replay) if replay and i else None
+        dataset = TaskBatches(run.dataset, task_samples(run.dataset, [task.name]),
+                              replace(run.data_cfg, tasks=(task.name,)), buffer)
         start_weights = {k: v.clone() for k, v in model.state_dict().items()}
         for e, stop in enumerate(stops):
             key = f"{i}/{e}"
