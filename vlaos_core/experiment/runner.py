@@ -71,7 +71,6 @@ from vlaos_core.data.dataset import DatasetConfig, observation_batch, text_corpu
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
 from vlaos_core.experiment.continual import ordered, run_sequence
-from vlaos_core.experiment.continual import settings as continual_settings
 from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
@@ -457,9 +456,7 @@ def _tasks(spec: RunSpec) -> list:
     if "planning_pretrain" in spec.extra and not spec.planning_pretrain:
         raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] sets stage 1 of planning pretraining, but "
                           "spec.planning_pretrain is False; expected both or neither")
-    if spec.protocol == "continual":
-        continual_settings(spec)
-    elif "continual" in spec.extra:
+    if spec.protocol != "continual" and "continual" in spec.extra:
         raise ConfigError(f"{spec.label()}: extra['continual'] sets the continual protocol's evaluation points, but "
                           f"protocol is {spec.protocol!r}; expected protocol='continual'")
     if (spec.eval_perturbations == "none") != (not spec.perturbations):
@@ -478,11 +475,11 @@ def _tasks(spec: RunSpec) -> list:
     if n is not None and n > len(tasks):
         raise ConfigError(f"{spec.label()}: tasks_per_suite={n}: expected None or an integer in [1, {len(tasks)}] "
                           f"(suite {spec.suite!r} has {len(tasks)} tasks)")
-    if spec.protocol == "continual" and len(tasks[:n]) < 2:
-        raise ConfigError(f"{spec.label()}: the continual protocol learns tasks one after another; expected "
-                          f"tasks_per_suite >= 2, got {n}")
     if spec.protocol == "continual":
-        ordered(spec, tasks[:n])   # a bad learning order fails here, before any work
+        if len(tasks[:n]) < 2:
+            raise ConfigError(f"{spec.label()}: the continual protocol learns tasks one after another; expected "
+                              f"tasks_per_suite >= 2, got {n}")
+        ordered(spec, tasks[:n])   # checks extra['continual'] and its learning order here, before any work
     return tasks[:n]
 
 

@@ -57,6 +57,11 @@ UNIT = ("suite", "size", "action_loss", "seed", "task")
 RUN_UNIT = ("suite", "size", "action_loss", "seed")
 MAIN = dict(eval_perturbations="none", planning_pretrain=False, protocol="multitask", data_fraction=1.0)
 VISUAL = ("V", "IF")
+
+
+def main_but(*free: str) -> dict:
+    """MAIN without the filters on `free` columns: the main condition with those left to vary."""
+    return {k: v for k, v in MAIN.items() if k not in free}
 REQUIRED_COLUMNS = ("suite", "paradigm", "plans", "size", "action_loss", "seed", "task", "rate",
                     "data_fraction", "eval_perturbations", "planning_pretrain", "protocol")
 
@@ -344,7 +349,7 @@ def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integr
 def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite: str = "long",
               integrated: str = "I-I", h_plans: str | None = None) -> Verdict:
     check_table(table)
-    base = {k: v for k, v in MAIN.items() if k != "planning_pretrain"}
+    base = main_but("planning_pretrain")
 
     def variant(paradigm, pretrain):
         return dict(suite=suite, paradigm=paradigm, plans=(h_plans or plans) if paradigm == "H" else plans,
@@ -424,7 +429,7 @@ def _within_run(table, label, filters, unit, options) -> Claim:
 
 def finding_11(table, options: Options = Options(), suite: str = "long") -> Verdict:
     check_table(table)
-    base = {k: v for k, v in MAIN.items() if k != "data_fraction"}
+    base = main_but("data_fraction")
     claims = []
     for paradigm in sorted(select(table, **base, suite=suite)["paradigm"].unique()):
         fractions = sorted(select(table, **base, suite=suite, paradigm=paradigm)["data_fraction"].unique())

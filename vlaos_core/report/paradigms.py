@@ -16,7 +16,7 @@ import pandas as pd
 
 from vlaos_core.experiment.profiles import Profile
 from vlaos_core.experiment.results import ResultStore, records_table
-from vlaos_core.report.findings import MAIN, select
+from vlaos_core.report.findings import MAIN, main_but, select
 from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
@@ -35,10 +35,10 @@ def choose_variants(table: pd.DataFrame, suite: str = "long") -> tuple[dict, str
     H planning set) by mean success over seeds and tasks on `suite`'s main runs, as the paper picks them from
     Table 2; ties go to L+V+IF, then to I-I. The choice is made on the same runs that later compare I and H
     with A, so those comparisons favour the chosen variants (the best of several noisy means). No runs of a role: the default (L+V+IF). -> (choice, what it rests on)."""
-    rows = select(table, suite=suite, **MAIN) if len(table) else table
+    rows = select(table, suite=suite, **MAIN)
     chosen, lines = dict(DEFAULT), []
     for role, paradigms in (("I", ("I-I", "I-E")), ("H", ("H",))):
-        candidates = select(rows, paradigm=paradigms) if len(rows) else rows
+        candidates = select(rows, paradigm=paradigms)
         if candidates.empty:
             lines.append(f"VLA-OS-{role}: no Table 2 runs on {suite}; using {' '.join(DEFAULT[role])}")
             continue
@@ -101,8 +101,7 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
 def generalization_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
     """Success per evaluation-perturbation set ("none", each factor, "all") and role, trained unperturbed; the
     paper's COLOSSEUM all-perturbation success (another benchmark than ours) beside our "all" rows."""
-    base = {k: v for k, v in MAIN.items() if k != "eval_perturbations"}
-    frame = _summary(select(table, suite=suite, **base), chosen, ["eval_perturbations"])
+    frame = _summary(select(table, suite=suite, **main_but("eval_perturbations")), chosen, ["eval_perturbations"])
     if frame.empty:
         raise ValueError(f"no runs on {suite!r} for the chosen variants {chosen}; run the notebook's specs first")
     order = ["none"] + sorted(set(frame["eval_perturbations"]) - {"none", "all"}) + ["all"]
@@ -138,8 +137,7 @@ def generalization_figure(frame: pd.DataFrame) -> plt.Figure:
 def pretraining_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
     """Success of I and H trained from scratch and after planning pretraining, with the paper's pretrained
     success (Table 3's last row: its gains are +5.8 for I, +5.6 for H)."""
-    base = {k: v for k, v in MAIN.items() if k != "planning_pretrain"}
-    frame = _summary(select(table, suite=suite, **base), chosen, ["planning_pretrain"])
+    frame = _summary(select(table, suite=suite, **main_but("planning_pretrain")), chosen, ["planning_pretrain"])
     frame = frame[frame["role"] != "A"].reset_index(drop=True)
     return frame.assign(paper_success_pct=[PAPER["table3"]["planning_pretrain"][r] if p else np.nan
                                            for p, r in zip(frame["planning_pretrain"], frame["role"])])

@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 from vlaos_core.data.dataset import DatasetConfig, select_demos
-from vlaos_core.report.findings import MAIN, select
+from vlaos_core.report.findings import main_but, select
 from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
 from vlaos_core.spec import SIZES
@@ -22,7 +22,7 @@ VARIANT = ["paradigm", "plans"]
 
 
 def _rows(table: pd.DataFrame, free: str, suite: str) -> pd.DataFrame:
-    rows = select(table, suite=suite, **{k: v for k, v in MAIN.items() if k != free})
+    rows = select(table, suite=suite, **main_but(free))
     if rows.empty:
         raise ValueError(f"no multitask runs on {suite!r} in the table; run the notebook's specs first")
     return rows
