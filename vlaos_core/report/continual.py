@@ -17,6 +17,7 @@ from vlaos_core.report.findings import MAIN, select, sequential
 from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.plots import variant_label
 from vlaos_core.report.stats import seed_interval
+from vlaos_core.report.viz import panels
 from vlaos_core.spec import plans_label
 
 METRICS = ("fwt", "nbt", "nbt_libero", "auc")
@@ -33,9 +34,9 @@ def continual_runs(table: pd.DataFrame) -> pd.DataFrame:
     return rows.drop_duplicates("config_hash")[VARIANT + ["seed", *METRICS]].reset_index(drop=True)
 
 
-def paper_row(paradigm: str, plans: str, method: str, replay: float = 0.0) -> dict:
-    """The paper's FWT / NBT / AUC for this variant (Table 5 or 6), or {} where it has none."""
-    if method != "Sequential":
+def paper_row(paradigm: str, plans: str, replay: float = 0.0) -> dict:
+    """The paper's FWT / NBT / AUC for this variant (Table 5 or 6), or {} where it has none (every ER row)."""
+    if replay:
         return {}
     if paradigm == "A":
         return PAPER["table5"]["A"]
@@ -55,7 +56,7 @@ def continual_table(table: pd.DataFrame) -> pd.DataFrame:
             mean, low, high = (float(x) for x in seed_interval(values[:, None], np.zeros((len(values), 1))))
             finite = np.isfinite(low)   # one seed: no interval (seed_interval's infinite bounds)
             row |= {metric: mean, f"{metric}_low": low if finite else np.nan, f"{metric}_high": high if finite else np.nan}
-        row |= {f"paper_{m}": v for m, v in paper_row(*key).items()}
+        row |= {f"paper_{m}": v for m, v in paper_row(row["paradigm"], row["plans"], row["replay"]).items()}
         out.append(row)
     return pd.DataFrame(out)
 
@@ -79,12 +80,8 @@ def matrices_figure(records) -> plt.Figure:
     """Per variant, the success matrix M[i, j] (task j after learning task i, at task i's best point; the
     seeds' mean): the diagonal is what each task learned, the columns below it what later tasks left."""
     matrices = _matrices(records)
-    cols = min(4, len(matrices))
-    rows = -(-len(matrices) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.8 * cols + 0.8, 2.9 * rows), squeeze=False)
-    for ax in axes.flat[len(matrices):]:
-        ax.axis("off")
-    for ax, (label, seeds) in zip(axes.flat, matrices.items()):
+    fig, axes = panels(len(matrices), 4, (2.8, 2.9), (0.8, 0.0))
+    for ax, (label, seeds) in zip(axes, matrices.items()):
         m = np.mean([continual_metrics(c)["matrix"] for c in seeds], axis=0)
         image = ax.imshow(np.ma.masked_invalid(m), vmin=0, vmax=1, cmap="viridis")
         for (i, j), value in np.ndenumerate(m):
@@ -97,7 +94,7 @@ def matrices_figure(records) -> plt.Figure:
         ax.set_title(f"{label} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''})", fontsize=9)
         ax.set_xlabel("evaluated on task j", fontsize=8)
         ax.set_ylabel("after learning task i", fontsize=8)
-    fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.8, label="success")
+    fig.colorbar(image, ax=axes, shrink=0.8, label="success")
     return fig
 
 

@@ -240,14 +240,21 @@ def language_block(text: str, width: int = 62) -> str:
     return "\n".join(paragraphs)
 
 
+def panels(n: int, max_cols: int, cell: tuple[float, float], pad: tuple[float, float] = (0.0, 0.0)):
+    """A figure of `n` panels in rows of at most `max_cols`, each `cell` inches (plus `pad` for the whole
+    figure), the unused cells of the last row left blank -> (figure, the n axes)."""
+    cols = min(max_cols, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(cell[0] * cols + pad[0], cell[1] * rows + pad[1]), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    return fig, list(axes.flat[:n])
+
+
 def perturbation_figure(task, sets: dict, seed: int = 0, image_size: int = 128) -> plt.Figure:
     """`task`'s first agentview frame (episode `seed`) under each perturbation set {label: {factor: strength}}."""
-    cols = min(8, len(sets))
-    rows = -(-len(sets) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(1.9 * cols, 2.1 * rows + 0.3), squeeze=False)
-    for ax in axes.flat[len(sets):]:
-        ax.axis("off")
-    for ax, (label, factors) in zip(axes.flat, sets.items()):
+    fig, axes = panels(len(sets), 8, (1.9, 2.1), (0.0, 0.3))
+    for ax, (label, factors) in zip(axes, sets.items()):
         ax.imshow(first_frame(task, EnvConfig(image_size=image_size, perturbations=factors), seed))
         ax.set_title(label.replace("_", " "), fontsize=8)
         ax.axis("off")
