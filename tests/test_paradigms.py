@@ -1,4 +1,5 @@
-"""The four paradigms: composition rules, gradient isolation, plan dependence, overfitting, save/load, configs."""
+"""The four paradigms: composition rules, gradient isolation, plan dependence, overfitting, save/load, configs,
+and the 3D action head (point tokens reach every paradigm's actions)."""
 import copy
 
 import numpy as np
@@ -8,6 +9,7 @@ import torch
 from vlaos_core.bench.model import VARIANTS
 from vlaos_core.data.dataset import NormStats
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
+from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder
 from vlaos_core.model.samples import inference_inputs, synthetic_batch
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import (
@@ -31,6 +33,7 @@ OTHER_VISUAL = "VISUAL OBJECT BBOXES: red cube <loc_50><loc_63> VISUAL EE FLOW: 
 TINY_VLM = dict(n_layers=2, d_model=32, n_heads=2, n_kv_heads=1, mlp_hidden=64, vit_dim=16, vit_layers=1,
                 vit_heads=2, conv_dim=16, patch=8)
 TEXTS = dict(instruction=INSTRUCTION, language=LANGUAGE, visual=VISUAL)
+POINTS = 32   # points per cloud of the 3D models
 
 
 @pytest.fixture(scope="module")
@@ -277,3 +280,49 @@ def test_config_round_trip_and_unknown_keys(tokenizer):
         build_vla(tiny_cfg("I-I", ("IF",)), tokenizer)
     with pytest.raises(ConfigError, match="n_layer"):
         build_vla(tiny_cfg("A", vlm={"n_layer": 2}), tokenizer)
+
+
+def test_point_tokens_are_one_per_centre_and_ignore_the_order_of_the_other_points():
+    torch.manual_seed(0)
+    encoder = PointEncoder(dim=16)
+    cloud = torch.rand(2, 64, 6)
+    tokens = encoder(cloud)
+    assert tokens.shape == (2, POINT_TOKENS, 16)
+    shuffled = torch.cat([cloud[:, :POINT_TOKENS], cloud[:, POINT_TOKENS:][:, torch.randperm(64 - POINT_TOKENS)]], 1)
+    assert torch.allclose(encoder(shuffled), tokens, atol=1e-6)     # groups are sets: max-pooled
+    moved = cloud.clone()
+    moved[:, -1, :3] += 0.05                                        # one point moves 5 cm
+    assert not torch.allclose(encoder(moved), tokens)
+    with pytest.raises(ValueError, match=r"expected \[B, N, 6\].*N >= 16"):
+        encoder(torch.rand(2, 8, 6))
+
+
+@pytest.mark.parametrize("paradigm,plans", [("A", ()), ("I-E", ("L",)), ("H", ("V",))])
+def test_every_paradigm_acts_on_the_points_and_trains_its_point_encoder(paradigm, plans, tokenizer, image_tokenizer):
+    model = tiny_model(tokenizer, image_tokenizer, paradigm, plans, point_cloud=POINTS)
+    batch = batch_for(model, tokenizer, size=2)
+    assert batch["points"].shape == (2, 1, POINTS, 6)
+    model(batch)["loss"].backward()
+    encoder = getattr(model, "point_encoder", None) or model.low.point_encoder
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in encoder.parameters())
+    assert "point_encoder" in param_counts(model)
+    model.eval()
+    obs = inference_inputs(batch)
+    plans_given = {"L": (batch["lang_ids"], batch["lang_mask"])} if paradigm == "I-E" else None
+    if paradigm == "H":
+        plans_given = {"V": (batch["visual_ids"], batch["visual_mask"])}
+    before = model.predict_chunk(obs, plans=plans_given) if plans_given else model.predict_chunk(obs)
+    moved = {**obs, "points": obs["points"] + torch.tensor([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])}
+    after = model.predict_chunk(moved, plans=plans_given) if plans_given else model.predict_chunk(moved)
+    assert not torch.allclose(before, after)
+    with pytest.raises(ValueError, match="without 'points'.*--point-cloud"):
+        model.predict_chunk({k: v for k, v in obs.items() if k != "points"}, plans=plans_given)
+
+
+def test_the_point_count_is_checked_and_left_out_of_rgb_configs():
+    with pytest.raises(ConfigError, match=r"point_cloud=5: expected 0 \(RGB only\) or a number of points >= 16"):
+        tiny_cfg("A", point_cloud=5).validate()
+    with pytest.raises(ConfigError, match="point_cloud=64: expected 0 for paradigm 'DP'"):
+        tiny_cfg("DP", point_cloud=64).validate()
+    assert "point_cloud" not in VLAConfig().to_dict()   # RGB configs keep the keys of earlier runs
+    assert VLAConfig.from_dict(VLAConfig(point_cloud=64).to_dict()).point_cloud == 64

@@ -60,7 +60,8 @@ def bench_variant(paradigm, plans, args, tokenizer, device) -> dict:
     torch.manual_seed(0)
     image_tokenizer = ImageTokenizer(ImageTokenizerConfig(image_size=args.image_size)).freeze()
     cfg = VLAConfig(paradigm=paradigm, plans=plans, size=args.size, image_size=args.image_size,
-                    n_views=2, n_hist=1, chunk=8, lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
+                    n_views=2, n_hist=1, chunk=8, point_cloud=args.point_cloud,
+                    lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
                     visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)))
     model = build_vla(cfg, tokenizer, image_tokenizer if "IF" in plans else None).to(device)
     counts = param_counts(model)
@@ -124,7 +125,7 @@ def print_table(report: dict):
               f"{100 * row['train_gflops'] / peak:>6.1f}%{row['infer_ms_per_chunk']:>10.1f}"
               f"{100 * row['planning_share']:>7.0f}%")
     print("heads/vlm: trainable parameters of each head (" + ", ".join(
-        f"{k}" for k in ["plan_" + v for v in PLAN_NAMES.values()] + ["action_head | lowlevel"]) +
+        f"{k}" for k in ["plan_" + v for v in PLAN_NAMES.values()] + ["action_head | lowlevel", "point_encoder"]) +
         ", those present) over the VLM's")
 
 
@@ -139,6 +140,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--infer-reps", type=int, default=3, help="timed predict_chunk calls per variant")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (the machine is shared)")
     parser.add_argument("--matmul-n", type=int, default=1024, help="side of the peak-throughput matmul")
+    parser.add_argument("--point-cloud", type=int, default=0, metavar="N",
+                        help="the 3D variants: every model also reads N points per observation (0: RGB only)")
     parser.add_argument("--variants", default="all",
                         help="comma list like A,I-E/L,H/L+V+IF (default: all 13)")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -155,6 +158,7 @@ def main(argv: list[str]) -> int:
     device = torch.device(args.device)
     tokenizer = sample_tokenizer()
     report = {"size": args.size, "batch_size": args.batch_size, "image_size": args.image_size,
+              "point_cloud": args.point_cloud,
               "machine": {"device": str(device), "threads": torch.get_num_threads(), "matmul_n": args.matmul_n,
                           "peak_gflops_fp32": peak_matmul_gflops(device, torch.float32, args.matmul_n),
                           "peak_gflops_bf16": peak_matmul_gflops(device, torch.bfloat16, args.matmul_n)},

@@ -473,7 +473,8 @@ def observation_batch(obs: dict, instructions: list[str], tokenizer, stats: Norm
     """Closed-loop observations -> the model inputs of a batch, normalised exactly as in training.
 
     obs: the evaluator's stacked observation dict, `{view}_rgb` uint8 [n, h, H, W, 3] (or [n, H, W, 3]),
-    `ee_states` [n, (h,) E], `gripper_states` [n, (h,) 2]; instructions: n task instructions.
+    `ee_states` [n, (h,) E], `gripper_states` [n, (h,) 2], and `point_cloud` [n, (h,) N, 6] when the env
+    observes one (it becomes the batch's `points`, as in training); instructions: n task instructions.
     """
     missing = [k for k in [f"{v}_rgb" for v in views] + ["ee_states", "gripper_states"] if k not in obs]
     if missing:
@@ -483,9 +484,13 @@ def observation_batch(obs: dict, instructions: list[str], tokenizer, stats: Norm
     if frames.ndim == 5:  # no history axis
         frames, proprio = frames[:, None], proprio[:, None]
     ids, mask = _tokenize(tokenizer, [prompt(i) for i in instructions], bos=True, eos=False)
-    return {
+    batch = {
         "images": torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 1, 2, 5, 3, 4))).float().div_(255),
         "proprio": torch.from_numpy(proprio.astype(np.float32)),
         "text_ids": torch.from_numpy(ids),
         "text_mask": torch.from_numpy(mask),
     }
+    if "point_cloud" in obs:
+        points = np.asarray(obs["point_cloud"], np.float32)
+        batch["points"] = torch.from_numpy(points[:, None] if points.ndim == 3 else points)
+    return batch

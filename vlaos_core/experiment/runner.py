@@ -75,7 +75,7 @@ from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import TIMED_CALLS, Policy, VLAConfig, time_chunk, vlm_config
+from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, Policy, VLAConfig, time_chunk, trunk_state, vlm_config
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
 from vlaos_core.spec import ConfigError, RunSpec
@@ -91,7 +91,7 @@ EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at", "device")
 SPEC_DATA_FIELDS = ("chunk", "n_hist", "image_size", "plans", "visual_plan_image", "tasks", "data_fraction", "seed",
-                    "views")
+                    "views", "point_cloud")
 POLICY_OPTIONS = ("execute",)
 H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's high level starts from
 PLANNING_PRETRAIN = {"demos_per_task": 5, "steps": None}   # stage 1 of planning pretraining (None: train_steps)
@@ -203,8 +203,8 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     tasks = _tasks(spec)   # before anything is written: an unknown suite fails here
     extra = spec.extra
     image_size = spec.image_size
-    eval_env = EnvConfig(image_size=image_size, perturbations=spec.perturbations)
     model_cfg = _model_config(spec)
+    eval_env = EnvConfig(image_size=image_size, perturbations=spec.perturbations, point_cloud=model_cfg.point_cloud)
     policy_options = _policy_options(spec)
     out_dir = root / profile.name / "runs" / spec.training_spec().config_hash()   # a perturbed spec: its twin's
     train_cfg = _train_config(spec, spec.train_steps, out_dir, progress, device)
@@ -212,7 +212,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
 
     start = time.perf_counter()
     data_path = demo_file(spec.suite, tasks, spec.demos_per_task, image_size, root / "data", progress,
-                          noise=extra.get("demo_noise", 0.0))
+                          noise=extra.get("demo_noise", 0.0), point_cloud=model_cfg.point_cloud)
     phases["data"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -288,14 +288,15 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
 
 
 def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True,
-              noise: float = 0.0) -> Path:
-    """The annotated demo file of these tasks (`noise`: DART noise, demos.record_demo): reused when it was
-    collected with these settings (demos.collect decides), collected again otherwise."""
+              noise: float = 0.0, point_cloud: int = 0) -> Path:
+    """The annotated demo file of these tasks (`noise`: DART noise, demos.record_demo; `point_cloud`: points
+    recorded per step for a 3D model): reused when it was collected with these settings (demos.collect
+    decides), collected again otherwise."""
 
-    suffix = f"-noise{noise:g}" if noise else ""
+    suffix = (f"-noise{noise:g}" if noise else "") + (f"-pc{point_cloud}" if point_cloud else "")
     path = Path(data_dir) / f"{suite}-{len(tasks)}x{demos_per_task}-{image_size}px{suffix}.hdf5"
-    settings = dict(seed=DEMO_SEED, config=EnvConfig(image_size=image_size), tasks=tasks, progress=progress,
-                    noise=noise)
+    settings = dict(seed=DEMO_SEED, config=EnvConfig(image_size=image_size, point_cloud=point_cloud), tasks=tasks,
+                    progress=progress, noise=noise)
     with file_lock(path):   # parallel workers (run_specs' jobs) collect a shared file once
         try:
             summary = collect(suite, demos_per_task, path, overwrite=False, **settings)
@@ -318,7 +319,8 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     finally:
         env.close()
     model, n_hist = run.model.eval(), run.model_cfg.n_hist
-    keys = [f"{view}_rgb" for view in run.data_cfg.views] + ["ee_states", "gripper_states"]
+    keys = [f"{view}_rgb" for view in run.data_cfg.views] + ["ee_states", "gripper_states"] + \
+        [key for key in ("point_cloud",) if key in obs]
     batch = observation_batch({k: np.stack([obs[k]] * n_hist)[None] for k in keys}, [task.instruction],
                               run.tokenizer, run.dataset.stats, run.data_cfg.views)
     device = next(model.parameters()).device
@@ -394,9 +396,8 @@ def load_trunk(model, state: dict) -> None:
     if model.cfg.paradigm == "H":
         model.from_integrated(state)
         return
-    trunk = {k: v for k, v in state.items() if not k.startswith("action_head.")}
-    missing, unexpected = model.load_state_dict(trunk, strict=False)
-    wrong = [k for k in missing if not k.startswith("action_head.")] + list(unexpected)
+    missing, unexpected = model.load_state_dict(trunk_state(state), strict=False)
+    wrong = [k for k in missing if not k.startswith(ACTION_PARTS)] + list(unexpected)
     if wrong:
         raise ConfigError(f"the pretrained planning parts do not match {model.cfg.paradigm} with plans "
                           f"{model.cfg.plans}: {wrong[:5]}")

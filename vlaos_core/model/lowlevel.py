@@ -10,7 +10,8 @@ Encoder tokens, all mutually visible:
     plan (6 channels) when "V" is planned, other views get black plan channels;
   - the goal image (image foresight, "IF") through a second CNN (3 channels);
   - the language plan ("L") as frozen text features (the high-level decoder's token embeddings: the stand-in
-    for the paper's frozen Qwen sentence features), projected to the head width.
+    for the paper's frozen Qwen sentence features), projected to the head width;
+  - with `point_cloud`, the newest point cloud's tokens (point_encoder.py), as the 3D action head of A and I.
 Decoder: the standard `ActionHead` ([time][proprio][actions], block-causal), whose layers attend to
 [VLM kv of their layer ; the encoder's output].
 """
@@ -22,6 +23,7 @@ import torch.nn as nn
 from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.blocks import HeadBlock, split_heads
+from vlaos_core.model.point_encoder import PointEncoder
 
 
 @dataclass
@@ -41,6 +43,7 @@ class LowLevelConfig:
     plans: tuple = ()              # subset of ("L", "V", "IF"): which plan inputs the encoder takes
     grid: int = 4                  # CNN tokens per image side (grid * grid tokens per image)
     max_text_len: int = 256
+    point_cloud: bool = False      # the encoder also takes point-cloud tokens
 
     @property
     def n_encoder(self) -> int:
@@ -76,6 +79,7 @@ class LowLevelPolicy(nn.Module):
         if "L" in cfg.plans:
             self.text_proj = nn.Linear(text_dim, cfg.dim)
             self.text_position = nn.Parameter(torch.zeros(1, cfg.max_text_len, cfg.dim))
+        self.point_encoder = PointEncoder(cfg.dim) if cfg.point_cloud else None
         self.encoder = nn.ModuleList(HeadBlock(cfg.dim, cfg.n_heads, [vlm_kv_dim], dropout=cfg.dropout)
                                      for _ in range(cfg.n_encoder))
         self.encoder_norm = nn.LayerNorm(cfg.dim)
@@ -91,7 +95,7 @@ class LowLevelPolicy(nn.Module):
         return value
 
     def encode(self, images_now, vlm_contexts, visual_plan_image=None, goal_image=None, text_features=None,
-               text_mask=None):
+               text_mask=None, points=None):
         """images_now [B, V, 3, H, W] -> encoder output as one context (k, v, mask) for the decoder."""
         b, n_views = images_now.shape[:2]
         views = list(images_now.unbind(1))
@@ -103,6 +107,8 @@ class LowLevelPolicy(nn.Module):
         tokens = [tokens.transpose(0, 1).reshape(b, -1, self.cfg.dim)]
         if "IF" in self.cfg.plans:
             tokens.append(self.goal_cnn(self._check("goal_image", goal_image)))
+        if self.point_encoder is not None:
+            tokens.append(self.point_encoder(self._check("points", points)))
         masks = [torch.ones(b, sum(t.shape[1] for t in tokens), dtype=torch.bool, device=images_now.device)]
         if "L" in self.cfg.plans:
             text = self._check("text_features", text_features)[:, :self.cfg.max_text_len]

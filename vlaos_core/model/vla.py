@@ -32,6 +32,7 @@ from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
+from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder, newest_cloud
 from vlaos_core.sim.env import ACTION_SCALE
 from vlaos_core.spec import ACTION_LOSSES, PARADIGMS, PLANS, SIZES, ConfigError, parse_plans
 
@@ -48,6 +49,7 @@ class VLAConfig:
     n_hist: int = 1
     n_views: int = 2
     image_size: int = 64
+    point_cloud: int = 0             # points [N, 6] (xyz + rgb) of each observation the model reads; 0: RGB only
     action_dim: int = KIT_ACTION_DIM     # the data's (DemoDataset.action_dim): train/build.py fills it in
     proprio_dim: int = KIT_PROPRIO_DIM   # the data's (DemoDataset.proprio_dim), likewise
     loc_grid: int = 16               # P: <loc_i> bins per image side
@@ -94,6 +96,12 @@ class VLAConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 fail(name, value, "an integer >= 1")
+        if isinstance(self.point_cloud, bool) or not isinstance(self.point_cloud, int) or \
+                not (self.point_cloud == 0 or self.point_cloud >= POINT_TOKENS):
+            fail("point_cloud", self.point_cloud, f"0 (RGB only) or a number of points >= {POINT_TOKENS} "
+                 "(the point encoder's tokens)")
+        if self.point_cloud and self.paradigm == "DP":
+            fail("point_cloud", self.point_cloud, "0 for paradigm 'DP' (the Diffusion Policy baseline is RGB only)")
         if self.image_size % self.loc_grid:
             fail("image_size", self.image_size, f"a multiple of loc_grid={self.loc_grid} (the loc-token bins)")
         if self.head_dim % self.head_heads:
@@ -115,6 +123,8 @@ class VLAConfig:
     def to_dict(self) -> dict:
         out = asdict(self)
         out["plans"] = list(self.plans)
+        if not self.point_cloud:   # added later: absent means 0, so the configs of earlier runs match
+            del out["point_cloud"]
         return out
 
     @classmethod
@@ -221,6 +231,14 @@ def ground_truth_plans(batch, plans) -> dict:
     return out
 
 
+ACTION_PARTS = ("action_head.", "point_encoder.")   # state_dict prefixes of an integrated model's action side
+
+
+def trunk_state(state: dict) -> dict:
+    """An integrated model's state_dict without its action side: the VLM and planning heads (PlannerVLM's)."""
+    return {k: v for k, v in state.items() if not k.startswith(ACTION_PARTS)}
+
+
 def _now(device) -> float:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -238,14 +256,20 @@ class IntegratedVLA(PlannerVLM):
                                     n_hist=cfg.n_hist, loss=cfg.action_loss, flow_steps=cfg.flow_steps,
                                     dropout=cfg.dropout)
         self.action_head = ActionHead(head_cfg, context_dims)
+        # The 3D input: the action head attends to the point tokens beside the VLM's keys and values.
+        self.point_encoder = PointEncoder(cfg.head_dim) if cfg.point_cloud else None
         self.last_timing = {}
+
+    def point_tokens(self, batch):
+        """[B, G, head_dim] tokens of the newest point cloud, or None for an RGB-only model."""
+        return self.point_encoder(newest_cloud(batch, self.cfg.point_cloud)) if self.point_encoder else None
 
     def forward(self, batch) -> dict:
         contexts = self.encode(batch)
         plan_losses, plan_sources = self.plan_losses(contexts, ground_truth_plans(batch, self.cfg.plans))
         action_contexts = _merge_contexts([contexts] + plan_sources) if self.cfg.explicit else contexts
         action_loss = self.action_head.loss(action_contexts, batch["proprio"], batch["actions"],
-                                            batch["action_is_pad"])
+                                            batch["action_is_pad"], self.point_tokens(batch))
         return _combine(self.cfg, plan_losses, action_loss)
 
     @torch.no_grad()
@@ -264,7 +288,7 @@ class IntegratedVLA(PlannerVLM):
                 plans = self.generate_plans(contexts, stop_at_eos)
             action_contexts = _merge_contexts([contexts] + self.plan_contexts(contexts, plans))
         planning_done = _now(device)
-        actions = self.action_head.sample(action_contexts, batch["proprio"])
+        actions = self.action_head.sample(action_contexts, batch["proprio"], self.point_tokens(batch))
         self.last_timing = _timing(start, backbone_done, planning_done, _now(device))
         self.last_plans = plans
         return actions
@@ -282,7 +306,7 @@ class HierarchicalVLA(nn.Module):
                                  chunk=cfg.chunk, action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim,
                                  n_hist=cfg.n_hist, n_views=cfg.n_views, loss=cfg.action_loss,
                                  flow_steps=cfg.flow_steps, dropout=cfg.dropout, image_size=cfg.image_size,
-                                 plans=cfg.plans)
+                                 plans=cfg.plans, point_cloud=bool(cfg.point_cloud))
         self.low = LowLevelPolicy(low_cfg, vlm_kv_dim=vlm.kv_dim, text_dim=vlm.cfg.d_model)
         self.last_timing = {}
 
@@ -293,7 +317,7 @@ class HierarchicalVLA(nn.Module):
     @torch.no_grad()
     def from_integrated(self, state: dict) -> "HierarchicalVLA":
         """Initialise the high-level model from a trained integrated model's state_dict (paper, appendix C)."""
-        trunk = {k: v for k, v in state.items() if not k.startswith("action_head.")}
+        trunk = trunk_state(state)
         expected = set(self.high.state_dict())
         missing, unexpected = sorted(expected - set(trunk)), sorted(set(trunk) - expected)
         if missing or unexpected:
@@ -303,9 +327,11 @@ class HierarchicalVLA(nn.Module):
         self.high.load_state_dict(trunk)
         return self
 
-    def _low_inputs(self, contexts, plans) -> dict:
-        """Everything the low level sees, detached from the high level."""
+    def _low_inputs(self, batch, contexts, plans) -> dict:
+        """Everything the low level sees besides the current images and proprio, detached from the high level."""
         inputs = {"vlm_contexts": [[(k.detach(), v.detach(), m) for k, v, m in layer] for layer in contexts]}
+        if self.cfg.point_cloud:
+            inputs["points"] = newest_cloud(batch, self.cfg.point_cloud)
         if "L" in plans:
             ids, mask = plans["L"]
             inputs["text_features"] = self.text_features(ids)
@@ -324,7 +350,7 @@ class HierarchicalVLA(nn.Module):
             plans["V"] = batch["visual_plan_image"] if "visual_plan_image" in batch else \
                 self.draw_visual_plans(*plans["V"], contexts[0][0][0].device)
         action_loss = self.low.loss(batch["images"][:, -1], batch["proprio"], batch["actions"],
-                                    batch["action_is_pad"], **self._low_inputs(contexts, plans))
+                                    batch["action_is_pad"], **self._low_inputs(batch, contexts, plans))
         return _combine(self.cfg, plan_losses, action_loss)
 
     @torch.no_grad()
@@ -343,7 +369,7 @@ class HierarchicalVLA(nn.Module):
         if "V" in plans:
             plans["V"] = self.draw_visual_plans(*plans["V"], device)
         planning_done = _now(device)
-        actions = self.low.sample(batch["images"][:, -1], batch["proprio"], **self._low_inputs(contexts, plans))
+        actions = self.low.sample(batch["images"][:, -1], batch["proprio"], **self._low_inputs(batch, contexts, plans))
         self.last_timing = _timing(start, backbone_done, planning_done, _now(device))
         return actions
 
@@ -420,6 +446,9 @@ def param_counts(model: nn.Module) -> dict:
     parts.update({f"plan_{PLAN_NAMES[plan]}": head for plan, head in trunk.heads.items()})
     parts["action_head" if isinstance(model, IntegratedVLA) else "lowlevel"] = (
         model.action_head if isinstance(model, IntegratedVLA) else model.low)
+    point_encoder = getattr(model, "point_encoder", None) or getattr(getattr(model, "low", None), "point_encoder", None)
+    if point_encoder is not None:   # H's lives in its low level: counted there and shown on its own
+        parts["point_encoder"] = point_encoder
     counts = {name: sum(p.numel() for p in part.parameters() if p.requires_grad) for name, part in parts.items()}
     counts["frozen"] = sum(p.numel() for p in model.parameters() if not p.requires_grad)
     counts["total"] = sum(p.numel() for p in model.parameters() if p.requires_grad)
@@ -511,7 +540,8 @@ class Policy:
         self.history.append(obs)
         if not self.queue:
             window = [self.history[0]] * (self.history.maxlen - len(self.history)) + list(self.history)
-            keys = [f"{v}_rgb" for v in self.views] + ["ee_states", "gripper_states"]
+            keys = [f"{v}_rgb" for v in self.views] + ["ee_states", "gripper_states"] + \
+                (["point_cloud"] if self.model.cfg.point_cloud else [])
             stacked = {k: np.stack([np.asarray(o[k]) for o in window])[None] for k in keys}
             self.queue.extend(self(stacked, [instruction])[0])
         return self.queue.popleft()

@@ -431,7 +431,12 @@ class TabletopEnv(dm_env.Environment):
             return np.linalg.norm(offset) < scene.PLATE_RADIUS - 0.01 and pos[2] < scene.PLATE_TOP + 0.05
         if kind == "basket":
             return np.all(np.abs(offset) < scene.BASKET_HALF - 0.01) and pos[2] < scene.BASKET_WALL_HEIGHT
-        raise ValueError(f"{container!r} is a {kind}, not a container (bowl, plate, basket)")
+        if kind in scene.STAND_TOPS:   # resting on the top, not on the table beside it
+            top = scene.STAND_TOPS[kind]
+            return np.all(np.abs(offset) < scene.STAND_HALF - 0.005) and top < pos[2] < top + 0.05
+        if kind == "holder":
+            return np.linalg.norm(offset) < scene.HOLDER_RADIUS - 0.02 and pos[2] < scene.HOLDER_HEIGHT + 0.01
+        raise ValueError(f"{container!r} is a {kind}, not a container {scene.CONTAINER_KINDS}")
 
     # ------------------------------------------------------------------ privileged state
     def object_pos(self, name: str) -> np.ndarray:

@@ -153,8 +153,11 @@ class ScriptedExpert:
             # TCP height that puts the object's bottom 8 mm above the surface it goes on.
             offset = env.object_pos(name)[2] - self._ee_pose()[2]
             return spot()[2] + env.prop_half_height(name) + 0.008 - offset
-        carry = lambda: np.array([*spot()[:2], Z_TRAVEL, yaw])
-        lower = lambda: np.array([*spot()[:2], release_z(), yaw])
+        # Into the narrow holder, aim the object rather than the TCP: a cube can sit a few mm off centre in the grip.
+        aim = (lambda: spot()[:2] - (env.object_pos(name)[:2] - self._ee_pose()[:2])) \
+            if sub.target and env.kind(sub.target) == "holder" else lambda: spot()[:2]
+        carry = lambda: np.array([*aim(), Z_TRAVEL, yaw])
+        lower = lambda: np.array([*aim(), release_z(), yaw])
         self._release_pose = None
 
         def release():
@@ -178,9 +181,10 @@ class ScriptedExpert:
             drawer_front = interior[1] - scene.DRAWER_INNER_HALF[1]
             return np.array([interior[0], (drawer_front + cabinet_front) / 2, interior[2]])
         centre = env.object_pos(sub.target)
-        floor = {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008}[env.kind(sub.target)]
+        floor = {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008, "holder": 0.008, **scene.STAND_TOPS}[
+            env.kind(sub.target)]
         # In a basket or on a plate, pick the free spot farthest from objects already there.
-        reach = {"bowl": 0.0, "plate": 0.025, "basket": 0.04}[env.kind(sub.target)]
+        reach = {"plate": 0.025, "basket": 0.04}.get(env.kind(sub.target), 0.0)
         others = [env.object_pos(n)[:2] for n in env._graspable if n != sub.obj]
         candidates = [centre[:2] + np.array(o) for o in
                       ((0, 0), (reach, reach), (-reach, reach), (reach, -reach), (-reach, -reach))]

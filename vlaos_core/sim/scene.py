@@ -17,6 +17,12 @@ BOWL_RADIUS, BOWL_WALL_HEIGHT = 0.062, 0.044
 PLATE_RADIUS, PLATE_TOP = 0.07, 0.01
 BASKET_HALF, BASKET_WALL_HEIGHT = 0.08, 0.064
 ZONE_RADIUS = 0.05
+# The 3d suite's receivers, whose success depends on height: two square stands of different heights, and a
+# holder (a narrow, deep cup) that takes an object only straight down through its 7.2 cm opening,
+# 1.5 cm wider than a cube's diagonal.
+STAND_HALF = 0.04                               # half width of a stand's square top
+STAND_TOPS = {"low_stand": 0.04, "high_stand": 0.09}
+HOLDER_RADIUS, HOLDER_HEIGHT = 0.044, 0.05      # outer radius (walls 8 mm thick), rim height
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -29,7 +35,7 @@ DRAWER_TRAVEL = 0.13                     # slide range: 0 closed .. DRAWER_TRAVE
 HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer front
 
 GRASPABLE_KINDS = ("cube", "can")
-CONTAINER_KINDS = ("bowl", "plate", "basket")
+CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder")
 KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone")
 
 COLORS = {
@@ -56,6 +62,9 @@ def prop_geometry(kind: str) -> PropGeometry:
         "plate": PropGeometry("plate", 0.0, PLATE_RADIUS),
         "basket": PropGeometry("basket", 0.0, BASKET_HALF * 1.3),
         "zone": PropGeometry("zone", 0.0, ZONE_RADIUS),
+        "low_stand": PropGeometry("low_stand", 0.0, STAND_HALF * 1.42),
+        "high_stand": PropGeometry("high_stand", 0.0, STAND_HALF * 1.42),
+        "holder": PropGeometry("holder", 0.0, HOLDER_RADIUS + 0.004),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
     }[kind]
 
@@ -130,17 +139,13 @@ def _add_fixed_prop(root, name, kind, color):
     body = root.worldbody.add("body", name=name, mocap=True)
     rgba = _rgba(color)
     if kind == "bowl":
-        body.add("geom", name=f"{name}:bottom", type="cylinder", size=[BOWL_RADIUS, 0.004],
-                 pos=[0, 0, 0.004], rgba=rgba)
-        # Ten boxes collide (no gap a cube could pass) but are hidden; one tube mesh is drawn (see _add_mesh).
-        n_segments = 10
-        for i in range(n_segments):
-            angle = 2 * np.pi * i / n_segments
-            body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, 0.0205, BOWL_WALL_HEIGHT / 2],
-                     pos=[BOWL_RADIUS * np.cos(angle), BOWL_RADIUS * np.sin(angle), BOWL_WALL_HEIGHT / 2],
-                     euler=[0, 0, angle], rgba=rgba, group=3)
-        _add_mesh(body, f"{name}:wall", "bowl_wall",
-                  tube_mesh(BOWL_RADIUS - 0.004, BOWL_RADIUS + 0.004, BOWL_WALL_HEIGHT), rgba)
+        _add_cup(body, name, "bowl_wall", BOWL_RADIUS, BOWL_WALL_HEIGHT, 0.0205, rgba)
+    elif kind == "holder":
+        _add_cup(body, name, "holder_wall", HOLDER_RADIUS - 0.004, HOLDER_HEIGHT, 0.0145, rgba)
+    elif kind in STAND_TOPS:
+        top = STAND_TOPS[kind]
+        body.add("geom", name=f"{name}:block", type="box", size=[STAND_HALF, STAND_HALF, top / 2], pos=[0, 0, top / 2],
+                 rgba=rgba)
     elif kind == "plate":
         body.add("geom", name=f"{name}:top", type="cylinder", size=[PLATE_RADIUS, PLATE_TOP / 2],
                  pos=[0, 0, PLATE_TOP / 2], rgba=rgba)
@@ -158,6 +163,19 @@ def _add_fixed_prop(root, name, kind, color):
         _add_cabinet_geoms(body, name, rgba)
     else:
         raise ValueError(f"unknown prop kind {kind!r}; expected one of {KINDS}")
+
+
+def _add_cup(body, name: str, mesh_name: str, radius: float, height: float, segment_half: float, rgba):
+    """A bottom disc and a wall of 8 mm centred on `radius`. Ten boxes (half width `segment_half` along the
+    wall, enough to overlap: no gap a cube could pass) collide but are hidden; one tube mesh is drawn."""
+    body.add("geom", name=f"{name}:bottom", type="cylinder", size=[radius, 0.004], pos=[0, 0, 0.004], rgba=rgba)
+    n_segments = 10
+    for i in range(n_segments):
+        angle = 2 * np.pi * i / n_segments
+        body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, segment_half, height / 2],
+                 pos=[radius * np.cos(angle), radius * np.sin(angle), height / 2],
+                 euler=[0, 0, angle], rgba=rgba, group=3)
+    _add_mesh(body, f"{name}:wall", mesh_name, tube_mesh(radius - 0.004, radius + 0.004, height), rgba)
 
 
 def _add_mesh(body, geom_name: str, mesh_name: str, mesh: tuple[list, list], rgba):

@@ -1,6 +1,7 @@
 """Tasks are data: an instruction, a layout (which props, where, how much they vary at reset), a canonical
 plan of subtasks, and per-primitive success predicates. Five suites mirror LIBERO's: spatial, object, goal,
-long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long).
+long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). A sixth, 3d (10 tasks), is the
+COLOSSEUM stand-in: its success depends on height and depth (stacks, stands, a holder, near / far bowls).
 
 Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
 """
@@ -65,8 +66,13 @@ class Task:
         return asdict(self)
 
 
+def _on(target: str) -> bool:
+    """Whether an object goes "on" the target (a plate, a stand) rather than "in" it."""
+    return target.startswith("plate") or " plate" in target or "stand" in target
+
+
 def describe(primitive: str, obj: str, target: str) -> str:
-    preposition = "on" if target.startswith("plate") or " plate" in target else "in"
+    preposition = "on" if _on(target) else "in"
     return {
         "pick_place": f"pick up the {obj} and place it {preposition} the {target}",
         "stack": f"stack the {obj} on the {target}",
@@ -79,7 +85,7 @@ def describe(primitive: str, obj: str, target: str) -> str:
 
 def short_name(s: Subtask) -> str:
     """Compact slug part of a subtask, e.g. put_red_cube_in_bowl, open_drawer."""
-    preposition = "on" if "plate" in s.target else "in"
+    preposition = "on" if "plate" in s.target or _on(s.target) else "in"
     return slugify({"pick_place": f"put {s.obj} {preposition} {s.target}", "stack": f"stack {s.obj} on {s.target}",
                     "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
                     "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer"}[s.primitive])
@@ -277,8 +283,38 @@ def _pretrain_suite() -> list[Task]:
     return tasks
 
 
+# ---------------------------------------------------------------- 3d: success depends on height and depth
+def _3d_suite() -> list[Task]:
+    def stands(low_xy, high_xy):   # the same colour: only their height tells them apart
+        return [fixed("low_stand", low_xy, "gray", 0.015, name="low stand"),
+                fixed("high_stand", high_xy, "gray", 0.015, name="high stand")]
+
+    def bowls(far_xy, near_xy):    # one behind the other as the agentview camera looks: only depth differs
+        return [fixed("bowl", far_xy, "white", 0.012, name="far bowl"),
+                fixed("bowl", near_xy, "white", 0.012, name="near bowl")]
+    stack = lambda top, bottom: Subtask("stack", top, bottom)
+    specs = [
+        ([stack("red cube", "blue cube"), stack("green cube", "red cube")],
+         [cube("red", (-0.14, -0.07)), cube("blue", (0.0, 0.1)), cube("green", (0.14, -0.07))]),
+        ([stack("red cube", "white can")],
+         [cube("red", (-0.13, -0.07)), can("white", (0.06, 0.1)), cube("blue", (0.14, -0.08))]),
+        ([pick("red cube", "high stand")], stands((-0.11, 0.12), (0.11, 0.12)) + [cube("red", (0.0, -0.08))]),
+        ([pick("red cube", "low stand")], stands((0.11, 0.12), (-0.11, 0.12)) + [cube("red", (0.0, -0.08))]),
+        ([pick("blue can", "high stand")],
+         stands((0.12, 0.0), (-0.1, 0.13)) + [can("blue", (0.1, -0.13)), cube("yellow", (-0.14, -0.08))]),
+        ([pick("white can", "holder")], [fixed("holder", (0.08, 0.11), "gray"), can("white", (-0.1, -0.07))]),
+        ([pick("red cube", "holder")],
+         [fixed("holder", (-0.08, 0.11), "white"), cube("red", (0.12, -0.07)), cube("green", (-0.14, -0.09))]),
+        ([pick("red cube", "high stand"), pick("blue cube", "low stand")],
+         stands((0.12, 0.12), (-0.12, 0.12)) + [cube("red", (-0.12, -0.08)), cube("blue", (0.12, -0.08))]),
+        ([pick("red cube", "far bowl")], bowls((0.03, 0.17), (0.03, -0.02)) + [cube("red", (-0.15, -0.07))]),
+        ([pick("red cube", "near bowl")], bowls((-0.03, 0.17), (-0.03, -0.02)) + [cube("red", (0.15, -0.07))]),
+    ]
+    return [make_task("3d", plan, props) for plan, props in specs]
+
+
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
-                   "long": _long_suite, "pretrain": _pretrain_suite}
+                   "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite}
 _SUITES: dict[str, list[Task]] = {}
 
 

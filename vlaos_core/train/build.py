@@ -53,8 +53,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     """The model and dataset of one training run on demo file(s) `data` (what `python -m vlaos_core train`
     and `experiment.run_spec` both train).
 
-    The model config is the authority on chunk, n_hist, image_size and plans (copied into the dataset
-    config); the dataset config on views (n_views) and which demos; the demo files on action_dim and
+    The model config is the authority on chunk, n_hist, image_size, plans and point_cloud (copied into the
+    dataset config; a 3D model's demo files must hold clouds of its point count); the dataset config on views (n_views) and which demos; the demo files on action_dim and
     proprio_dim (a LIBERO file's 7-D actions train a 7-D head); the annotations on the loc grid. Plan
     budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
     the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF
@@ -70,11 +70,15 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     texts, loc_grid = text_corpus(data, data_cfg.validate())
     model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
     data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
-                       plans=model_cfg.plans,
+                       plans=model_cfg.plans, point_cloud=bool(model_cfg.point_cloud),
                        visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans).validate()
     out_dir = Path(out_dir)
     tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)
     dataset = DemoDataset(data, data_cfg, tokenizer)
+    if model_cfg.point_cloud and dataset.points.shape[1] != model_cfg.point_cloud:
+        raise ConfigError(f"the demos' point clouds have {dataset.points.shape[1]} points; the model reads "
+                          f"VLAConfig.point_cloud={model_cfg.point_cloud}: expected demos collected with "
+                          f"--point-cloud {model_cfg.point_cloud}")
     budgets = {}
     for name, given in (("lang", lang_max_len), ("visual", visual_max_len)):
         labels = getattr(dataset, f"{name}_ids", None)

@@ -186,13 +186,15 @@ class EMA:
 
 
 def as_plain(obj):
-    """A config (dataclass, object with to_dict, dict, or None) as JSON-plain data (tuples become lists)."""
+    """A config (object with to_dict, dataclass, dict, or None) as JSON-plain data (tuples become lists). A
+    class's own to_dict comes first: it may leave out a field at its default (VLAConfig.point_cloud), so that
+    the signatures of runs from before the field was added still match."""
     if obj is None:
         return None
-    if is_dataclass(obj):
-        obj = asdict(obj)
-    elif hasattr(obj, "to_dict"):
+    if hasattr(obj, "to_dict"):
         obj = obj.to_dict()
+    elif is_dataclass(obj):
+        obj = asdict(obj)
     return json.loads(json.dumps(obj, default=str))
 
 

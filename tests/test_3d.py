@@ -1,0 +1,94 @@
+"""The `3d` suite and 3D models end to end: success depends on height and depth (a cube on the low stand is not
+on the high one, a cube beside the holder is not in it), the expert solves every task, a 3D model trains and
+is evaluated closed loop, and a demo file without point clouds is refused by name."""
+import numpy as np
+import pytest
+import torch
+
+from vlaos_core.data.collect import collect
+from vlaos_core.data.dataset import DatasetConfig, DatasetError
+from vlaos_core.experiment.profiles import get_profile
+from vlaos_core.experiment.runner import run_specs
+from vlaos_core.model.vla import VLAConfig
+from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, make_env, scene
+from vlaos_core.train.build import build_run
+
+POINTS = 32
+TINY_VLM = dict(n_layers=2, d_model=32, n_heads=2, n_kv_heads=1, mlp_hidden=64, vit_dim=16, vit_layers=1,
+                vit_heads=2, conv_dim=16, patch=8)
+
+
+def _set_object(env, name, xyz):
+    adr = env._qpos_adr[name]
+    env.data.qpos[adr:adr + 3] = xyz
+    env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
+
+
+def test_the_3d_suite_has_ten_tasks_the_expert_solves():
+    tasks = get_suite("3d")
+    assert len(tasks) == 10 and len({t.name for t in tasks}) == 10
+    for task in tasks:
+        env = make_env(task, EnvConfig(image_size=32))
+        env.render_observations = False
+        expert = ScriptedExpert(env)
+        ts = env.reset(seed=1)
+        expert.reset()
+        while not ts.last():
+            ts = env.step(expert.act())
+        assert env.success(), task.name
+        env.close()
+
+
+def test_only_the_height_tells_the_stands_apart_and_only_the_inside_counts_for_the_holder():
+    env = make_env("3d/put_red_cube_on_high_stand", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    for stand, other in (("high stand", "low stand"), ("low stand", "high stand")):
+        top = scene.STAND_TOPS[env.kind(stand)]
+        _set_object(env, "red cube", [*env.object_pos(stand)[:2], top + scene.CUBE_HALF])
+        env.set_state(env.get_state())
+        cube = env.object_pos("red cube")
+        assert env.inside_container(cube, stand) and not env.inside_container(cube, other)
+    low = env.object_pos("low stand")      # beside the stand, on the table: not on it
+    assert not env.inside_container(np.array([*low[:2], scene.CUBE_HALF]), "low stand")
+
+    env = make_env("3d/put_red_cube_in_holder", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    holder = env.object_pos("holder")
+    assert env.inside_container(np.array([*holder[:2], 0.028]), "holder")                 # resting inside
+    assert not env.inside_container(np.array([*holder[:2], scene.HOLDER_HEIGHT + 0.02]), "holder")   # on the rim
+    assert not env.inside_container(np.array([holder[0] + 0.07, holder[1], 0.02]), "holder")        # beside it
+
+
+def test_the_near_and_far_bowls_differ_only_in_depth_from_the_camera():
+    env = make_env("3d/put_red_cube_in_far_bowl", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    far, near = env.object_pos("far bowl"), env.object_pos("near bowl")
+    assert far[1] - near[1] > 0.15 and abs(far[0] - near[0]) < 0.03     # one behind the other along +y
+    assert env.task.prop("far bowl").color == env.task.prop("near bowl").color
+
+
+@pytest.fixture(scope="module")
+def rgb_demos(tmp_path_factory):
+    path = tmp_path_factory.mktemp("demos") / "rgb.hdf5"
+    collect("3d", 1, path, config=EnvConfig(image_size=32), progress=False, tasks=get_suite("3d")[:1])
+    return path
+
+
+def test_a_demo_file_without_clouds_is_refused_by_name_for_a_3d_model(rgb_demos, tmp_path):
+    with pytest.raises(DatasetError, match="no obs/point_cloud"):
+        build_run(str(rgb_demos), VLAConfig(image_size=32, point_cloud=POINTS, vlm=TINY_VLM), DatasetConfig(),
+                  tmp_path / "run")
+
+
+def test_a_3d_action_only_model_trains_and_is_evaluated_closed_loop_on_the_3d_suite(tmp_path):
+    """A-S with the 3D head at smoke: the demos carry clouds, training reads them, the evaluator's env makes them."""
+    torch.set_num_threads(1)
+    profile = get_profile("smoke")
+    spec = profile.spec("3d", "A", (), train_steps=2, batch_size=4, demos_per_task=1, episodes_per_task=1,
+                        tasks_per_suite=1, eval_max_steps=5, image_size=32, extra={"model": {"point_cloud": POINTS}})
+    (record,), _ = run_specs([spec], profile, root=tmp_path, progress=False)
+    resolved = record.resolved_config
+    assert resolved["model"]["point_cloud"] == POINTS and resolved["env"]["point_cloud"] == POINTS
+    assert resolved["data"]["point_cloud"] is True and resolved["demos"]["file"].endswith(f"-pc{POINTS}.hdf5")
+    assert record.tasks[0].task == get_suite("3d")[0].name and record.tasks[0].episodes == 1
+    assert record.steps_trained == 2 and record.latency_ms > 0
