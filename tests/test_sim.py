@@ -172,7 +172,7 @@ def test_projection_lands_on_the_object_in_segmentation():
 
 
 INVISIBLE = ("mass", "friction")                 # change the physics only
-PHYSICAL = INVISIBLE + ("manipulated_size", "distractors")   # the ones allowed to change the physics
+PHYSICAL = INVISIBLE + ("manipulated_size", "receiver_size", "distractors")   # the ones allowed to change the physics
 
 
 def scene_signature(env, seed, factor):
@@ -209,6 +209,14 @@ def test_each_perturbation_changes_what_it_names_and_nothing_else(factor):
     if factor in INVISIBLE:   # mass and friction leave every pixel alone (their parameters change: test above)
         views = [e.reset(seed=7).observation[f"{cam}_rgb"] for e in (plain, perturbed) for cam in CAMERAS]
         np.testing.assert_array_equal(views[:2], views[2:])
+        return
+    if factor == "receiver_size":   # the fixed props' geometry (a gripper in motion may not touch them)
+        for env in (plain, perturbed):
+            env.reset(seed=7)
+        sizes = lambda env, names: np.concatenate([env.model.geom_size[env._prop_geoms[n]].ravel() for n in names])
+        receivers = [n for n in plain.object_names if n not in plain._graspable]
+        assert not np.array_equal(sizes(plain, receivers), sizes(perturbed, receivers))
+        np.testing.assert_array_equal(sizes(plain, plain._graspable), sizes(perturbed, perturbed._graspable))
         return
     same_physics = np.array_equal(physics_trace(plain, 7), physics_trace(perturbed, 7))
     assert same_physics == (factor not in PHYSICAL), f"{factor}: physics {'unchanged' if same_physics else 'changed'}"

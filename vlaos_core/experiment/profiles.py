@@ -11,6 +11,10 @@
 - full: the paper's grid (all seven planning sets, four data fractions, four model sizes), three seeds and
   50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
 
+On a 3D suite (`3d`) every VLA (not DP, which is RGB only) also reads a point cloud of `point_cloud` points
+per observation, as the paper's models do on COLOSSEUM: smoke 32, quick 128, full 512 (a 512-point cloud of
+both 64 px cameras costs about 26 CPU-ms, farthest-point sampling two thirds of it; 128 points about 13).
+
 `run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment/runner.py`'s
 docstring lists the keys it reads (image_tokenizer_steps, model, train, data, policy, demo_noise).
 
@@ -60,6 +64,9 @@ class UnknownProfileError(ConfigError):
     """No profile of that name."""
 
 
+POINT_CLOUD_SUITES = ("3d",)   # suites whose models also read point clouds, as the paper's do on COLOSSEUM
+
+
 @dataclass(frozen=True)
 class Profile:
     name: str
@@ -86,6 +93,7 @@ class Profile:
     planning_pretrain: dict = field(default_factory=dict)   # notebook 02: stage 1's settings (runner.PLANNING_PRETRAIN)
     continual_tasks: int = 10             # notebook 05: the first N `long` tasks, learned one after another ...
     continual_points: int = 11            # ... each evaluated at N points along its training (e = 0 included)
+    point_cloud: int = 128                # points each observation's cloud has for a model on a 3D suite
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -106,6 +114,8 @@ class Profile:
                       image_size=self.image_size, tasks_per_suite=self.tasks_per_suite,
                       eval_max_steps=self.eval_max_steps)
         budget.update(overrides)
+        if suite in POINT_CLOUD_SUITES and paradigm != "DP":   # the paper's 3D action head (DP is RGB only)
+            extra = {**extra, "model": {"point_cloud": self.point_cloud, **extra.get("model", {})}}
         return RunSpec(suite=suite, paradigm=paradigm, plans=parse_plans(plans),
                        seed=self.seeds[0] if seed is None else seed, extra=extra, **budget)
 
@@ -149,7 +159,8 @@ PROFILES = {
         seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
         plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
         notebook_minutes=2.0, image_size=32, tasks_per_suite=2, eval_max_steps=20, continual_tasks=2,
-        continual_points=2, planning_pretrain={"demos_per_task": 1}, run_extra={"image_tokenizer_steps": 20, **RECIPE}),
+        continual_points=2, planning_pretrain={"demos_per_task": 1}, point_cloud=32,
+        run_extra={"image_tokenizer_steps": 20, **RECIPE}),
     "quick": Profile(
         name="quick", description="laptop CPU: notebook 00 in about an hour on one core",
         seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=200, batch_size=64, size="S",
@@ -160,7 +171,7 @@ PROFILES = {
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
         seeds=(0, 1, 2), episodes_per_task=50, demos_per_task=50, train_steps=20_000, batch_size=64, size="S",
         plan_sets=ALL_PLAN_SETS, data_fractions=(0.1, 0.4, 0.7, 1.0), model_sizes=("S", "B", "M", "L"),
-        notebook_minutes=24 * 60.0, planning_pretrain={"demos_per_task": 50},
+        notebook_minutes=24 * 60.0, planning_pretrain={"demos_per_task": 50}, point_cloud=512,
         run_extra=RECIPE),
 }
 

@@ -83,7 +83,9 @@ class TabletopEnv(dm_env.Environment):
         self._cache_ids()
         self.perturber = perturb.Perturber(self.model, self._prop_geoms, self._graspable,
                                            [self._id("geom", "table")],
-                                           [self._id("geom", g) for g in ("floor", *scene.BACKDROP)])
+                                           [self._id("geom", g) for g in ("floor", *scene.BACKDROP)],
+                                           {n: k for n, k in self._kind.items()
+                                            if k in (*scene.CONTAINER_KINDS, "zone")})
         self._renderer = None
         self._physics_version, self._pad_cache_key, self._pad_cache = 0, -1, set()
         self.seed = None
@@ -237,8 +239,12 @@ class TabletopEnv(dm_env.Environment):
             lo, hi = self.task.drawer_open_init
             self.data.qpos[self._drawer_qpos] = rng.uniform(lo, hi) * scene.DRAWER_TRAVEL
 
+    def scale(self, name: str) -> float:
+        """The size a size perturbation gave this prop this episode, as a factor (1: its nominal size)."""
+        return self.perturber.size_scale.get(name, 1.0)
+
     def _radius(self, name: str) -> float:
-        return scene.prop_geometry(self._kind[name]).radius * self.perturber.size_scale.get(name, 1.0)
+        return scene.prop_geometry(self._kind[name]).radius * self.scale(name)
 
     def min_separation(self, a: str, b: str) -> float:
         """Closest centre distance allowed at reset: footprints plus room for the open fingers (3 cm) next
@@ -409,7 +415,8 @@ class TabletopEnv(dm_env.Environment):
         pos = self.object_pos(sub.obj)
         released = not self.touching_both_pads(sub.obj)
         if sub.primitive == "push":
-            return np.linalg.norm(pos[:2] - self.object_pos(sub.target)[:2]) < scene.ZONE_RADIUS - 0.01
+            zone_radius = scene.ZONE_RADIUS * self.scale(sub.target)
+            return np.linalg.norm(pos[:2] - self.object_pos(sub.target)[:2]) < zone_radius - 0.01
         if sub.primitive == "stack":
             below = self.object_pos(sub.target)
             half = self.prop_half_height(sub.obj) + self.prop_half_height(sub.target)
@@ -423,19 +430,19 @@ class TabletopEnv(dm_env.Environment):
 
     def inside_container(self, pos, container: str) -> bool:
         c = self.object_pos(container)
-        kind = self._kind[container]
+        kind, k = self._kind[container], self.scale(container)   # k: receiver_size's scale
         offset = pos[:2] - c[:2]
         if kind == "bowl":
-            return np.linalg.norm(offset) < scene.BOWL_RADIUS - 0.01 and pos[2] < scene.BOWL_WALL_HEIGHT + 0.01
+            return np.linalg.norm(offset) < scene.BOWL_RADIUS * k - 0.01 and pos[2] < scene.BOWL_WALL_HEIGHT * k + 0.01
         if kind == "plate":
-            return np.linalg.norm(offset) < scene.PLATE_RADIUS - 0.01 and pos[2] < scene.PLATE_TOP + 0.05
+            return np.linalg.norm(offset) < scene.PLATE_RADIUS * k - 0.01 and pos[2] < scene.PLATE_TOP * k + 0.05
         if kind == "basket":
-            return np.all(np.abs(offset) < scene.BASKET_HALF - 0.01) and pos[2] < scene.BASKET_WALL_HEIGHT
+            return np.all(np.abs(offset) < scene.BASKET_HALF * k - 0.01) and pos[2] < scene.BASKET_WALL_HEIGHT * k
         if kind in scene.STAND_TOPS:   # resting on the top, not on the table beside it
-            top = scene.STAND_TOPS[kind]
-            return np.all(np.abs(offset) < scene.STAND_HALF - 0.005) and top < pos[2] < top + 0.05
+            top = scene.STAND_TOPS[kind] * k
+            return np.all(np.abs(offset) < scene.STAND_HALF * k - 0.005) and top < pos[2] < top + 0.05
         if kind == "holder":
-            return np.linalg.norm(offset) < scene.HOLDER_RADIUS - 0.02 and pos[2] < scene.HOLDER_HEIGHT + 0.01
+            return np.linalg.norm(offset) < scene.HOLDER_RADIUS * k - 0.02 and pos[2] < scene.HOLDER_HEIGHT * k + 0.01
         raise ValueError(f"{container!r} is a {kind}, not a container {scene.CONTAINER_KINDS}")
 
     # ------------------------------------------------------------------ privileged state
@@ -446,7 +453,7 @@ class TabletopEnv(dm_env.Environment):
         return yaw_of_quat(self.data.xquat[self._body[name]])
 
     def prop_half_height(self, name: str) -> float:
-        return scene.prop_geometry(self._kind[name]).half_height * self.perturber.size_scale.get(name, 1.0)
+        return scene.prop_geometry(self._kind[name]).half_height * self.scale(name)
 
     def kind(self, name: str) -> str:
         return self._kind[name]

@@ -181,10 +181,11 @@ class ScriptedExpert:
             drawer_front = interior[1] - scene.DRAWER_INNER_HALF[1]
             return np.array([interior[0], (drawer_front + cabinet_front) / 2, interior[2]])
         centre = env.object_pos(sub.target)
-        floor = {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008, "holder": 0.008, **scene.STAND_TOPS}[
+        k = env.scale(sub.target)   # receiver_size's scale
+        floor = k * {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008, "holder": 0.008, **scene.STAND_TOPS}[
             env.kind(sub.target)]
         # In a basket or on a plate, pick the free spot farthest from objects already there.
-        reach = {"plate": 0.025, "basket": 0.04}.get(env.kind(sub.target), 0.0)
+        reach = k * {"plate": 0.025, "basket": 0.04}.get(env.kind(sub.target), 0.0)
         others = [env.object_pos(n)[:2] for n in env._graspable if n != sub.obj]
         candidates = [centre[:2] + np.array(o) for o in
                       ((0, 0), (reach, reach), (-reach, reach), (reach, -reach), (-reach, -reach))]

@@ -8,17 +8,27 @@ Factors edit model parameters from a snapshot of their unperturbed values, so ap
 import mujoco
 import numpy as np
 
-from .scene import AGENTVIEW_POS, AGENTVIEW_TARGET, BACKDROP_BOXES, PERTURB_TEXTURES, look_at_xyaxes
+from .scene import (
+    AGENTVIEW_POS,
+    AGENTVIEW_TARGET,
+    BACKDROP_BOXES,
+    COLLISION_ONLY_GROUP,
+    HIDDEN_GROUP,
+    PERTURB_TEXTURES,
+    look_at_xyaxes,
+)
 
-# COLOSSEUM's factors (its docs/source/overview.rst), by the kit's names: "manipulated" props are the ones a
-# gripper can move (cubes, cans, and the distractors), "receivers" the fixed ones (containers, zones, the
-# cabinet). COLOSSEUM's receiver-object size is not built (the success predicates use fixed container radii);
-# `lighting` (intensity and direction, beside COLOSSEUM's light colour) is the kit's own.
+# COLOSSEUM's 14 factors (its docs/source/overview.rst), by the kit's names, plus `lighting` (intensity and
+# direction, beside COLOSSEUM's light colour), the kit's own. "Manipulated" props are the ones a gripper can
+# move (cubes, cans, and the distractors), "receivers" the fixed ones (containers, stands, zones, the cabinet);
+# receiver_size leaves the cabinet alone (its drawer's travel is fixed). receiver_size comes last so that the
+# factors before it keep their random streams (one per factor index, see Perturber.apply).
 PERTURBATIONS = ("manipulated_color", "manipulated_texture", "manipulated_size", "receiver_color",
                  "receiver_texture", "light_color", "lighting", "table_color", "table_texture", "background_texture",
-                 "distractors", "camera_pose", "mass", "friction")
+                 "distractors", "camera_pose", "mass", "friction", "receiver_size")
 MAX_DISTRACTORS = 3          # COLOSSEUM places up to 2; strength 1 here gives 3
-SIZE_RANGE = 0.25            # manipulated_size scales by 1 +- 0.25 x strength (COLOSSEUM: x0.75-1.25)
+SIZE_RANGE = 0.25            # the size factors scale by 1 +- 0.25 x strength (COLOSSEUM: x0.75-1.25)
+GROW_ONLY = ("holder",)      # a quarter smaller, its opening would be narrower than a cube's diagonal
 FRICTION_RANGE = (0.75, 1.0)   # friction scale at strength 1 (COLOSSEUM's range)
 MASS_RANGE = 2.0             # mass scale within [1/2, 2] at strength 1
 
@@ -50,24 +60,26 @@ def num_distractors(factors: dict) -> int:
 
 class Perturber:
     def __init__(self, model: mujoco.MjModel, prop_geoms: dict[str, list[int]], graspable: list[str],
-                 table_geoms: list[int], background_geoms: list[int]):
-        """background_geoms: the floor, then the backdrop's geoms in scene.BACKDROP order."""
+                 table_geoms: list[int], background_geoms: list[int], resizable: dict[str, str]):
+        """background_geoms: the floor, then the backdrop's geoms in scene.BACKDROP order; resizable: the
+        receivers receiver_size may scale, name -> kind."""
         self.model = model
         self.prop_geoms = prop_geoms          # prop name -> its geom ids
         self.graspable = graspable            # the manipulated props: their size, mass and friction may change
         self.receivers = [name for name in prop_geoms if name not in graspable]
+        self.resizable = resizable
         self.table_geoms, self.background_geoms = table_geoms, background_geoms
         self.defaults = {f: getattr(model, f).copy() for f in _FIELDS}
         self.agentview = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "agentview")
         self.textures = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"perturb_mat{i}")
                          for i in range(PERTURB_TEXTURES)]
-        self.size_scale = {name: 1.0 for name in graspable}
+        self.size_scale = {}                  # prop name -> the scale a size factor gave it (absent: 1)
 
     def apply(self, factors: dict, seed: int) -> None:
         m = self.model
         for f, value in self.defaults.items():
             getattr(m, f)[:] = value
-        self.size_scale = {name: 1.0 for name in self.graspable}
+        self.size_scale = {}
         for index, name in enumerate(PERTURBATIONS):
             strength = factors.get(name, 0.0)
             if strength > 0 and name != "distractors":
@@ -118,14 +130,31 @@ class Perturber:
                 m.geom_aabb[g] = [0, 0, 0, *size]
             self._retexture(self.background_geoms, 1.0, rng)
 
+    def _scale(self, name, scale, positions: bool):
+        self.size_scale[name] = scale
+        for g in self.prop_geoms[name]:
+            self.model.geom_size[g] *= scale
+            self.model.geom_rbound[g] *= scale
+            self.model.geom_aabb[g] *= scale    # centre and half extents (local frame), used by collision
+            if positions:                       # the parts of a multi-geom prop move apart with it
+                self.model.geom_pos[g] *= scale
+
     def _manipulated_size(self, s, rng):
         for name in self.graspable:
-            scale = 1.0 + s * rng.uniform(-SIZE_RANGE, SIZE_RANGE)
-            self.size_scale[name] = scale
+            self._scale(name, 1.0 + s * rng.uniform(-SIZE_RANGE, SIZE_RANGE), positions=False)
+
+    def _receiver_size(self, s, rng):
+        """Each receiver scaled about its base. A drawn mesh (a bowl's or a basket's wall) cannot be rescaled in
+        place, so a scaled receiver shows its collision boxes instead of its mesh."""
+        m = self.model
+        for name, kind in self.resizable.items():
+            low = 1.0 if kind in GROW_ONLY else 1.0 - s * SIZE_RANGE
+            self._scale(name, rng.uniform(low, 1.0 + s * SIZE_RANGE), positions=True)
             for g in self.prop_geoms[name]:
-                self.model.geom_size[g] *= scale
-                self.model.geom_rbound[g] *= scale
-                self.model.geom_aabb[g] *= scale    # centre and half extents (local frame), used by collision
+                if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+                    m.geom_group[g] = HIDDEN_GROUP
+                elif m.geom_group[g] == COLLISION_ONLY_GROUP:
+                    m.geom_group[g] = 0
 
     def _table_color(self, s, rng):
         self._recolor(self.table_geoms, s, rng)

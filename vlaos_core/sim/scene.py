@@ -174,7 +174,7 @@ def _add_cup(body, name: str, mesh_name: str, radius: float, height: float, segm
         angle = 2 * np.pi * i / n_segments
         body.add("geom", name=f"{name}:wall{i}", type="box", size=[0.004, segment_half, height / 2],
                  pos=[radius * np.cos(angle), radius * np.sin(angle), height / 2],
-                 euler=[0, 0, angle], rgba=rgba, group=3)
+                 euler=[0, 0, angle], rgba=rgba, group=COLLISION_ONLY_GROUP)
     _add_mesh(body, f"{name}:wall", mesh_name, tube_mesh(radius - 0.004, radius + 0.004, height), rgba)
 
 
@@ -191,7 +191,8 @@ def _add_mesh(body, geom_name: str, mesh_name: str, mesh: tuple[list, list], rgb
 def _add_rigid_boxes(body, name: str, mesh_name: str, parts, rgba, **box_attrs):
     """Boxes (part, half-size, pos) of one rigid body: hidden collision boxes plus one drawn mesh."""
     for part, size, pos in parts:
-        body.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=rgba, group=3, **box_attrs)
+        body.add("geom", name=f"{name}:{part}", type="box", size=size, pos=pos, rgba=rgba, group=COLLISION_ONLY_GROUP,
+                 **box_attrs)
     _add_mesh(body, f"{name}:{mesh_name}_mesh", mesh_name, boxes_mesh([(size, pos) for _, size, pos in parts]), rgba)
 
 
@@ -262,7 +263,8 @@ TEXTURES = (("checker", [0.85, 0.3, 0.2], [0.95, 0.85, 0.3]), ("gradient", [0.2,
             ("checker", [0.25, 0.6, 0.3], [0.15, 0.15, 0.2]), ("flat", [0.7, 0.4, 0.75], [0.3, 0.3, 0.3]),
             ("gradient", [0.95, 0.6, 0.1], [0.3, 0.1, 0.05]), ("checker", [0.9, 0.9, 0.9], [0.4, 0.45, 0.5]))
 PERTURB_TEXTURES = len(TEXTURES)
-HIDDEN_GROUP = 5   # geoms the renderer skips (MuJoCo draws groups 0-2 by default)
+HIDDEN_GROUP = 5          # geoms the renderer skips (MuJoCo draws groups 0-2 by default)
+COLLISION_ONLY_GROUP = 3  # the hidden collision boxes of a prop drawn as one mesh (_add_rigid_boxes, _add_cup)
 BACKDROP = ("backdrop", "backdrop_left", "backdrop_right")
 BACKDROP_BOXES = (([1.2, 0.01, 0.6], [0, 0.75, 0.3]), ([0.01, 0.8, 0.6], [-0.9, 0, 0.3]),   # (half size, centre)
                   ([0.01, 0.8, 0.6], [0.9, 0, 0.3]))

@@ -286,29 +286,30 @@ def _pretrain_suite() -> list[Task]:
 # ---------------------------------------------------------------- 3d: success depends on height and depth
 def _3d_suite() -> list[Task]:
     def stands(low_xy, high_xy):   # the same colour: only their height tells them apart
-        return [fixed("low_stand", low_xy, "gray", 0.015, name="low stand"),
-                fixed("high_stand", high_xy, "gray", 0.015, name="high stand")]
+        return [fixed("low_stand", low_xy, "white", 0.015, name="low stand"),
+                fixed("high_stand", high_xy, "white", 0.015, name="high stand")]
 
     def bowls(far_xy, near_xy):    # one behind the other as the agentview camera looks: only depth differs
         return [fixed("bowl", far_xy, "white", 0.012, name="far bowl"),
                 fixed("bowl", near_xy, "white", 0.012, name="near bowl")]
     stack = lambda top, bottom: Subtask("stack", top, bottom)
+    # Nothing at x ~ 0 behind y ~ 0: the gripper's start hides that part of the agentview image.
     specs = [
         ([stack("red cube", "blue cube"), stack("green cube", "red cube")],
-         [cube("red", (-0.14, -0.07)), cube("blue", (0.0, 0.1)), cube("green", (0.14, -0.07))]),
+         [cube("red", (-0.15, -0.05)), cube("blue", (0.12, 0.12)), cube("green", (0.12, -0.1))]),
         ([stack("red cube", "white can")],
-         [cube("red", (-0.13, -0.07)), can("white", (0.06, 0.1)), cube("blue", (0.14, -0.08))]),
-        ([pick("red cube", "high stand")], stands((-0.11, 0.12), (0.11, 0.12)) + [cube("red", (0.0, -0.08))]),
-        ([pick("red cube", "low stand")], stands((0.11, 0.12), (-0.11, 0.12)) + [cube("red", (0.0, -0.08))]),
+         [cube("red", (-0.13, -0.07)), can("white", (0.12, 0.12)), cube("blue", (0.14, -0.1))]),
+        ([pick("red cube", "high stand")], stands((-0.15, 0.12), (0.15, 0.12)) + [cube("red", (0.0, -0.08))]),
+        ([pick("red cube", "low stand")], stands((0.15, 0.12), (-0.15, 0.12)) + [cube("red", (0.0, -0.08))]),
         ([pick("blue can", "high stand")],
-         stands((0.12, 0.0), (-0.1, 0.13)) + [can("blue", (0.1, -0.13)), cube("yellow", (-0.14, -0.08))]),
-        ([pick("white can", "holder")], [fixed("holder", (0.08, 0.11), "gray"), can("white", (-0.1, -0.07))]),
+         stands((0.15, 0.02), (-0.13, 0.13)) + [can("blue", (0.08, -0.13)), cube("yellow", (-0.15, -0.08))]),
+        ([pick("white can", "holder")], [fixed("holder", (0.12, 0.11), "gray"), can("white", (-0.1, -0.07))]),
         ([pick("red cube", "holder")],
-         [fixed("holder", (-0.08, 0.11), "white"), cube("red", (0.12, -0.07)), cube("green", (-0.14, -0.09))]),
+         [fixed("holder", (-0.12, 0.11), "white"), cube("red", (0.12, -0.07)), cube("green", (-0.14, -0.09))]),
         ([pick("red cube", "high stand"), pick("blue cube", "low stand")],
-         stands((0.12, 0.12), (-0.12, 0.12)) + [cube("red", (-0.12, -0.08)), cube("blue", (0.12, -0.08))]),
-        ([pick("red cube", "far bowl")], bowls((0.03, 0.17), (0.03, -0.02)) + [cube("red", (-0.15, -0.07))]),
-        ([pick("red cube", "near bowl")], bowls((-0.03, 0.17), (-0.03, -0.02)) + [cube("red", (0.15, -0.07))]),
+         stands((0.15, 0.12), (-0.15, 0.12)) + [cube("red", (-0.12, -0.08)), cube("blue", (0.12, -0.08))]),
+        ([pick("red cube", "far bowl")], bowls((0.09, 0.18), (0.09, -0.03)) + [cube("red", (-0.15, -0.07))]),
+        ([pick("red cube", "near bowl")], bowls((-0.09, 0.18), (-0.09, -0.03)) + [cube("red", (0.15, -0.07))]),
     ]
     return [make_task("3d", plan, props) for plan, props in specs]
 
