@@ -15,8 +15,8 @@ EXPECTED = {
                 "contact_sheet_long.png", "rollout_strip.png", "annotation_overlay.png", "attention_mask.png",
                 "table1_success.png", "table1.csv", "table1_runs.csv"],
     "01_representations": ["table2_heatmap.png", "representation_time.png", "table2.csv", "table2_runs.csv"],
-    "02_paradigms": ["table3_families.csv", "perturbation_factors.png", "generalization.png", "generalization.csv",
-                     "planning_pretraining.csv"],
+    "02_paradigms": ["table3_families.csv", "point_cloud.png", "perturbation_factors.png", "generalization.png",
+                     "generalization.csv", "planning_pretraining.csv"],
     "03_bottleneck": ["bottleneck_subtask_starts.png", "bottleneck_foresight.png", "table4.csv", "table4_runs.csv"],
     "04_scalability": ["data_fraction_demos.png", "data_scalability.png", "data_scalability.csv",
                        "model_scalability.png", "model_scalability.csv"],
@@ -60,11 +60,12 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         assert "## Notebook 00" in findings   # 00's section survives 01's write
     elif name == "02_paradigms":
         families = pd.read_csv(figures / "table3_families.csv")
-        assert len(families) == 6 * 3 and set(families[families.family == "long"].status) == {"ours"}
-        assert set(families[families.family != "long"].status) == {"not built"}   # listed, never dropped
+        built = families.family.isin(["long", "3d"])
+        assert len(families) == 6 * 3 and set(families[built].status) == {"ours"}
+        assert set(families[~built].status) == {"not built"}   # listed, never dropped
         assert families.paper_success_pct.notna().all()
         generalization = pd.read_csv(figures / "generalization.csv")
-        assert {"none", "all", "lighting", "camera_pose"} <= set(generalization.eval_perturbations)
+        assert {"none", "all", "lighting", "camera_pose", "receiver_size"} <= set(generalization.eval_perturbations)
         assert set(generalization.role) == {"A", "I", "H"}
         pretraining = pd.read_csv(figures / "planning_pretraining.csv")
         assert sorted(pretraining.planning_pretrain.unique()) == [False, True] and set(pretraining.role) == {"I", "H"}

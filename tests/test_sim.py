@@ -19,6 +19,7 @@ from vlaos_core.sim import (
 )
 from vlaos_core.sim.env import CAMERAS
 from vlaos_core.sim.tasks import all_tasks
+from vlaos_core.spec import SUITES
 
 ALL_TASKS = all_tasks()
 SHORT_TASK = "goal/put_red_cube_in_bowl"
@@ -35,8 +36,9 @@ def rollout(env, expert, seed):
 
 
 def test_suite_sizes_and_disjoint_long_and_pretrain():
+    assert tuple(list_suites()) == SUITES   # the vocabulary (spec.py) names every suite the simulator builds
     sizes = {s: len(get_suite(s)) for s in list_suites()}
-    assert sizes["spatial"] == sizes["object"] == sizes["goal"] == sizes["long"] == 10
+    assert sizes["spatial"] == sizes["object"] == sizes["goal"] == sizes["long"] == sizes["3d"] == 10
     assert sizes["pretrain"] >= 40
     assert all(2 <= len(t.plan) <= 3 for t in get_suite("long"))
     long_plans = {t.plan for t in get_suite("long")}

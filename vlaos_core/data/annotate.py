@@ -154,7 +154,7 @@ MOVE_REASONS = {
     "move": ("{Moving} brings the gripper toward the {dest}.", "{Moving} aligns the end effector with the {dest}.",
              "The {dest} lies that way, so the next motion is {moving}."),
 }
-CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer")
+CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer", "twist")
 
 
 def sentence(text: str) -> str:

@@ -29,14 +29,20 @@ class PointEncoder(nn.Module):
             raise ValueError(f"PointEncoder: points have shape {tuple(points.shape)}; expected [B, N, 6] "
                              f"(xyz + rgb) with N >= {self.tokens} points")
         xyz, rgb = points[..., :3] * POSITION_SCALE, points[..., 3:]
-        centres = xyz[:, :self.tokens]                                           # [B, G, 3]
-        nearest = torch.cdist(xyz, centres).argmin(-1)                           # [B, N]
+        centres, nearest = group_points(xyz, self.tokens)                         # [B, G, 3], [B, N]
         own_centre = centres.gather(1, nearest[..., None].expand(-1, -1, 3))
         features = self.point_mlp(torch.cat([xyz - own_centre, rgb], dim=-1))   # [B, N, dim]
         index = nearest[..., None].expand(-1, -1, features.shape[-1])
         pooled = features.new_zeros(features.shape[0], self.tokens, features.shape[-1])
         pooled = pooled.scatter_reduce(1, index, features, reduce="amax", include_self=False)
         return self.norm(pooled + self.centre_mlp(centres))
+
+
+def group_points(xyz: torch.Tensor, tokens: int = POINT_TOKENS) -> tuple[torch.Tensor, torch.Tensor]:
+    """xyz [B, N, 3] in farthest-point order -> (centres [B, G, 3]: the first G points, nearest [B, N]: the
+    group of each point)."""
+    centres = xyz[:, :tokens]
+    return centres, torch.cdist(xyz, centres).argmin(-1)
 
 
 def newest_cloud(batch: dict, n_points: int) -> torch.Tensor:

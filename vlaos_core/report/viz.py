@@ -20,12 +20,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 from vlaos_core import paths  # noqa: E402
 from vlaos_core.atomic import atomic_write  # noqa: E402
 from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_demo  # noqa: E402
 from vlaos_core.data.collect import record_demo  # noqa: E402
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
+from vlaos_core.model.point_encoder import group_points  # noqa: E402
 from vlaos_core.sim import (  # noqa: E402
     EnvConfig,
     ScriptedExpert,
@@ -260,6 +262,39 @@ def perturbation_figure(task, sets: dict, seed: int = 0, image_size: int = 128) 
         ax.axis("off")
     fig.suptitle(f"{task.name}, episode seed {seed}: the same scene under each perturbation", fontsize=9)
     fig.tight_layout()
+    return fig
+
+
+def point_cloud_figure(task, n_points: int = 256, seed: int = 0, image_size: int = 64) -> plt.Figure:
+    """What a 3D model sees: the agentview frame, the cloud of both cameras (farthest-point sampled) in its own
+    colours, and the same points by the point encoder's group (each joins the nearest of the first G)."""
+    env = make_env(task, EnvConfig(image_size=image_size, point_cloud=n_points))
+    try:
+        obs = env.reset(seed=seed).observation
+    finally:
+        env.close()
+    cloud = obs["point_cloud"]
+    centres, group = (t[0].numpy() for t in group_points(torch.from_numpy(cloud[None, :, :3])))
+    fig = plt.figure(figsize=(12, 4))
+    ax = fig.add_subplot(1, 3, 1)
+    ax.imshow(obs["agentview_rgb"])
+    ax.set_title(f"agentview, {image_size} px", fontsize=9)
+    ax.axis("off")
+    for k, (colours, title) in enumerate([
+            (cloud[:, 3:], f"{n_points} points of both cameras (xyz + rgb)"),
+            (plt.cm.tab20(group % 20), f"the point encoder's {len(centres)} groups (x: centres)")]):
+        ax = fig.add_subplot(1, 3, k + 2, projection="3d")
+        ax.scatter(*cloud[:, :3].T, c=colours, s=6, depthshade=False)
+        if k:
+            ax.scatter(*centres.T, c="black", marker="x", s=30)
+        ax.view_init(elev=35, azim=-80)
+        ax.set_box_aspect(np.ptp(cloud[:, :3], axis=0))   # metres at one scale on every axis
+        ax.set_xlabel("x (m)", fontsize=7)
+        ax.set_ylabel("y (m)", fontsize=7)
+        ax.set_zlabel("z (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.set_title(title, fontsize=9)
+    fig.suptitle(f"{task if isinstance(task, str) else task.name}, seed {seed}: the 3D input", fontsize=10)
     return fig
 
 

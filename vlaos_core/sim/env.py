@@ -63,6 +63,11 @@ class EnvConfig:
         return cls(**d)
 
 
+def wrap_quarter(angle: float) -> float:
+    """Angle folded into [-pi/4, pi/4): a square's orientation (its faces repeat every quarter turn)."""
+    return (angle + np.pi / 4) % (np.pi / 2) - np.pi / 4
+
+
 def yaw_of_quat(q) -> float:
     w, x, y, z = q
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
@@ -84,8 +89,8 @@ class TabletopEnv(dm_env.Environment):
         self.perturber = perturb.Perturber(self.model, self._prop_geoms, self._graspable,
                                            [self._id("geom", "table")],
                                            [self._id("geom", g) for g in ("floor", *scene.BACKDROP)],
-                                           {n: k for n, k in self._kind.items()
-                                            if k in (*scene.CONTAINER_KINDS, "zone")})
+                                           {p.name: self._receiver_size_range(p) for p in task.props
+                                            if p.kind in (*scene.CONTAINER_KINDS, "zone")})
         self._renderer = None
         self._physics_version, self._pad_cache_key, self._pad_cache = 0, -1, set()
         self.seed = None
@@ -229,7 +234,8 @@ class TabletopEnv(dm_env.Environment):
                 draw = distractor_rng
             x, y = xy[name]
             if name in self._graspable:
-                yaw = draw.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range) if kind == "cube" else 0.0
+                yaw = (draw.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range)
+                       if kind in scene.SQUARE_KINDS else 0.0)
                 adr = self._qpos_adr[name]
                 self.data.qpos[adr:adr + 3] = [x, y, self.prop_half_height(name)]
                 self.data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
@@ -238,6 +244,22 @@ class TabletopEnv(dm_env.Environment):
         if self._cabinet:
             lo, hi = self.task.drawer_open_init
             self.data.qpos[self._drawer_qpos] = rng.uniform(lo, hi) * scene.DRAWER_TRAVEL
+
+    def _receiver_size_range(self, prop) -> tuple[float, float]:
+        """The scales receiver_size may give this receiver at strength 1: a quarter smaller or larger, but no
+        larger than its layout has room for: at the nominal positions, less both props' jitter, every other
+        prop keeps its reset separation from it (a graspable one grown by a quarter, as manipulated_size may),
+        so the reset still finds a layout. A holder only grows."""
+        low = 1.0 if prop.kind in perturb.GROW_ONLY else 1.0 - perturb.SIZE_RANGE
+        grown = 1.0 + perturb.SIZE_RANGE
+
+        def room(other):
+            graspable = other.kind in scene.GRASPABLE_KINDS
+            gap = 0.03 if graspable else 0.015
+            other_radius = scene.prop_geometry(other.kind).radius * (grown if graspable else 1.0)
+            free = np.linalg.norm(np.subtract(prop.xy, other.xy)) - prop.jitter - other.jitter - other_radius - gap
+            return free / scene.prop_geometry(prop.kind).radius
+        return low, float(np.clip(min([room(o) for o in self.task.props if o is not prop], default=grown), 1.0, grown))
 
     def scale(self, name: str) -> float:
         """The size a size perturbation gave this prop this episode, as a factor (1: its nominal size)."""
@@ -422,6 +444,9 @@ class TabletopEnv(dm_env.Environment):
             half = self.prop_half_height(sub.obj) + self.prop_half_height(sub.target)
             return (released and np.linalg.norm(pos[:2] - below[:2]) < 0.025
                     and abs(pos[2] - below[2] - half) < 0.012)
+        if sub.primitive == "twist":   # turned to the lock: faces 45 degrees (+-8) off the socket's axes
+            locked = abs(abs(wrap_quarter(self.object_yaw(sub.obj))) - np.pi / 4) < np.deg2rad(8)
+            return released and locked and self.inside_container(pos, sub.target)
         if sub.primitive == "put_in_drawer":
             local = self.drawer_local(pos)
             ix, iy = scene.DRAWER_INNER_HALF
@@ -443,6 +468,12 @@ class TabletopEnv(dm_env.Environment):
             return np.all(np.abs(offset) < scene.STAND_HALF * k - 0.005) and top < pos[2] < top + 0.05
         if kind == "holder":
             return np.linalg.norm(offset) < scene.HOLDER_RADIUS * k - 0.02 and pos[2] < scene.HOLDER_HEIGHT * k + 0.01
+        if kind == "socket":   # centred within 8 mm, its end at least 1.5 cm below the rim
+            return (np.linalg.norm(offset) < 0.008 and
+                    pos[2] - scene.PEG_HALF[2] < scene.SOCKET_HEIGHT * k - 0.015)
+        if kind == "box":      # a lid resting on the walls, within 6 mm of centred
+            rest = scene.BOX_WALL_HEIGHT * k + scene.LID_ORIGIN_Z
+            return np.all(np.abs(offset) < 0.006) and abs(pos[2] - rest) < 0.006
         raise ValueError(f"{container!r} is a {kind}, not a container {scene.CONTAINER_KINDS}")
 
     # ------------------------------------------------------------------ privileged state

@@ -8,7 +8,7 @@ Failed grasps (the object not between both pads while lifting or carrying) resta
 import numpy as np
 
 from . import scene
-from .env import TabletopEnv
+from .env import TabletopEnv, wrap_quarter
 
 Z_TRAVEL = 0.16         # TCP height for moves between waypoints, above every prop
 GAIN, MIN_STEP = 0.3, 0.004
@@ -17,6 +17,9 @@ YAW_GAIN, MIN_YAW_STEP = 0.35, 0.02
 CLOSE_STEPS, OPEN_STEPS = 4, 3
 DRAWER_YAW = np.pi / 2 - 1e-3   # just inside the yaw limit
 PUSH_LEAD = 0.03                # how far ahead of the object's contact point the pusher aims
+AIMED = ("holder", "socket", "box")   # receivers with millimetre tolerances: the expert aims the object, not the TCP
+GRASP_ABOVE = {"lid": 0.006}    # hold the lid's knob this far above its centre, the pads clear of its plate
+TWIST_GRASP_ABOVE = 0.02        # a seated peg is held this far above its centre: the pads clear the socket's rim
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -96,6 +99,8 @@ class ScriptedExpert:
                 None)
         if sub.primitive in ("pick_place", "stack", "put_in_drawer"):
             return [rise] + self._pick(sub.obj) + self._place(sub)
+        if sub.primitive == "twist":
+            return [rise] + self._twist(sub.obj)
         if sub.primitive == "push":
             return [rise] + self._push(sub.obj, sub.target)
         if sub.primitive == "open_drawer":
@@ -109,7 +114,7 @@ class ScriptedExpert:
         """Of the two grasp yaws that fit a cube's faces (any yaw fits a can), the one whose open fingers
         (along the gripper's local y) point most away from nearby props."""
         env = self.env
-        base = env.object_yaw(name) if env.kind(name) == "cube" else 0.0
+        base = env.object_yaw(name) if env.kind(name) in scene.SQUARE_KINDS else 0.0
         here = env.object_pos(name)[:2]
 
         def crowding(yaw):
@@ -124,11 +129,13 @@ class ScriptedExpert:
             return cost
         return min((wrap_half_pi(base), wrap_half_pi(base + np.pi / 2)), key=crowding)
 
-    def _pick(self, name):
+    def _pick(self, name, yaw=None, grasp_above=None):
+        """grasp_above: how far above the object's centre the TCP closes on it (default GRASP_ABOVE's, else 0)."""
         env = self.env
-        yaw = self._grasp_yaw(name)
+        yaw = self._grasp_yaw(name) if yaw is None else yaw
+        offset = GRASP_ABOVE.get(env.kind(name), 0.0) if grasp_above is None else grasp_above
         self._carry_yaw = yaw
-        grasp_z = lambda: max(env.object_pos(name)[2], 0.02)
+        grasp_z = lambda: max(env.object_pos(name)[2] + offset, 0.02)
         above = lambda: np.array([*env.object_pos(name)[:2], Z_TRAVEL, yaw])
         at = lambda: np.array([*env.object_pos(name)[:2], grasp_z(), yaw])
         held = lambda: env.touching_both_pads(name)
@@ -153,9 +160,10 @@ class ScriptedExpert:
             # TCP height that puts the object's bottom 8 mm above the surface it goes on.
             offset = env.object_pos(name)[2] - self._ee_pose()[2]
             return spot()[2] + env.prop_half_height(name) + 0.008 - offset
-        # Into the narrow holder, aim the object rather than the TCP: a cube can sit a few mm off centre in the grip.
-        aim = (lambda: spot()[:2] - (env.object_pos(name)[:2] - self._ee_pose()[:2])) \
-            if sub.target and env.kind(sub.target) == "holder" else lambda: spot()[:2]
+        # Onto a tight receiver (or one receiver_size shrank), aim the object rather than the TCP: it can sit a
+        # few mm off centre in the grip.
+        tight = sub.target and (env.kind(sub.target) in AIMED or env.scale(sub.target) < 1.0)
+        aim = (lambda: spot()[:2] - (env.object_pos(name)[:2] - self._ee_pose()[:2])) if tight else lambda: spot()[:2]
         carry = lambda: np.array([*aim(), Z_TRAVEL, yaw])
         lower = lambda: np.array([*aim(), release_z(), yaw])
         self._release_pose = None
@@ -182,15 +190,40 @@ class ScriptedExpert:
             return np.array([interior[0], (drawer_front + cabinet_front) / 2, interior[2]])
         centre = env.object_pos(sub.target)
         k = env.scale(sub.target)   # receiver_size's scale
-        floor = k * {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008, "holder": 0.008, **scene.STAND_TOPS}[
-            env.kind(sub.target)]
-        # In a basket or on a plate, pick the free spot farthest from objects already there.
-        reach = k * {"plate": 0.025, "basket": 0.04}.get(env.kind(sub.target), 0.0)
+        # A peg is let go with its end 5 mm inside the socket's rim (lower, the pads would hit the rim).
+        floor = k * {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008, "holder": 0.008, **scene.STAND_TOPS,
+                     "socket": scene.SOCKET_HEIGHT - 0.013, "box": scene.BOX_WALL_HEIGHT}[env.kind(sub.target)]
+        # In a basket or on a plate, pick the free spot farthest from objects already there. A shrunken
+        # basket's walls come closer to the pads, which need 3.6 cm from the object's centre (they do not shrink).
+        kind = env.kind(sub.target)
+        reach = {"plate": 0.025, "basket": 0.04}.get(kind, 0.0)
+        if kind == "basket" and k < 1.0:
+            reach = min(reach, (scene.BASKET_HALF - 0.004) * k - 0.036)
         others = [env.object_pos(n)[:2] for n in env._graspable if n != sub.obj]
         candidates = [centre[:2] + np.array(o) for o in
                       ((0, 0), (reach, reach), (-reach, reach), (reach, -reach), (-reach, -reach))]
         best = max(candidates, key=lambda c: min([np.linalg.norm(c - o) for o in others] or [1.0]))
         return np.array([best[0], best[1], floor])
+
+    def _twist(self, name):
+        """Grasp the peg where it stands, by its top above the socket's rim, face-aligned at a yaw in [-pi/2, 0)
+        so that the turn stays inside the yaw range; turn it until its faces are 45 degrees off the axes, let go."""
+        env = self.env
+        face = env.object_yaw(name)
+        grasp_yaw = min(wrap_half_pi(face), wrap_half_pi(face + np.pi / 2))   # the two face-aligned yaws
+        steps = self._pick(name, yaw=grasp_yaw, grasp_above=TWIST_GRASP_ABOVE)[:3]   # above, down, close
+        turn = np.pi / 4 - wrap_quarter(face)                                    # in (0, pi/2]
+        hold = lambda: np.array([*env.object_pos(name)[:2], self._ee_pose()[2], grasp_yaw + turn])
+        held = lambda: env.touching_both_pads(name)
+        self._twisted_pose = None
+
+        def release():
+            if self._twisted_pose is None:
+                self._twisted_pose = self._ee_pose().copy()
+            return self._twisted_pose
+        retreat = lambda: np.array([*self._twisted_pose[:2], Z_TRAVEL, self._twisted_pose[3]])
+        return steps + [(hold, 1.0, 0.01, 4, held), (release, -1.0, 0.02, OPEN_STEPS, None),
+                        (retreat, -1.0, 0.03, 0, None)]
 
     def _push(self, name, zone):
         env = self.env

@@ -27,8 +27,9 @@ PERTURBATIONS = ("manipulated_color", "manipulated_texture", "manipulated_size",
                  "receiver_texture", "light_color", "lighting", "table_color", "table_texture", "background_texture",
                  "distractors", "camera_pose", "mass", "friction", "receiver_size")
 MAX_DISTRACTORS = 3          # COLOSSEUM places up to 2; strength 1 here gives 3
-SIZE_RANGE = 0.25            # the size factors scale by 1 +- 0.25 x strength (COLOSSEUM: x0.75-1.25)
-GROW_ONLY = ("holder",)      # a quarter smaller, its opening would be narrower than a cube's diagonal
+SIZE_RANGE = 0.25            # the size factors scale by 1 +- 0.25 x strength (COLOSSEUM: x0.75-1.25); a receiver
+GROW_ONLY = ("holder",)      # grows only as far as its layout has room; a holder a quarter smaller would have an
+                             # opening narrower than a cube's diagonal
 FRICTION_RANGE = (0.75, 1.0)   # friction scale at strength 1 (COLOSSEUM's range)
 MASS_RANGE = 2.0             # mass scale within [1/2, 2] at strength 1
 
@@ -60,9 +61,10 @@ def num_distractors(factors: dict) -> int:
 
 class Perturber:
     def __init__(self, model: mujoco.MjModel, prop_geoms: dict[str, list[int]], graspable: list[str],
-                 table_geoms: list[int], background_geoms: list[int], resizable: dict[str, str]):
+                 table_geoms: list[int], background_geoms: list[int], resizable: dict[str, tuple[float, float]]):
         """background_geoms: the floor, then the backdrop's geoms in scene.BACKDROP order; resizable: the
-        receivers receiver_size may scale, name -> kind."""
+        receivers receiver_size may scale, name -> (smallest, largest) scale at strength 1 (the env's
+        _receiver_size_range: their layout's room)."""
         self.model = model
         self.prop_geoms = prop_geoms          # prop name -> its geom ids
         self.graspable = graspable            # the manipulated props: their size, mass and friction may change
@@ -147,9 +149,8 @@ class Perturber:
         """Each receiver scaled about its base. A drawn mesh (a bowl's or a basket's wall) cannot be rescaled in
         place, so a scaled receiver shows its collision boxes instead of its mesh."""
         m = self.model
-        for name, kind in self.resizable.items():
-            low = 1.0 if kind in GROW_ONLY else 1.0 - s * SIZE_RANGE
-            self._scale(name, rng.uniform(low, 1.0 + s * SIZE_RANGE), positions=True)
+        for name, (low, high) in self.resizable.items():
+            self._scale(name, rng.uniform(1.0 - s * (1.0 - low), 1.0 + s * (high - 1.0)), positions=True)
             for g in self.prop_geoms[name]:
                 if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
                     m.geom_group[g] = HIDDEN_GROUP

@@ -23,6 +23,14 @@ ZONE_RADIUS = 0.05
 STAND_HALF = 0.04                               # half width of a stand's square top
 STAND_TOPS = {"low_stand": 0.04, "high_stand": 0.09}
 HOLDER_RADIUS, HOLDER_HEIGHT = 0.044, 0.05      # outer radius (walls 8 mm thick), rim height
+# The assembly suite's parts (FurnitureBench's role): a square peg for a round socket (4 mm clearance at its
+# corners), a lid with a knob for an open box, both to be placed within a few millimetres.
+PEG_HALF = (0.011, 0.011, 0.03)                 # half sizes of the square peg
+SOCKET_RADIUS, SOCKET_HEIGHT = 0.024, 0.035     # the socket's wall centre (8 mm walls: a 2 cm hole radius), rim
+BOX_HALF, BOX_WALL_HEIGHT = 0.039, 0.04         # the open box's outer half width, wall top
+LID_PLATE_HALF = (0.042, 0.042, 0.004)          # the lid's plate, just wider than the box
+LID_KNOB_HALF = 0.01, 0.015                     # the knob the gripper holds: half width, half height
+LID_ORIGIN_Z = 2 * LID_PLATE_HALF[2] + LID_KNOB_HALF[1]   # the lid's body origin (the knob's centre) above its base
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -34,8 +42,9 @@ DRAWER_BOTTOM_Z, DRAWER_WALL_TOP_Z = 0.012, 0.075
 DRAWER_TRAVEL = 0.13                     # slide range: 0 closed .. DRAWER_TRAVEL fully open
 HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer front
 
-GRASPABLE_KINDS = ("cube", "can")
-CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder")
+GRASPABLE_KINDS = ("cube", "can", "peg", "lid")
+SQUARE_KINDS = ("cube", "peg", "lid")   # graspables with faces: their yaw matters to a grasp
+CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
 KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone")
 
 COLORS = {
@@ -65,6 +74,10 @@ def prop_geometry(kind: str) -> PropGeometry:
         "low_stand": PropGeometry("low_stand", 0.0, STAND_HALF * 1.42),
         "high_stand": PropGeometry("high_stand", 0.0, STAND_HALF * 1.42),
         "holder": PropGeometry("holder", 0.0, HOLDER_RADIUS + 0.004),
+        "peg": PropGeometry("peg", PEG_HALF[2], PEG_HALF[0] * 1.42),
+        "lid": PropGeometry("lid", LID_ORIGIN_Z, LID_PLATE_HALF[0] * 1.42),
+        "socket": PropGeometry("socket", 0.0, SOCKET_RADIUS + 0.008),
+        "box": PropGeometry("box", 0.0, BOX_HALF * 1.42),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
     }[kind]
 
@@ -129,6 +142,13 @@ def _add_graspable(root, name, kind, color):
     body.add("freejoint", name=name)
     if kind == "cube":
         body.add("geom", name=name, type="box", size=[CUBE_HALF] * 3, mass=0.05, rgba=_rgba(color))
+    elif kind == "peg":
+        body.add("geom", name=name, type="box", size=list(PEG_HALF), mass=0.04, rgba=_rgba(color))
+    elif kind == "lid":   # the body origin is the knob's centre, where the gripper holds it
+        body.add("geom", name=name, type="box", size=[LID_KNOB_HALF[0]] * 2 + [LID_KNOB_HALF[1]], mass=0.02,
+                 rgba=_rgba(color))
+        body.add("geom", name=f"{name}:plate", type="box", size=list(LID_PLATE_HALF),
+                 pos=[0, 0, -LID_KNOB_HALF[1] - LID_PLATE_HALF[2]], mass=0.05, rgba=_rgba(color))
     else:
         body.add("geom", name=name, type="cylinder", size=[CAN_RADIUS, CAN_HALF_HEIGHT], mass=0.05,
                  rgba=_rgba(color))
@@ -142,6 +162,14 @@ def _add_fixed_prop(root, name, kind, color):
         _add_cup(body, name, "bowl_wall", BOWL_RADIUS, BOWL_WALL_HEIGHT, 0.0205, rgba)
     elif kind == "holder":
         _add_cup(body, name, "holder_wall", HOLDER_RADIUS - 0.004, HOLDER_HEIGHT, 0.0145, rgba)
+    elif kind == "socket":
+        _add_cup(body, name, "socket_wall", SOCKET_RADIUS, SOCKET_HEIGHT, 0.0085, rgba)
+    elif kind == "box":
+        h, t, wall = BOX_HALF, 0.004, BOX_WALL_HEIGHT / 2
+        _add_rigid_boxes(body, name, "box", [("bottom", [h, h, t], [0, 0, t])] + [
+            (f"wall{i}", [sx, sy, wall], [x, y, wall])
+            for i, (x, y, sx, sy) in enumerate(((h - t, 0, t, h), (-h + t, 0, t, h), (0, h - t, h, t), (0, -h + t, h, t)))],
+            rgba)
     elif kind in STAND_TOPS:
         top = STAND_TOPS[kind]
         body.add("geom", name=f"{name}:block", type="box", size=[STAND_HALF, STAND_HALF, top / 2], pos=[0, 0, top / 2],

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 
 from .scene import KINDS
 
-PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer")
+PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist")
 
 
 class UnknownTaskError(ValueError):
@@ -80,6 +80,7 @@ def describe(primitive: str, obj: str, target: str) -> str:
         "open_drawer": "open the drawer of the cabinet",
         "close_drawer": "close the drawer of the cabinet",
         "put_in_drawer": f"put the {obj} in the drawer",
+        "twist": f"twist the {obj} in the {target} to lock it",
     }[primitive]
 
 
@@ -88,7 +89,8 @@ def short_name(s: Subtask) -> str:
     preposition = "on" if "plate" in s.target or _on(s.target) else "in"
     return slugify({"pick_place": f"put {s.obj} {preposition} {s.target}", "stack": f"stack {s.obj} on {s.target}",
                     "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
-                    "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer"}[s.primitive])
+                    "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer",
+                    "twist": f"twist {s.obj}"}[s.primitive])
 
 
 def slugify(text: str) -> str:
@@ -97,7 +99,7 @@ def slugify(text: str) -> str:
 
 # Per-subtask step budgets; a task's max_steps is their sum (the expert needs roughly half).
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
-               "put_in_drawer": 120}
+               "put_in_drawer": 120, "twist": 80}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -314,8 +316,35 @@ def _3d_suite() -> list[Task]:
     return [make_task("3d", plan, props) for plan, props in specs]
 
 
+# ---------------------------------------------------------------- assembly: parts fitted within millimetres
+def _assembly_suite() -> list[Task]:
+    peg = lambda color, xy: Prop(f"{color} peg", "peg", color, xy, 0.02)
+    lid = lambda color, xy: Prop(f"{color} lid", "lid", color, xy, 0.015)
+    insert = Subtask("pick_place", "red peg", "socket", "insert the red peg into the socket")
+    put_lid = Subtask("pick_place", "blue lid", "box", "put the blue lid on the box")
+    twist = Subtask("twist", "red peg", "socket")
+    socket = fixed("socket", (0.12, 0.12), "gray", 0.015)
+    box = fixed("box", (-0.16, 0.13), "brown", 0.015)
+    specs = [
+        ([insert], [socket, peg("red", (-0.1, -0.08)), peg("green", (0.12, -0.1))]),
+        ([put_lid], [box, lid("blue", (0.1, -0.07)), cube("yellow", (-0.15, -0.1))]),
+        ([insert, twist], [socket, peg("red", (-0.12, -0.08))]),
+        ([insert, put_lid], [socket, box, peg("red", (0.14, -0.09)), lid("blue", (-0.08, -0.08))]),
+        ([Subtask("stack", "white can", "red cube"), Subtask("stack", "blue cube", "white can")],
+         [cube("red", (0.1, 0.1)), can("white", (-0.14, -0.07)), cube("blue", (0.14, -0.09))]),
+    ]
+    # Faces start within +-11 degrees of the axes, far from the twist's 45-degree lock.
+    return [make_task("assembly", plan, props, cube_yaw_range=0.2,
+                      slug="_then_".join(assembly_slug(s) for s in plan)) for plan, props in specs]
+
+
+def assembly_slug(s: Subtask) -> str:
+    return {"socket": "insert_peg", "box": "put_lid_on_box"}.get(s.target, "") if s.primitive == "pick_place" \
+        else short_name(s)
+
+
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
-                   "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite}
+                   "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite, "assembly": _assembly_suite}
 _SUITES: dict[str, list[Task]] = {}
 
 

@@ -1,6 +1,8 @@
-"""The `3d` suite and 3D models end to end: success depends on height and depth (a cube on the low stand is not
-on the high one, a cube beside the holder is not in it), the expert solves every task, a 3D model trains and
-is evaluated closed loop, and a demo file without point clouds is refused by name."""
+"""The benchmark families beyond LIBERO's: `3d` (success depends on height and depth: a cube on the low stand
+is not on the high one, a cube beside the holder is not in it) with 3D models end to end, and `assembly`
+(parts fitted within millimetres: a peg on the socket's rim is not inserted, a lid 1 cm off is not on the box).
+The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without point
+clouds is refused by name for a 3D model."""
 import numpy as np
 import pytest
 import torch
@@ -24,9 +26,10 @@ def _set_object(env, name, xyz):
     env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
 
 
-def test_the_3d_suite_has_ten_tasks_the_expert_solves():
-    tasks = get_suite("3d")
-    assert len(tasks) == 10 and len({t.name for t in tasks}) == 10
+@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5)])
+def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
+    tasks = get_suite(suite)
+    assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
     for task in tasks:
         env = make_env(task, EnvConfig(image_size=32))
         env.render_observations = False
@@ -80,15 +83,45 @@ def test_a_demo_file_without_clouds_is_refused_by_name_for_a_3d_model(rgb_demos,
                   tmp_path / "run")
 
 
-def test_a_3d_action_only_model_trains_and_is_evaluated_closed_loop_on_the_3d_suite(tmp_path):
-    """A-S with the 3D head at smoke: the demos carry clouds, training reads them, the evaluator's env makes them."""
+@pytest.mark.parametrize("suite", ["3d", "assembly"])
+def test_action_only_trains_and_is_evaluated_closed_loop_on_each_family(suite, tmp_path):
+    """A-S at smoke. On `3d` it has the 3D head (Profile.point_cloud): the demos carry clouds, training reads
+    them, the evaluator's env makes them."""
     torch.set_num_threads(1)
     profile = get_profile("smoke")
-    spec = profile.spec("3d", "A", (), train_steps=2, batch_size=4, demos_per_task=1, episodes_per_task=1,
-                        tasks_per_suite=1, eval_max_steps=5, image_size=32, extra={"model": {"point_cloud": POINTS}})
+    spec = profile.spec(suite, "A", (), train_steps=2, batch_size=4, demos_per_task=1, episodes_per_task=1,
+                        tasks_per_suite=1, eval_max_steps=5, image_size=32)
     (record,), _ = run_specs([spec], profile, root=tmp_path, progress=False)
     resolved = record.resolved_config
-    assert resolved["model"]["point_cloud"] == POINTS and resolved["env"]["point_cloud"] == POINTS
-    assert resolved["data"]["point_cloud"] is True and resolved["demos"]["file"].endswith(f"-pc{POINTS}.hdf5")
-    assert record.tasks[0].task == get_suite("3d")[0].name and record.tasks[0].episodes == 1
+    assert record.tasks[0].task == get_suite(suite)[0].name and record.tasks[0].episodes == 1
     assert record.steps_trained == 2 and record.latency_ms > 0
+    points = profile.point_cloud if suite == "3d" else 0
+    assert resolved["model"].get("point_cloud", 0) == points and resolved["env"].get("point_cloud", 0) == points
+    assert resolved["data"]["point_cloud"] is bool(points)
+    assert resolved["demos"]["file"].endswith(f"-pc{points}.hdf5" if points else "px.hdf5")
+
+
+def test_a_peg_counts_inside_its_socket_a_lid_centred_on_its_box_and_a_twist_at_the_lock():
+    env = make_env("assembly/insert_peg_then_twist_red_peg", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    socket = env.object_pos("socket")
+    seated = np.array([*socket[:2], 0.008 + scene.PEG_HALF[2]])
+    assert env.inside_container(seated, "socket")
+    assert not env.inside_container(seated + [0, 0, scene.SOCKET_HEIGHT], "socket")       # on the rim
+    assert not env.inside_container(seated + [0.012, 0, 0], "socket")                      # beside the hole
+    _set_object(env, "red peg", seated)
+    env.set_state(env.get_state())
+    twist = env.task.plan[1]
+    assert not env.subtask_done(twist)                      # seated at its start yaw: not yet locked
+    adr = env._qpos_adr["red peg"]
+    env.data.qpos[adr + 3:adr + 7] = [np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)]   # turned 45 degrees
+    env.set_state(env.get_state())
+    assert env.subtask_done(twist)
+
+    env = make_env("assembly/put_lid_on_box", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    box = env.object_pos("box")
+    on_box = np.array([*box[:2], scene.BOX_WALL_HEIGHT + scene.LID_ORIGIN_Z])
+    assert env.inside_container(on_box, "box")
+    assert not env.inside_container(on_box + [0.01, 0, 0], "box")
+    assert not env.inside_container(np.array([*box[:2], scene.LID_ORIGIN_Z]), "box")      # fallen in
