@@ -1,6 +1,7 @@
 """The benchmark families beyond LIBERO's: `3d` (success depends on height and depth: a cube on the low stand
 is not on the high one, a cube beside the holder is not in it) with 3D models end to end, and `assembly`
-(parts fitted within millimetres: a peg on the socket's rim is not inserted, a lid 1 cm off is not on the box).
+(parts fitted within millimetres: a peg on the socket's rim is not inserted, a lid 1 cm off is not on the box)
+and `articulated` (hinged parts scored by their angle).
 The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without point
 clouds is refused by name for a 3D model."""
 import numpy as np
@@ -26,7 +27,7 @@ def _set_object(env, name, xyz):
     env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
 
 
-@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5)])
+@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 5)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
@@ -83,7 +84,7 @@ def test_a_demo_file_without_clouds_is_refused_by_name_for_a_3d_model(rgb_demos,
                   tmp_path / "run")
 
 
-@pytest.mark.parametrize("suite", ["3d", "assembly"])
+@pytest.mark.parametrize("suite", ["3d", "assembly", "articulated"])
 def test_action_only_trains_and_is_evaluated_closed_loop_on_each_family(suite, tmp_path):
     """A-S at smoke. On `3d` it has the 3D head (Profile.point_cloud): the demos carry clouds, training reads
     them, the evaluator's env makes them."""
@@ -125,3 +126,21 @@ def test_a_peg_counts_inside_its_socket_a_lid_centred_on_its_box_and_a_twist_at_
     assert env.inside_container(on_box, "box")
     assert not env.inside_container(on_box + [0.01, 0, 0], "box")
     assert not env.inside_container(np.array([*box[:2], scene.LID_ORIGIN_Z]), "box")      # fallen in
+
+
+def test_hinged_parts_are_scored_by_their_angle_and_their_site_turns_with_them():
+    env = make_env("articulated/open_cupboard", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    opening = env.task.plan[0]
+    hinge = env.model.jnt_qposadr[env._hinge["cupboard"]]
+    handle_closed = env.part_pos("cupboard")
+    expected = env.turned("cupboard", handle_closed, 1.2)    # where the handle must be at 1.2 rad
+    for angle, done in ((0.0, False), (1.0, False), (1.2, True)):
+        env.data.qpos[hinge] = angle
+        env.set_state(env.get_state())
+        assert env.subtask_done(opening) is done and env.joint_angle("cupboard") == pytest.approx(angle)
+    np.testing.assert_allclose(env.part_pos("cupboard")[:2], expected, atol=1e-6)
+    assert env.part_pos("cupboard")[1] < handle_closed[1]    # the door opens towards the camera (-y)
+    env = make_env("articulated/close_cupboard", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    assert 1.15 <= env.joint_angle("cupboard") <= 1.35 and not env.subtask_done(env.task.plan[0])   # starts open

@@ -6,6 +6,7 @@ import pandas as pd
 import pytest
 
 from vlaos_core.report import reproduce
+from vlaos_core.spec import SUITES
 
 NOTEBOOKS = reproduce.REPO / "notebooks"
 PARAMETERS = {"profile": "smoke", "seeds": None, "use_cache": True, "jobs": 1, "device": "auto", "launcher": None,
@@ -60,7 +61,7 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         assert "## Notebook 00" in findings   # 00's section survives 01's write
     elif name == "02_paradigms":
         families = pd.read_csv(figures / "table3_families.csv")
-        built = families.family.isin(["long", "3d"])
+        built = families.family.isin(SUITES)   # the families the simulator builds: long, 3d, assembly, ...
         assert len(families) == 6 * 3 and set(families[built].status) == {"ours"}
         assert set(families[~built].status) == {"not built"}   # listed, never dropped
         assert families.paper_success_pct.notna().all()

@@ -25,7 +25,8 @@ PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
 PROTOCOLS = ("multitask", "continual")
-SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly")   # the tabletop suites (sim/tasks.py builds them)
+# the tabletop suites (sim/tasks.py builds them): LIBERO's four and its pretraining suite, then the other families
+SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated")
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
 PLANNING_PARADIGMS = ("I-I", "I-E", "H")
 ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")   # Table 2's columns

@@ -154,7 +154,8 @@ MOVE_REASONS = {
     "move": ("{Moving} brings the gripper toward the {dest}.", "{Moving} aligns the end effector with the {dest}.",
              "The {dest} lies that way, so the next motion is {moving}."),
 }
-CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer", "twist")
+CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer", "twist", "turn_faucet", "open_door", "close_door",
+                      "turn_valve")
 
 
 def sentence(text: str) -> str:

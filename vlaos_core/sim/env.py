@@ -63,6 +63,12 @@ class EnvConfig:
         return cls(**d)
 
 
+# Success of the articulated primitives: the hinge angle (rad) inside (low, high), and whether the gripper must
+# have let go.
+ARTICULATED_DONE = {"turn_faucet": ((0.9, np.inf), False), "open_door": ((1.1, np.inf), True),
+                    "close_door": ((-np.inf, 0.1), False), "turn_valve": ((1.3, np.inf), True)}
+
+
 def wrap_quarter(angle: float) -> float:
     """Angle folded into [-pi/4, pi/4): a square's orientation (its faces repeat every quarter turn)."""
     return (angle + np.pi / 4) % (np.pi / 2) - np.pi / 4
@@ -118,10 +124,8 @@ class TabletopEnv(dm_env.Environment):
         self._prop_geoms = {}
         geom_to_prop = np.full(m.ngeom + 1, -1, np.int32)   # last slot: "no geom" in segmentation
         for name in self.object_names:
-            bodies = {self._body[name]}
-            if self._kind[name] == "cabinet":
-                bodies.add(self._id("body", "drawer"))
-            geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies]
+            # the prop's body and the bodies hinged or sliding on it (a drawer, a door, a lever)
+            geoms = [g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == self._body[name]]
             self._prop_geoms[name] = geoms
             geom_to_prop[geoms] = self.object_ids[name]
         self._geom_to_prop = geom_to_prop
@@ -137,6 +141,8 @@ class TabletopEnv(dm_env.Environment):
             self._drawer_qpos = m.jnt_qposadr[self._id("joint", "drawer")]
             self._handle_site = self._id("site", "handle")
             self._interior_site = self._id("site", "drawer_interior")
+        self._hinge = {n: self._id("joint", f"{n}:hinge") for n in self.object_names
+                       if self._kind[n] in scene.ARTICULATED_KINDS}
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
         self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
@@ -244,6 +250,8 @@ class TabletopEnv(dm_env.Environment):
         if self._cabinet:
             lo, hi = self.task.drawer_open_init
             self.data.qpos[self._drawer_qpos] = rng.uniform(lo, hi) * scene.DRAWER_TRAVEL
+        for joint in self._hinge.values():   # (no draw without a hinge: the other suites' layouts stay as they were)
+            self.data.qpos[self.model.jnt_qposadr[joint]] = rng.uniform(*self.task.joint_init)
 
     def _receiver_size_range(self, prop) -> tuple[float, float]:
         """The scales receiver_size may give this receiver at strength 1: a quarter smaller or larger, but no
@@ -444,6 +452,9 @@ class TabletopEnv(dm_env.Environment):
             half = self.prop_half_height(sub.obj) + self.prop_half_height(sub.target)
             return (released and np.linalg.norm(pos[:2] - below[:2]) < 0.025
                     and abs(pos[2] - below[2] - half) < 0.012)
+        if sub.primitive in ARTICULATED_DONE:
+            angle, (low, high), needs_release = self.joint_angle(sub.obj), *ARTICULATED_DONE[sub.primitive]
+            return low < angle < high and (released or not needs_release)
         if sub.primitive == "twist":   # turned to the lock: faces 45 degrees (+-8) off the socket's axes
             locked = abs(abs(wrap_quarter(self.object_yaw(sub.obj))) - np.pi / 4) < np.deg2rad(8)
             return released and locked and self.inside_container(pos, sub.target)
@@ -538,13 +549,34 @@ class TabletopEnv(dm_env.Environment):
                "gripper_opening": float(d.qpos[self._finger_qpos].sum()), "grasped": self.grasped_object()}
         if self._cabinet:
             out["drawer_open"] = self.drawer_open()
+        out.update({f"{n}_angle": self.joint_angle(n) for n in self._hinge})
         return out
 
     def grasp_point(self, subtask_index: int) -> np.ndarray:
         sub = self.task.plan[subtask_index]
         if sub.primitive in ("open_drawer", "close_drawer"):
             return self.handle_pos()
+        if sub.obj in self._hinge:
+            return self.part_pos(sub.obj)
         return self.object_pos(sub.obj)
+
+    # ------------------------------------------------------------------ articulated props (one hinge each)
+    def joint_angle(self, name: str) -> float:
+        return float(self.data.qpos[self.model.jnt_qposadr[self._hinge[name]]])
+
+    def part_pos(self, name: str, site: str = "part") -> np.ndarray:
+        """Where the gripper acts on the hinged part: the lever's tip, the door's handle (site "panel": the
+        middle of the door's front face), the valve's bar."""
+        return self.data.site_xpos[self._id("site", f"{name}:{site}")].copy()
+
+    def turned(self, name: str, point, delta: float) -> np.ndarray:
+        """`point` (x, y) carried round the hinge as the joint turns by `delta` radians."""
+        joint = self._hinge[name]
+        centre = self.data.xanchor[joint][:2]
+        angle = delta * float(np.sign(self.data.xaxis[joint][2]))
+        c, s = np.cos(angle), np.sin(angle)
+        offset = np.asarray(point[:2]) - centre
+        return centre + np.array([c * offset[0] - s * offset[1], s * offset[0] + c * offset[1]])
 
     def target_object(self, subtask_index: int) -> str:
         return self.task.plan[subtask_index].obj

@@ -101,6 +101,13 @@ class ScriptedExpert:
             return [rise] + self._pick(sub.obj) + self._place(sub)
         if sub.primitive == "twist":
             return [rise] + self._twist(sub.obj)
+        if sub.primitive in ("turn_faucet", "close_door"):
+            return [rise] + self._push_round(sub.obj, "part" if sub.primitive == "turn_faucet" else "panel",
+                                             delta=1.0 if sub.primitive == "turn_faucet" else -1.0)
+        if sub.primitive == "open_door":
+            return [rise] + self._pull_door(sub.obj)
+        if sub.primitive == "turn_valve":
+            return [rise] + self._turn_valve(sub.obj)
         if sub.primitive == "push":
             return [rise] + self._push(sub.obj, sub.target)
         if sub.primitive == "open_drawer":
@@ -224,6 +231,72 @@ class ScriptedExpert:
         retreat = lambda: np.array([*self._twisted_pose[:2], Z_TRAVEL, self._twisted_pose[3]])
         return steps + [(hold, 1.0, 0.01, 4, held), (release, -1.0, 0.02, OPEN_STEPS, None),
                         (retreat, -1.0, 0.03, 0, None)]
+
+    # ------------------------------------------------------------------ hinged parts (env.turned, env.part_pos)
+    def _push_round(self, name, site, delta):
+        """Push a hinged part round with the closed pads, turning it by `delta` in sign (+1: its joint opens,
+        -1: it closes): the pusher sits behind the site, against the way it must go, and aims a little further
+        round the arc every step, re-aimed from where the part is."""
+        env = self.env
+        contact = scene.PAD_HALF[0] + 0.012          # TCP from the surface pushed
+
+        def heading():   # the way the site moves as the joint turns by delta (unit, world x-y)
+            here = env.part_pos(name, site)[:2]
+            step = env.turned(name, here, 0.05 * delta) - here
+            return step / max(np.linalg.norm(step), 1e-9)
+        yaw = lambda: wrap_half_pi(float(np.arctan2(*heading()[::-1])))   # pads face along the gripper's local x
+        z = lambda: env.part_pos(name, site)[2] - scene.PAD_CENTER_Z
+        behind = lambda: env.part_pos(name, site)[:2] - heading() * (contact + 0.02)
+        push = lambda: np.array([*env.turned(name, env.part_pos(name, site)[:2], 0.3 * delta) - heading() * contact,
+                                 z(), yaw()])
+        return [(lambda: np.array([*behind(), Z_TRAVEL, yaw()]), 1.0, 0.01, 0, None),
+                (lambda: np.array([*behind(), z(), yaw()]), 1.0, 0.005, 0, None), (push, 1.0, 0.005, 0, None)]
+
+    def _pull_door(self, name):
+        """Grasp the door's handle (pads closing along the door, as on the drawer's handle) and carry it round
+        the hinge to 1.25 rad open, the wrist turning with the door; let go; rise."""
+        env = self.env
+        target = 1.25
+        angle = lambda: env.joint_angle(name)
+        yaw = lambda ahead=0.0: DRAWER_YAW - min(angle() + ahead, target)
+        handle = lambda: env.part_pos(name)
+        at = lambda: np.array([*handle(), yaw()])
+        held = lambda: env.touching_both_pads(name)
+        pull = lambda: np.array([*env.turned(name, handle()[:2], min(0.3, target - angle())), handle()[2], yaw(0.3)])
+        self._pulled_pose = None
+
+        def release():
+            if self._pulled_pose is None:
+                self._pulled_pose = self._ee_pose().copy()
+            return self._pulled_pose
+        return [(lambda: np.array([*handle()[:2], Z_TRAVEL, yaw()]), -1.0, 0.01, 0, None),
+                (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None), (pull, 1.0, 0.01, 0, held),
+                (release, -1.0, 0.02, OPEN_STEPS, None),
+                (lambda: np.array([*self._pulled_pose[:2], Z_TRAVEL, self._pulled_pose[3]]), -1.0, 0.03, 0, None)]
+
+    def _turn_valve(self, name):
+        """Grasp the bar across its width (its long side is 45 degrees off x at angle 0) and turn it to 1.45 rad."""
+        env = self.env
+        target = 1.45
+        bar_yaw = lambda: wrap_half_pi(env.joint_angle(name) - np.pi / 4)   # the pads close across the bar
+        grasp = lambda: np.array([*env.part_pos(name)[:2], env.part_pos(name)[2] + 0.004, bar_yaw()])
+        held = lambda: env.touching_both_pads(name)
+        self._grasp_yaw0 = None
+
+        def turn():
+            if self._grasp_yaw0 is None:
+                self._grasp_yaw0 = self._ee_pose()[3] - env.joint_angle(name)
+            return np.array([*env.part_pos(name)[:2], self._ee_pose()[2], self._grasp_yaw0 + target])
+        self._turned_pose = None
+
+        def release():
+            if self._turned_pose is None:
+                self._turned_pose = self._ee_pose().copy()
+            return self._turned_pose
+        return [(lambda: np.array([*grasp()[:2], Z_TRAVEL, bar_yaw()]), -1.0, 0.01, 0, None),
+                (grasp, -1.0, 0.004, 0, None), (grasp, 1.0, 0.01, CLOSE_STEPS, None), (turn, 1.0, 0.01, 3, held),
+                (release, -1.0, 0.02, OPEN_STEPS, None),
+                (lambda: np.array([*self._turned_pose[:2], Z_TRAVEL, self._turned_pose[3]]), -1.0, 0.03, 0, None)]
 
     def _push(self, name, zone):
         env = self.env

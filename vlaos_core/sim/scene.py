@@ -31,6 +31,14 @@ BOX_HALF, BOX_WALL_HEIGHT = 0.039, 0.04         # the open box's outer half widt
 LID_PLATE_HALF = (0.042, 0.042, 0.004)          # the lid's plate, just wider than the box
 LID_KNOB_HALF = 0.01, 0.015                     # the knob the gripper holds: half width, half height
 LID_ORIGIN_Z = 2 * LID_PLATE_HALF[2] + LID_KNOB_HALF[1]   # the lid's body origin (the knob's centre) above its base
+# The articulated suite's objects (DexArt's role), each a fixed base with one hinged part (joint "<name>:hinge",
+# site "<name>:part" where the gripper acts): a faucet lever pushed round, a cupboard door pulled open by
+# its handle and pushed shut, a valve bar grasped and turned. Hinges turn about z: a top-down gripper has no
+# wrist pitch for a laptop lid or a bucket handle.
+LEVER_LENGTH, LEVER_RADIUS, LEVER_Z = 0.075, 0.008, 0.07   # the faucet's lever, from its hinge axis
+CUPBOARD_HALF = (0.07, 0.06, 0.06)         # the cupboard's housing; its door is the front (-y) face
+DOOR_THICK = 0.006
+VALVE_BAR_HALF, VALVE_Z = (0.035, 0.008, 0.008), 0.07       # the valve's bar (set 45 degrees off x) and height
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -45,7 +53,8 @@ HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer f
 GRASPABLE_KINDS = ("cube", "can", "peg", "lid")
 SQUARE_KINDS = ("cube", "peg", "lid")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
-KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone")
+ARTICULATED_KINDS = ("faucet", "cupboard", "valve")
+KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone") + ARTICULATED_KINDS
 
 COLORS = {
     "red": (0.85, 0.12, 0.1), "green": (0.15, 0.7, 0.2), "blue": (0.12, 0.3, 0.9),
@@ -78,6 +87,9 @@ def prop_geometry(kind: str) -> PropGeometry:
         "lid": PropGeometry("lid", LID_ORIGIN_Z, LID_PLATE_HALF[0] * 1.42),
         "socket": PropGeometry("socket", 0.0, SOCKET_RADIUS + 0.008),
         "box": PropGeometry("box", 0.0, BOX_HALF * 1.42),
+        "faucet": PropGeometry("faucet", 0.0, LEVER_LENGTH + 0.01),
+        "cupboard": PropGeometry("cupboard", 0.0, 2 * CUPBOARD_HALF[0] + 0.02),   # the door's sweep included
+        "valve": PropGeometry("valve", 0.0, VALVE_BAR_HALF[0] + 0.01),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
     }[kind]
 
@@ -189,6 +201,8 @@ def _add_fixed_prop(root, name, kind, color):
                  pos=[0, 0, 0.0008], rgba=_rgba(color, 0.9), contype=0, conaffinity=0)
     elif kind == "cabinet":
         _add_cabinet_geoms(body, name, rgba)
+    elif kind in ARTICULATED_KINDS:
+        _add_articulated(body, name, kind, rgba)
     else:
         raise ValueError(f"unknown prop kind {kind!r}; expected one of {KINDS}")
 
@@ -284,6 +298,53 @@ def _add_cabinet_geoms(body, name, rgba):
     _add_mesh(drawer, f"{name}:handle_posts", "handle_posts", boxes_mesh(posts), [0.2, 0.2, 0.22, 1])
     drawer.add("site", name="handle", pos=[0, handle_y, HANDLE_Z], size=[0.004], group=4)
     drawer.add("site", name="drawer_interior", pos=[0, centre_y, DRAWER_BOTTOM_Z], size=[0.004], group=4)
+
+
+def _add_articulated(body, name: str, kind: str, rgba):
+    """A fixed base and one part on a hinge about z; the part's site marks where the gripper acts."""
+    dark = [0.2, 0.2, 0.22, 1]
+    if kind == "faucet":   # a spout column; the lever points along +x when off and turns counter-clockwise
+        body.add("geom", name=f"{name}:column", type="cylinder", size=[0.018, LEVER_Z / 2], pos=[0, 0, LEVER_Z / 2],
+                 rgba=rgba)
+        part = body.add("body", name=f"{name}:lever", pos=[0, 0, LEVER_Z])
+        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.7], damping=0.3,
+                 frictionloss=0.02)
+        part.add("geom", name=f"{name}:arm", type="capsule", fromto=[0, 0, 0, LEVER_LENGTH, 0, 0],
+                 size=[LEVER_RADIUS], rgba=dark, mass=0.02)
+        part.add("site", name=f"{name}:part", pos=[LEVER_LENGTH - 0.01, 0, 0], size=[0.004], group=4)
+        return
+    if kind == "valve":    # a thin post; the bar sits 45 degrees off x so a quarter turn stays in the wrist's range
+        body.add("geom", name=f"{name}:post", type="cylinder", size=[0.006, VALVE_Z / 2], pos=[0, 0, VALVE_Z / 2],
+                 rgba=rgba)
+        part = body.add("body", name=f"{name}:wheel", pos=[0, 0, VALVE_Z])
+        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.8], damping=0.2,
+                 frictionloss=0.03)
+        part.add("geom", name=f"{name}:bar", type="box", size=list(VALVE_BAR_HALF), euler=[0, 0, -np.pi / 4],
+                 rgba=[0.8, 0.15, 0.1, 1], mass=0.02)
+        part.add("site", name=f"{name}:part", pos=[0, 0, 0], size=[0.004], group=4)
+        return
+    # cupboard: a housing open at the front; the door hangs on its left front edge and opens towards -y
+    hx, hy, hz = CUPBOARD_HALF
+    t = 0.006
+    _add_rigid_boxes(body, name, "cupboard", [
+        ("top", [hx, hy, t], [0, 0, 2 * hz - t]), ("bottom", [hx, hy, t], [0, 0, t]),
+        ("back", [hx, t, hz], [0, hy - t, hz]), ("side_l", [t, hy, hz], [-hx + t, 0, hz]),
+        ("side_r", [t, hy, hz], [hx - t, 0, hz])], rgba)
+    door = body.add("body", name=f"{name}:door", pos=[-hx, -hy - DOOR_THICK / 2, 0])
+    door.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, -1], range=[0, 1.7], damping=0.5,
+             frictionloss=0.05)
+    door_rgba = [min(1.0, c * 1.15) for c in rgba[:3]] + [1]
+    door.add("geom", name=f"{name}:panel", type="box", size=[hx, DOOR_THICK / 2, hz - 0.004], pos=[hx, 0, hz],
+             rgba=door_rgba, mass=0.1)
+    handle_x, handle_y = 2 * hx - 0.02, -DOOR_THICK / 2 - HANDLE_STANDOFF
+    door.add("geom", name=f"{name}:handle", type="capsule", size=[0.007, 0.02], pos=[handle_x, handle_y, HANDLE_Z],
+             rgba=dark, mass=0.02)
+    for dz in (-0.018, 0.018):
+        door.add("geom", name=f"{name}:post{'lo' if dz < 0 else 'hi'}", type="box",
+                 size=[0.004, HANDLE_STANDOFF / 2, 0.004], pos=[handle_x, -DOOR_THICK / 2 - HANDLE_STANDOFF / 2,
+                                                           HANDLE_Z + dz], rgba=dark, mass=0.005)
+    door.add("site", name=f"{name}:part", pos=[handle_x, handle_y, HANDLE_Z], size=[0.004], group=4)
+    door.add("site", name=f"{name}:panel", pos=[hx, -DOOR_THICK / 2, hz], size=[0.004], group=4)
 
 
 # Textured materials the texture perturbations (perturb.py) switch geoms to: (builtin, rgb1, rgb2).

@@ -11,7 +11,8 @@ from dataclasses import asdict, dataclass
 
 from .scene import KINDS
 
-PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist")
+PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist",
+              "turn_faucet", "open_door", "close_door", "turn_valve")
 
 
 class UnknownTaskError(ValueError):
@@ -55,6 +56,7 @@ class Task:
     props: tuple[Prop, ...]
     drawer_open_init: tuple[float, float] = (0.0, 0.0)   # range of the drawer's initial open fraction
     cube_yaw_range: float = 0.6                           # cubes start at a uniform yaw in +-this (rad)
+    joint_init: tuple[float, float] = (0.0, 0.0)          # range of a hinged prop's initial angle (rad)
 
     def prop(self, name: str) -> Prop:
         for p in self.props:
@@ -63,7 +65,10 @@ class Task:
         raise KeyError(f"task {self.name}: no prop {name!r}; props are {[p.name for p in self.props]}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if tuple(self.joint_init) == (0.0, 0.0):   # added later: absent means 0, so earlier files' settings match
+            del d["joint_init"]
+        return d
 
 
 def _on(target: str) -> bool:
@@ -81,6 +86,10 @@ def describe(primitive: str, obj: str, target: str) -> str:
         "close_drawer": "close the drawer of the cabinet",
         "put_in_drawer": f"put the {obj} in the drawer",
         "twist": f"twist the {obj} in the {target} to lock it",
+        "turn_faucet": f"turn on the {obj}",
+        "open_door": f"open the door of the {obj}",
+        "close_door": f"close the door of the {obj}",
+        "turn_valve": f"turn the {obj} a quarter turn",
     }[primitive]
 
 
@@ -90,7 +99,8 @@ def short_name(s: Subtask) -> str:
     return slugify({"pick_place": f"put {s.obj} {preposition} {s.target}", "stack": f"stack {s.obj} on {s.target}",
                     "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
                     "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer",
-                    "twist": f"twist {s.obj}"}[s.primitive])
+                    "twist": f"twist {s.obj}", "turn_faucet": f"turn on {s.obj}", "open_door": f"open {s.obj}",
+                    "close_door": f"close {s.obj}", "turn_valve": f"turn {s.obj}"}[s.primitive])
 
 
 def slugify(text: str) -> str:
@@ -99,7 +109,8 @@ def slugify(text: str) -> str:
 
 # Per-subtask step budgets; a task's max_steps is their sum (the expert needs roughly half).
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
-               "put_in_drawer": 120, "twist": 80}
+               "put_in_drawer": 120, "twist": 80, "turn_faucet": 90, "open_door": 110, "close_door": 90,
+               "turn_valve": 80}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -343,8 +354,23 @@ def assembly_slug(s: Subtask) -> str:
         else short_name(s)
 
 
+# ---------------------------------------------------------------- articulated: hinged parts turned by the gripper
+def _articulated_suite() -> list[Task]:
+    faucet, valve = fixed("faucet", (0.12, 0.08), "white", 0.02), fixed("valve", (-0.13, 0.06), "gray", 0.02)
+    cupboard = fixed("cupboard", (0.12, 0.17), "brown", 0.015)
+    specs = [
+        ([Subtask("turn_faucet", "faucet")], [faucet, cube("red", (-0.14, -0.06))], (0.0, 0.0)),
+        ([Subtask("open_door", "cupboard")], [cupboard, cube("blue", (-0.16, -0.1))], (0.0, 0.0)),
+        ([Subtask("close_door", "cupboard")], [cupboard, cube("green", (0.17, -0.1))], (1.15, 1.35)),
+        ([Subtask("turn_valve", "valve")], [valve, can("white", (0.14, -0.06))], (0.0, 0.0)),
+        ([Subtask("turn_faucet", "faucet"), Subtask("turn_valve", "valve")], [faucet, valve], (0.0, 0.0)),
+    ]
+    return [make_task("articulated", plan, props, joint_init=init) for plan, props, init in specs]
+
+
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
-                   "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite, "assembly": _assembly_suite}
+                   "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite, "assembly": _assembly_suite,
+                   "articulated": _articulated_suite}
 _SUITES: dict[str, list[Task]] = {}
 
 
