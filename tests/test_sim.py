@@ -273,6 +273,8 @@ def test_bench_prints_json_last(capsys):
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px", "demos_per_s",
                 "ms_per_point_cloud_512_64px"):
         assert report[key] > 0
+    assert set(report["rate_vs_spatial"]) == {"spatial", "goal"} and report["rate_vs_spatial"]["spatial"] == 1.0
+    assert sim_bench.main(["--suites", "goal,nosuch"]) == 2 and "unknown suite(s) ['nosuch']" in capsys.readouterr().err
 
 
 def test_distractors_leave_the_tasks_own_layout_as_it_is():

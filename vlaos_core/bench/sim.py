@@ -4,7 +4,8 @@ Expert success runs with rendering off (the expert reads privileged state), on t
 --perturbations each, under each perturbation factor at strength 1 and all of them at once; throughput is timed on one
 process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
 whole scripted demonstrations (reset + expert + both cameras every step), and one point cloud (both cameras'
-depth, segmentation and colour back-projected, POINTS points farthest-point sampled; sim/pointcloud.py).
+depth, segmentation and colour back-projected, POINTS points farthest-point sampled; sim/pointcloud.py); and the
+rendered rate on each suite's first task beside `spatial`'s (`rate_vs_spatial`).
 
 Rates are per core: they divide by the CPU time of this process (every thread, the software renderer's
 included), so a busy shared machine does not distort them. The `*_wall` twins divide by wall-clock time.
@@ -67,18 +68,35 @@ def expert_success(suites, episodes: int, progress, perturbations: dict | None =
     return report, total_steps / max(total_time, 1e-9)
 
 
-def throughput(episodes: int) -> dict:
-    """Rendered throughput on a long-horizon task (the heaviest scenes)."""
-    task = get_suite("long")[-1]
+def rendered_episodes(task, episodes: int):
+    """An env of `task` with both 64 px cameras, after one warm-up episode (GL context, caches), and the
+    scripted episodes on it: (env, control steps, CPU s and wall s inside env.step, CPU s and wall s in all)."""
     env = make_env(task, EnvConfig(image_size=64, cameras=("agentview", "eye_in_hand")))
     expert = ScriptedExpert(env)
-    run_expert(env, expert, seed=10_000)             # warm up the GL context and caches
+    run_expert(env, expert, seed=10_000)
     steps, cpu_time, wall_time = 0, 0.0, 0.0
     cpu, wall = time.process_time(), time.perf_counter()
     for i in range(episodes):
         _, n, step_cpu, step_wall = run_expert(env, expert, seed=10_001 + i)
         steps, cpu_time, wall_time = steps + n, cpu_time + step_cpu, wall_time + step_wall
-    demo_cpu, demo_wall = time.process_time() - cpu, time.perf_counter() - wall
+    return env, steps, cpu_time, wall_time, time.process_time() - cpu, time.perf_counter() - wall
+
+
+def suite_rates(suites, episodes: int) -> dict:
+    """Control steps per CPU second with both cameras rendered, on each suite's first task, and each as a
+    ratio to `spatial`'s in the same run (a new family's scenes should step at least half as fast)."""
+    rates = {}
+    for suite in dict.fromkeys(["spatial", *suites]):
+        env, steps, cpu_time, *_ = rendered_episodes(get_suite(suite)[0], episodes)
+        env.close()
+        rates[suite] = steps / cpu_time
+    return {"control_steps_per_s_2cam_64px_by_suite": rates,
+            "rate_vs_spatial": {suite: rate / rates["spatial"] for suite, rate in rates.items()}}
+
+
+def throughput(episodes: int) -> dict:
+    """Rendered throughput on a long-horizon task (the heaviest scenes)."""
+    env, steps, cpu_time, wall_time, demo_cpu, demo_wall = rendered_episodes(get_suite("long")[-1], episodes)
     renders = 200
     cpu, wall = time.process_time(), time.perf_counter()
     for _ in range(renders):
@@ -104,6 +122,9 @@ def print_table(result: dict) -> None:
         for name, rate in r["per_task"].items():
             if rate < 0.98:
                 print(f"    below 0.98: {name} {rate:.2f}")
+    for suite, ratio in result["rate_vs_spatial"].items():
+        print(f"{suite:<12} {result['control_steps_per_s_2cam_64px_by_suite'][suite]:8.1f} rendered control steps/s, "
+              f"{ratio:.2f}x spatial's")
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px",
                 f"ms_per_point_cloud_{POINTS}_64px", "demos_per_s", "control_steps_per_s_2cam_64px_wall",
                 "ms_per_render_64px_wall", f"ms_per_point_cloud_{POINTS}_64px_wall", "demos_per_s_wall"):
@@ -113,7 +134,8 @@ def print_table(result: dict) -> None:
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m vlaos_core bench sim", description=__doc__)
     parser.add_argument("--episodes-per-task", type=int, default=10, help="seeds 0..K-1 per task")
-    parser.add_argument("--suites", nargs="+", default=list_suites(), help=f"subset of {list_suites()}")
+    parser.add_argument("--suites", nargs="+", default=list_suites(),
+                        help=f"subset of {list_suites()}, space- or comma-separated")
     parser.add_argument("--throughput-episodes", type=int, default=5,
                         help="rendered scripted episodes timed for the throughput numbers")
     parser.add_argument("--perturbations", choices=("none", "each", "all"), default="none",
@@ -123,6 +145,7 @@ def main(argv: list[str]) -> int:
     args = parser.parse_args(argv)
     if args.episodes_per_task < 1 or args.throughput_episodes < 1:
         parser.error("--episodes-per-task and --throughput-episodes must be >= 1")
+    args.suites = [suite for word in args.suites for suite in word.split(",") if suite]
     unknown = [suite for suite in args.suites if suite not in list_suites()]
     if unknown:
         print(f"error: --suites: unknown suite(s) {unknown}; expected some of {list_suites()}", file=sys.stderr)
@@ -133,7 +156,8 @@ def main(argv: list[str]) -> int:
         suites, physics_rate = expert_success(args.suites, args.episodes_per_task, progress)
         perturbed = {label: expert_success(args.suites, args.episodes_per_task, progress, factors)[0]
                      for label, factors in sets.items()}
-    result = {"suites": suites, "control_steps_per_s_physics": physics_rate, **throughput(args.throughput_episodes)}
+    result = {"suites": suites, "control_steps_per_s_physics": physics_rate, **throughput(args.throughput_episodes),
+              **suite_rates(args.suites, args.throughput_episodes)}
     if perturbed:
         result["perturbed"] = perturbed
     if args.json:

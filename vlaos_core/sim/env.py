@@ -257,7 +257,7 @@ class TabletopEnv(dm_env.Environment):
         """The scales receiver_size may give this receiver at strength 1: a quarter smaller or larger, but no
         larger than its layout has room for: at the nominal positions, less both props' jitter, every other
         prop keeps its reset separation from it (a graspable one grown by a quarter, as manipulated_size may),
-        so the reset still finds a layout. A holder only grows."""
+        so the reset still finds a layout. A holder and a socket only grow, a box only shrinks (perturb.py)."""
         low = 1.0 if prop.kind in perturb.GROW_ONLY else 1.0 - perturb.SIZE_RANGE
         grown = 1.0 + perturb.SIZE_RANGE
 
@@ -267,7 +267,8 @@ class TabletopEnv(dm_env.Environment):
             other_radius = scene.prop_geometry(other.kind).radius * (grown if graspable else 1.0)
             free = np.linalg.norm(np.subtract(prop.xy, other.xy)) - prop.jitter - other.jitter - other_radius - gap
             return free / scene.prop_geometry(prop.kind).radius
-        return low, float(np.clip(min([room(o) for o in self.task.props if o is not prop], default=grown), 1.0, grown))
+        high = 1.0 if prop.kind in perturb.SHRINK_ONLY else grown
+        return low, float(np.clip(min([room(o) for o in self.task.props if o is not prop], default=grown), 1.0, high))
 
     def scale(self, name: str) -> float:
         """The size a size perturbation gave this prop this episode, as a factor (1: its nominal size)."""
