@@ -2,6 +2,7 @@
 import pytest
 
 from vlaos_core.__main__ import COMMANDS, main
+from vlaos_core.spec import SUITES
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
@@ -24,8 +25,8 @@ def test_the_bench_group_lists_its_subcommands_and_names_a_wrong_one(capsys):
 
 def test_bench_sim_names_an_unknown_suite_in_one_line(capsys):
     assert main(["bench", "sim", "--suites", "nosuch", "goal", "--episodes-per-task", "1"]) == 2
-    assert capsys.readouterr().err == ("error: --suites: unknown suite(s) ['nosuch']; expected some of "
-                                       "['spatial', 'object', 'goal', 'long', 'pretrain']\n")
+    assert capsys.readouterr().err == (f"error: --suites: unknown suite(s) ['nosuch']; expected some of "
+                                       f"{list(SUITES)}\n")
 
 
 def test_annotate_checks_its_file_before_work(tmp_path, capsys):

@@ -169,20 +169,26 @@ class ScriptedExpert:
             return spot()[2] + env.prop_half_height(name) + 0.008 - offset
         # Onto a tight receiver (or one receiver_size shrank), aim the object rather than the TCP: it can sit a
         # few mm off centre in the grip.
-        tight = sub.target and (env.kind(sub.target) in AIMED or env.scale(sub.target) < 1.0)
+        kind = env.kind(sub.target) if sub.target else ""
+        tight = kind in AIMED or (kind in scene.CONTAINER_KINDS and env.scale(sub.target) < 1.0)
         aim = (lambda: spot()[:2] - (env.object_pos(name)[:2] - self._ee_pose()[:2])) if tight else lambda: spot()[:2]
         carry = lambda: np.array([*aim(), Z_TRAVEL, yaw])
         lower = lambda: np.array([*aim(), release_z(), yaw])
-        self._release_pose = None
+        return [(carry, 1.0, 0.015, 0, held), (lower, 1.0, 0.006, 1, held)] + self._let_go(yaw)
+
+    def _let_go(self, yaw=None):
+        """Open the gripper where it is, then rise straight up: the pose is frozen when the release begins
+        (with `yaw`, at that yaw), so the opening fingers do not chase a moving target."""
+        frozen = []
 
         def release():
-            if self._release_pose is None:
-                self._release_pose = self._ee_pose().copy()
-                self._release_pose[3] = yaw
-            return self._release_pose
-        retreat = lambda: np.array([*self._release_pose[:2], Z_TRAVEL, yaw])
-        return [(carry, 1.0, 0.015, 0, held), (lower, 1.0, 0.006, 1, held), (release, -1.0, 0.02, OPEN_STEPS, None),
-                (retreat, -1.0, 0.03, 0, None)]
+            if not frozen:
+                frozen.append(self._ee_pose().copy())
+                if yaw is not None:
+                    frozen[0][3] = yaw
+            return frozen[0]
+        retreat = lambda: np.array([*frozen[0][:2], Z_TRAVEL, frozen[0][3]])
+        return [(release, -1.0, 0.02, OPEN_STEPS, None), (retreat, -1.0, 0.03, 0, None)]
 
     def _place_spot(self, sub) -> np.ndarray:
         """Where the object's bottom should go: container floor, top of the lower cube, or drawer floor."""
@@ -222,15 +228,7 @@ class ScriptedExpert:
         turn = np.pi / 4 - wrap_quarter(face)                                    # in (0, pi/2]
         hold = lambda: np.array([*env.object_pos(name)[:2], self._ee_pose()[2], grasp_yaw + turn])
         held = lambda: env.touching_both_pads(name)
-        self._twisted_pose = None
-
-        def release():
-            if self._twisted_pose is None:
-                self._twisted_pose = self._ee_pose().copy()
-            return self._twisted_pose
-        retreat = lambda: np.array([*self._twisted_pose[:2], Z_TRAVEL, self._twisted_pose[3]])
-        return steps + [(hold, 1.0, 0.01, 4, held), (release, -1.0, 0.02, OPEN_STEPS, None),
-                        (retreat, -1.0, 0.03, 0, None)]
+        return steps + [(hold, 1.0, 0.01, 4, held)] + self._let_go()
 
     # ------------------------------------------------------------------ hinged parts (env.turned, env.part_pos)
     def _push_round(self, name, site, delta):
@@ -263,16 +261,9 @@ class ScriptedExpert:
         at = lambda: np.array([*handle(), yaw()])
         held = lambda: env.touching_both_pads(name)
         pull = lambda: np.array([*env.turned(name, handle()[:2], min(0.3, target - angle())), handle()[2], yaw(0.3)])
-        self._pulled_pose = None
-
-        def release():
-            if self._pulled_pose is None:
-                self._pulled_pose = self._ee_pose().copy()
-            return self._pulled_pose
         return [(lambda: np.array([*handle()[:2], Z_TRAVEL, yaw()]), -1.0, 0.01, 0, None),
-                (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None), (pull, 1.0, 0.01, 0, held),
-                (release, -1.0, 0.02, OPEN_STEPS, None),
-                (lambda: np.array([*self._pulled_pose[:2], Z_TRAVEL, self._pulled_pose[3]]), -1.0, 0.03, 0, None)]
+                (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None), (pull, 1.0, 0.01, 0, held)] + \
+            self._let_go()
 
     def _turn_valve(self, name):
         """Grasp the bar across its width (its long side is 45 degrees off x at angle 0) and turn it to 1.45 rad."""
@@ -287,16 +278,9 @@ class ScriptedExpert:
             if self._grasp_yaw0 is None:
                 self._grasp_yaw0 = self._ee_pose()[3] - env.joint_angle(name)
             return np.array([*env.part_pos(name)[:2], self._ee_pose()[2], self._grasp_yaw0 + target])
-        self._turned_pose = None
-
-        def release():
-            if self._turned_pose is None:
-                self._turned_pose = self._ee_pose().copy()
-            return self._turned_pose
         return [(lambda: np.array([*grasp()[:2], Z_TRAVEL, bar_yaw()]), -1.0, 0.01, 0, None),
-                (grasp, -1.0, 0.004, 0, None), (grasp, 1.0, 0.01, CLOSE_STEPS, None), (turn, 1.0, 0.01, 3, held),
-                (release, -1.0, 0.02, OPEN_STEPS, None),
-                (lambda: np.array([*self._turned_pose[:2], Z_TRAVEL, self._turned_pose[3]]), -1.0, 0.03, 0, None)]
+                (grasp, -1.0, 0.004, 0, None), (grasp, 1.0, 0.01, CLOSE_STEPS, None), (turn, 1.0, 0.01, 3, held)] + \
+            self._let_go()
 
     def _push(self, name, zone):
         env = self.env
@@ -347,16 +331,8 @@ class ScriptedExpert:
         held = lambda: env.touching_both_pads("cabinet")
         closed_y = env.handle_pos()[1] + env.drawer_open() * scene.DRAWER_TRAVEL
         pulled = lambda: np.array([handle()[0], closed_y - scene.DRAWER_TRAVEL + 0.004, handle()[2], yaw])
-        self._pulled_pose = None
-
-        def release():
-            if self._pulled_pose is None:
-                self._pulled_pose = self._ee_pose().copy()
-                self._pulled_pose[3] = yaw
-            return self._pulled_pose
         return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
-                (pulled, 1.0, 0.01, 0, held), (release, -1.0, 0.02, OPEN_STEPS, None),
-                (lambda: np.array([*self._pulled_pose[:2], Z_TRAVEL, yaw]), -1.0, 0.03, 0, None)]
+                (pulled, 1.0, 0.01, 0, held)] + self._let_go(yaw)
 
     def _close_drawer(self):
         env = self.env
