@@ -78,7 +78,7 @@ def bottleneck_scores(policy: Policy, tasks, seeds, config: EnvConfig | None = N
     if not plans:
         raise BottleneckError(f"paradigm {cfg.paradigm} has no planning heads, so no plan to score; the bottleneck "
                               f"study expects a model with planning heads {PLANNED}")
-    config = config or EnvConfig(image_size=cfg.image_size)
+    config = config or EnvConfig(image_size=cfg.image_size, point_cloud=getattr(cfg, "point_cloud", 0))
     annotation = AnnotationConfig(P=cfg.loc_grid)
     rows = []
     for task in [get_task(t) if isinstance(t, str) else t for t in tasks]:

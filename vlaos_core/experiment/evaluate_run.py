@@ -182,7 +182,8 @@ def main(argv: list[str]) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     cfg = run.model_cfg
-    config = EnvConfig(image_size=cfg.image_size, perturbations=perturbations)
+    config = EnvConfig(image_size=cfg.image_size, perturbations=perturbations,
+                       point_cloud=getattr(cfg, "point_cloud", 0))   # a 3D model observes its clouds
     torch.manual_seed(EVAL_SEED)   # a flow action head samples noise: the same numbers every time
     episodes = evaluate(run.policy(), tasks, args.episodes, n_envs=args.n_envs, seed=EVAL_SEED, config=config,
                         max_steps=args.max_steps, history=cfg.n_hist)

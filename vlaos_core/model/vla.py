@@ -447,9 +447,11 @@ def param_counts(model: nn.Module) -> dict:
     parts["action_head" if isinstance(model, IntegratedVLA) else "lowlevel"] = (
         model.action_head if isinstance(model, IntegratedVLA) else model.low)
     point_encoder = getattr(model, "point_encoder", None) or getattr(getattr(model, "low", None), "point_encoder", None)
-    if point_encoder is not None:   # H's lives in its low level: counted there and shown on its own
+    if point_encoder is not None:   # shown on its own (H's lives in its low level: taken out of it below)
         parts["point_encoder"] = point_encoder
     counts = {name: sum(p.numel() for p in part.parameters() if p.requires_grad) for name, part in parts.items()}
+    if "lowlevel" in counts and "point_encoder" in counts:
+        counts["lowlevel"] -= counts["point_encoder"]   # every part once: the parts sum to the total
     counts["frozen"] = sum(p.numel() for p in model.parameters() if not p.requires_grad)
     counts["total"] = sum(p.numel() for p in model.parameters() if p.requires_grad)
     return counts
@@ -541,7 +543,7 @@ class Policy:
         if not self.queue:
             window = [self.history[0]] * (self.history.maxlen - len(self.history)) + list(self.history)
             keys = [f"{v}_rgb" for v in self.views] + ["ee_states", "gripper_states"] + \
-                (["point_cloud"] if self.model.cfg.point_cloud else [])
+                (["point_cloud"] if getattr(self.model.cfg, "point_cloud", 0) else [])   # DPConfig has none
             stacked = {k: np.stack([np.asarray(o[k]) for o in window])[None] for k in keys}
             self.queue.extend(self(stacked, [instruction])[0])
         return self.queue.popleft()

@@ -341,9 +341,10 @@ def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integr
     if len(suites) < 2:
         claims.append(Claim("suites covered", ">0", None, f"needs H runs on two or more suites, has {suites}"))
     return judge(5, claims, options, f"{integrated} {plans} and H {h_plans}, pooled over suites {', '.join(suites) or 'none'}; "
-                                     f"comparable = within +-{options.margin:.2f}. The paper's real-world, furniture, "
-                                     "dexterous and dual-arm benchmarks are outside the kit (its 3D one is the "
-                                     "kit's `3d` suite); this tests the claim on the kit's tabletop suites only")
+                                     f"comparable = within +-{options.margin:.2f}. The paper's real-world deformable "
+                                     "and dual-arm benchmarks are outside the kit; its 3D, furniture-assembly and "
+                                     "articulated ones are the kit's `3d`, `assembly` and `articulated` tabletop "
+                                     "suites, so this tests the claim on those stand-ins")
 
 
 def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite: str = "long",

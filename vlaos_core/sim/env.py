@@ -255,9 +255,11 @@ class TabletopEnv(dm_env.Environment):
 
     def _receiver_size_range(self, prop) -> tuple[float, float]:
         """The scales receiver_size may give this receiver at strength 1: a quarter smaller or larger, but no
-        larger than its layout has room for: at the nominal positions, less both props' jitter, every other
-        prop keeps its reset separation from it (a graspable one grown by a quarter, as manipulated_size may),
-        so the reset still finds a layout. A holder and a socket only grow, a box only shrinks (perturb.py)."""
+        larger than its layout has room for: at the nominal positions, less both props' jitter (per axis), every
+        other prop keeps its reset separation from it (a graspable one grown by a quarter, as manipulated_size
+        may; another receiver at its nominal size). The reset's rejection sampling finds a layout in the rest:
+        measured, every task of every suite resets under receiver_size and under all factors (10 seeds each).
+        A holder and a socket only grow, a box only shrinks (perturb.py)."""
         low = 1.0 if prop.kind in perturb.GROW_ONLY else 1.0 - perturb.SIZE_RANGE
         grown = 1.0 + perturb.SIZE_RANGE
 
@@ -458,14 +460,16 @@ class TabletopEnv(dm_env.Environment):
             return low < angle < high and (released or not needs_release)
         if sub.primitive == "twist":   # turned to the lock: faces 45 degrees (+-8) off the socket's axes
             locked = abs(abs(wrap_quarter(self.object_yaw(sub.obj))) - np.pi / 4) < np.deg2rad(8)
-            return released and locked and self.inside_container(pos, sub.target)
+            return released and locked and self.inside_container(pos, sub.target, self.prop_half_height(sub.obj))
         if sub.primitive == "put_in_drawer":
             local = self.drawer_local(pos)
             ix, iy = scene.DRAWER_INNER_HALF
             return released and abs(local[0]) < ix and abs(local[1]) < iy and local[2] < 0.06
-        return released and self.inside_container(pos, sub.target)
+        return released and self.inside_container(pos, sub.target, self.prop_half_height(sub.obj))
 
-    def inside_container(self, pos, container: str) -> bool:
+    def inside_container(self, pos, container: str, half_height: float | None = None) -> bool:
+        """Whether an object at `pos` (its body origin, `half_height` above its base: a peg's or a lid's, as
+        sized this episode; default the nominal one) is in or on `container`."""
         c = self.object_pos(container)
         kind, k = self._kind[container], self.scale(container)   # k: receiver_size's scale
         offset = pos[:2] - c[:2]
@@ -481,10 +485,10 @@ class TabletopEnv(dm_env.Environment):
         if kind == "holder":
             return np.linalg.norm(offset) < scene.HOLDER_RADIUS * k - 0.02 and pos[2] < scene.HOLDER_HEIGHT * k + 0.01
         if kind == "socket":   # centred within 8 mm, its end at least 1.5 cm below the rim
-            return (np.linalg.norm(offset) < 0.008 and
-                    pos[2] - scene.PEG_HALF[2] < scene.SOCKET_HEIGHT * k - 0.015)
+            end = pos[2] - (scene.PEG_HALF[2] if half_height is None else half_height)
+            return np.linalg.norm(offset) < 0.008 and end < scene.SOCKET_HEIGHT * k - 0.015
         if kind == "box":      # a lid resting on the walls, within 6 mm of centred
-            rest = scene.BOX_WALL_HEIGHT * k + scene.LID_ORIGIN_Z
+            rest = scene.BOX_WALL_HEIGHT * k + (scene.LID_ORIGIN_Z if half_height is None else half_height)
             return np.all(np.abs(offset) < 0.006) and abs(pos[2] - rest) < 0.006
         raise ValueError(f"{container!r} is a {kind}, not a container {scene.CONTAINER_KINDS}")
 
@@ -557,8 +561,8 @@ class TabletopEnv(dm_env.Environment):
         sub = self.task.plan[subtask_index]
         if sub.primitive in ("open_drawer", "close_drawer"):
             return self.handle_pos()
-        if sub.obj in self._hinge:
-            return self.part_pos(sub.obj)
+        if sub.obj in self._hinge:   # where the gripper acts: the door is pushed shut on its panel
+            return self.part_pos(sub.obj, "panel" if sub.primitive == "close_door" else "part")
         return self.object_pos(sub.obj)
 
     # ------------------------------------------------------------------ articulated props (one hinge each)

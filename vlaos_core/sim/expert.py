@@ -272,12 +272,12 @@ class ScriptedExpert:
         bar_yaw = lambda: wrap_half_pi(env.joint_angle(name) - np.pi / 4)   # the pads close across the bar
         grasp = lambda: np.array([*env.part_pos(name)[:2], env.part_pos(name)[2] + 0.004, bar_yaw()])
         held = lambda: env.touching_both_pads(name)
-        self._grasp_yaw0 = None
+        offset = []   # the wrist's yaw less the valve's angle, fixed by the grasp
 
         def turn():
-            if self._grasp_yaw0 is None:
-                self._grasp_yaw0 = self._ee_pose()[3] - env.joint_angle(name)
-            return np.array([*env.part_pos(name)[:2], self._ee_pose()[2], self._grasp_yaw0 + target])
+            if not offset:
+                offset.append(self._ee_pose()[3] - env.joint_angle(name))
+            return np.array([*env.part_pos(name)[:2], self._ee_pose()[2], offset[0] + target])
         return [(lambda: np.array([*grasp()[:2], Z_TRAVEL, bar_yaw()]), -1.0, 0.01, 0, None),
                 (grasp, -1.0, 0.004, 0, None), (grasp, 1.0, 0.01, CLOSE_STEPS, None), (turn, 1.0, 0.01, 3, held)] + \
             self._let_go()

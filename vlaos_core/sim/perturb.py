@@ -133,25 +133,26 @@ class Perturber:
                 m.geom_aabb[g] = [0, 0, 0, *size]
             self._retexture(self.background_geoms, 1.0, rng)
 
-    def _scale(self, name, scale, positions: bool):
+    def _scale(self, name, scale):
+        """Every geom of the prop scaled about the body's origin: its parts (a lid's knob and plate, a bowl's
+        walls) move apart with it. A one-geom prop (a cube, a can) sits at the origin: only its size changes."""
         self.size_scale[name] = scale
         for g in self.prop_geoms[name]:
             self.model.geom_size[g] *= scale
             self.model.geom_rbound[g] *= scale
             self.model.geom_aabb[g] *= scale    # centre and half extents (local frame), used by collision
-            if positions:                       # the parts of a multi-geom prop move apart with it
-                self.model.geom_pos[g] *= scale
+            self.model.geom_pos[g] *= scale
 
     def _manipulated_size(self, s, rng):
         for name in self.graspable:
-            self._scale(name, 1.0 + s * rng.uniform(-SIZE_RANGE, SIZE_RANGE), positions=False)
+            self._scale(name, 1.0 + s * rng.uniform(-SIZE_RANGE, SIZE_RANGE))
 
     def _receiver_size(self, s, rng):
         """Each receiver scaled about its base. A drawn mesh (a bowl's or a basket's wall) cannot be rescaled in
         place, so a scaled receiver shows its collision boxes instead of its mesh."""
         m = self.model
         for name, (low, high) in self.resizable.items():
-            self._scale(name, rng.uniform(1.0 - s * (1.0 - low), 1.0 + s * (high - 1.0)), positions=True)
+            self._scale(name, rng.uniform(1.0 - s * (1.0 - low), 1.0 + s * (high - 1.0)))
             for g in self.prop_geoms[name]:
                 if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
                     m.geom_group[g] = HIDDEN_GROUP

@@ -180,7 +180,8 @@ def _add_fixed_prop(root, name, kind, color):
         h, t, wall = BOX_HALF, 0.004, BOX_WALL_HEIGHT / 2
         _add_rigid_boxes(body, name, "box", [("bottom", [h, h, t], [0, 0, t])] + [
             (f"wall{i}", [sx, sy, wall], [x, y, wall])
-            for i, (x, y, sx, sy) in enumerate(((h - t, 0, t, h), (-h + t, 0, t, h), (0, h - t, h, t), (0, -h + t, h, t)))],
+            for i, (x, y, sx, sy) in enumerate(((h - t, 0, t, h), (-h + t, 0, t, h), (0, h - t, h, t),
+                                                (0, -h + t, h, t)))],
             rgba)
     elif kind in STAND_TOPS:
         top = STAND_TOPS[kind]

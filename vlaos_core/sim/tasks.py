@@ -1,7 +1,8 @@
 """Tasks are data: an instruction, a layout (which props, where, how much they vary at reset), a canonical
 plan of subtasks, and per-primitive success predicates. Five suites mirror LIBERO's: spatial, object, goal,
-long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). A sixth, 3d (10 tasks), is the
-COLOSSEUM stand-in: its success depends on height and depth (stacks, stands, a holder, near / far bowls).
+long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Three more stand in for the
+paper's other benchmark families: 3d (10 tasks, COLOSSEUM's role: success depends on height and depth),
+assembly (5, FurnitureBench's: millimetre fits) and articulated (5, DexArt's: hinged parts).
 
 Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
 """
@@ -95,7 +96,7 @@ def describe(primitive: str, obj: str, target: str) -> str:
 
 def short_name(s: Subtask) -> str:
     """Compact slug part of a subtask, e.g. put_red_cube_in_bowl, open_drawer."""
-    preposition = "on" if "plate" in s.target or _on(s.target) else "in"
+    preposition = "on" if _on(s.target) else "in"
     return slugify({"pick_place": f"put {s.obj} {preposition} {s.target}", "stack": f"stack {s.obj} on {s.target}",
                     "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
                     "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer",
@@ -350,8 +351,7 @@ def _assembly_suite() -> list[Task]:
 
 
 def assembly_slug(s: Subtask) -> str:
-    return {"socket": "insert_peg", "box": "put_lid_on_box"}.get(s.target, "") if s.primitive == "pick_place" \
-        else short_name(s)
+    return {"socket": "insert_peg", "box": "put_lid_on_box"}[s.target] if s.primitive == "pick_place" else short_name(s)
 
 
 # ---------------------------------------------------------------- articulated: hinged parts turned by the gripper
