@@ -12,7 +12,7 @@ from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.samples import inference_inputs, sample_tokenizer, synthetic_batch
 from vlaos_core.model.vla import Policy, VLAConfig, build_vla
-from vlaos_core.sim import EnvConfig, get_suite
+from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.spec import ConfigError
 from vlaos_core.train import cli as train_cli
 
@@ -110,6 +110,9 @@ def test_policy_drives_the_simulator(tokenizer):
                        max_steps=10, progress=False)
     assert len(results) == 1 and results[0].task == task.name and results[0].length == 10
     assert calls == [(1, 1, 2, 3, 32, 32)] * 3   # 10 steps from chunks of 4
+    env = make_env(task, EnvConfig(image_size=32))   # one env, LeRobot-style, as `eval` records its GIF
+    policy = Policy(model, tokenizer, stats)
+    assert policy.select_action(env.reset(seed=0).observation, task.instruction).shape == (5,)
 
 
 def test_train_cli_trains_the_baseline(tmp_path, capsys):
