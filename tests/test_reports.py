@@ -33,8 +33,8 @@ def test_families_that_are_not_built_are_listed_beside_the_papers_number():
     table = records_table([record("A", rate=0.25), record("I-I", "L", 0.5), record("H", "V", 0.75)])
     frame = paradigms.families_frame(table, chosen).set_index(["family", "role"])
     assert frame.loc[("long", "I"), "success_pct"] == 50.0 and frame.loc[("long", "H"), "variant"] == "H V"
-    assert frame.loc[("3d", "A"), "status"] == "not built" and frame.loc[("3d", "A"), "paper_success_pct"] == 34.4
-    assert set(frame.xs("dual_arm", level="family").status) == {"not built"}
+    assert frame.loc[("3d", "A"), "status"] == "not run" and frame.loc[("3d", "A"), "paper_success_pct"] == 34.4
+    assert set(frame.xs("dual_arm", level="family").status) == {"not built"}   # a built suite without runs: "not run"
 
 
 def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_row():

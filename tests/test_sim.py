@@ -18,7 +18,7 @@ from vlaos_core.sim import (
     render_backend,
 )
 from vlaos_core.sim.env import CAMERAS
-from vlaos_core.sim.tasks import all_tasks
+from vlaos_core.sim.tasks import PRIMITIVES, all_tasks
 from vlaos_core.spec import SUITES
 
 ALL_TASKS = all_tasks()
@@ -46,7 +46,7 @@ def test_suite_sizes_and_disjoint_long_and_pretrain():
     names = [t.name for t in ALL_TASKS]
     assert len(names) == len(set(names))
     primitives = {s.primitive for t in ALL_TASKS for s in t.plan}
-    assert primitives == {"pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer"}
+    assert primitives == set(PRIMITIVES)   # every primitive is used by some task
     json.dumps(get_task(SHORT_TASK).to_dict())
 
 
