@@ -195,6 +195,12 @@ def test_a_checkpoint_from_another_config_refuses_to_load(data_path, tmp_path):
     with pytest.raises(ValueError, match="model.dropout: 0.1 -> 0.0"):
         run(data_path, tmp_path, steps=6, dropout=0.0)
     assert settings_diff({"a": {"b": 1}}, {"a": {"b": 1, "c": 2}}) == ["a.c: '<absent>' -> 2"]
+    # A field added later (trainer.ADDED_LATER) at its default is the same as absent, either way round ...
+    before, now = {"data": {"shift": 4}}, {"data": {"shift": 4, "point_cloud": False}}
+    assert trainer.signature_diff(before, now) == trainer.signature_diff(now, before) == []
+    # ... and any other value of it is a difference
+    assert trainer.signature_diff(before, {"data": {"shift": 4, "point_cloud": True}}) == \
+        ["data.point_cloud: False -> True"]
 
 
 def test_a_failing_checkpoint_write_leaves_the_previous_checkpoint_intact(data_path, tmp_path, monkeypatch):

@@ -313,10 +313,28 @@ def run_signature(model, dataset, cfg: TrainConfig, world: int) -> dict:
             "dataset_len": len(dataset), "world_size": world}
 
 
+# Config fields added after runs were saved: a signature from before a field existed means its default, so
+# such a run still resumes whether the field is absent from either side or present at its default.
+ADDED_LATER = {"model": {"point_cloud": 0}, "data": {"point_cloud": False}}
+
+
+def _with_later_fields(signature: dict) -> dict:
+    out = dict(signature)
+    for section, defaults in ADDED_LATER.items():
+        if isinstance(out.get(section), dict):
+            out[section] = {**defaults, **out[section]}
+    return out
+
+
+def signature_diff(saved: dict, current: dict) -> list[str]:
+    """settings_diff of two run signatures, a later field's default the same as its absence."""
+    return settings_diff(_with_later_fields(saved), _with_later_fields(current))
+
+
 def _resume(ckpt_path: Path, signature: dict, model, optimizer, ema, rank: int, device) -> tuple[Position, Path]:
     """Restore a run from ckpt_path (or its previous checkpoint, see load_checkpoint) -> (position, source)."""
     ckpt, source = load_checkpoint(ckpt_path)
-    diff = settings_diff(ckpt["signature"], signature)
+    diff = signature_diff(ckpt["signature"], signature)
     if diff:
         raise ValueError(f"{source} was written by another run configuration; differing fields: "
                          f"{'; '.join(diff)}. Use another out_dir or the original configuration.")
@@ -361,7 +379,7 @@ def _check_earlier_config(path: Path, signature: dict) -> None:
     except (ValueError, KeyError, TypeError, AttributeError):
         raise ValueError(f"{path} exists and is not a trainer's config.json; expected a new or empty out_dir "
                          "(or --overwrite)") from None
-    diff = settings_diff({k: saved.get(k, "<absent>") for k in signature}, as_plain(signature))
+    diff = signature_diff({k: saved.get(k, "<absent>") for k in signature}, as_plain(signature))
     if diff:
         raise ValueError(f"{path} was written by another run configuration; differing fields: {'; '.join(diff)}. "
                          "Use another out_dir or the original configuration (or --overwrite).")
