@@ -10,6 +10,7 @@ import torch
 
 from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError
+from vlaos_core.experiment import evaluate_run
 from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.runner import run_specs
 from vlaos_core.model.vla import VLAConfig
@@ -100,6 +101,12 @@ def test_action_only_trains_and_is_evaluated_closed_loop_on_each_family(suite, t
     assert resolved["model"].get("point_cloud", 0) == points and resolved["env"].get("point_cloud", 0) == points
     assert resolved["data"]["point_cloud"] is bool(points)
     assert resolved["demos"]["file"].endswith(f"-pc{points}.hdf5" if points else "px.hdf5")
+    if points:   # `eval` of the run folder observes the clouds too, batched and through select_action (its GIF)
+        folder = tmp_path / "smoke" / "runs" / spec.config_hash()
+        task = get_suite(suite)[0].name.split("/", 1)[1]
+        assert evaluate_run.main([str(folder), "--suite", suite, "--tasks", task, "--episodes", "1", "--max-steps",
+                                  "3", "--n-envs", "1", "--video", str(tmp_path / "video"), "--json"]) == 0
+        assert list((tmp_path / "video").glob("*.gif"))
 
 
 def test_a_peg_counts_inside_its_socket_a_lid_centred_on_its_box_and_a_twist_at_the_lock():
