@@ -143,6 +143,8 @@ class TabletopEnv(dm_env.Environment):
             self._interior_site = self._id("site", "drawer_interior")
         self._hinge = {n: self._id("joint", f"{n}:hinge") for n in self.object_names
                        if self._kind[n] in scene.ARTICULATED_KINDS}
+        self._part_sites = {(n, site): self._id("site", f"{n}:{site}") for n in self._hinge   # a door also has a panel
+                            for site in (("part", "panel") if self._kind[n] == "cupboard" else ("part",))}
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
         self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
@@ -572,7 +574,7 @@ class TabletopEnv(dm_env.Environment):
     def part_pos(self, name: str, site: str = "part") -> np.ndarray:
         """Where the gripper acts on the hinged part: the lever's tip, the door's handle (site "panel": the
         middle of the door's front face), the valve's bar."""
-        return self.data.site_xpos[self._id("site", f"{name}:{site}")].copy()
+        return self.data.site_xpos[self._part_sites[name, site]].copy()   # ids cached: the expert asks every step
 
     def turned(self, name: str, point, delta: float) -> np.ndarray:
         """`point` (x, y) carried round the hinge as the joint turns by `delta` radians."""
