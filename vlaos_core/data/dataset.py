@@ -468,6 +468,11 @@ def collate(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {key: torch.stack([item[key] for item in items]) for key in keys}
 
 
+def observation_keys(views, point_cloud: bool = False) -> list[str]:
+    """The env observation keys observation_batch reads for a model of these views (and, 3D, its clouds)."""
+    return [f"{v}_rgb" for v in views] + ["ee_states", "gripper_states"] + (["point_cloud"] if point_cloud else [])
+
+
 def observation_batch(obs: dict, instructions: list[str], tokenizer, stats: NormStats,
                       views=("agentview", "eye_in_hand")) -> dict[str, torch.Tensor]:
     """Closed-loop observations -> the model inputs of a batch, normalised exactly as in training.
@@ -476,7 +481,7 @@ def observation_batch(obs: dict, instructions: list[str], tokenizer, stats: Norm
     `ee_states` [n, (h,) E], `gripper_states` [n, (h,) 2], and `point_cloud` [n, (h,) N, 6] when the env
     observes one (it becomes the batch's `points`, as in training); instructions: n task instructions.
     """
-    missing = [k for k in [f"{v}_rgb" for v in views] + ["ee_states", "gripper_states"] if k not in obs]
+    missing = [k for k in observation_keys(views) if k not in obs]
     if missing:
         raise DatasetError(f"observation_batch: observation keys {missing} are missing; got {sorted(obs)}")
     frames = np.stack([np.asarray(obs[f"{v}_rgb"]) for v in views], axis=-4)  # [n, (h,) V, H, W, 3]

@@ -67,7 +67,7 @@ import torch
 
 from vlaos_core.atomic import file_lock
 from vlaos_core.data.collect import CollectionMismatch, collect
-from vlaos_core.data.dataset import DatasetConfig, observation_batch, text_corpus
+from vlaos_core.data.dataset import DatasetConfig, observation_batch, observation_keys, text_corpus
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
 from vlaos_core.experiment.continual import ordered, run_sequence
@@ -319,8 +319,7 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     finally:
         env.close()
     model, n_hist = run.model.eval(), run.model_cfg.n_hist
-    keys = [f"{view}_rgb" for view in run.data_cfg.views] + ["ee_states", "gripper_states"] + \
-        [key for key in ("point_cloud",) if key in obs]
+    keys = observation_keys(run.data_cfg.views, getattr(run.model_cfg, "point_cloud", 0))
     batch = observation_batch({k: np.stack([obs[k]] * n_hist)[None] for k in keys}, [task.instruction],
                               run.tokenizer, run.dataset.stats, run.data_cfg.views)
     device = next(model.parameters()).device

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM, observation_batch
+from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM, observation_batch, observation_keys
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
@@ -542,8 +542,7 @@ class Policy:
         self.history.append(obs)
         if not self.queue:
             window = [self.history[0]] * (self.history.maxlen - len(self.history)) + list(self.history)
-            keys = [f"{v}_rgb" for v in self.views] + ["ee_states", "gripper_states"] + \
-                (["point_cloud"] if getattr(self.model.cfg, "point_cloud", 0) else [])   # DPConfig has none
+            keys = observation_keys(self.views, getattr(self.model.cfg, "point_cloud", 0))   # DPConfig has none
             stacked = {k: np.stack([np.asarray(o[k]) for o in window])[None] for k in keys}
             self.queue.extend(self(stacked, [instruction])[0])
         return self.queue.popleft()
