@@ -1,15 +1,17 @@
 """The benchmark families beyond LIBERO's: `3d` (success depends on height and depth: a cube on the low stand
 is not on the high one, a cube beside the holder is not in it) with 3D models end to end, and `assembly`
 (parts fitted within millimetres: a peg on the socket's rim is not inserted, a lid 1 cm off is not on the box)
-and `articulated` (hinged parts scored by their angle).
-The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without point
-clouds is refused by name for a 3D model."""
+and `articulated` (hinged parts scored by their angle), and `deformable` (a rope and a cloth, MuJoCo flexes,
+scored on their vertices; a flex that blows up ends its episode as a failure with its reason, the sweep goes
+on). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
+point clouds is refused by name for a 3D model."""
 import numpy as np
 import pytest
 import torch
 
 from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError
+from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment import evaluate_run
 from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.runner import run_specs
@@ -28,7 +30,7 @@ def _set_object(env, name, xyz):
     env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
 
 
-@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 5)])
+@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 5), ("deformable", 4)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
@@ -85,7 +87,7 @@ def test_a_demo_file_without_clouds_is_refused_by_name_for_a_3d_model(rgb_demos,
                   tmp_path / "run")
 
 
-@pytest.mark.parametrize("suite", ["3d", "assembly", "articulated"])
+@pytest.mark.parametrize("suite", ["3d", "assembly", "articulated", "deformable"])
 def test_action_only_trains_and_is_evaluated_closed_loop_on_each_family(suite, tmp_path):
     """A-S at smoke. On `3d` it has the 3D head (Profile.point_cloud): the demos carry clouds, training reads
     them, the evaluator's env makes them."""
@@ -151,3 +153,88 @@ def test_hinged_parts_are_scored_by_their_angle_and_their_site_turns_with_them()
     env = make_env("articulated/close_cupboard", EnvConfig(image_size=32))
     env.reset(seed=0)
     assert 1.15 <= env.joint_angle("cupboard") <= 1.35 and not env.subtask_done(env.task.plan[0])   # starts open
+
+
+def _set_flex(env, name, xy):
+    """Lay the flex's vertices at `xy` [n, 2] on the table (their rest height), at rest."""
+    rest = scene.flex_rest_vertices(env.kind(name))
+    height = scene.prop_geometry(env.kind(name)).half_height
+    env.data.qpos[env._flex_qpos[name]] = np.column_stack([xy, np.full(len(xy), height)]) - rest
+    env.data.qvel[:] = 0
+    env.set_state(env.get_state())
+
+
+def test_a_rope_counts_straight_by_its_span_and_as_a_u_by_its_middle_and_ends():
+    env = make_env("deformable/straighten_rope", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    straighten = env.task.plan[0]
+    assert not env.subtask_done(straighten)          # it starts bent
+    n, step = scene.ROPE_VERTICES, scene.ROPE_SPACING
+    line = np.column_stack([np.arange(n) * step - 0.12, np.zeros(n)])
+    _set_flex(env, "rope", line)
+    assert env.subtask_done(straighten)
+    folded = line.copy()
+    folded[n // 2:, 1] = 0.03                       # the second half laid back beside the first
+    folded[n // 2:, 0] = line[n // 2 - 1::-1, 0][: n - n // 2]
+    _set_flex(env, "rope", folded)
+    assert not env.subtask_done(straighten)
+
+    env = make_env("deformable/bend_rope_into_u", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    bend = env.task.plan[0]
+    assert not env.subtask_done(bend)                # it starts straight
+    _set_flex(env, "rope", _u(radius=0.2 * scene.ROPE_LENGTH))   # ends 0.4 L apart, the bottom 0.39 L deep: a U
+    assert env.subtask_done(bend)
+    _set_flex(env, "rope", _u(radius=0.35 * scene.ROPE_LENGTH))  # ends 0.7 L apart: too open
+    assert not env.subtask_done(bend)
+
+
+def _u(radius: float) -> np.ndarray:
+    """[n, 2] a rope laid as a U: two parallel arms joined by a half circle of `radius`, at its edge length."""
+    arm = (scene.ROPE_LENGTH - np.pi * radius) / 2
+    s = np.arange(scene.ROPE_VERTICES) * scene.ROPE_SPACING        # arc length of each vertex
+    angle = np.clip((s - arm) / radius, 0, np.pi)
+    x = np.where(s < arm, -radius, np.where(s > arm + np.pi * radius, radius, -radius * np.cos(angle)))
+    y = np.where(s < arm, arm - s, np.where(s > arm + np.pi * radius, s - arm - np.pi * radius, -radius * np.sin(angle)))
+    return np.column_stack([x, y])
+
+
+def test_a_cloth_counts_folded_when_its_corner_lies_on_the_opposite_one():
+    env = make_env("deformable/fold_cloth", EnvConfig(image_size=32))
+    env.reset(seed=0)
+    fold = env.task.plan[0]
+    flat = scene.flex_rest_vertices("cloth")[:, :2]
+    _set_flex(env, "cloth", flat)
+    assert not env.subtask_done(fold)
+    folded = flat.copy()
+    folded[0] = flat[-1] + [-0.01, 0.0]              # within FOLD_TOLERANCE of the opposite corner
+    _set_flex(env, "cloth", folded)
+    assert env.subtask_done(fold)
+    assert env.segmentation()[env.segmentation() >= 0].size > 0   # a cloth is drawn by its flex, segmented too
+
+
+class _Kick:
+    """A policy that flings the rope's vertices upwards at 1 km/s on its first call, then holds still."""
+    needs_images = False
+
+    def bind_envs(self, envs):
+        self.envs, self.kicked = envs, False
+
+    def __call__(self, batch_obs, instructions):
+        if not self.kicked:
+            for env in self.envs:
+                m = env.model
+                vertical = [m.jnt_dofadr[m.body_jntadr[b] + 2] for b in m.flex_vertbodyid]   # each vertex's z slide
+                env.data.qvel[vertical] = 1e3
+            self.kicked = True
+        return np.zeros((len(instructions), 1, 5), np.float32)
+
+
+def test_a_flex_that_blows_up_ends_its_episode_as_a_failure_with_its_reason():
+    task = get_suite("deformable")[0]
+    (result,) = evaluate(_Kick(), [task], episodes_per_task=1, n_envs=1, progress=False)
+    assert not result.success and result.length == 1
+    assert "the flex simulation" in result.failure, result.failure
+    env = make_env(task, EnvConfig(image_size=32))
+    env.reset(seed=0)
+    assert env.failure == "" and env.flex_unstable() == ""

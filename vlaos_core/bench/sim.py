@@ -5,7 +5,7 @@ Expert success runs with rendering off (the expert reads privileged state), on t
 process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
 whole scripted demonstrations (reset + expert + both cameras every step), and one point cloud (both cameras'
 depth, segmentation and colour back-projected, POINTS points farthest-point sampled; sim/pointcloud.py); and the
-rendered rate on each suite's first task beside `spatial`'s (`rate_vs_spatial`).
+rendered rate on each suite's slowest task beside `spatial`'s (`rate_vs_spatial`).
 
 Rates are per core: they divide by the CPU time of this process (every thread, the software renderer's
 included), so a busy shared machine does not distort them. The `*_wall` twins divide by wall-clock time.
@@ -83,15 +83,20 @@ def rendered_episodes(task, episodes: int):
 
 
 def suite_rates(suites, episodes: int) -> dict:
-    """Control steps per CPU second with both cameras rendered, on each suite's first task, and each as a
-    ratio to `spatial`'s in the same run (a new family's scenes should step at least half as fast)."""
-    rates = {}
+    """Control steps per CPU second with both cameras rendered, on each task of each suite: the suite's rate is
+    its slowest task's (a cloth steps slower than a rope), and `rate_vs_spatial` divides it by `spatial`'s over
+    all its tasks in the same run (a new family's scenes should step at least half as fast)."""
+    rates, pooled = {}, {}
     for suite in dict.fromkeys(["spatial", *suites]):
-        env, steps, cpu_time, *_ = rendered_episodes(get_suite(suite)[0], episodes)
-        env.close()
-        rates[suite] = steps / cpu_time
+        per_task = []
+        for task in get_suite(suite):
+            env, steps, cpu_time, *_ = rendered_episodes(task, episodes)
+            env.close()
+            per_task.append((steps, cpu_time))
+        rates[suite] = min(steps / cpu_time for steps, cpu_time in per_task)
+        pooled[suite] = sum(s for s, _ in per_task) / sum(c for _, c in per_task)
     return {"control_steps_per_s_2cam_64px_by_suite": rates,
-            "rate_vs_spatial": {suite: rate / rates["spatial"] for suite, rate in rates.items()}}
+            "rate_vs_spatial": {suite: rate / pooled["spatial"] for suite, rate in rates.items()}}
 
 
 def throughput(episodes: int) -> dict:

@@ -58,6 +58,7 @@ class EpisodeResult:
     subtasks_completed: int   # of the subtasks this episode was asked to do
     n_subtasks: int
     subtask_start: int = 0    # index of the first subtask (0 unless started from an InitState)
+    failure: str = ""         # why the episode ended early, if it did (the env's `failure`: an unstable flex)
 
 
 @dataclass(frozen=True)
@@ -275,6 +276,7 @@ def _stack(windows: list[list[dict]], history: int | None) -> dict:
 def _result(env, episode: _Episode, start: int, length: int, until: str) -> EpisodeResult:
     done = env.subtasks_completed() - start
     if until == "subtask":
-        return EpisodeResult(episode.task.name, episode.seed, done >= 1, length, min(done, 1), 1, start)
+        return EpisodeResult(episode.task.name, episode.seed, done >= 1, length, min(done, 1), 1, start,
+                             env.failure)
     return EpisodeResult(episode.task.name, episode.seed, bool(env.success()), length, done,
-                         len(episode.task.plan) - start, start)
+                         len(episode.task.plan) - start, start, env.failure)

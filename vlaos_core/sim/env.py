@@ -67,11 +67,37 @@ class EnvConfig:
 # have let go.
 ARTICULATED_DONE = {"turn_faucet": ((0.9, np.inf), False), "open_door": ((1.1, np.inf), True),
                     "close_door": ((-np.inf, 0.1), False), "turn_valve": ((1.3, np.inf), True)}
+# The deformable primitives: the vertex the gripper holds (an index into scene.flex_rest_vertices), and the
+# tolerances of their success predicates (see subtask_done).
+FLEX_GRASP_VERTEX = {"straighten_rope": 0, "bend_rope": scene.ROPE_VERTICES // 2, "fold_cloth": 0}
+STRAIGHT_FRACTION = 0.85     # straightened: two of its vertices at least this fraction of its length apart
+U_DEPTH, U_WIDTH = 0.25, 0.6  # a U: the middle this fraction of the length off the ends' line, the ends this close
+FOLD_TOLERANCE = 0.025       # folded: the held corner within 2.5 cm of the opposite one
+FLEX_YAW_RANGE = 0.35        # a rope or cloth starts at a uniform yaw in +-this (rad)
+FLEX_BOUND = 1.0             # a vertex farther than this from the table's centre (m), or not finite: unstable
 
 
 def wrap_quarter(angle: float) -> float:
     """Angle folded into [-pi/4, pi/4): a square's orientation (its faces repeat every quarter turn)."""
     return (angle + np.pi / 4) % (np.pi / 2) - np.pi / 4
+
+
+def curved_rope(rng) -> np.ndarray:
+    """[n, 2] a rope bent in the plane, centred on its mean vertex: the heading turns with curvature
+    a + b cos(pi s / L) along it (a C when a dominates, an S when b does), its edges at their rest length,
+    redrawn until no two of its vertices are more than 60% of its length apart (its span: straightened is
+    STRAIGHT_FRACTION) and it does not cross itself."""
+    n, step, length = scene.ROPE_VERTICES, scene.ROPE_SPACING, scene.ROPE_LENGTH
+    s = np.arange(n - 1) * step
+    for _ in range(100):
+        a, b = rng.uniform(-1.5, 1.5) * np.pi / length, rng.uniform(-2.5, 2.5) * np.pi / length
+        heading = np.cumsum((a + b * np.cos(np.pi * s / length)) * step)
+        points = np.vstack([[0.0, 0.0], np.cumsum(step * np.column_stack([np.cos(heading), np.sin(heading)]), 0)])
+        distance = np.linalg.norm(points[:, None] - points[None], axis=-1)
+        neighbours = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 1
+        if distance.max() <= 0.6 * length and distance[~neighbours].min() > 1.5 * step:
+            return points - points.mean(axis=0)
+    raise RuntimeError("curved_rope: no bent shape after 100 draws")
 
 
 def yaw_of_quat(q) -> float:
@@ -92,13 +118,16 @@ class TabletopEnv(dm_env.Environment):
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
         self.data = mujoco.MjData(self.model)
         self._cache_ids()
-        self.perturber = perturb.Perturber(self.model, self._prop_geoms, self._graspable,
+        # The COLOSSEUM factors leave a rope or a cloth as it is (they are written for rigid props).
+        rigid_geoms = {n: g for n, g in self._prop_geoms.items() if n not in self._flex}
+        self.perturber = perturb.Perturber(self.model, rigid_geoms, self._graspable,
                                            [self._id("geom", "table")],
                                            [self._id("geom", g) for g in ("floor", *scene.BACKDROP)],
                                            {p.name: self._receiver_size_range(p) for p in task.props
                                             if p.kind in (*scene.CONTAINER_KINDS, "zone")})
         self._renderer = None
-        self._physics_version, self._pad_cache_key, self._pad_cache = 0, -1, set()
+        self._physics_version, self._pad_cache_key, self._pad_cache, self._pad_touch = 0, -1, set(), set()
+        self.failure = ""     # why the episode ended early, if it did (an unstable flex)
         self.seed = None
         self._episode_over = True
         self._reset_rng = np.random.default_rng(0)   # seeds for reset() without an explicit seed
@@ -120,6 +149,16 @@ class TabletopEnv(dm_env.Environment):
         self.object_ids = {name: i for i, name in enumerate(self.object_names)}
         self._kind = {name: kind for name, kind, _ in self._prop_specs}
         self._graspable = [n for n in self.object_names if self._kind[n] in scene.GRASPABLE_KINDS]
+        self._flex = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, n.replace(" ", "_")) for n in self.object_names
+                      if self._kind[n] in scene.DEFORMABLE_KINDS}
+        flex_to_prop = np.full(m.nflex + 1, -1, np.int32)
+        for n, f in self._flex.items():
+            flex_to_prop[f] = self.object_ids[n]
+        self._flex_to_prop = flex_to_prop
+        # qpos of each vertex's three slide joints, and where they put it at 0 (its rest pose in the model)
+        self._flex_qpos = {n: np.array([[m.jnt_qposadr[j] for j in range(m.body_jntadr[b], m.body_jntadr[b] + 3)]
+                                        for b in m.flex_vertbodyid[m.flex_vertadr[f]:m.flex_vertadr[f] + m.flex_vertnum[f]]])
+                           for n, f in self._flex.items()}
         self._body = {n: self._id("body", n) for n in self.object_names}
         self._prop_geoms = {}
         geom_to_prop = np.full(m.ngeom + 1, -1, np.int32)   # last slot: "no geom" in segmentation
@@ -130,7 +169,8 @@ class TabletopEnv(dm_env.Environment):
             geom_to_prop[geoms] = self.object_ids[name]
         self._geom_to_prop = geom_to_prop
         self._qpos_adr = {n: m.jnt_qposadr[self._id("joint", n)] for n in self._graspable}
-        self._mocap = {n: m.body_mocapid[self._body[n]] for n in self.object_names if n not in self._graspable}
+        self._mocap = {n: m.body_mocapid[self._body[n]] for n in self.object_names
+                       if n not in self._graspable and n not in self._flex}
         self._ee_qpos = np.array([m.jnt_qposadr[self._id("joint", j)] for j in ("ee_x", "ee_y", "ee_z", "ee_yaw")])
         self._finger_qpos = np.array([m.jnt_qposadr[self._id("joint", f"finger_{s}")] for s in ("left", "right")])
         self._arm_act = np.array([self._id("actuator", f"act_{a}") for a in ("x", "y", "z", "yaw")])
@@ -190,6 +230,7 @@ class TabletopEnv(dm_env.Environment):
         self._step_count = 0
         self._subtasks_done = 0
         self._episode_over = False
+        self.failure = ""
         return dm_env.restart(self._observation())
 
     def step(self, action) -> dm_env.TimeStep:
@@ -206,6 +247,11 @@ class TabletopEnv(dm_env.Environment):
         mujoco.mj_step(self.model, self.data, nstep=PHYSICS_STEPS_PER_CONTROL)
         self._physics_version += 1
         self._step_count += 1
+        if self._flex:
+            self.failure = self.flex_unstable()
+            if self.failure:   # the episode ends as a failure; the sweep goes on
+                self._episode_over = True
+                return dm_env.truncation(0.0, self._observation())
         plan = self.task.plan
         if self._subtasks_done < len(plan) and self.subtask_done(plan[self._subtasks_done]):
             self._subtasks_done += 1
@@ -241,7 +287,9 @@ class TabletopEnv(dm_env.Environment):
                 placed.append((xy[name], self._radius(name)))
                 draw = distractor_rng
             x, y = xy[name]
-            if name in self._graspable:
+            if name in self._flex:
+                self._place_flex(name, np.array([x, y]), draw)
+            elif name in self._graspable:
                 yaw = (draw.uniform(-self.task.cube_yaw_range, self.task.cube_yaw_range)
                        if kind in scene.SQUARE_KINDS else 0.0)
                 adr = self._qpos_adr[name]
@@ -254,6 +302,20 @@ class TabletopEnv(dm_env.Environment):
             self.data.qpos[self._drawer_qpos] = rng.uniform(lo, hi) * scene.DRAWER_TRAVEL
         for joint in self._hinge.values():   # (no draw without a hinge: the other suites' layouts stay as they were)
             self.data.qpos[self.model.jnt_qposadr[joint]] = rng.uniform(*self.task.joint_init)
+
+    def _place_flex(self, name, xy, rng):
+        """The rope or cloth at `xy`, turned by a random yaw, lying on the table: at rest (straight, flat), or for
+        a task whose flex_init is "curved" (the rope), bent into a random C or S of the same length whose ends
+        are at most 60% of it apart."""
+        rest = scene.flex_rest_vertices(self._kind[name])
+        shape = rest[:, :2]
+        if self.task.flex_init == "curved":
+            shape = curved_rope(rng)
+        yaw = rng.uniform(-FLEX_YAW_RANGE, FLEX_YAW_RANGE)
+        c, s = np.cos(yaw), np.sin(yaw)
+        placed = xy + shape @ np.array([[c, s], [-s, c]])
+        target = np.column_stack([placed, np.full(len(placed), scene.prop_geometry(self._kind[name]).half_height)])
+        self.data.qpos[self._flex_qpos[name]] = target - rest    # each vertex body sits at its rest pose at qpos 0
 
     def _receiver_size_range(self, prop) -> tuple[float, float]:
         """The scales receiver_size may give this receiver at strength 1: a quarter smaller or larger, but no
@@ -338,20 +400,29 @@ class TabletopEnv(dm_env.Environment):
         finally:
             r.disable_depth_rendering()
 
-    def geom_ids(self, camera: str = "agentview") -> np.ndarray:
-        """[H, W] int: the MuJoCo geom each pixel shows, -1 for the background."""
+    def _segment(self, camera: str) -> np.ndarray:
+        """[H, W, 2] MuJoCo's segmentation render: (object id, object type) per pixel."""
         r = self._renderer_for_size()
         r.enable_segmentation_rendering()
         try:
             r.update_scene(self.data, camera=self._cam[camera])
-            seg = r.render()
+            return r.render()
         finally:
             r.disable_segmentation_rendering()
+
+    def geom_ids(self, camera: str = "agentview", seg=None) -> np.ndarray:
+        """[H, W] int: the MuJoCo geom each pixel shows, -1 for the background (and for a flex)."""
+        seg = self._segment(camera) if seg is None else seg
         return np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
 
-    def segmentation(self, camera: str = "agentview") -> np.ndarray:
+    def segmentation(self, camera: str = "agentview", seg=None) -> np.ndarray:
         """[H, W] int: the prop each pixel shows (its index in object_names), -1 for anything else."""
-        return self._geom_to_prop[self.geom_ids(camera)]     # -1 indexes the "no prop" slot
+        seg = self._segment(camera) if seg is None else seg
+        props = self._geom_to_prop[self.geom_ids(camera, seg)]     # -1 indexes the "no prop" slot
+        if self._flex:     # a cloth is drawn by its flex, not by geoms
+            flex = seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX
+            props = np.where(flex, self._flex_to_prop[np.where(flex, seg[..., 0], -1)], props)
+        return props
 
     def surface_points(self, cameras=CAMERAS) -> dict:
         """Every pixel of `cameras` that shows a prop or the gripper inside the workspace, back-projected into
@@ -362,8 +433,10 @@ class TabletopEnv(dm_env.Environment):
             cid = self._cam[camera]
             xyz = pointcloud.backproject(self.depth(camera), self.model.cam_fovy[cid], self.data.cam_xpos[cid],
                                          self.data.cam_xmat[cid])
-            geoms, rgb = self.geom_ids(camera), self.render(camera)
-            keep = (geoms >= 0) & ~np.isin(geoms, self._scenery) & pointcloud.in_workspace(xyz)
+            seg = self._segment(camera)
+            geoms, rgb = self.geom_ids(camera, seg), self.render(camera)
+            shown = (geoms >= 0) & ~np.isin(geoms, self._scenery) | (seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX)
+            keep = shown & pointcloud.in_workspace(xyz)
             parts.append((xyz[keep], rgb[keep] / 255.0, geoms[keep]))
         return {key: np.concatenate([part[k] for part in parts]) for k, key in enumerate(("xyz", "rgb", "geom"))}
 
@@ -457,6 +530,8 @@ class TabletopEnv(dm_env.Environment):
             half = self.prop_half_height(sub.obj) + self.prop_half_height(sub.target)
             return (released and np.linalg.norm(pos[:2] - below[:2]) < 0.025
                     and abs(pos[2] - below[2] - half) < 0.012)
+        if sub.obj in self._flex:   # let go, the pads clear of it: a rope slides in closed pads, touching one at times
+            return self._gripper_cmd < 0 and not self.touching_a_pad(sub.obj) and self.flex_done(sub)
         if sub.primitive in ARTICULATED_DONE:
             angle, (low, high), needs_release = self.joint_angle(sub.obj), *ARTICULATED_DONE[sub.primitive]
             return low < angle < high and (released or not needs_release)
@@ -468,6 +543,20 @@ class TabletopEnv(dm_env.Environment):
             ix, iy = scene.DRAWER_INNER_HALF
             return released and abs(local[0]) < ix and abs(local[1]) < iy and local[2] < 0.06
         return released and self.inside_container(pos, sub.target, self.prop_half_height(sub.obj))
+
+    def flex_done(self, sub) -> bool:
+        """The deformable predicates, on the flex's vertices (tolerances at the top of this file)."""
+        v = self.flex_vertices(sub.obj)
+        ends = np.linalg.norm(v[-1, :2] - v[0, :2])
+        if sub.primitive == "straighten_rope":   # its span: a tip folded back in the pads still counts as straight
+            span = np.linalg.norm(v[:, None, :2] - v[None, :, :2], axis=-1).max()
+            return span >= STRAIGHT_FRACTION * scene.ROPE_LENGTH
+        if sub.primitive == "bend_rope":   # the middle far off the line through the ends, the ends close together
+            chord = (v[-1, :2] - v[0, :2]) / max(ends, 1e-9)
+            offset = v[len(v) // 2, :2] - v[0, :2]
+            depth = abs(offset[0] * chord[1] - offset[1] * chord[0])
+            return depth >= U_DEPTH * scene.ROPE_LENGTH and ends <= U_WIDTH * scene.ROPE_LENGTH
+        return np.linalg.norm(v[0] - v[-1]) <= FOLD_TOLERANCE   # fold_cloth: the held corner on the opposite one
 
     def inside_container(self, pos, container: str, half_height: float | None = None) -> bool:
         """Whether an object at `pos` (its body origin, `half_height` above its base: a peg's or a lid's, as
@@ -496,7 +585,32 @@ class TabletopEnv(dm_env.Environment):
 
     # ------------------------------------------------------------------ privileged state
     def object_pos(self, name: str) -> np.ndarray:
+        """A prop's body origin; a rope's or a cloth's mean vertex."""
+        if name in self._flex:
+            return self.flex_vertices(name).mean(axis=0)
         return self.data.xpos[self._body[name]].copy()
+
+    def flex_vertices(self, name: str) -> np.ndarray:
+        """[n, 3] a rope's or a cloth's vertices (world, m), in scene.flex_rest_vertices' order."""
+        m, f = self.model, self._flex[name]
+        return self.data.flexvert_xpos[m.flex_vertadr[f]:m.flex_vertadr[f] + m.flex_vertnum[f]].copy()
+
+    def flex_unstable(self) -> str:
+        """Why the flex simulation has blown up ("" if it has not): a vertex not finite or off the table, or
+        MuJoCo's own reset after a bad position, velocity or acceleration (it puts every vertex back at rest and
+        warns)."""
+        warnings = {"position": mujoco.mjtWarning.mjWARN_BADQPOS, "velocity": mujoco.mjtWarning.mjWARN_BADQVEL,
+                    "acceleration": mujoco.mjtWarning.mjWARN_BADQACC}
+        bad = [what for what, w in warnings.items() if self.data.warning[w].number]
+        if bad:
+            return f"MuJoCo reset the simulation after a bad {' and '.join(bad)} (the flex simulation went unstable)"
+        for name in self._flex:
+            vertices = self.flex_vertices(name)
+            if not np.all(np.isfinite(vertices)):
+                return f"the {name}'s vertices are not finite (the flex simulation went unstable)"
+            if np.abs(vertices).max() > FLEX_BOUND:
+                return f"a vertex of the {name} is {np.abs(vertices).max():.2f} m out (the flex simulation exploded)"
+        return ""
 
     def object_yaw(self, name: str) -> float:
         return yaw_of_quat(self.data.xquat[self._body[name]])
@@ -522,17 +636,24 @@ class TabletopEnv(dm_env.Environment):
         if self._pad_cache_key != self._physics_version:
             d = self.data
             pairs = d.contact.geom[: d.ncon]
-            props = self._geom_to_prop[pairs]
+            props = np.where(d.contact.flex[: d.ncon] >= 0, self._flex_to_prop[d.contact.flex[: d.ncon]],
+                             self._geom_to_prop[pairs])   # a flex side has geom -1
             touching = []
             for pad in self._pads:
                 hits = np.concatenate([props[pairs[:, 1] == pad, 0], props[pairs[:, 0] == pad, 1]])
                 touching.append(set(hits.tolist()))
             self._pad_cache = (touching[0] & touching[1]) - {-1}
+            self._pad_touch = (touching[0] | touching[1]) - {-1}
             self._pad_cache_key = self._physics_version
         return self._pad_cache
 
     def touching_both_pads(self, name: str) -> bool:
         return self.object_ids[name] in self._props_between_pads()
+
+    def touching_a_pad(self, name: str) -> bool:
+        self._props_between_pads()
+        return self.object_ids[name] in self._pad_touch
+
 
     def grasped_object(self) -> str | None:
         held = sorted(self._props_between_pads())
@@ -549,7 +670,7 @@ class TabletopEnv(dm_env.Environment):
 
     def privileged(self) -> dict:
         d = self.data
-        objects = {n: {"pos": d.xpos[self._body[n]].copy(), "quat": d.xquat[self._body[n]].copy()}
+        objects = {n: {"pos": self.object_pos(n), "quat": d.xquat[self._body[n]].copy()}
                    for n in self.object_names}
         out = {"objects": objects, "ee_pos": d.qpos[self._ee_qpos[:3]].copy(),
                "ee_yaw": float(d.qpos[self._ee_qpos[3]]),
@@ -565,6 +686,8 @@ class TabletopEnv(dm_env.Environment):
             return self.handle_pos()
         if sub.obj in self._hinge:   # where the gripper acts: the door is pushed shut on its panel
             return self.part_pos(sub.obj, "panel" if sub.primitive == "close_door" else "part")
+        if sub.obj in self._flex:    # the vertex it holds
+            return self.flex_vertices(sub.obj)[FLEX_GRASP_VERTEX[sub.primitive]]
         return self.object_pos(sub.obj)
 
     # ------------------------------------------------------------------ articulated props (one hinge each)

@@ -8,7 +8,7 @@ Failed grasps (the object not between both pads while lifting or carrying) resta
 import numpy as np
 
 from . import scene
-from .env import TabletopEnv, wrap_quarter
+from .env import FLEX_GRASP_VERTEX, TabletopEnv, wrap_quarter
 
 Z_TRAVEL = 0.16         # TCP height for moves between waypoints, above every prop
 GAIN, MIN_STEP = 0.3, 0.004
@@ -20,6 +20,11 @@ PUSH_LEAD = 0.03                # how far ahead of the object's contact point th
 AIMED = ("holder", "socket", "box")   # receivers with millimetre tolerances: the expert aims the object, not the TCP
 GRASP_ABOVE = {"lid": 0.006}    # hold the lid's knob this far above its centre, the pads clear of its plate
 TWIST_GRASP_ABOVE = 0.02        # a seated peg is held this far above its centre: the pads clear the socket's rim
+FLEX_GRASP_Z = 0.012            # the TCP pinches a rope or cloth at the workspace's floor (the pads touch the table)
+DRAG_Z = 0.03                   # a rope is dragged with the held vertex this high
+HANG_Z = 0.22                   # lifted by one end this high, the 24 cm rope hangs with its far end on the table
+SETTLE_STEPS = 3                # control steps for a hanging rope to stop swinging
+LAY_STEPS = 20                  # control steps to lay a hanging rope down
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -110,6 +115,8 @@ class ScriptedExpert:
             return [rise] + self._turn_valve(sub.obj)
         if sub.primitive == "push":
             return [rise] + self._push(sub.obj, sub.target)
+        if sub.primitive in FLEX_GRASP_VERTEX:
+            return [rise] + self._flex(sub)
         if sub.primitive == "open_drawer":
             return [rise] + self._open_drawer()
         return [rise] + self._close_drawer()
@@ -281,6 +288,93 @@ class ScriptedExpert:
         return [(lambda: np.array([*grasp()[:2], Z_TRAVEL, bar_yaw()]), -1.0, 0.01, 0, None),
                 (grasp, -1.0, 0.004, 0, None), (grasp, 1.0, 0.01, CLOSE_STEPS, None), (turn, 1.0, 0.01, 3, held)] + \
             self._let_go()
+
+    # ------------------------------------------------------------------ a rope or a cloth (env.flex_vertices)
+    def _flex(self, sub):
+        """Pinch the vertex the primitive holds (env.FLEX_GRASP_VERTEX), the pads closing across the flex there,
+        carry it to where the primitive wants it, aiming the vertex rather than the TCP, let go.
+        - straighten_rope: lift it by one end and lay it down along a line (_lay_rope);
+        - bend_rope: drag the middle sideways by 60% of the length, to the side of the table's centre;
+        - fold_cloth: lift a corner and lay it on the opposite one."""
+        env, name, index = self.env, sub.obj, FLEX_GRASP_VERTEX[sub.primitive]
+        v = env.flex_vertices(name)
+        # A rope's end is pinched 40% of the way to the next vertex: squeezed on its round tip it slips out.
+        inset = 0.4 if env.kind(name) == "rope" and index in (0, len(v) - 1) else 0.0
+        neighbour = 1 if index == 0 else index - 1
+        vertex = lambda: (lambda w: w[index] + inset * (w[neighbour] - w[index]))(env.flex_vertices(name))
+        along = v[min(index + 1, len(v) - 1), :2] - v[max(index - 1, 0), :2]   # the rope there; a cloth's diagonal
+        if env.kind(name) == "cloth":
+            along = v[index, :2] - v.mean(axis=0)[:2]
+        yaw = wrap_half_pi(float(np.arctan2(along[1], along[0])))   # the pads close across `along`
+        held = lambda: env.touching_both_pads(name)
+        at = lambda: np.array([*vertex()[:2], FLEX_GRASP_Z, yaw])
+        # Down to within 8 mm: an open pad may rest on another stretch of a curled rope; it pinches all the same.
+        grasp = [(lambda: np.array([*vertex()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.008, 0, None),
+                 (at, 1.0, 0.012, CLOSE_STEPS, None)]
+        if sub.primitive == "straighten_rope":
+            return grasp + self._lay_rope(name, yaw, held)
+        goal = self._flex_goal(sub, v)
+        carry_z = DRAG_Z if sub.primitive == "bend_rope" else 0.06   # a cloth's corner is lifted
+        aim = lambda: goal[:2] - (vertex()[:2] - self._ee_pose()[:2])
+        lift = lambda: np.array([*self._ee_pose()[:2], carry_z, yaw])
+        carry = lambda: np.array([*aim(), carry_z, yaw])
+        lower = lambda: np.array([*aim(), goal[2], yaw])
+        return grasp + [(lift, 1.0, 0.01, 0, held), (carry, 1.0, 0.006, 1, held), (lower, 1.0, 0.006, 1, held)] + \
+            self._let_go(yaw)
+
+    def _lay_rope(self, name, yaw, held):
+        """Lift the held end until the rope hangs from it (its far end on the table below), then lay it down
+        along a straight line towards the table's centre, 95% of its length long, and pull it taut: dragging a
+        curled rope by one end only drags the curl along."""
+        env = self.env
+        start, calls = [], [0]
+
+        def lay():   # paced: LAY_STEPS control steps along the line, so the hanging rope does not swing
+            if not start:
+                start.append(self._ee_pose()[:3].copy())
+            towards = np.array([0.0, 0.02]) - start[0][:2]
+            towards = towards / np.linalg.norm(towards) if np.linalg.norm(towards) > 0.02 else np.array([1.0, 0.0])
+            end = np.array([*(start[0][:2] + towards * 0.95 * scene.ROPE_LENGTH), DRAG_Z])
+            calls[0] += 1
+            return np.array([*(start[0] + (end - start[0]) * min(1.0, calls[0] / LAY_STEPS)), yaw])
+        far_end = []
+
+        def tighten():   # laid down, the rope lies in small waves: pull on along the line until it is taut, or
+            v = env.flex_vertices(name)   # until its far end has been dragged 3 cm (as taut as friction lets it be)
+            if not far_end:
+                far_end.append(v[-1, :2])
+            if (np.linalg.norm(v[1, :2] - v[-1, :2]) >= 0.9 * scene.ROPE_LENGTH   # (its tip may fold in the pads)
+                    or np.linalg.norm(v[-1, :2] - far_end[0]) > 0.03):
+                return env.controller_target
+            towards = (v[0, :2] - v[-1, :2]) / np.linalg.norm(v[0, :2] - v[-1, :2])
+            return np.array([*(env.controller_target[:2] + towards * 0.01), DRAG_Z, yaw])
+        hang = lambda: np.array([*self._ee_pose()[:2], HANG_Z, yaw])
+        down = lambda: np.array([*env.controller_target[:2], FLEX_GRASP_Z, yaw])   # let go with the end on the table
+        release = self._let_go(yaw)[0]
+        clear_at = []
+
+        def clear():   # open, the pads slide on 3 cm past the rope's tip before rising: rising at once, they drag
+            if not clear_at:   # a tip caught between them
+                v = env.flex_vertices(name)
+                on = (v[0, :2] - v[1, :2]) / max(np.linalg.norm(v[0, :2] - v[1, :2]), 1e-9)
+                clear_at.append(release[0]()[:2] + 0.03 * on)
+            return np.array([*clear_at[0], FLEX_GRASP_Z + 0.01, yaw])
+        return [(hang, 1.0, 0.01, SETTLE_STEPS, held), (lay, 1.0, 0.006, 1, held), (tighten, 1.0, 0.01, 0, held),
+                (down, 1.0, 0.008, 0, held), release, (clear, -1.0, 0.01, 0, None),
+                (lambda: np.array([*clear_at[0], Z_TRAVEL, yaw]), -1.0, 0.03, 0, None)]
+
+    def _flex_goal(self, sub, v) -> np.ndarray:
+        """Where the held vertex goes (world x, y) and the TCP's height there, from the flex's vertices `v` when
+        the primitive begins."""
+        if sub.primitive == "bend_rope":
+            chord = v[-1, :2] - v[0, :2]
+            side = np.array([-chord[1], chord[0]]) / max(np.linalg.norm(chord), 1e-9)
+            middle = v[len(v) // 2, :2]
+            side = side if side @ -middle >= 0 else -side
+            return np.array([*(middle + side * 0.6 * scene.ROPE_LENGTH), DRAG_Z])
+        # fold_cloth: onto the opposite corner, 1 cm short of it (the opening pads flick the corner outwards)
+        inward = v.mean(axis=0)[:2] - v[-1, :2]
+        return np.array([*(v[-1, :2] + 0.01 * inward / np.linalg.norm(inward)), 0.02])
 
     def _push(self, name, zone):
         env = self.env

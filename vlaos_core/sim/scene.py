@@ -39,6 +39,13 @@ LEVER_LENGTH, LEVER_RADIUS, LEVER_Z = 0.075, 0.008, 0.07   # the faucet's lever,
 CUPBOARD_HALF = (0.07, 0.06, 0.06)         # the cupboard's housing; its door is the front (-y) face
 DOOR_THICK = 0.006
 VALVE_BAR_HALF, VALVE_Z = (0.035, 0.008, 0.008), 0.07       # the valve's bar (set 45 degrees off x) and height
+# The deformable suite's props, MuJoCo flexes (the paper's real-world rope and cloth): a rope of 16 vertices
+# 1.6 cm apart (24 cm long, 1.6 cm thick), and a 5 x 5 cloth, 3 cm between vertices (a 12 cm square). Each vertex
+# is a body on three slide joints; the flex's edge equality keeps its edges at length (the scene's implicitfast
+# integrator forbids flex elasticity, so the rope bends freely and the cloth has no bending stiffness).
+ROPE_VERTICES, ROPE_SPACING, ROPE_RADIUS = 16, 0.016, 0.008
+CLOTH_GRID, CLOTH_SPACING, CLOTH_RADIUS = 5, 0.03, 0.004
+ROPE_LENGTH = (ROPE_VERTICES - 1) * ROPE_SPACING
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -54,7 +61,8 @@ GRASPABLE_KINDS = ("cube", "can", "peg", "lid")
 SQUARE_KINDS = ("cube", "peg", "lid")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
 ARTICULATED_KINDS = ("faucet", "cupboard", "valve")
-KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone") + ARTICULATED_KINDS
+DEFORMABLE_KINDS = ("rope", "cloth")
+KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone") + ARTICULATED_KINDS + DEFORMABLE_KINDS
 
 COLORS = {
     "red": (0.85, 0.12, 0.1), "green": (0.15, 0.7, 0.2), "blue": (0.12, 0.3, 0.9),
@@ -91,7 +99,24 @@ def prop_geometry(kind: str) -> PropGeometry:
         "cupboard": PropGeometry("cupboard", 0.0, 2 * CUPBOARD_HALF[0] + 0.02),   # the door's sweep included
         "valve": PropGeometry("valve", 0.0, VALVE_BAR_HALF[0] + 0.01),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
+        "rope": PropGeometry("rope", ROPE_RADIUS, ROPE_LENGTH / 2),
+        "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING * 0.71),
     }[kind]
+
+
+def flex_rest_vertices(kind: str) -> np.ndarray:
+    """[n, 3] a flex's vertices at rest in its body frame, centred on the origin: the rope straight along x,
+    the cloth flat, row by row from its -x, -y corner."""
+    if kind == "rope":
+        x = (np.arange(ROPE_VERTICES) - (ROPE_VERTICES - 1) / 2) * ROPE_SPACING
+        return np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+    ticks = (np.arange(CLOTH_GRID) - (CLOTH_GRID - 1) / 2) * CLOTH_SPACING
+    y, x = np.meshgrid(ticks, ticks, indexing="ij")
+    return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+
+
+def flex_vertex_body(name: str, i: int) -> str:
+    return f"{name.replace(' ', '_')}:v{i}"    # the flex lists its bodies space-separated
 
 
 def _rgba(color: str, alpha: float = 1.0) -> tuple:
@@ -164,6 +189,40 @@ def _add_graspable(root, name, kind, color):
     else:
         body.add("geom", name=name, type="cylinder", size=[CAN_RADIUS, CAN_HALF_HEIGHT], mass=0.05,
                  rgba=_rgba(color))
+
+
+def _add_flex(root, name, kind, color):
+    """A rope (dim 1) or a cloth (dim 2): a static body named after the prop holding one body per vertex. The
+    rope is drawn as a chain of spheres on its vertices (MuJoCo draws a 1-D flex as a hairline) and the flex
+    itself is invisible; the cloth is drawn by its flex surface, its vertex spheres hidden. The spheres only
+    carry the vertices' mass: the flex collides, its edges thickened to its radius."""
+    holder = root.worldbody.add("body", name=name)
+    vertices = flex_rest_vertices(kind)
+    rope = kind == "rope"
+    radius, mass = (ROPE_RADIUS, 0.03) if rope else (CLOTH_RADIUS, 0.03)
+    bodies = []
+    for i, pos in enumerate(vertices):
+        body = holder.add("body", name=flex_vertex_body(name, i), pos=list(pos))
+        for axis in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
+            body.add("joint", type="slide", axis=list(axis), damping=0.002)
+        body.add("geom", type="sphere", size=[radius], mass=mass / len(vertices), contype=0, conaffinity=0,
+                 rgba=_rgba(color), group=0 if rope else HIDDEN_GROUP)
+        bodies.append(flex_vertex_body(name, i))
+    if rope:
+        elements = [k for i in range(ROPE_VERTICES - 1) for k in (i, i + 1)]
+    else:
+        n = CLOTH_GRID
+        elements = [k for r in range(n - 1) for c in range(n - 1)
+                    for k in (r * n + c, r * n + c + 1, (r + 1) * n + c, r * n + c + 1, (r + 1) * n + c + 1,
+                              (r + 1) * n + c)]
+    flex = root.deformable.add("flex", name=name.replace(" ", "_"), dim=1 if rope else 2, body=" ".join(bodies),
+                               element=elements, radius=radius, rgba=_rgba(color, 0.0 if rope else 1.0))
+    # Tuning deformables (MuJoCo's docs): no self-collision; soft contacts like the rigid props'.
+    flex.contact.condim = 3
+    flex.contact.friction = [1.0, 0.005, 0.0001]
+    flex.contact.solref = [0.01, 1]
+    flex.contact.selfcollide = "none"
+    root.equality.add("flex", flex=flex, solref=[0.004, 1])   # stiff: the edges barely stretch as it is dragged
 
 
 def _add_fixed_prop(root, name, kind, color):
@@ -411,6 +470,8 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
     for name, kind, color in props:
         if kind in GRASPABLE_KINDS:
             _add_graspable(root, name, kind, color)
+        elif kind in DEFORMABLE_KINDS:
+            _add_flex(root, name, kind, color)
         else:
             _add_fixed_prop(root, name, kind, color)
     return root

@@ -2,7 +2,8 @@
 plan of subtasks, and per-primitive success predicates. Five suites mirror LIBERO's: spatial, object, goal,
 long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Three more stand in for the
 paper's other benchmark families: 3d (10 tasks, COLOSSEUM's role: success depends on height and depth),
-assembly (5, FurnitureBench's: millimetre fits) and articulated (5, DexArt's: hinged parts).
+assembly (5, FurnitureBench's: millimetre fits), articulated (5, DexArt's: hinged parts) and deformable
+(4, the paper's real-world rope and cloth tasks: MuJoCo flexes).
 
 Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
 """
@@ -13,7 +14,9 @@ from dataclasses import asdict, dataclass
 from .scene import KINDS
 
 PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist",
-              "turn_faucet", "open_door", "close_door", "turn_valve")
+              "turn_faucet", "open_door", "close_door", "turn_valve",
+              "straighten_rope", "bend_rope", "fold_cloth")
+FLEX_INITS = ("rest", "curved")   # a rope or cloth starts at rest (straight, flat), or the rope bent (env.curved_rope)
 
 
 class UnknownTaskError(ValueError):
@@ -58,6 +61,11 @@ class Task:
     drawer_open_init: tuple[float, float] = (0.0, 0.0)   # range of the drawer's initial open fraction
     cube_yaw_range: float = 0.6                           # cubes start at a uniform yaw in +-this (rad)
     joint_init: tuple[float, float] = (0.0, 0.0)          # range of a hinged prop's initial angle (rad)
+    flex_init: str = "rest"                               # a rope's or cloth's initial shape (FLEX_INITS)
+
+    def __post_init__(self):
+        if self.flex_init not in FLEX_INITS:
+            raise ValueError(f"task {self.name}: flex_init={self.flex_init!r}; expected one of {FLEX_INITS}")
 
     def prop(self, name: str) -> Prop:
         for p in self.props:
@@ -69,6 +77,8 @@ class Task:
         d = asdict(self)
         if tuple(self.joint_init) == (0.0, 0.0):   # added later: absent means 0, so earlier files' settings match
             del d["joint_init"]
+        if self.flex_init == "rest":               # added later too
+            del d["flex_init"]
         return d
 
 
@@ -91,6 +101,9 @@ def describe(primitive: str, obj: str, target: str) -> str:
         "open_door": f"open the door of the {obj}",
         "close_door": f"close the door of the {obj}",
         "turn_valve": f"turn the {obj} a quarter turn",
+        "straighten_rope": f"straighten the {obj}",
+        "bend_rope": f"bend the {obj} into a U",
+        "fold_cloth": f"fold the {obj} corner to corner",
     }[primitive]
 
 
@@ -101,7 +114,9 @@ def short_name(s: Subtask) -> str:
                     "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
                     "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer",
                     "twist": f"twist {s.obj}", "turn_faucet": f"turn on {s.obj}", "open_door": f"open {s.obj}",
-                    "close_door": f"close {s.obj}", "turn_valve": f"turn {s.obj}"}[s.primitive])
+                    "close_door": f"close {s.obj}", "turn_valve": f"turn {s.obj}",
+                    "straighten_rope": f"straighten {s.obj}", "bend_rope": f"bend {s.obj} into u",
+                    "fold_cloth": f"fold {s.obj}"}[s.primitive])
 
 
 def slugify(text: str) -> str:
@@ -111,7 +126,7 @@ def slugify(text: str) -> str:
 # Per-subtask step budgets; a task's max_steps is their sum (the expert needs roughly half).
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
                "put_in_drawer": 120, "twist": 80, "turn_faucet": 90, "open_door": 110, "close_door": 90,
-               "turn_valve": 80}
+               "turn_valve": 80, "straighten_rope": 130, "bend_rope": 90, "fold_cloth": 90}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -368,9 +383,23 @@ def _articulated_suite() -> list[Task]:
     return [make_task("articulated", plan, props, joint_init=init) for plan, props, init in specs]
 
 
+# ---------------------------------------------------------------- deformable: a rope and a cloth (flexes)
+def _deformable_suite() -> list[Task]:
+    rope = lambda xy: Prop("rope", "rope", "orange", xy, 0.02)
+    cloth = lambda xy: Prop("cloth", "cloth", "blue", xy, 0.02)
+    straighten, bend = Subtask("straighten_rope", "rope"), Subtask("bend_rope", "rope")
+    specs = [
+        ([straighten], [rope((-0.02, 0.04)), cube("red", (0.18, -0.12))], "curved"),
+        ([bend], [rope((0.0, -0.03)), cube("green", (-0.18, 0.17))], "rest"),
+        ([Subtask("fold_cloth", "cloth")], [cloth((-0.04, 0.02)), can("white", (0.16, -0.1))], "rest"),
+        ([straighten, bend], [rope((0.0, 0.0))], "curved"),
+    ]
+    return [make_task("deformable", plan, props, flex_init=init) for plan, props, init in specs]
+
+
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
                    "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite, "assembly": _assembly_suite,
-                   "articulated": _articulated_suite}
+                   "articulated": _articulated_suite, "deformable": _deformable_suite}
 _SUITES: dict[str, list[Task]] = {}
 
 
