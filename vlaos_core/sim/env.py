@@ -2,7 +2,8 @@
 
 Actions are float32 [5] in [-1, 1]: dx, dy, dz, dyaw (scaled by `action_scale` and added to the
 controller's absolute end-effector target) and gripper (+1 close, -1 open; thresholded at 0). Control runs at
-10 Hz: each step holds the target for 50 physics steps of 2 ms.
+10 Hz: each step holds the target for 50 physics steps of 2 ms (25 of 4 ms with a rope or cloth,
+scene.physics_timestep).
 """
 from dataclasses import asdict, dataclass, field
 
@@ -15,8 +16,8 @@ from . import perturb, pointcloud, scene
 from .tasks import Task, get_task
 
 CAMERAS = ("agentview", "eye_in_hand")
-PHYSICS_STEPS_PER_CONTROL = 50
-SETTLE_PHYSICS_STEPS = 25
+CONTROL_PERIOD = 0.1      # s per control step (10 Hz)
+SETTLE_TIME = 0.05        # s of physics after a reset, before the first observation
 ACTION_SCALE = np.array([0.05, 0.05, 0.05, 0.3])          # metres / radians per step at action = 1
 WORKSPACE_LOW = np.array([-0.32, -0.3, 0.012, -np.pi / 2])  # TCP target bounds (x, y, z, yaw)
 WORKSPACE_HIGH = np.array([0.32, 0.32, 0.30, np.pi / 2])
@@ -116,6 +117,7 @@ class TabletopEnv(dm_env.Environment):
         self._prop_specs = [(p.name, p.kind, p.color) for p in task.props] + distractors
         root = scene.build_scene(self._prop_specs, self.config.image_size)
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+        self._physics_steps = round(CONTROL_PERIOD / self.model.opt.timestep)   # per control step
         self.data = mujoco.MjData(self.model)
         self._cache_ids()
         # The COLOSSEUM factors leave a rope or a cloth as it is (they are written for rigid props).
@@ -224,7 +226,7 @@ class TabletopEnv(dm_env.Environment):
         self._gripper_cmd = -1.0
         self._write_ctrl()
         mujoco.mj_forward(self.model, d)
-        mujoco.mj_step(self.model, d, nstep=SETTLE_PHYSICS_STEPS)   # let resting contacts settle
+        mujoco.mj_step(self.model, d, nstep=round(SETTLE_TIME / self.model.opt.timestep))   # let contacts settle
         d.time = 0.0
         self._physics_version += 1
         self._step_count = 0
@@ -244,7 +246,7 @@ class TabletopEnv(dm_env.Environment):
         self._target = np.clip(self._target + action[:4] * self.action_scale, WORKSPACE_LOW, WORKSPACE_HIGH)
         self._gripper_cmd = 1.0 if action[4] > 0 else -1.0
         self._write_ctrl()
-        mujoco.mj_step(self.model, self.data, nstep=PHYSICS_STEPS_PER_CONTROL)
+        mujoco.mj_step(self.model, self.data, nstep=self._physics_steps)
         self._physics_version += 1
         self._step_count += 1
         if self._flex:

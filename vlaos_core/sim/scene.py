@@ -115,6 +115,13 @@ def flex_rest_vertices(kind: str) -> np.ndarray:
     return np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
 
 
+def physics_timestep(kinds) -> float:
+    """2 ms; 4 ms in a scene with a rope or a cloth, whose Newton solve over the vertices' 48-75 extra dofs
+    dominates a step: measured with the expert, the cloth's scene steps at 253 control steps per CPU second at
+    2 ms and 457 at 4 ms, every seed of 10 solved either way (the rope's 425 and 767)."""
+    return 0.004 if set(kinds) & set(DEFORMABLE_KINDS) else 0.002
+
+
 def flex_vertex_body(name: str, i: int) -> str:
     return f"{name.replace(' ', '_')}:v{i}"    # the flex lists its bodies space-separated
 
@@ -222,7 +229,8 @@ def _add_flex(root, name, kind, color):
     flex.contact.friction = [1.0, 0.005, 0.0001]
     flex.contact.solref = [0.01, 1]
     flex.contact.selfcollide = "none"
-    root.equality.add("flex", flex=flex, solref=[0.004, 1])   # stiff: the edges barely stretch as it is dragged
+    # Stiff, so the edges barely stretch as it is dragged: MuJoCo's stiffest stable time constant, 2 timesteps.
+    root.equality.add("flex", flex=flex, solref=[2 * physics_timestep([kind]), 1])
 
 
 def _add_fixed_prop(root, name, kind, color):
@@ -423,7 +431,7 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
     """props: (name, kind, colour) for each prop the task's layout needs (distractors included)."""
     root = mjcf.RootElement(model="vlaos_tabletop")
     root.compiler.angle = "radian"
-    root.option.timestep = 0.002
+    root.option.timestep = physics_timestep([kind for _, kind, _ in props])
     root.option.integrator = "implicitfast"
     root.option.cone = "elliptic"
     root.option.impratio = 10
