@@ -11,10 +11,10 @@ import torch
 
 from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError
-from vlaos_core.evaluate.rollouts import evaluate
+from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment import evaluate_run
 from vlaos_core.experiment.profiles import get_profile
-from vlaos_core.experiment.runner import run_specs
+from vlaos_core.experiment.runner import _cut_short, run_specs
 from vlaos_core.model.vla import VLAConfig
 from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, make_env, scene
 from vlaos_core.train.build import build_run
@@ -235,6 +235,7 @@ def test_a_flex_that_blows_up_ends_its_episode_as_a_failure_with_its_reason():
     (result,) = evaluate(_Kick(), [task], episodes_per_task=1, n_envs=1, progress=False)
     assert not result.success and result.length == 1
     assert "the flex simulation" in result.failure, result.failure
+    assert _cut_short(episodes_frame([result])) == {"cut_short": 1}   # the run's record counts it
     env = make_env(task, EnvConfig(image_size=32))
     env.reset(seed=0)
     assert env.failure == "" and env.flex_unstable() == ""

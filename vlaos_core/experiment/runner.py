@@ -447,8 +447,15 @@ def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: di
     frame = episodes_frame(episodes)
     frame["subtask_rate"] = frame["subtasks_completed"] / frame["n_subtasks"]
     return [TaskResult(task.name, int(len(rows)), int(rows["success"].sum()),
-                       {"subtask_rate": float(rows["subtask_rate"].mean())})
+                       {"subtask_rate": float(rows["subtask_rate"].mean()), **_cut_short(rows)})
             for task in tasks for rows in [frame[frame["task"] == task.name]]]
+
+
+def _cut_short(rows) -> dict:
+    """{"cut_short": n} for a task whose episodes the simulator ended early (an unstable flex: EpisodeResult's
+    failure), so the record shows them; {} otherwise, as every record before the flexes."""
+    n = int((rows["failure"] != "").sum())
+    return {"cut_short": n} if n else {}
 
 
 def _tasks(spec: RunSpec) -> list:
