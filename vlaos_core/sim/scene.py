@@ -40,11 +40,12 @@ CUPBOARD_HALF = (0.07, 0.06, 0.06)         # the cupboard's housing; its door is
 DOOR_THICK = 0.006
 VALVE_BAR_HALF, VALVE_Z = (0.035, 0.008, 0.008), 0.07       # the valve's bar (set 45 degrees off x) and height
 # The deformable suite's props, MuJoCo flexes (the paper's real-world rope and cloth): a rope of 16 vertices
-# 1.6 cm apart (24 cm long, 1.6 cm thick), and a 5 x 5 cloth, 3 cm between vertices (a 12 cm square). Each vertex
+# 1.6 cm apart (24 cm long, 1.6 cm thick), and a 4 x 4 cloth, 4 cm between vertices (a 12 cm square; its cells
+# are split along the diagonal a corner-to-corner fold bends along). Each vertex
 # is a body on three slide joints; the flex's edge equality keeps its edges at length (the scene's implicitfast
 # integrator forbids flex elasticity, so the rope bends freely and the cloth has no bending stiffness).
 ROPE_VERTICES, ROPE_SPACING, ROPE_RADIUS = 16, 0.016, 0.008
-CLOTH_GRID, CLOTH_SPACING, CLOTH_RADIUS = 5, 0.03, 0.004
+CLOTH_GRID, CLOTH_SPACING, CLOTH_RADIUS = 4, 0.04, 0.004
 ROPE_LENGTH = (ROPE_VERTICES - 1) * ROPE_SPACING
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
@@ -116,9 +117,9 @@ def flex_rest_vertices(kind: str) -> np.ndarray:
 
 
 def physics_timestep(kinds) -> float:
-    """2 ms; 4 ms in a scene with a rope or a cloth, whose Newton solve over the vertices' 48-75 extra dofs
-    dominates a step: measured with the expert, the cloth's scene steps at 253 control steps per CPU second at
-    2 ms and 457 at 4 ms, every seed of 10 solved either way (the rope's 425 and 767)."""
+    """2 ms; 4 ms in a scene with a rope or a cloth, whose Newton solve over the vertices' 48 extra dofs
+    dominates a step: measured with the expert (physics only, 10 seeds, each solved either way), the rope's
+    scene steps at 425 control steps per CPU second at 2 ms and 767 at 4 ms (a 5 x 5 cloth's: 253 and 457)."""
     return 0.004 if set(kinds) & set(DEFORMABLE_KINDS) else 0.002
 
 
