@@ -274,6 +274,8 @@ def test_bench_prints_json_last(capsys):
                 "ms_per_point_cloud_512_64px"):
         assert report[key] > 0
     assert set(report["rate_vs_spatial"]) == {"spatial", "goal"} and report["rate_vs_spatial"]["spatial"] == 1.0
+    for suite in ("spatial", "goal"):   # a suite's slowest task is no faster than the suite over all its tasks
+        assert 0 < report["slowest_task_vs_spatial"][suite] <= report["rate_vs_spatial"][suite]
     assert sim_bench.main(["--suites", "goal,nosuch"]) == 2 and "unknown suite(s) ['nosuch']" in capsys.readouterr().err
 
 

@@ -5,7 +5,8 @@ Expert success runs with rendering off (the expert reads privileged state), on t
 process: env.step alone without rendering, env.step with both 64x64 cameras rendered, one render call, and
 whole scripted demonstrations (reset + expert + both cameras every step), and one point cloud (both cameras'
 depth, segmentation and colour back-projected, POINTS points farthest-point sampled; sim/pointcloud.py); and the
-rendered rate on each suite's slowest task beside `spatial`'s (`rate_vs_spatial`).
+rendered rate on each suite, over its tasks and on its slowest, beside `spatial`'s (`rate_vs_spatial`,
+`slowest_task_vs_spatial`).
 
 Rates are per core: they divide by the CPU time of this process (every thread, the software renderer's
 included), so a busy shared machine does not distort them. The `*_wall` twins divide by wall-clock time.
@@ -83,20 +84,21 @@ def rendered_episodes(task, episodes: int):
 
 
 def suite_rates(suites, episodes: int) -> dict:
-    """Control steps per CPU second with both cameras rendered, on each task of each suite: the suite's rate is
-    its slowest task's (a cloth steps slower than a rope), and `rate_vs_spatial` divides it by `spatial`'s over
-    all its tasks in the same run (a new family's scenes should step at least half as fast)."""
-    rates, pooled = {}, {}
+    """Control steps per CPU second with both cameras rendered, on every task of each suite: the suite's rate
+    over all its tasks and its slowest task's (a cloth steps slower than a rope), each divided by `spatial`'s
+    rate over all its tasks in the same run (a new family's scenes should step at least half as fast)."""
+    pooled, slowest = {}, {}
     for suite in dict.fromkeys(["spatial", *suites]):
         per_task = []
         for task in get_suite(suite):
             env, steps, cpu_time, *_ = rendered_episodes(task, episodes)
             env.close()
             per_task.append((steps, cpu_time))
-        rates[suite] = min(steps / cpu_time for steps, cpu_time in per_task)
         pooled[suite] = sum(s for s, _ in per_task) / sum(c for _, c in per_task)
-    return {"control_steps_per_s_2cam_64px_by_suite": rates,
-            "rate_vs_spatial": {suite: rate / pooled["spatial"] for suite, rate in rates.items()}}
+        slowest[suite] = min(s / c for s, c in per_task)
+    return {"control_steps_per_s_2cam_64px_by_suite": pooled, "slowest_task_steps_per_s_by_suite": slowest,
+            "rate_vs_spatial": {suite: rate / pooled["spatial"] for suite, rate in pooled.items()},
+            "slowest_task_vs_spatial": {suite: rate / pooled["spatial"] for suite, rate in slowest.items()}}
 
 
 def throughput(episodes: int) -> dict:
@@ -129,7 +131,7 @@ def print_table(result: dict) -> None:
                 print(f"    below 0.98: {name} {rate:.2f}")
     for suite, ratio in result["rate_vs_spatial"].items():
         print(f"{suite:<12} {result['control_steps_per_s_2cam_64px_by_suite'][suite]:8.1f} rendered control steps/s, "
-              f"{ratio:.2f}x spatial's")
+              f"{ratio:.2f}x spatial's; its slowest task {result['slowest_task_vs_spatial'][suite]:.2f}x")
     for key in ("control_steps_per_s_physics", "control_steps_per_s_2cam_64px", "ms_per_render_64px",
                 f"ms_per_point_cloud_{POINTS}_64px", "demos_per_s", "control_steps_per_s_2cam_64px_wall",
                 "ms_per_render_64px_wall", f"ms_per_point_cloud_{POINTS}_64px_wall", "demos_per_s_wall"):
