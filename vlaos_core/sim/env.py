@@ -157,10 +157,11 @@ class TabletopEnv(dm_env.Environment):
         for n, f in self._flex.items():
             flex_to_prop[f] = self.object_ids[n]
         self._flex_to_prop = flex_to_prop
-        # qpos of each vertex's three slide joints, and where they put it at 0 (its rest pose in the model)
-        self._flex_qpos = {n: np.array([[m.jnt_qposadr[j] for j in range(m.body_jntadr[b], m.body_jntadr[b] + 3)]
-                                        for b in m.flex_vertbodyid[m.flex_vertadr[f]:m.flex_vertadr[f] + m.flex_vertnum[f]]])
-                           for n, f in self._flex.items()}
+        # [n_vertices, 3] qpos addresses of each vertex's x, y, z slides (at 0 the vertex sits at its rest pose)
+        self._flex_qpos = {}
+        for n, f in self._flex.items():
+            bodies = m.flex_vertbodyid[m.flex_vertadr[f]:m.flex_vertadr[f] + m.flex_vertnum[f]]
+            self._flex_qpos[n] = np.array([m.jnt_qposadr[m.body_jntadr[b]:m.body_jntadr[b] + 3] for b in bodies])
         self._body = {n: self._id("body", n) for n in self.object_names}
         self._prop_geoms = {}
         geom_to_prop = np.full(m.ngeom + 1, -1, np.int32)   # last slot: "no geom" in segmentation
