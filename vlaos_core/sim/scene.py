@@ -41,12 +41,13 @@ DOOR_THICK = 0.006
 VALVE_BAR_HALF, VALVE_Z = (0.035, 0.008, 0.008), 0.07       # the valve's bar (set 45 degrees off x) and height
 # The deformable suite's props, MuJoCo flexes (the paper's real-world rope and cloth): a rope of 16 vertices
 # 1.6 cm apart (24 cm long, 1.6 cm thick), and a 4 x 4 cloth, 4 cm between vertices (a 12 cm square; its cells
-# are split along the diagonal a corner-to-corner fold bends along). Each vertex
-# is a body on three slide joints; the flex's edge equality keeps its edges at length (the scene's implicitfast
-# integrator forbids flex elasticity, so the rope bends freely and the cloth has no bending stiffness).
+# are split along the diagonal a corner-to-corner fold bends along), 30 g each. Each vertex is a body on three
+# slide joints; the flex's edge equality keeps its edges at length (the scene's implicitfast integrator forbids
+# flex elasticity, so the rope bends freely and the cloth has no bending stiffness).
 ROPE_VERTICES, ROPE_SPACING, ROPE_RADIUS = 16, 0.016, 0.008
 CLOTH_GRID, CLOTH_SPACING, CLOTH_RADIUS = 4, 0.04, 0.004
 ROPE_LENGTH = (ROPE_VERTICES - 1) * ROPE_SPACING
+FLEX_MASS = 0.03
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -101,7 +102,7 @@ def prop_geometry(kind: str) -> PropGeometry:
         "valve": PropGeometry("valve", 0.0, VALVE_BAR_HALF[0] + 0.01),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
         "rope": PropGeometry("rope", ROPE_RADIUS, ROPE_LENGTH / 2),
-        "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING * 0.71),
+        "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING / np.sqrt(2)),   # half diagonal
     }[kind]
 
 
@@ -207,13 +208,13 @@ def _add_flex(root, name, kind, color):
     holder = root.worldbody.add("body", name=name)
     vertices = flex_rest_vertices(kind)
     rope = kind == "rope"
-    radius, mass = (ROPE_RADIUS, 0.03) if rope else (CLOTH_RADIUS, 0.03)
+    radius = ROPE_RADIUS if rope else CLOTH_RADIUS
     bodies = []
     for i, pos in enumerate(vertices):
         body = holder.add("body", name=flex_vertex_body(name, i), pos=list(pos))
         for axis in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
             body.add("joint", type="slide", axis=list(axis), damping=0.002)
-        body.add("geom", type="sphere", size=[radius], mass=mass / len(vertices), contype=0, conaffinity=0,
+        body.add("geom", type="sphere", size=[radius], mass=FLEX_MASS / len(vertices), contype=0, conaffinity=0,
                  rgba=_rgba(color), group=0 if rope else HIDDEN_GROUP)
         bodies.append(flex_vertex_body(name, i))
     if rope:
