@@ -301,7 +301,10 @@ class ScriptedExpert:
         # A rope's end is pinched 40% of the way to the next vertex: squeezed on its round tip it slips out.
         inset = 0.4 if env.kind(name) == "rope" and index in (0, len(v) - 1) else 0.0
         neighbour = 1 if index == 0 else index - 1
-        vertex = lambda: (lambda w: w[index] + inset * (w[neighbour] - w[index]))(env.flex_vertices(name))
+
+        def vertex():   # where the pads pinch
+            w = env.flex_vertices(name)
+            return w[index] + inset * (w[neighbour] - w[index])
         along = v[min(index + 1, len(v) - 1), :2] - v[max(index - 1, 0), :2]   # the rope there; a cloth's diagonal
         if env.kind(name) == "cloth":
             along = v[index, :2] - v.mean(axis=0)[:2]
