@@ -30,7 +30,7 @@ def _set_object(env, name, xyz):
     env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
 
 
-@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 5), ("deformable", 4)])
+@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 7), ("deformable", 4)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks

@@ -67,7 +67,8 @@ class EnvConfig:
 # Success of the articulated primitives: the hinge angle (rad) inside (low, high), and whether the gripper must
 # have let go.
 ARTICULATED_DONE = {"turn_faucet": ((0.9, np.inf), False), "open_door": ((1.1, np.inf), True),
-                    "close_door": ((-np.inf, 0.1), False), "turn_valve": ((1.3, np.inf), True)}
+                    "close_door": ((-np.inf, 0.1), False), "turn_valve": ((1.3, np.inf), True),
+                    "open_lid": ((1.2, np.inf), True), "lift_handle": ((1.3, np.inf), True)}
 # The deformable primitives: the vertex the gripper holds (an index into scene.flex_rest_vertices), and the
 # tolerances of their success predicates (see subtask_done).
 FLEX_GRASP_VERTEX = {"straighten_rope": 0, "bend_rope": scene.ROPE_VERTICES // 2, "fold_cloth": 0}

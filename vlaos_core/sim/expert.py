@@ -113,6 +113,10 @@ class ScriptedExpert:
             return [rise] + self._pull_door(sub.obj)
         if sub.primitive == "turn_valve":
             return [rise] + self._turn_valve(sub.obj)
+        if sub.primitive == "open_lid":   # the lid's tab by its sides, 5 mm in front (the pads clear the base)
+            return [rise] + self._lift_round_x(sub.obj, 1.4, DRAWER_YAW, np.array([0.0, -0.005, 0.0]))
+        if sub.primitive == "lift_handle":   # the bail's grip bar across its length
+            return [rise] + self._lift_round_x(sub.obj, 1.45, 0.0, np.zeros(3))
         if sub.primitive == "push":
             return [rise] + self._push(sub.obj, sub.target)
         if sub.primitive in FLEX_GRASP_VERTEX:
@@ -378,6 +382,24 @@ class ScriptedExpert:
         # fold_cloth: onto the opposite corner, 1 cm short of it (the opening pads flick the corner outwards)
         inward = v.mean(axis=0)[:2] - v[-1, :2]
         return np.array([*(v[-1, :2] + 0.01 * inward / np.linalg.norm(inward)), 0.02])
+
+    def _lift_round_x(self, name, target, yaw, offset):
+        """A part hinged about x (a laptop's lid, a bucket's bail): pinch it at its site (`offset` from it, at
+        `yaw`) and carry it up round the hinge in the y-z plane, 0.3 rad ahead of the part each step, to
+        `target` rad; let go; rise. The pinched tab or bar pivots between the pads as the part turns."""
+        env = self.env
+        site = lambda: env.part_pos(name)
+        held = lambda: env.touching_both_pads(name)
+        at = lambda: np.array([*(site() + offset), yaw])
+
+        def lift():
+            hinge = env.data.xanchor[env._hinge[name]]
+            rel = site() - hinge
+            radius, angle = np.hypot(rel[1], rel[2]), np.arctan2(rel[2], -rel[1])
+            ahead = angle + min(0.3, target - env.joint_angle(name))
+            return np.array([site()[0], hinge[1] - radius * np.cos(ahead), hinge[2] + radius * np.sin(ahead), yaw])
+        return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
+                (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.01, 0, held)] + self._let_go()
 
     def _push(self, name, zone):
         env = self.env

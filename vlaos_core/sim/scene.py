@@ -33,12 +33,19 @@ LID_KNOB_HALF = 0.01, 0.015                     # the knob the gripper holds: ha
 LID_ORIGIN_Z = 2 * LID_PLATE_HALF[2] + LID_KNOB_HALF[1]   # the lid's body origin (the knob's centre) above its base
 # The articulated suite's objects (DexArt's role), each a fixed base with one hinged part (joint "<name>:hinge",
 # site "<name>:part" where the gripper acts): a faucet lever pushed round, a cupboard door pulled open by
-# its handle and pushed shut, a valve bar grasped and turned. Hinges turn about z: a top-down gripper has no
-# wrist pitch for a laptop lid or a bucket handle.
+# its handle and pushed shut, a valve bar grasped and turned (hinges about z), and a laptop lid and a bucket's
+# bail lifted round hinges about x (below).
 LEVER_LENGTH, LEVER_RADIUS, LEVER_Z = 0.075, 0.008, 0.07   # the faucet's lever, from its hinge axis
 CUPBOARD_HALF = (0.07, 0.06, 0.06)         # the cupboard's housing; its door is the front (-y) face
 DOOR_THICK = 0.006
 VALVE_BAR_HALF, VALVE_Z = (0.035, 0.008, 0.008), 0.07       # the valve's bar (set 45 degrees off x) and height
+# A laptop: a base and a lid hinged about x along the base's back edge, lifted by a tab at the lid's front (the
+# pads pinch the tab's sides, so it pivots in the pinch as the lid turns up).
+LAPTOP_HALF, LAPTOP_BASE_TOP, LID_THICK = (0.07, 0.05), 0.016, 0.008
+TAB_HALF = (0.01, 0.009, 0.004)             # the lift tab, in front of the lid's front edge
+# A bucket (a closed drum here) with a bail: pivots on its sides at the rim, lying forwards (-y) at angle 0,
+# lifted upright by the grip bar across its front, 10 cm out: the open pads (4.5 cm either side) clear the drum.
+BUCKET_RADIUS, BUCKET_HEIGHT, BAIL_REACH, BAIL_RADIUS = 0.045, 0.06, 0.1, 0.005
 # The deformable suite's props, MuJoCo flexes (the paper's real-world rope and cloth): a rope of 16 vertices
 # 1.6 cm apart (24 cm long, 1.6 cm thick), and a 4 x 4 cloth, 4 cm between vertices (a 12 cm square; its cells
 # are split along the diagonal a corner-to-corner fold bends along), 30 g each. Each vertex is a body on three
@@ -62,7 +69,7 @@ HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer f
 GRASPABLE_KINDS = ("cube", "can", "peg", "lid")
 SQUARE_KINDS = ("cube", "peg", "lid")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
-ARTICULATED_KINDS = ("faucet", "cupboard", "valve")
+ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket")
 DEFORMABLE_KINDS = ("rope", "cloth")
 KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone") + ARTICULATED_KINDS + DEFORMABLE_KINDS
 
@@ -100,6 +107,8 @@ def prop_geometry(kind: str) -> PropGeometry:
         "faucet": PropGeometry("faucet", 0.0, LEVER_LENGTH + 0.01),
         "cupboard": PropGeometry("cupboard", 0.0, 2 * CUPBOARD_HALF[0] + 0.02),   # the door's sweep included
         "valve": PropGeometry("valve", 0.0, VALVE_BAR_HALF[0] + 0.01),
+        "laptop": PropGeometry("laptop", 0.0, np.hypot(LAPTOP_HALF[0], LAPTOP_HALF[1] + 2 * TAB_HALF[1])),
+        "bucket": PropGeometry("bucket", 0.0, BAIL_REACH + 0.01),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
         "rope": PropGeometry("rope", ROPE_RADIUS, ROPE_LENGTH / 2),
         "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING / np.sqrt(2)),   # half diagonal
@@ -371,7 +380,8 @@ def _add_cabinet_geoms(body, name, rgba):
 
 
 def _add_articulated(body, name: str, kind: str, rgba):
-    """A fixed base and one part on a hinge about z; the part's site marks where the gripper acts."""
+    """A fixed base and one part on a hinge (about z; a laptop's lid about x); the part's site marks where the
+    gripper acts."""
     dark = [0.2, 0.2, 0.22, 1]
     if kind == "faucet":   # a spout column; the lever points along +x when off and turns counter-clockwise
         body.add("geom", name=f"{name}:column", type="cylinder", size=[0.018, LEVER_Z / 2], pos=[0, 0, LEVER_Z / 2],
@@ -392,6 +402,35 @@ def _add_articulated(body, name: str, kind: str, rgba):
         part.add("geom", name=f"{name}:bar", type="box", size=list(VALVE_BAR_HALF), euler=[0, 0, -np.pi / 4],
                  rgba=[0.8, 0.15, 0.1, 1], mass=0.02)
         part.add("site", name=f"{name}:part", pos=[0, 0, 0], size=[0.004], group=4)
+        return
+    if kind == "laptop":   # the lid lies closed on the base, its hinge along the base's back (+y) edge
+        hx, hy = LAPTOP_HALF
+        body.add("geom", name=f"{name}:base", type="box", size=[hx, hy, LAPTOP_BASE_TOP / 2],
+                 pos=[0, 0, LAPTOP_BASE_TOP / 2], rgba=rgba)
+        part = body.add("body", name=f"{name}:lid", pos=[0, hy, LAPTOP_BASE_TOP])
+        # about -x: a positive angle lifts the front; friction holds the lid where it is let go, as a laptop's
+        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, 1.9], damping=0.2,
+                 frictionloss=0.05)
+        part.add("geom", name=f"{name}:screen", type="box", size=[hx, hy, LID_THICK / 2], pos=[0, -hy, LID_THICK / 2],
+                 rgba=dark, mass=0.1)
+        tab_y = -2 * hy - TAB_HALF[1]
+        part.add("geom", name=f"{name}:tab", type="box", size=list(TAB_HALF), pos=[0, tab_y, LID_THICK / 2],
+                 rgba=rgba, mass=0.005)
+        part.add("site", name=f"{name}:part", pos=[0, tab_y, LID_THICK / 2], size=[0.004], group=4)
+        return
+    if kind == "bucket":
+        body.add("geom", name=f"{name}:drum", type="cylinder", size=[BUCKET_RADIUS, BUCKET_HEIGHT / 2],
+                 pos=[0, 0, BUCKET_HEIGHT / 2], rgba=rgba)
+        part = body.add("body", name=f"{name}:bail", pos=[0, 0, BUCKET_HEIGHT])
+        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, 1.7], damping=0.05,
+                 frictionloss=0.02)
+        side = BUCKET_RADIUS + BAIL_RADIUS
+        for sign in (-1, 1):
+            part.add("geom", name=f"{name}:arm{'lr'[sign > 0]}", type="capsule", size=[BAIL_RADIUS],
+                     fromto=[sign * side, 0, 0, sign * side, -BAIL_REACH, 0], rgba=dark, mass=0.005)
+        part.add("geom", name=f"{name}:grip", type="capsule", size=[BAIL_RADIUS],
+                 fromto=[-side, -BAIL_REACH, 0, side, -BAIL_REACH, 0], rgba=dark, mass=0.01)
+        part.add("site", name=f"{name}:part", pos=[0, -BAIL_REACH, 0], size=[0.004], group=4)
         return
     # cupboard: a housing open at the front; the door hangs on its left front edge and opens towards -y
     hx, hy, hz = CUPBOARD_HALF

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 from .scene import KINDS
 
 PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist",
-              "turn_faucet", "open_door", "close_door", "turn_valve",
+              "turn_faucet", "open_door", "close_door", "turn_valve", "open_lid", "lift_handle",
               "straighten_rope", "bend_rope", "fold_cloth")
 FLEX_INITS = ("rest", "curved")   # a rope or cloth starts at rest (straight, flat), or the rope bent (env.curved_rope)
 
@@ -101,6 +101,8 @@ def describe(primitive: str, obj: str, target: str) -> str:
         "open_door": f"open the door of the {obj}",
         "close_door": f"close the door of the {obj}",
         "turn_valve": f"turn the {obj} a quarter turn",
+        "open_lid": f"open the lid of the {obj}",
+        "lift_handle": f"lift the handle of the {obj} upright",
         "straighten_rope": f"straighten the {obj}",
         "bend_rope": f"bend the {obj} into a U",
         "fold_cloth": f"fold the {obj} corner to corner",
@@ -114,7 +116,8 @@ def short_name(s: Subtask) -> str:
                     "push": f"push {s.obj} to {s.target}", "open_drawer": "open drawer",
                     "close_drawer": "close drawer", "put_in_drawer": f"put {s.obj} in drawer",
                     "twist": f"twist {s.obj}", "turn_faucet": f"turn on {s.obj}", "open_door": f"open {s.obj}",
-                    "close_door": f"close {s.obj}", "turn_valve": f"turn {s.obj}",
+                    "close_door": f"close {s.obj}", "turn_valve": f"turn {s.obj}", "open_lid": f"open {s.obj}",
+                    "lift_handle": f"lift {s.obj} handle",
                     "straighten_rope": f"straighten {s.obj}", "bend_rope": f"bend {s.obj} into u",
                     "fold_cloth": f"fold {s.obj}"}[s.primitive])
 
@@ -126,7 +129,7 @@ def slugify(text: str) -> str:
 # Per-subtask step budgets; a task's max_steps is their sum (the expert needs roughly half).
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
                "put_in_drawer": 120, "twist": 80, "turn_faucet": 90, "open_door": 110, "close_door": 90,
-               "turn_valve": 80, "straighten_rope": 130, "bend_rope": 90, "fold_cloth": 90}
+               "turn_valve": 80, "open_lid": 90, "lift_handle": 90, "straighten_rope": 130, "bend_rope": 90, "fold_cloth": 90}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -379,6 +382,10 @@ def _articulated_suite() -> list[Task]:
         ([Subtask("close_door", "cupboard")], [cupboard, cube("green", (0.17, -0.1))], (1.15, 1.35)),
         ([Subtask("turn_valve", "valve")], [valve, can("white", (0.14, -0.06))], (0.0, 0.0)),
         ([Subtask("turn_faucet", "faucet"), Subtask("turn_valve", "valve")], [faucet, valve], (0.0, 0.0)),
+        ([Subtask("open_lid", "laptop")], [fixed("laptop", (0.0, 0.1), "gray", 0.02), cube("red", (0.16, -0.1))],
+         (0.0, 0.0)),
+        ([Subtask("lift_handle", "bucket")], [fixed("bucket", (-0.08, 0.1), "blue", 0.02), can("white", (0.15, -0.05))],
+         (0.0, 0.0)),
     ]
     return [make_task("articulated", plan, props, joint_init=init) for plan, props, init in specs]
 
