@@ -155,6 +155,25 @@ def test_hinged_parts_are_scored_by_their_angle_and_their_site_turns_with_them()
     assert 1.15 <= env.joint_angle("cupboard") <= 1.35 and not env.subtask_done(env.task.plan[0])   # starts open
 
 
+@pytest.mark.parametrize("task,closed_enough,open_enough", [("articulated/open_laptop", 1.1, 1.3),
+                                                            ("articulated/lift_bucket_handle", 1.2, 1.4)])
+def test_a_lid_and_a_bail_hinged_about_x_rise_round_it_and_are_scored_by_their_angle(task, closed_enough,
+                                                                                     open_enough):
+    env = make_env(task, EnvConfig(image_size=32))
+    env.reset(seed=0)
+    sub, name = env.task.plan[0], env.task.plan[0].obj
+    hinge = env.model.jnt_qposadr[env._hinge[name]]
+    for angle, done in ((0.0, False), (closed_enough, False), (open_enough, True)):
+        env.data.qpos[hinge] = angle
+        env.set_state(env.get_state())
+        assert env.subtask_done(sub) is done
+        if angle == 0.0:
+            rest, anchor = env.part_pos(name), env.data.xanchor[env._hinge[name]].copy()
+    y, z = (rest - anchor)[1:]   # the site turns round -x through the hinge: up and back
+    c, s = np.cos(open_enough), np.sin(open_enough)
+    np.testing.assert_allclose(env.part_pos(name), anchor + [rest[0] - anchor[0], y * c + z * s, -y * s + z * c],
+                               atol=1e-6)
+
 def _set_flex(env, name, xy):
     """Lay the flex's vertices at `xy` [n, 2] on the table (their rest height), at rest."""
     rest = scene.flex_rest_vertices(env.kind(name))

@@ -382,9 +382,9 @@ def _articulated_suite() -> list[Task]:
         ([Subtask("close_door", "cupboard")], [cupboard, cube("green", (0.17, -0.1))], (1.15, 1.35)),
         ([Subtask("turn_valve", "valve")], [valve, can("white", (0.14, -0.06))], (0.0, 0.0)),
         ([Subtask("turn_faucet", "faucet"), Subtask("turn_valve", "valve")], [faucet, valve], (0.0, 0.0)),
-        ([Subtask("open_lid", "laptop")], [fixed("laptop", (0.0, 0.1), "gray", 0.02), cube("red", (0.16, -0.1))],
+        ([Subtask("open_lid", "laptop")], [fixed("laptop", (-0.1, 0.12), "gray", 0.02), cube("red", (0.16, -0.1))],
          (0.0, 0.0)),
-        ([Subtask("lift_handle", "bucket")], [fixed("bucket", (-0.08, 0.1), "blue", 0.02), can("white", (0.15, -0.05))],
+        ([Subtask("lift_handle", "bucket")], [fixed("bucket", (0.12, 0.12), "blue", 0.02), can("white", (-0.15, -0.05))],
          (0.0, 0.0)),
     ]
     return [make_task("articulated", plan, props, joint_init=init) for plan, props, init in specs]
