@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from vlaos_core.data.annotate import reasoning
 from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
@@ -16,7 +17,7 @@ from vlaos_core.experiment import evaluate_run
 from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.runner import _cut_short, run_specs
 from vlaos_core.model.vla import VLAConfig
-from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, make_env, scene
+from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, get_task, make_env, scene
 from vlaos_core.train.build import build_run
 
 POINTS = 32
@@ -258,3 +259,14 @@ def test_a_flex_that_blows_up_ends_its_episode_as_a_failure_with_its_reason():
     env = make_env(task, EnvConfig(image_size=32))
     env.reset(seed=0)
     assert env.failure == "" and env.flex_unstable() == ""
+
+
+def test_the_language_reasoning_of_a_deformable_task_names_where_the_held_vertex_goes():
+    for task in get_suite("deformable"):
+        rng = np.random.default_rng(0)
+        texts = [" ".join(reasoning(task, k, task.plan[k].obj, grasped, "move up", rng))
+                 for k in range(len(task.plan)) for grasped in (None, task.plan[k].obj) for _ in range(6)]
+        assert not any("drawer" in text for text in texts), task.name
+    fold = get_task("deformable/fold_cloth")
+    assert any("opposite corner" in " ".join(reasoning(fold, 0, "cloth", "cloth", "move up", np.random.default_rng(i)))
+               for i in range(6))
