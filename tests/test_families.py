@@ -5,6 +5,8 @@ and `articulated` (hinged parts scored by their angle), and `deformable` (a rope
 scored on their vertices; a flex that blows up ends its episode as a failure with its reason, the sweep goes
 on). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
 point clouds is refused by name for a 3D model."""
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -17,7 +19,7 @@ from vlaos_core.experiment import evaluate_run
 from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.runner import _cut_short, run_specs
 from vlaos_core.model.vla import VLAConfig
-from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, get_task, make_env, scene
+from vlaos_core.sim import EnvConfig, get_suite, get_task, make_env, make_expert, scene
 from vlaos_core.train.build import build_run
 
 POINTS = 32
@@ -31,14 +33,15 @@ def _set_object(env, name, xyz):
     env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
 
 
-@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 7), ("deformable", 4)])
+@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 7), ("deformable", 4),
+                                           ("dual_arm", 4)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
     for task in tasks:
         env = make_env(task, EnvConfig(image_size=32))
         env.render_observations = False
-        expert = ScriptedExpert(env)
+        expert = make_expert(env)
         ts = env.reset(seed=1)
         expert.reset()
         while not ts.last():
@@ -88,7 +91,7 @@ def test_a_demo_file_without_clouds_is_refused_by_name_for_a_3d_model(rgb_demos,
                   tmp_path / "run")
 
 
-@pytest.mark.parametrize("suite", ["3d", "assembly", "articulated", "deformable"])
+@pytest.mark.parametrize("suite", ["3d", "assembly", "articulated", "deformable", "dual_arm"])
 def test_action_only_trains_and_is_evaluated_closed_loop_on_each_family(suite, tmp_path):
     """A-S at smoke. On `3d` it has the 3D head (Profile.point_cloud): the demos carry clouds, training reads
     them, the evaluator's env makes them."""
@@ -104,6 +107,8 @@ def test_action_only_trains_and_is_evaluated_closed_loop_on_each_family(suite, t
     assert resolved["model"].get("point_cloud", 0) == points and resolved["env"].get("point_cloud", 0) == points
     assert resolved["data"]["point_cloud"] is bool(points)
     assert resolved["demos"]["file"].endswith(f"-pc{points}.hdf5" if points else "px.hdf5")
+    arms = get_suite(suite)[0].arms   # the action and proprio widths come from the file: 5 and 5 per arm
+    assert resolved["model"]["action_dim"] == 5 * arms and resolved["model"]["proprio_dim"] == 5 * arms
     if points:   # `eval` of the run folder observes the clouds too, batched and through select_action (its GIF)
         folder = tmp_path / "smoke" / "runs" / spec.config_hash()
         task = get_suite(suite)[0].name.split("/", 1)[1]
@@ -270,3 +275,25 @@ def test_the_language_reasoning_of_a_deformable_task_names_where_the_held_vertex
     fold = get_task("deformable/fold_cloth")
     assert any("opposite corner" in " ".join(reasoning(fold, 0, "cloth", "cloth", "move up", np.random.default_rng(i)))
                for i in range(6))
+
+
+def test_two_grippers_take_ten_dimensional_actions_and_each_works_its_own_subtasks():
+    env = make_env("dual_arm/put_red_cube_in_left_bowl_and_put_blue_cube_in_right_bowl", EnvConfig(image_size=32))
+    ts = env.reset(seed=0)
+    assert env.action_spec().shape == (10,) and ts.observation["ee_states"].shape == (8,)
+    assert ts.observation["gripper_states"].shape == (4,)
+    left, right = ts.observation["ee_pos"][:3], ts.observation["ee_pos"][3:]
+    assert left[0] < 0 < right[0]                     # the left gripper starts on the left
+    ts = env.step(np.array([0, 0, 0, 0, -1, 1, 0, 0, 0, -1], np.float32))   # only the right one moves, along +x
+    assert env.arm_target(1)[0] == pytest.approx(right[0] + 0.05, abs=1e-6)
+    assert env.arm_target(0)[0] == pytest.approx(left[0], abs=1e-6)
+    with pytest.raises(ValueError, match=r"shape \(10,\).*per arm"):
+        env.step(np.zeros(5, np.float32))
+    state = env.get_state()                           # both arms' targets and commands round-trip
+    env.reset(seed=1)
+    env.set_state(state)
+    assert env.arm_target(1)[0] == pytest.approx(right[0] + 0.05, abs=1e-6)
+    instruction = env.task.instruction
+    assert "with the left gripper" in instruction and "with the right gripper" in instruction
+    with pytest.raises(ValueError, match="expected 1 or 2 arms"):
+        dataclasses.replace(env.task, arms=3)

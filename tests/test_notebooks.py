@@ -62,9 +62,8 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         assert "## Notebook 00" in findings   # 00's section survives 01's write
     elif name == "02_paradigms":
         families = pd.read_csv(figures / "table3_families.csv")
-        built = families.family.isin(SUITES)   # the families the simulator builds: long, 3d, assembly, ...
-        assert len(families) == 6 * 3 and set(families[built].status) == {"ours"}
-        assert set(families[~built].status) == {"not built"}   # listed, never dropped
+        assert len(families) == 6 * 3 and set(families.family) <= set(SUITES)   # the paper's six, each a suite
+        assert set(families.status) == {"ours"}
         assert families.paper_success_pct.notna().all()
         generalization = pd.read_csv(figures / "generalization.csv")
         assert {"none", "all", "lighting", "camera_pose", "receiver_size"} <= set(generalization.eval_perturbations)

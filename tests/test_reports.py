@@ -1,5 +1,5 @@
 """Notebooks 02, 04 and 05's tables on hand-made records whose answers are known: which variants are chosen,
-what a family that is not built reads, the continual tables' means and paper columns, the size ordering."""
+what a family without runs reads, the continual tables' means and paper columns, the size ordering."""
 import numpy as np
 import pandas as pd
 import pytest
@@ -34,7 +34,7 @@ def test_families_that_are_not_built_are_listed_beside_the_papers_number():
     frame = paradigms.families_frame(table, chosen).set_index(["family", "role"])
     assert frame.loc[("long", "I"), "success_pct"] == 50.0 and frame.loc[("long", "H"), "variant"] == "H V"
     assert frame.loc[("3d", "A"), "status"] == "not run" and frame.loc[("3d", "A"), "paper_success_pct"] == 34.4
-    assert set(frame.xs("dual_arm", level="family").status) == {"not built"}   # a built suite without runs: "not run"
+    assert set(frame.xs("dual_arm", level="family").status) == {"not run"}     # listed beside the paper's number
 
 
 def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_row():

@@ -26,7 +26,7 @@ SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
 PROTOCOLS = ("multitask", "continual")
 # the tabletop suites (sim/tasks.py builds them): LIBERO's four and its pretraining suite, then the other families
-SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated", "deformable")
+SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated", "deformable", "dual_arm")
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
 PLANNING_PARADIGMS = ("I-I", "I-E", "H")
 ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")   # Table 2's columns

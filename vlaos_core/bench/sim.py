@@ -19,7 +19,7 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, list_suites, make_env, perturbation_sets
+from vlaos_core.sim import EnvConfig, get_suite, list_suites, make_env, make_expert, perturbation_sets
 
 POINTS = 512   # points per cloud in the timing
 
@@ -53,7 +53,7 @@ def expert_success(suites, episodes: int, progress, perturbations: dict | None =
         for task in get_suite(suite):
             env = make_env(task, EnvConfig(perturbations=perturbations or {}))
             env.render_observations = False
-            expert = ScriptedExpert(env)
+            expert = make_expert(env)
             successes = 0
             for seed in range(episodes):
                 ok, steps, seconds, _ = run_expert(env, expert, seed)
@@ -73,7 +73,7 @@ def rendered_episodes(task, episodes: int):
     """An env of `task` with both 64 px cameras, after one warm-up episode (GL context, caches), and the
     scripted episodes on it: (env, control steps, CPU s and wall s inside env.step, CPU s and wall s in all)."""
     env = make_env(task, EnvConfig(image_size=64, cameras=("agentview", "eye_in_hand")))
-    expert = ScriptedExpert(env)
+    expert = make_expert(env)
     run_expert(env, expert, seed=10_000)
     steps, cpu_time, wall_time = 0, 0.0, 0.0
     cpu, wall = time.process_time(), time.perf_counter()

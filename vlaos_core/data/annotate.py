@@ -32,6 +32,7 @@ from vlaos_core import paths
 from vlaos_core.data.demos import DemoFile, store
 from vlaos_core.data.visual_plan import format_visual_plan, loc_token, loc_tokens
 from vlaos_core.sim import get_task, make_env
+from vlaos_core.sim.tasks import ARM_NAMES
 
 LANGUAGE_KEYS = ("TASK", "PLAN", "VISIBLE OBJECTS", "SUBTASK REASONING", "SUBTASK", "MOVE REASONING", "MOVE",
                  "GRIPPER POSITION")
@@ -204,17 +205,19 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
     (made for the demo's task and env config; `seed` is the demo's episode seed)."""
     image_size = env.config.image_size
     cfg.check(image_size)
-    states, ee_pos = demo["states"], demo["obs"]["ee_pos"].astype(np.float64)
-    yaw, grip = demo["obs"]["ee_ori"][:, 0], demo["actions"][:, 4]
-    subtask = demo["subtask_index"]
-    T, names, task = len(states), list(env.object_names), env.task
+    states, subtask = demo["states"], demo["subtask_index"]
+    T, names, task, arms = len(states), list(env.object_names), env.task, env.n_arms
+    ee_pos = demo["obs"]["ee_pos"].astype(np.float64).reshape(T, arms, 3)          # arm by arm
+    yaw, grip = demo["obs"]["ee_ori"].reshape(T, arms), demo["actions"].reshape(T, arms, 5)[..., 4]
 
     env.set_state(states[0])  # restores the recording's seeded perturbations (camera pose too) before projecting
     steps = np.arange(T)
-    gripper_px = env.project(ee_pos, cfg.camera)
-    flow_px = gripper_px[np.minimum(steps[:, None] + np.arange(cfg.flow_len), T - 1)].astype(np.float32)
+    future = np.minimum(steps[:, None] + np.arange(cfg.flow_len), T - 1)
+    # each arm's flow_len future points, the second arm's after the first's
+    flow_px = np.concatenate([env.project(ee_pos[:, a], cfg.camera)[future] for a in range(arms)],
+                             axis=1).astype(np.float32)
     ahead = np.minimum(steps + cfg.move_window, T - 1)
-    right, forward = camera_axes(env, cfg.camera, ee_pos[0])
+    right, forward = camera_axes(env, cfg.camera, ee_pos[0, 0])
     rng = np.random.default_rng([cfg.seed, seed])
     plan_text = canonical_plan(task)
 
@@ -230,9 +233,15 @@ def annotate_demo(env, demo: dict, seed: int, cfg: AnnotationConfig) -> dict:
         grasp_uv = env.project(np.asarray(env.grasp_point(k), dtype=np.float64)[None], cfg.camera)[0]
         affordance[t] = affordance_bins(seg == env.object_ids[target], grasp_uv, cfg)
 
-        dyaw = float(np.angle(np.exp(1j * (yaw[ahead[t]] - yaw[t]))))  # wrapped to [-pi, pi]
-        move = move_primitive(ee_pos[ahead[t]] - ee_pos[t], dyaw, grip[t], grip[ahead[t]], right, forward, cfg)
-        subtask_reason, move_reason = reasoning(task, k, target, env.privileged()["grasped"], move, rng)
+        moves = []
+        for a in range(arms):
+            dyaw = float(np.angle(np.exp(1j * (yaw[ahead[t], a] - yaw[t, a]))))  # wrapped to [-pi, pi]
+            moves.append(move_primitive(ee_pos[ahead[t], a] - ee_pos[t, a], dyaw, grip[t, a], grip[ahead[t], a],
+                                        right, forward, cfg))
+        # two arms: "left gripper: move up; right gripper: stop"; the reasoning is about the subtask's arm
+        move = moves[0] if arms == 1 else "; ".join(f"{ARM_NAMES[a]} gripper: {m}" for a, m in enumerate(moves))
+        arm = task.plan[k].arm
+        subtask_reason, move_reason = reasoning(task, k, target, env.grasped_object(arm), moves[arm], rng)
         visible = [j for j in range(len(names)) if bboxes[t, j, 0] >= 0]
         pixels = np.clip(np.floor(flow_px[t]), 0, image_size - 1).astype(int)
         fields = {

@@ -27,14 +27,16 @@ from vlaos_core.data import annotate
 from vlaos_core.data.annotate import AnnotationConfig
 from vlaos_core.data.demos import ACTION_RANGE, EXTRA_OBS_KEYS, FORMAT, OBS_KEYS, STEP_KEYS, demo_number, write_demo
 from vlaos_core.diff import settings_diff
-from vlaos_core.sim import EnvConfig, ScriptedExpert, get_suite, get_task, make_env
+from vlaos_core.sim import EnvConfig, get_suite, get_task, make_env
+from vlaos_core.sim.expert import make_expert
 
 
 def noop_mask(actions: np.ndarray, tol: float = 1e-4) -> np.ndarray:
     """True for no-op steps: delta (dx..dyaw) norm below tol and the gripper command unchanged from the previous
     step (OpenVLA's LIBERO cleaning). The first and last steps are always kept (the last carries the success)."""
-    still = np.linalg.norm(actions[:, :4], axis=1) < tol
-    same_grip = np.r_[False, actions[1:, 4] == actions[:-1, 4]]
+    per_arm = actions.reshape(len(actions), -1, 5)   # [T, arms, 5]
+    still = np.linalg.norm(per_arm[..., :4], axis=(1, 2)) < tol
+    same_grip = np.r_[False, np.all(per_arm[1:, :, 4] == per_arm[:-1, :, 4], axis=1)]
     noop = still & same_grip
     noop[-1] = False
     return noop
@@ -105,7 +107,7 @@ def _collect_task(task, index: int, config, demos_per_task: int, seed: int, anno
                 bar.update(demos_per_task)
                 return json.loads(f.attrs["summary"])
     env = make_env(task, config)
-    expert = ScriptedExpert(env)
+    expert = make_expert(env)
     tmp, f = _atomic_h5(part)
     kept = failed = noops = steps = 0
     try:

@@ -62,7 +62,7 @@ def prompt(instruction: str) -> str:
 
 def gripper_opening(gripper_states: np.ndarray) -> np.ndarray:
     """[..., 2] finger joint positions -> [..., 1] opening."""
-    return np.abs(gripper_states).sum(axis=-1, keepdims=True)
+    return np.abs(gripper_states).reshape(*gripper_states.shape[:-1], -1, 2).sum(axis=-1)   # one per arm
 
 
 def proprio_vector(ee_states: np.ndarray, gripper_states: np.ndarray) -> np.ndarray:

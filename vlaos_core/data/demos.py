@@ -39,6 +39,15 @@ KIT_SPEC = {
     "obs/ee_states": ((4,), "f"), "obs/ee_pos": ((3,), "f"), "obs/ee_ori": ((1,), "f"),
     "obs/gripper_states": ((2,), "f"),
 }
+PER_ARM = ("actions", "abs_actions", "obs/ee_states", "obs/ee_pos", "obs/ee_ori", "obs/gripper_states")
+
+
+def kit_spec(arms: int = 1) -> dict:
+    """KIT_SPEC for a task with `arms` grippers: each per-arm key that many times as wide, arm by arm."""
+    return {key: ((shape[0] * arms,), kind) if key in PER_ARM else (shape, kind)
+            for key, (shape, kind) in KIT_SPEC.items()}
+
+
 LIBERO_SPEC = {
     "actions": ((7,), "f"),
     "obs/agentview_rgb": ((None, None, 3), "uint8"), "obs/eye_in_hand_rgb": ((None, None, 3), "uint8"),
@@ -141,6 +150,12 @@ class DemoFile:
             return self._attr(group, "language_instruction")
         return json.loads(self._attr(self._data, "problem_info"))["language_instruction"]
 
+    def arms(self, name: str) -> int:
+        """Grippers in the demo's task (its task_spec's "arms", absent for one)."""
+        if self.is_libero:
+            return 1
+        return int(json.loads(self._attr(self._group(name), "task_spec")).get("arms", 1))
+
     def task(self, name: str) -> str:
         group = self._group(name)
         if not self.is_libero:
@@ -157,7 +172,7 @@ class DemoFile:
         """{step keys: arrays, "obs": {obs key: arrays}}, checked against the layout, for one length T, for
         finite floats and for actions in the file's declared action_range; a violation is a DemoFormatError naming demo and key."""
         group = self._group(name)
-        spec = LIBERO_SPEC if self.is_libero else KIT_SPEC
+        spec = LIBERO_SPEC if self.is_libero else kit_spec(self.arms(name))
         keys = list(spec) + [k for k in LIBERO_OPTIONAL if self.is_libero and k in group]
         if not self.is_libero and "obs" in group:  # extra kit views (depth, segmentation) come along
             keys += [f"obs/{k}" for k in group["obs"] if f"obs/{k}" not in spec]

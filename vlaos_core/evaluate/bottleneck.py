@@ -37,7 +37,7 @@ from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_d
 from vlaos_core.data.collect import record_demo
 from vlaos_core.data.visual_plan import parse_visual_plan
 from vlaos_core.evaluate.rollouts import InitState
-from vlaos_core.sim import EnvConfig, ScriptedExpert, Task, get_task, make_env
+from vlaos_core.sim import EnvConfig, Task, get_task, make_env, make_expert
 
 BOX_IOU = 0.5          # the target's predicted box must overlap the label's this much (IoU on grid cells)
 FLOW_CELLS = 2.0       # the flow's endpoint may miss the label's by this many grid cells
@@ -78,7 +78,7 @@ def subtask_references(task: Task | str, seeds, config: EnvConfig | None = None,
     config = config or EnvConfig()
     annotation = annotation or AnnotationConfig()
     env = make_env(task, config)
-    expert = ScriptedExpert(env)
+    expert = make_expert(env)
     references = []
     try:
         for seed in seeds:

@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from vlaos_core.sim import EnvConfig, ScriptedExpert, Task, get_task, make_env
+from vlaos_core.sim import EnvConfig, Task, get_task, make_env, make_expert
 
 UNTIL = ("task", "subtask")
 
@@ -82,10 +82,10 @@ class ExpertPolicy:
     needs_images = False
 
     def __init__(self):
-        self.experts: list[ScriptedExpert] = []
+        self.experts = []
 
     def bind_envs(self, envs):
-        self.experts = [ScriptedExpert(env) for env in envs]   # fresh experts: nothing left from a last wave
+        self.experts = [make_expert(env) for env in envs]   # fresh experts: nothing left from a last wave
 
     def __call__(self, batch_obs: dict, instructions: list[str]) -> np.ndarray:
         actions = []
@@ -103,7 +103,7 @@ def subtask_start_states(task: Task | str, seeds, config: EnvConfig | None = Non
     task = get_task(task) if isinstance(task, str) else task
     env = make_env(task, config or EnvConfig())
     env.render_observations = False
-    expert = ScriptedExpert(env)
+    expert = make_expert(env)
     starts = []
     for seed in seeds:
         ts = env.reset(seed=int(seed))
@@ -247,9 +247,10 @@ def _run_wave(policy, wave, envs, max_steps, history, until) -> list[EpisodeResu
             batch = _stack([list(seen[i]) for i in need], history)
             batch["env_index"] = np.asarray(need, dtype=np.int64)
             chunks = np.asarray(policy(batch, [wave[i].task.instruction for i in need]), dtype=np.float32)
-            if chunks.ndim != 3 or chunks.shape[0] != len(need) or chunks.shape[1] < 1 or chunks.shape[2] != 5:
+            width = envs[need[0]].action_spec().shape[0]   # 5 per arm
+            if chunks.ndim != 3 or chunks.shape[0] != len(need) or chunks.shape[1] < 1 or chunks.shape[2] != width:
                 raise ValueError(f"policy returned actions of shape {chunks.shape}; expected "
-                                 f"[{len(need)}, chunk >= 1, 5] (one chunk per environment asked)")
+                                 f"[{len(need)}, chunk >= 1, {width}] (one chunk per environment asked)")
             if not np.isfinite(chunks).all():
                 raise ValueError("policy returned non-finite actions (NaN or inf)")
             for row, i in enumerate(need):

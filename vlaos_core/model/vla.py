@@ -549,9 +549,11 @@ class Policy:
 
 
 def targets_to_deltas(targets: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """Absolute chunks [n, k, 5] (x, y, z, yaw targets, gripper) from the current pose [n, 4] -> the env's
-    delta actions [n, k, 5] in [-1, 1]: step j moves from target j-1 (the pose for j = 0) to target j."""
-
-    previous = np.concatenate([pose[:, None, :4], targets[:, :-1, :4]], axis=1)
+    """Absolute chunks [n, k, 5 x arms] (x, y, z, yaw targets, gripper; arm by arm) from the current pose
+    [n, 4 x arms] -> the env's delta actions of the same shape in [-1, 1]: step j moves from target j-1 (the
+    pose for j = 0) to target j."""
+    n, k, width = targets.shape
+    targets, pose = targets.reshape(n, k, width // 5, 5), pose.reshape(n, 1, width // 5, 4)
+    previous = np.concatenate([pose, targets[:, :-1, :, :4]], axis=1)
     deltas = np.clip((targets[..., :4] - previous) / ACTION_SCALE, -1.0, 1.0)
-    return np.concatenate([deltas, targets[..., 4:]], axis=-1).astype(np.float32)
+    return np.concatenate([deltas, targets[..., 4:]], axis=-1).reshape(n, k, width).astype(np.float32)

@@ -3,7 +3,7 @@ perturbation, and after planning pretraining; and the choice of VLA-OS-I and VLA
 
     chosen, why = choose_variants(table2_runs)       # {"I": ("I-I", "L+IF"), "H": ("H", "L+V+IF")}, and why
     chosen, why = chosen_from_runs(profile, runs_dir)   # the same, from notebook 01's cached records
-    frame = families_frame(table, chosen)            # Table 3's benchmark rows; a family not built says so
+    frame = families_frame(table, chosen)            # Table 3's benchmark rows; a family without runs says so
     frame = generalization_frame(table, chosen)      # success per perturbation factor and paradigm
     fig = generalization_figure(frame)               # one bar group per factor
     frame = pretraining_frame(table, chosen)         # scratch vs planning-pretrained, per paradigm
@@ -77,7 +77,7 @@ def _summary(rows: pd.DataFrame, chosen: dict, by: list[str]) -> pd.DataFrame:
 
 def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
     """Table 3's benchmark rows: each family x A / I / H, our success [95% CI] beside the paper's; a family
-    the kit has no suite for reads "not built"."""
+    without runs reads "not run"."""
     ours = _summary(select(table, **MAIN), chosen, ["suite"])
     rows = []
     for family, name in FAMILIES.items():
@@ -85,9 +85,7 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
             row = {"family": family, "paper_benchmark": name, "role": role,
                    "variant": variant_label(*_variants(chosen)[role]), "paper_success_pct": PAPER["table3"][family][role]}
             hit = ours[(ours["suite"] == family) & (ours["role"] == role)] if len(ours) else ours
-            if family not in SUITES:
-                row["status"] = "not built"
-            elif hit.empty:
+            if hit.empty:
                 row["status"] = "not run"
             else:
                 r = hit.iloc[0]

@@ -28,16 +28,7 @@ from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_d
 from vlaos_core.data.collect import record_demo  # noqa: E402
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
 from vlaos_core.model.point_encoder import group_points  # noqa: E402
-from vlaos_core.sim import (  # noqa: E402
-    EnvConfig,
-    ScriptedExpert,
-    Task,
-    get_suite,
-    get_task,
-    list_suites,
-    make_env,
-    perturbation_sets,
-)
+from vlaos_core.sim import EnvConfig, Task, get_suite, get_task, list_suites, make_env, make_expert, perturbation_sets  # noqa: E402
 
 DPI = 100
 CELL_IN = 2.4          # width of one contact-sheet cell, inches
@@ -108,7 +99,7 @@ def expert_episode(task: Task, seed: int, config: EnvConfig) -> tuple:
     """Run the scripted expert without rendering; returns (env, states [T+1,S], subtasks done per state)."""
     env = make_env(task, config)
     env.render_observations = False
-    expert = ScriptedExpert(env)
+    expert = make_expert(env)
     ts = env.reset(seed=seed)
     expert.reset()
     states, done = [env.get_state()], [env.subtasks_completed()]
@@ -155,7 +146,7 @@ def annotation_overlay(task, seed: int, step: int | None, out_png, image_size: i
     # The kit's default grid (P=16), or the largest smaller one that divides the image size.
     cfg = annotation_config or AnnotationConfig(P=max(p for p in range(1, 17) if image_size % p == 0))
     env = make_env(task, EnvConfig(image_size=image_size))
-    demo = record_demo(env, ScriptedExpert(env), seed)
+    demo = record_demo(env, make_expert(env), seed)
     if demo is None:
         raise RuntimeError(f"the scripted expert failed {task.name} at seed {seed}; pick another seed")
     T = len(demo["states"])

@@ -22,9 +22,10 @@ ACTION_SCALE = np.array([0.05, 0.05, 0.05, 0.3])          # metres / radians per
 WORKSPACE_LOW = np.array([-0.32, -0.3, 0.012, -np.pi / 2])  # TCP target bounds (x, y, z, yaw)
 WORKSPACE_HIGH = np.array([0.32, 0.32, 0.30, np.pi / 2])
 GRIPPER_START = np.array([0.0, -0.12, 0.2])
+GRIPPER_STARTS = {1: [GRIPPER_START], 2: [np.array([-0.13, -0.12, 0.2]), np.array([0.13, -0.12, 0.2])]}
 # Extra state entries stored before MuJoCo's own state (see get_state).
 _HEADER = ("seed", "step", "subtasks_done", "target_x", "target_y", "target_z", "target_yaw", "gripper_cmd",
-           "episode_over")
+           "episode_over")   # one arm's; a second arm's target and gripper command follow the first's
 _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
@@ -116,7 +117,8 @@ class TabletopEnv(dm_env.Environment):
         distractors = [(f"distractor {i + 1}", "cube" if i % 2 == 0 else "can", "gray")
                        for i in range(perturb.num_distractors(self.config.perturbations))]
         self._prop_specs = [(p.name, p.kind, p.color) for p in task.props] + distractors
-        root = scene.build_scene(self._prop_specs, self.config.image_size)
+        self.n_arms = task.arms
+        root = scene.build_scene(self._prop_specs, self.config.image_size, self.n_arms)
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
         self._physics_steps = round(CONTROL_PERIOD / self.model.opt.timestep)   # per control step
         self.data = mujoco.MjData(self.model)
@@ -129,7 +131,7 @@ class TabletopEnv(dm_env.Environment):
                                            {p.name: self._receiver_size_range(p) for p in task.props
                                             if p.kind in (*scene.CONTAINER_KINDS, "zone")})
         self._renderer = None
-        self._physics_version, self._pad_cache_key, self._pad_cache, self._pad_touch = 0, -1, set(), set()
+        self._physics_version, self._pad_cache_key, self._pad_cache, self._pad_touch = 0, -1, [], set()
         self.failure = ""     # why the episode ended early, if it did (an unstable flex)
         self.seed = None
         self._episode_over = True
@@ -175,11 +177,17 @@ class TabletopEnv(dm_env.Environment):
         self._qpos_adr = {n: m.jnt_qposadr[self._id("joint", n)] for n in self._graspable}
         self._mocap = {n: m.body_mocapid[self._body[n]] for n in self.object_names
                        if n not in self._graspable and n not in self._flex}
-        self._ee_qpos = np.array([m.jnt_qposadr[self._id("joint", j)] for j in ("ee_x", "ee_y", "ee_z", "ee_yaw")])
-        self._finger_qpos = np.array([m.jnt_qposadr[self._id("joint", f"finger_{s}")] for s in ("left", "right")])
-        self._arm_act = np.array([self._id("actuator", f"act_{a}") for a in ("x", "y", "z", "yaw")])
-        self._finger_act = np.array([self._id("actuator", f"act_finger_{s}") for s in ("left", "right")])
-        self._pads = np.array([self._id("geom", "pad_left"), self._id("geom", "pad_right")])
+        # [arms, ...] ids of each gripper's joints, actuators and pads (arm 0's names have no prefix)
+        arms = scene.ARM_PREFIXES[:self.n_arms]
+        self._arm_ee_qpos = np.array([[m.jnt_qposadr[self._id("joint", f"{p}ee_{j}")] for j in ("x", "y", "z", "yaw")]
+                                      for p in arms])
+        self._arm_finger_qpos = np.array([[m.jnt_qposadr[self._id("joint", f"{p}finger_{s}")]
+                                           for s in ("left", "right")] for p in arms])
+        self._arm_act = np.array([[self._id("actuator", f"{p}act_{a}") for a in ("x", "y", "z", "yaw")] for p in arms])
+        self._finger_act = np.array([[self._id("actuator", f"{p}act_finger_{s}") for s in ("left", "right")]
+                                     for p in arms])
+        self._arm_pads = np.array([[self._id("geom", f"{p}pad_{s}") for s in ("left", "right")] for p in arms])
+        self._ee_qpos, self._finger_qpos = self._arm_ee_qpos[0], self._arm_finger_qpos[0]   # the first arm's
         self._cabinet = next((n for n in self.object_names if self._kind[n] == "cabinet"), None)
         if self._cabinet:
             self._drawer_qpos = m.jnt_qposadr[self._id("joint", "drawer")]
@@ -194,7 +202,8 @@ class TabletopEnv(dm_env.Environment):
 
     # ------------------------------------------------------------------ dm_env API
     def action_spec(self):
-        return specs.BoundedArray((5,), np.float32, -1.0, 1.0, name="action")
+        """5 per arm: dx, dy, dz, dyaw, gripper (the second arm's after the first's)."""
+        return specs.BoundedArray((5 * self.n_arms,), np.float32, -1.0, 1.0, name="action")
 
     def observation_spec(self):
         s, obs = self.config.image_size, {}
@@ -207,7 +216,7 @@ class TabletopEnv(dm_env.Environment):
         if self.config.point_cloud:
             obs["point_cloud"] = specs.Array((self.config.point_cloud, 6), np.float32, "point_cloud")
         for key, n in (("ee_pos", 3), ("ee_yaw", 1), ("gripper_states", 2), ("ee_states", 4)):
-            obs[key] = specs.Array((n,), np.float32, key)
+            obs[key] = specs.Array((n * self.n_arms,), np.float32, key)   # arm by arm
         return obs
 
     def reset(self, seed: int | None = None) -> dm_env.TimeStep:
@@ -221,11 +230,13 @@ class TabletopEnv(dm_env.Environment):
         d = self.data
         mujoco.mj_resetData(self.model, d)
         self._place_props(rng)
-        start = GRIPPER_START + rng.uniform(-0.03, 0.03, 3)
-        d.qpos[self._ee_qpos] = [*start, 0.0]
-        d.qpos[self._finger_qpos] = scene.FINGER_MAX_OPENING
-        self._target = np.array([*start, 0.0])
-        self._gripper_cmd = -1.0
+        self._target = np.zeros((self.n_arms, 4))
+        for arm, home in enumerate(GRIPPER_STARTS[self.n_arms]):
+            start = home + rng.uniform(-0.03, 0.03, 3)
+            d.qpos[self._arm_ee_qpos[arm]] = [*start, 0.0]
+            self._target[arm] = [*start, 0.0]
+        d.qpos[self._arm_finger_qpos] = scene.FINGER_MAX_OPENING
+        self._gripper_cmd = np.full(self.n_arms, -1.0)
         self._write_ctrl()
         mujoco.mj_forward(self.model, d)
         mujoco.mj_step(self.model, d, nstep=round(SETTLE_TIME / self.model.opt.timestep))   # let contacts settle
@@ -241,12 +252,13 @@ class TabletopEnv(dm_env.Environment):
         if self._episode_over:
             return self.reset()
         action = np.asarray(action, dtype=np.float64)
-        if action.shape != (5,) or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be a finite float array of shape (5,) (dx, dy, dz, dyaw, gripper); "
-                             f"got shape {action.shape} {action!r}")
-        action = np.clip(action, -1.0, 1.0)
-        self._target = np.clip(self._target + action[:4] * self.action_scale, WORKSPACE_LOW, WORKSPACE_HIGH)
-        self._gripper_cmd = 1.0 if action[4] > 0 else -1.0
+        size = 5 * self.n_arms
+        if action.shape != (size,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be a finite float array of shape ({size},) (dx, dy, dz, dyaw, gripper"
+                             f"{' per arm' if self.n_arms > 1 else ''}); got shape {action.shape} {action!r}")
+        action = np.clip(action, -1.0, 1.0).reshape(self.n_arms, 5)
+        self._target = np.clip(self._target + action[:, :4] * self.action_scale, WORKSPACE_LOW, WORKSPACE_HIGH)
+        self._gripper_cmd = np.where(action[:, 4] > 0, 1.0, -1.0)
         self._write_ctrl()
         mujoco.mj_step(self.model, self.data, nstep=self._physics_steps)
         self._physics_version += 1
@@ -272,7 +284,7 @@ class TabletopEnv(dm_env.Environment):
         self.data.ctrl[self._arm_act] = self._target
         # Closing aims past the closed joint limit so the squeeze force (kp x error, capped by forcerange)
         # is about the same for a 4 cm cube and a 1.4 cm handle bar.
-        self.data.ctrl[self._finger_act] = -0.02 if self._gripper_cmd > 0 else scene.FINGER_MAX_OPENING
+        self.data.ctrl[self._finger_act] = np.where(self._gripper_cmd > 0, -0.02, scene.FINGER_MAX_OPENING)[:, None]
 
     # ------------------------------------------------------------------ initial state distribution
     def _apply_perturbations(self, seed: int):
@@ -453,11 +465,11 @@ class TabletopEnv(dm_env.Environment):
 
     def _observation(self) -> dict:
         d = self.data
-        ee_pos = d.qpos[self._ee_qpos[:3]].astype(np.float32)
-        ee_yaw = d.qpos[self._ee_qpos[3:]].astype(np.float32)
-        obs = {"ee_pos": ee_pos, "ee_yaw": ee_yaw,
-               "gripper_states": d.qpos[self._finger_qpos].astype(np.float32),
-               "ee_states": np.concatenate([ee_pos, ee_yaw])}
+        ee_pos = d.qpos[self._arm_ee_qpos[:, :3]].astype(np.float32)    # [arms, 3]
+        ee_yaw = d.qpos[self._arm_ee_qpos[:, 3:]].astype(np.float32)
+        obs = {"ee_pos": ee_pos.ravel(), "ee_yaw": ee_yaw.ravel(),
+               "gripper_states": d.qpos[self._arm_finger_qpos].astype(np.float32).ravel(),
+               "ee_states": np.concatenate([ee_pos, ee_yaw], axis=1).ravel()}
         if self.render_observations:
             obs.update(self._images())
         return obs
@@ -482,15 +494,21 @@ class TabletopEnv(dm_env.Environment):
     def get_state(self) -> np.ndarray:
         if self.seed is None:
             raise RuntimeError("get_state() before reset(): there is no state yet")
-        header = [self.seed, self._step_count, self._subtasks_done, *self._target, self._gripper_cmd,
-                  float(self._episode_over)]
+        header = [self.seed, self._step_count, self._subtasks_done]
+        for target, command in zip(self._target, self._gripper_cmd):
+            header += [*target, command]
+        header.append(float(self._episode_over))
         mj = np.empty(mujoco.mj_stateSize(self.model, _MJ_STATE))
         mujoco.mj_getState(self.model, self.data, mj, _MJ_STATE)
         return np.concatenate([np.asarray(header, np.float64), mj])
 
     @property
     def state_size(self) -> int:
-        return len(_HEADER) + mujoco.mj_stateSize(self.model, _MJ_STATE)
+        return self._header_size + mujoco.mj_stateSize(self.model, _MJ_STATE)
+
+    @property
+    def _header_size(self) -> int:
+        return len(_HEADER) + 5 * (self.n_arms - 1)
 
     def set_state(self, state) -> None:
         state = np.asarray(state, np.float64)
@@ -500,10 +518,10 @@ class TabletopEnv(dm_env.Environment):
         self.seed = int(state[0])
         self._apply_perturbations(self.seed)    # perturbations are a function of the seed
         self._step_count, self._subtasks_done = int(state[1]), int(state[2])
-        self._target = state[3:7].copy()
-        self._gripper_cmd = float(state[7])
-        self._episode_over = bool(state[8])
-        mujoco.mj_setState(self.model, self.data, state[len(_HEADER):], _MJ_STATE)
+        arms = state[3:3 + 5 * self.n_arms].reshape(self.n_arms, 5)
+        self._target, self._gripper_cmd = arms[:, :4].copy(), arms[:, 4].copy()
+        self._episode_over = bool(state[3 + 5 * self.n_arms])
+        mujoco.mj_setState(self.model, self.data, state[self._header_size:], _MJ_STATE)
         mujoco.mj_forward(self.model, self.data)
         self._physics_version += 1
 
@@ -535,7 +553,7 @@ class TabletopEnv(dm_env.Environment):
             return (released and np.linalg.norm(pos[:2] - below[:2]) < 0.025
                     and abs(pos[2] - below[2] - half) < 0.012)
         if sub.obj in self._flex:   # let go, the pads clear of it: a rope slides in closed pads, touching one at times
-            return self._gripper_cmd < 0 and not self.touching_a_pad(sub.obj) and self.flex_done(sub)
+            return bool(np.all(self._gripper_cmd < 0)) and not self.touching_a_pad(sub.obj) and self.flex_done(sub)
         if sub.primitive in ARTICULATED_DONE:
             angle, (low, high), needs_release = self.joint_angle(sub.obj), *ARTICULATED_DONE[sub.primitive]
             return low < angle < high and (released or not needs_release)
@@ -635,42 +653,52 @@ class TabletopEnv(dm_env.Environment):
     def handle_pos(self) -> np.ndarray:
         return self.data.site_xpos[self._handle_site].copy()
 
-    def _props_between_pads(self) -> set:
-        """Ids of props in contact with both finger pads, computed once per physics state."""
+    def _props_between_pads(self, arm: int | None = None) -> set:
+        """Ids of props in contact with both finger pads of `arm` (None: of either arm), computed once per
+        physics state."""
         if self._pad_cache_key != self._physics_version:
             d = self.data
             pairs = d.contact.geom[: d.ncon]
             props = np.where(d.contact.flex[: d.ncon] >= 0, self._flex_to_prop[d.contact.flex[: d.ncon]],
                              self._geom_to_prop[pairs])   # a flex side has geom -1
-            touching = []
-            for pad in self._pads:
-                hits = np.concatenate([props[pairs[:, 1] == pad, 0], props[pairs[:, 0] == pad, 1]])
-                touching.append(set(hits.tolist()))
-            self._pad_cache = (touching[0] & touching[1]) - {-1}
-            self._pad_touch = (touching[0] | touching[1]) - {-1}
+            self._pad_cache, self._pad_touch = [], set()
+            for pads in self._arm_pads:
+                touching = []
+                for pad in pads:
+                    hits = np.concatenate([props[pairs[:, 1] == pad, 0], props[pairs[:, 0] == pad, 1]])
+                    touching.append(set(hits.tolist()))
+                self._pad_cache.append((touching[0] & touching[1]) - {-1})
+                self._pad_touch |= (touching[0] | touching[1]) - {-1}
             self._pad_cache_key = self._physics_version
-        return self._pad_cache
+        return set().union(*self._pad_cache) if arm is None else self._pad_cache[arm]
 
-    def touching_both_pads(self, name: str) -> bool:
-        return self.object_ids[name] in self._props_between_pads()
+    def touching_both_pads(self, name: str, arm: int | None = None) -> bool:
+        return self.object_ids[name] in self._props_between_pads(arm)
 
     def touching_a_pad(self, name: str) -> bool:
+        """Either pad of any arm."""
         self._props_between_pads()
         return self.object_ids[name] in self._pad_touch
 
-
-    def grasped_object(self) -> str | None:
-        held = sorted(self._props_between_pads())
+    def grasped_object(self, arm: int = 0) -> str | None:
+        held = sorted(self._props_between_pads(arm))
         return self.object_names[held[0]] if held else None
+
+    def arm_target(self, arm: int = 0) -> np.ndarray:
+        """Absolute TCP target (x, y, z, yaw) the position servos of `arm` track."""
+        return self._target[arm].copy()
+
+    def arm_gripper(self, arm: int = 0) -> float:
+        return float(self._gripper_cmd[arm])
 
     @property
     def controller_target(self) -> np.ndarray:
-        """Absolute TCP target (x, y, z, yaw) the position servos track."""
-        return self._target.copy()
+        """The first arm's absolute TCP target (x, y, z, yaw)."""
+        return self.arm_target(0)
 
     @property
     def gripper_command(self) -> float:
-        return self._gripper_cmd
+        return self.arm_gripper(0)
 
     def privileged(self) -> dict:
         d = self.data

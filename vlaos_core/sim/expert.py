@@ -5,6 +5,8 @@ and moves the controller target towards it with a proportional step (gain 0.3, f
 action range), so the deltas shrink as the gripper nears its goal: a policy can read "how far" from them.
 Failed grasps (the object not between both pads while lifting or carrying) restart the subtask.
 """
+import dataclasses
+
 import numpy as np
 
 from . import scene
@@ -463,3 +465,76 @@ class ScriptedExpert:
         low = lambda: np.array([handle()[0], handle()[1] - standoff, handle()[2], yaw])
         pushed = lambda: np.array([handle()[0], closed_y - standoff + 0.03 + 0.004, handle()[2], yaw])
         return [(front, 1.0, 0.01, 0, None), (low, 1.0, 0.006, 0, None), (pushed, 1.0, 0.005, 0, None)]
+
+
+# ---------------------------------------------------------------------- two arms
+class ArmView:
+    """One gripper of a dual-arm env, seen as the single-arm env ScriptedExpert drives: its own subtasks (those
+    naming its arm, done in order), its controller target, gripper command, joints and pads. Everything else
+    (props, hinges, flexes, the physics data) is the env's own."""
+
+    def __init__(self, env: TabletopEnv, arm: int):
+        self._env, self.arm = env, arm
+        self.task = dataclasses.replace(env.task, plan=tuple(s for s in env.task.plan if s.arm == arm))
+        self._done = 0
+
+    def __getattr__(self, name):   # only for what this view does not override
+        return getattr(self._env, name)
+
+    def subtasks_completed(self) -> int:
+        plan = self.task.plan
+        while self._done < len(plan) and self._env.subtask_done(plan[self._done]):
+            self._done += 1
+        return self._done
+
+    def reset(self):
+        self._done = 0
+
+    @property
+    def controller_target(self) -> np.ndarray:
+        return self._env.arm_target(self.arm)
+
+    @property
+    def gripper_command(self) -> float:
+        return self._env.arm_gripper(self.arm)
+
+    @property
+    def _ee_qpos(self) -> np.ndarray:
+        return self._env._arm_ee_qpos[self.arm]
+
+    def touching_both_pads(self, name: str) -> bool:
+        return self._env.touching_both_pads(name, self.arm)
+
+
+class DualArmExpert:
+    """Both grippers of a dual-arm task, each a ScriptedExpert on its ArmView working through its own subtasks
+    at the same time; an arm with nothing left to do holds still, open. act() is the two 5-D actions, the first
+    arm's first."""
+
+    def __init__(self, env: TabletopEnv):
+        self.env = env
+        self.views = [ArmView(env, arm) for arm in range(env.n_arms)]
+        self.experts = [ScriptedExpert(view) for view in self.views]
+        self.abs_target = np.zeros(5 * env.n_arms, np.float32)
+
+    def reset(self):
+        for view, expert in zip(self.views, self.experts):
+            view.reset()
+            expert.reset()
+
+    def act(self, ts=None) -> np.ndarray:
+        actions, targets = [], []
+        for arm, (view, expert) in enumerate(zip(self.views, self.experts)):
+            if view.task.plan and view.subtasks_completed() < len(view.task.plan):
+                actions.append(expert.act())
+                targets.append(expert.abs_target)
+            else:
+                actions.append(np.array([0, 0, 0, 0, -1], np.float32))
+                targets.append(np.array([*self.env.arm_target(arm), -1.0], np.float32))
+        self.abs_target = np.concatenate(targets).astype(np.float32)
+        return np.concatenate(actions)
+
+
+def make_expert(env: TabletopEnv):
+    """The scripted expert for the env's task: one arm's or both arms'."""
+    return DualArmExpert(env) if env.n_arms > 1 else ScriptedExpert(env)

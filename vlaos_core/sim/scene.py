@@ -157,38 +157,43 @@ AGENTVIEW_FOVY = 45
 WRIST_CAMERA_POS = (0.0, -0.01, 0.044)
 
 
-def _add_gripper(root: mjcf.RootElement) -> None:
+ARM_PREFIXES = ("", "arm2:")   # the first gripper's names carry no prefix (as before there was a second)
+
+
+def _add_gripper(root: mjcf.RootElement, prefix: str = "") -> None:
+    """A floating gripper; every name it adds starts with `prefix` (ARM_PREFIXES)."""
+    p = prefix
     # gravcomp=1 cancels gravity on the gripper so the position servos only fight contacts and payloads.
-    grip = root.worldbody.add("body", name="gripper", pos=[0, 0, 0], gravcomp=1)
+    grip = root.worldbody.add("body", name=f"{p}gripper", pos=[0, 0, 0], gravcomp=1)
     for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0]), ("z", [0, 0, 1])):
-        grip.add("joint", name=f"ee_{axis_name}", type="slide", axis=axis, damping=60, range=[-1, 1])
-    grip.add("joint", name="ee_yaw", type="hinge", axis=[0, 0, 1], damping=0.5, armature=0.01,
+        grip.add("joint", name=f"{p}ee_{axis_name}", type="slide", axis=axis, damping=60, range=[-1, 1])
+    grip.add("joint", name=f"{p}ee_yaw", type="hinge", axis=[0, 0, 1], damping=0.5, armature=0.01,
              range=[-3.2, 3.2])
-    grip.add("geom", name="palm", type="box", size=[0.02, 0.052, 0.012], pos=[0, 0, 0.06], mass=0.3,
+    grip.add("geom", name=f"{p}palm", type="box", size=[0.02, 0.052, 0.012], pos=[0, 0, 0.06], mass=0.3,
              rgba=[0.25, 0.25, 0.28, 1])
-    grip.add("site", name="tcp", pos=[0, 0, 0], size=[0.004], rgba=[1, 0, 0, 0], group=4)
+    grip.add("site", name=f"{p}tcp", pos=[0, 0, 0], size=[0.004], rgba=[1, 0, 0, 0], group=4)
     # Wrist camera: under the palm between the fingers, tilted slightly forward: pads at the sides, the object
     # being grasped in the middle.
-    grip.add("camera", name="eye_in_hand", pos=list(WRIST_CAMERA_POS), fovy=85,
+    grip.add("camera", name=f"{p}eye_in_hand", pos=list(WRIST_CAMERA_POS), fovy=85,
              xyaxes=look_at_xyaxes(WRIST_CAMERA_POS, [0, 0.03, 0.0], up=[0, 1, 0]))
     for side, sign in (("left", 1), ("right", -1)):
-        finger = grip.add("body", name=f"finger_{side}", pos=[0, sign * PAD_HALF[1], 0], gravcomp=1)
-        finger.add("joint", name=f"finger_{side}", type="slide", axis=[0, sign, 0], damping=8,
+        finger = grip.add("body", name=f"{p}finger_{side}", pos=[0, sign * PAD_HALF[1], 0], gravcomp=1)
+        finger.add("joint", name=f"{p}finger_{side}", type="slide", axis=[0, sign, 0], damping=8,
                    range=[0, FINGER_MAX_OPENING])
-        finger.add("geom", name=f"pad_{side}", type="box", size=list(PAD_HALF), pos=[0, 0, PAD_CENTER_Z],
+        finger.add("geom", name=f"{p}pad_{side}", type="box", size=list(PAD_HALF), pos=[0, 0, PAD_CENTER_Z],
                    mass=0.05, rgba=[0.8, 0.8, 0.82, 1])
-        finger.add("geom", name=f"link_{side}", type="box", size=[0.008, 0.004, 0.013],
+        finger.add("geom", name=f"{p}link_{side}", type="box", size=[0.008, 0.004, 0.013],
                    pos=[0, sign * 0.001, 0.042], mass=0.01, rgba=[0.6, 0.6, 0.62, 1],
                    contype=0, conaffinity=0)
     for axis_name in ("x", "y", "z"):
-        root.actuator.add("position", name=f"act_{axis_name}", joint=f"ee_{axis_name}", kp=2000,
+        root.actuator.add("position", name=f"{p}act_{axis_name}", joint=f"{p}ee_{axis_name}", kp=2000,
                           forcerange=[-40, 40], forcelimited=True)
-    root.actuator.add("position", name="act_yaw", joint="ee_yaw", kp=5, forcerange=[-3, 3],
+    root.actuator.add("position", name=f"{p}act_yaw", joint=f"{p}ee_yaw", kp=5, forcerange=[-3, 3],
                       forcelimited=True)
     # Closed pads press on each other; that contact does nothing useful and costs solver time.
-    root.contact.add("exclude", body1="finger_left", body2="finger_right")
+    root.contact.add("exclude", body1=f"{p}finger_left", body2=f"{p}finger_right")
     for side in ("left", "right"):
-        root.actuator.add("position", name=f"act_finger_{side}", joint=f"finger_{side}", kp=300,
+        root.actuator.add("position", name=f"{p}act_finger_{side}", joint=f"{p}finger_{side}", kp=300,
                           forcerange=[-8, 8], forcelimited=True)
 
 
@@ -468,8 +473,9 @@ BACKDROP_BOXES = (([1.2, 0.01, 0.6], [0, 0.75, 0.3]), ([0.01, 0.8, 0.6], [-0.9, 
                   ([0.01, 0.8, 0.6], [0.9, 0, 0.3]))
 
 
-def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.RootElement:
-    """props: (name, kind, colour) for each prop the task's layout needs (distractors included)."""
+def build_scene(props: list[tuple[str, str, str]], image_size: int, arms: int = 1) -> mjcf.RootElement:
+    """props: (name, kind, colour) for each prop the task's layout needs (distractors included); arms: 1 or 2
+    floating grippers."""
     root = mjcf.RootElement(model="vlaos_tabletop")
     root.compiler.angle = "radian"
     root.option.timestep = physics_timestep([kind for _, kind, _ in props])
@@ -515,7 +521,8 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int) -> mjcf.Root
                            group=HIDDEN_GROUP, contype=0, conaffinity=0)
     root.worldbody.add("camera", name="agentview", pos=list(AGENTVIEW_POS), fovy=AGENTVIEW_FOVY,
                        xyaxes=look_at_xyaxes(AGENTVIEW_POS, AGENTVIEW_TARGET))
-    _add_gripper(root)
+    for prefix in ARM_PREFIXES[:arms]:
+        _add_gripper(root, prefix)
     for name, kind, color in props:
         if kind in GRASPABLE_KINDS:
             _add_graspable(root, name, kind, color)

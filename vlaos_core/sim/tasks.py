@@ -29,6 +29,7 @@ class Subtask:
     obj: str            # the prop it moves ("cabinet" for drawer primitives)
     target: str = ""    # container / bottom cube / zone; "" for drawer primitives
     description: str = ""
+    arm: int = 0        # which gripper does it (a dual-arm task's second is 1)
 
     def __post_init__(self):
         if self.primitive not in PRIMITIVES:
@@ -62,10 +63,14 @@ class Task:
     cube_yaw_range: float = 0.6                           # cubes start at a uniform yaw in +-this (rad)
     joint_init: tuple[float, float] = (0.0, 0.0)          # range of a hinged prop's initial angle (rad)
     flex_init: str = "rest"                               # a rope's or cloth's initial shape (FLEX_INITS)
+    arms: int = 1                                         # floating grippers in the scene (1 or 2)
 
     def __post_init__(self):
         if self.flex_init not in FLEX_INITS:
             raise ValueError(f"task {self.name}: flex_init={self.flex_init!r}; expected one of {FLEX_INITS}")
+        if self.arms not in (1, 2) or any(not 0 <= s.arm < self.arms for s in self.plan):
+            raise ValueError(f"task {self.name}: arms={self.arms!r} with subtasks for arms "
+                             f"{sorted({s.arm for s in self.plan})}; expected 1 or 2 arms, each subtask's arm below it")
 
     def prop(self, name: str) -> Prop:
         for p in self.props:
@@ -79,6 +84,10 @@ class Task:
             del d["joint_init"]
         if self.flex_init == "rest":               # added later too
             del d["flex_init"]
+        if self.arms == 1:                         # and the second arm
+            del d["arms"]
+            for sub in d["plan"]:
+                del sub["arm"]
         return d
 
 
@@ -404,9 +413,35 @@ def _deformable_suite() -> list[Task]:
     return [make_task("deformable", plan, props, flex_init=init) for plan, props, init in specs]
 
 
+# ---------------------------------------------------------------- dual_arm: two grippers (PerAct2's role)
+ARM_NAMES = ("left", "right")
+
+
+def _dual_arm_suite() -> list[Task]:
+    """Each gripper works on its own side of the table at the same time; the language names which does what."""
+    def by(arm, sub):
+        return Subtask(sub.primitive, sub.obj, sub.target, f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm)
+    left_bowl, right_bowl = fixed("bowl", (-0.16, 0.12), "white", name="left bowl"), \
+        fixed("bowl", (0.16, 0.12), "white", name="right bowl")
+    specs = [
+        ([by(0, pick("red cube", "left bowl")), by(1, pick("blue cube", "right bowl"))],
+         [left_bowl, right_bowl, cube("red", (-0.12, -0.07)), cube("blue", (0.12, -0.07))]),
+        ([by(0, Subtask("stack", "green cube", "red cube")), by(1, pick("white can", "plate"))],
+         [cube("red", (-0.17, 0.1)), cube("green", (-0.1, -0.08)), fixed("plate", (0.16, 0.1), "gray"),
+          can("white", (0.12, -0.08))]),
+        ([by(0, Subtask("turn_faucet", "faucet")), by(1, Subtask("turn_valve", "valve"))],
+         [fixed("faucet", (-0.16, 0.08), "white", 0.02), fixed("valve", (0.14, 0.06), "gray", 0.02)]),
+        ([by(0, pick("yellow cube", "basket")), by(1, Subtask("push", "purple cube", "green zone"))],
+         [fixed("basket", (-0.15, 0.13), "brown", 0.015), cube("yellow", (-0.1, -0.08)),
+          fixed("zone", (0.17, 0.14), "green", name="green zone"), cube("purple", (0.1, -0.06))]),
+    ]
+    return [make_task("dual_arm", plan, props, instruction=" while ".join(s.description for s in plan), arms=2,
+                      slug="_and_".join(short_name(s) for s in plan)) for plan, props in specs]
+
+
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
                    "long": _long_suite, "pretrain": _pretrain_suite, "3d": _3d_suite, "assembly": _assembly_suite,
-                   "articulated": _articulated_suite, "deformable": _deformable_suite}
+                   "articulated": _articulated_suite, "deformable": _deformable_suite, "dual_arm": _dual_arm_suite}
 _SUITES: dict[str, list[Task]] = {}
 
 
