@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from vlaos_core.data.annotate import reasoning
+from vlaos_core.data.annotate import AnnotationConfig, annotate_demo, reasoning
 from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError
+from vlaos_core.data.demos import DemoFile
+from vlaos_core.data.visual_plan import parse_visual_plan
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment import evaluate_run
 from vlaos_core.experiment.profiles import get_profile
@@ -297,3 +299,19 @@ def test_two_grippers_take_ten_dimensional_actions_and_each_works_its_own_subtas
     assert "with the left gripper" in instruction and "with the right gripper" in instruction
     with pytest.raises(ValueError, match="expected 1 or 2 arms"):
         dataclasses.replace(env.task, arms=3)
+
+
+def test_a_dual_arm_demo_is_ten_dimensional_and_its_annotations_follow_both_grippers(tmp_path):
+    task = get_suite("dual_arm")[0]
+    path = tmp_path / "dual.hdf5"
+    collect("dual_arm", 1, path, config=EnvConfig(image_size=32), progress=False, tasks=[task])
+    with DemoFile(path) as demos:
+        name = demos.demo_names[0]
+        demo = demos.demo(name)
+        assert demos.arms(name) == 2 and demo["actions"].shape[1] == 10 and demo["obs"]["ee_states"].shape[1] == 8
+        env = make_env(task, demos.env_config)
+        labels = annotate_demo(env, demo, demos.seed(name), AnnotationConfig(P=8))
+    cfg = AnnotationConfig(P=8)
+    assert labels["flow_px"].shape[1:] == (2 * cfg.flow_len, 2)          # both grippers' flows, the first's first
+    assert len(parse_visual_plan(labels["visual"][0], 8)["flow"]) == 2 * cfg.flow_len
+    assert all("MOVE: left gripper: " in text and "; right gripper: " in text for text in labels["language"])

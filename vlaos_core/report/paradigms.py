@@ -20,7 +20,6 @@ from vlaos_core.report.findings import MAIN, main_but, select
 from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
-from vlaos_core.spec import SUITES
 
 # The paper's benchmark families (Table 3) by the kit's names; the paper's benchmark in parentheses.
 FAMILIES = {"long": "LIBERO-Long (2D)", "3d": "The COLOSSEUM (3D)", "deformable": "deformable (real world)",
