@@ -15,6 +15,7 @@ from vlaos_core.sim import (
     get_task,
     list_suites,
     make_env,
+    make_expert,
     render_backend,
 )
 from vlaos_core.sim.env import CAMERAS
@@ -54,7 +55,7 @@ def test_suite_sizes_and_disjoint_long_and_pretrain():
 def test_expert_solves_task(task):
     env = make_env(task)
     env.render_observations = False
-    expert = ScriptedExpert(env)
+    expert = make_expert(env)   # a dual-arm task's drives both grippers
     for seed in (0, 1):
         ts, rewards = rollout(env, expert, seed)
         assert env.success(), f"{task.name} seed {seed}: {env.subtasks_completed()}/{len(task.plan)} subtasks"
