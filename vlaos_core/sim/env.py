@@ -21,8 +21,8 @@ SETTLE_TIME = 0.05        # s of physics after a reset, before the first observa
 ACTION_SCALE = np.array([0.05, 0.05, 0.05, 0.3])          # metres / radians per step at action = 1
 WORKSPACE_LOW = np.array([-0.32, -0.3, 0.012, -np.pi / 2])  # TCP target bounds (x, y, z, yaw)
 WORKSPACE_HIGH = np.array([0.32, 0.32, 0.30, np.pi / 2])
-GRIPPER_START = np.array([0.0, -0.12, 0.2])
-GRIPPER_STARTS = {1: [GRIPPER_START], 2: [np.array([-0.13, -0.12, 0.2]), np.array([0.13, -0.12, 0.2])]}
+# Where each gripper's TCP starts (+-3 cm), for one arm or two.
+GRIPPER_STARTS = {1: [np.array([0.0, -0.12, 0.2])], 2: [np.array([-0.13, -0.12, 0.2]), np.array([0.13, -0.12, 0.2])]}
 # Extra state entries stored before MuJoCo's own state (see get_state).
 _HEADER = ("seed", "step", "subtasks_done", "target_x", "target_y", "target_z", "target_yaw", "gripper_cmd",
            "episode_over")   # one arm's; a second arm's target and gripper command follow the first's
@@ -131,7 +131,8 @@ class TabletopEnv(dm_env.Environment):
                                            {p.name: self._receiver_size_range(p) for p in task.props
                                             if p.kind in (*scene.CONTAINER_KINDS, "zone")})
         self._renderer = None
-        self._physics_version, self._pad_cache_key, self._pad_cache, self._pad_touch = 0, -1, [], set()
+        self._physics_version, self._pad_cache_key = 0, -1
+        self._pad_cache, self._pad_any, self._pad_touch = [], set(), set()   # per arm, any arm, either pad
         self.failure = ""     # why the episode ended early, if it did (an unstable flex)
         self.seed = None
         self._episode_over = True
@@ -160,11 +161,12 @@ class TabletopEnv(dm_env.Environment):
         for n, f in self._flex.items():
             flex_to_prop[f] = self.object_ids[n]
         self._flex_to_prop = flex_to_prop
-        # [n_vertices, 3] qpos addresses of each vertex's x, y, z slides (at 0 the vertex sits at its rest pose)
-        self._flex_qpos = {}
-        for n, f in self._flex.items():
-            bodies = m.flex_vertbodyid[m.flex_vertadr[f]:m.flex_vertadr[f] + m.flex_vertnum[f]]
-            self._flex_qpos[n] = np.array([m.jnt_qposadr[m.body_jntadr[b]:m.body_jntadr[b] + 3] for b in bodies])
+        # each flex's vertices in MuJoCo's flex arrays, and the [n_vertices, 3] qpos addresses of their x, y, z
+        # slides (at 0 a vertex sits at its rest pose)
+        self._flex_verts = {n: slice(m.flex_vertadr[f], m.flex_vertadr[f] + m.flex_vertnum[f])
+                            for n, f in self._flex.items()}
+        self._flex_qpos = {n: np.array([m.jnt_qposadr[m.body_jntadr[b]:m.body_jntadr[b] + 3]
+                                        for b in m.flex_vertbodyid[self._flex_verts[n]]]) for n in self._flex}
         self._body = {n: self._id("body", n) for n in self.object_names}
         self._prop_geoms = {}
         geom_to_prop = np.full(m.ngeom + 1, -1, np.int32)   # last slot: "no geom" in segmentation
@@ -321,8 +323,8 @@ class TabletopEnv(dm_env.Environment):
 
     def _place_flex(self, name, xy, rng):
         """The rope or cloth at `xy`, turned by a random yaw, lying on the table: at rest (straight, flat), or for
-        a task whose flex_init is "curved" (the rope), bent into a random C or S of the same length whose ends
-        are at most 60% of it apart."""
+        a task whose flex_init is "curved" (the rope), bent into a random C or S of the same length
+        (curved_rope)."""
         rest = scene.flex_rest_vertices(self._kind[name])
         shape = rest[:, :2]
         if self.task.flex_init == "curved":
@@ -435,9 +437,8 @@ class TabletopEnv(dm_env.Environment):
         """[H, W] int: the prop each pixel shows (its index in object_names), -1 for anything else."""
         seg = self._segment(camera) if seg is None else seg
         props = self._geom_to_prop[self.geom_ids(camera, seg)]     # -1 indexes the "no prop" slot
-        if self._flex:     # a cloth is drawn by its flex, not by geoms
-            flex = seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX
-            props = np.where(flex, self._flex_to_prop[np.where(flex, seg[..., 0], -1)], props)
+        flex = seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX     # a cloth is drawn by its flex, not by geoms
+        props[flex] = self._flex_to_prop[seg[..., 0][flex]]
         return props
 
     def surface_points(self, cameras=CAMERAS) -> dict:
@@ -614,8 +615,7 @@ class TabletopEnv(dm_env.Environment):
 
     def flex_vertices(self, name: str) -> np.ndarray:
         """[n, 3] a rope's or a cloth's vertices (world, m), in scene.flex_rest_vertices' order."""
-        m, f = self.model, self._flex[name]
-        return self.data.flexvert_xpos[m.flex_vertadr[f]:m.flex_vertadr[f] + m.flex_vertnum[f]].copy()
+        return self.data.flexvert_xpos[self._flex_verts[name]].copy()
 
     def flex_unstable(self) -> str:
         """Why the flex simulation has blown up ("" if it has not): a vertex not finite or off the table, or
@@ -669,8 +669,9 @@ class TabletopEnv(dm_env.Environment):
                     touching.append(set(hits.tolist()))
                 self._pad_cache.append((touching[0] & touching[1]) - {-1})
                 self._pad_touch |= (touching[0] | touching[1]) - {-1}
+            self._pad_any = set().union(*self._pad_cache)   # asked every step (the predicates' "released")
             self._pad_cache_key = self._physics_version
-        return set().union(*self._pad_cache) if arm is None else self._pad_cache[arm]
+        return self._pad_any if arm is None else self._pad_cache[arm]
 
     def touching_both_pads(self, name: str, arm: int | None = None) -> bool:
         return self.object_ids[name] in self._props_between_pads(arm)
