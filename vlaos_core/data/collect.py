@@ -27,8 +27,7 @@ from vlaos_core.data import annotate
 from vlaos_core.data.annotate import AnnotationConfig
 from vlaos_core.data.demos import ACTION_RANGE, EXTRA_OBS_KEYS, FORMAT, OBS_KEYS, STEP_KEYS, demo_number, write_demo
 from vlaos_core.diff import settings_diff
-from vlaos_core.sim import EnvConfig, get_suite, get_task, make_env
-from vlaos_core.sim.expert import make_expert
+from vlaos_core.sim import EnvConfig, get_suite, get_task, make_env, make_expert
 
 
 def noop_mask(actions: np.ndarray, tol: float = 1e-4) -> np.ndarray:

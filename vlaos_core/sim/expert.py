@@ -311,8 +311,9 @@ class ScriptedExpert:
         def vertex():   # where the pads pinch
             w = env.flex_vertices(name)
             return w[index] + inset * (w[neighbour] - w[index])
-        along = v[min(index + 1, len(v) - 1), :2] - v[max(index - 1, 0), :2]   # the rope there; a cloth's diagonal
-        if env.kind(name) == "cloth":
+        if env.kind(name) == "rope":   # the rope's direction there
+            along = v[min(index + 1, len(v) - 1), :2] - v[max(index - 1, 0), :2]
+        else:                          # a cloth's corner: its diagonal
             along = v[index, :2] - v.mean(axis=0)[:2]
         yaw = wrap_half_pi(float(np.arctan2(along[1], along[0])))   # the pads close across `along`
         held = lambda: env.touching_both_pads(name)
@@ -336,16 +337,17 @@ class ScriptedExpert:
         along a straight line towards the table's centre, 95% of its length long, and pull it taut: dragging a
         curled rope by one end only drags the curl along."""
         env = self.env
-        start, calls = [], [0]
+        line, calls = [], [0]   # (start, end) of the TCP's path, fixed when the laying begins
 
         def lay():   # paced: LAY_STEPS control steps along the line, so the hanging rope does not swing
-            if not start:
-                start.append(self._ee_pose()[:3].copy())
-            towards = np.array([0.0, 0.02]) - start[0][:2]
-            towards = towards / np.linalg.norm(towards) if np.linalg.norm(towards) > 0.02 else np.array([1.0, 0.0])
-            end = np.array([*(start[0][:2] + towards * 0.95 * scene.ROPE_LENGTH), DRAG_Z])
+            if not line:
+                start = self._ee_pose()[:3].copy()
+                towards = np.array([0.0, 0.02]) - start[:2]
+                towards = towards / np.linalg.norm(towards) if np.linalg.norm(towards) > 0.02 else np.array([1.0, 0.0])
+                line.extend([start, np.array([*(start[:2] + towards * 0.95 * scene.ROPE_LENGTH), DRAG_Z])])
             calls[0] += 1
-            return np.array([*(start[0] + (end - start[0]) * min(1.0, calls[0] / LAY_STEPS)), yaw])
+            start, end = line
+            return np.array([*(start + (end - start) * min(1.0, calls[0] / LAY_STEPS)), yaw])
         far_end = []
 
         def tighten():   # laid down, the rope lies in small waves: pull on along the line until it is taut, or

@@ -225,12 +225,12 @@ def _add_flex(root, name, kind, color):
     radius = ROPE_RADIUS if rope else CLOTH_RADIUS
     bodies = []
     for i, pos in enumerate(vertices):
-        body = holder.add("body", name=flex_vertex_body(name, i), pos=list(pos))
+        bodies.append(flex_vertex_body(name, i))
+        body = holder.add("body", name=bodies[-1], pos=list(pos))
         for axis in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
             body.add("joint", type="slide", axis=list(axis), damping=0.002)
         body.add("geom", type="sphere", size=[radius], mass=FLEX_MASS / len(vertices), contype=0, conaffinity=0,
                  rgba=_rgba(color), group=0 if rope else HIDDEN_GROUP)
-        bodies.append(flex_vertex_body(name, i))
     if rope:
         elements = [k for i in range(ROPE_VERTICES - 1) for k in (i, i + 1)]
     else:

@@ -1,15 +1,15 @@
 """Tasks are data: an instruction, a layout (which props, where, how much they vary at reset), a canonical
 plan of subtasks, and per-primitive success predicates. Five suites mirror LIBERO's: spatial, object, goal,
-long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Three more stand in for the
+long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Five more stand in for the
 paper's other benchmark families: 3d (10 tasks, COLOSSEUM's role: success depends on height and depth),
-assembly (5, FurnitureBench's: millimetre fits), articulated (5, DexArt's: hinged parts) and deformable
-(4, the paper's real-world rope and cloth tasks: MuJoCo flexes).
+assembly (5, FurnitureBench's: millimetre fits), articulated (7, DexArt's: hinged parts), deformable (4, the
+paper's real-world rope and cloth tasks: MuJoCo flexes) and dual_arm (4, PerAct2's: two grippers at once).
 
 Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
 """
 import difflib
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 from .scene import KINDS
 
@@ -420,7 +420,7 @@ ARM_NAMES = ("left", "right")
 def _dual_arm_suite() -> list[Task]:
     """Each gripper works on its own side of the table at the same time; the language names which does what."""
     def by(arm, sub):
-        return Subtask(sub.primitive, sub.obj, sub.target, f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm)
+        return replace(sub, description=f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm=arm)
     left_bowl, right_bowl = fixed("bowl", (-0.16, 0.12), "white", name="left bowl"), \
         fixed("bowl", (0.16, 0.12), "white", name="right bowl")
     specs = [
