@@ -189,10 +189,11 @@ class ScriptedExpert:
         lower = lambda: np.array([*aim(), release_z(), yaw])
         return [(carry, 1.0, 0.015, 0, held), (lower, 1.0, 0.006, 1, held)] + self._let_go(yaw)
 
-    def _let_go(self, yaw=None):
+    def _let_go(self, yaw=None, slide=None):
         """Open the gripper where it is, then rise straight up: the pose is frozen when the release begins
-        (with `yaw`, at that yaw), so the opening fingers do not chase a moving target."""
-        frozen = []
+        (with `yaw`, at that yaw), so the opening fingers do not chase a moving target. slide: a function of
+        that pose giving a point (x, y, z) the open pads move to first (asked once), and rise from."""
+        frozen, slid = [], []
 
         def release():
             if not frozen:
@@ -200,8 +201,14 @@ class ScriptedExpert:
                 if yaw is not None:
                     frozen[0][3] = yaw
             return frozen[0]
-        retreat = lambda: np.array([*frozen[0][:2], Z_TRAVEL, frozen[0][3]])
-        return [(release, -1.0, 0.02, OPEN_STEPS, None), (retreat, -1.0, 0.03, 0, None)]
+
+        def slide_out():
+            if not slid:
+                slid.append(slide(frozen[0]))
+            return np.array([*slid[0], frozen[0][3]])
+        away = [(slide_out, -1.0, 0.01, 0, None)] if slide else []
+        retreat = lambda: np.array([*(slid[0] if slide else frozen[0])[:2], Z_TRAVEL, frozen[0][3]])
+        return [(release, -1.0, 0.02, OPEN_STEPS, None), *away, (retreat, -1.0, 0.03, 0, None)]
 
     def _place_spot(self, sub) -> np.ndarray:
         """Where the object's bottom should go: container floor, top of the lower cube, or drawer floor."""
@@ -361,18 +368,13 @@ class ScriptedExpert:
             return np.array([*(env.controller_target[:2] + towards * 0.01), DRAG_Z, yaw])
         hang = lambda: np.array([*self._ee_pose()[:2], HANG_Z, yaw])
         down = lambda: np.array([*env.controller_target[:2], FLEX_GRASP_Z, yaw])   # let go with the end on the table
-        release = self._let_go(yaw)[0]
-        clear_at = []
 
-        def clear():   # open, the pads slide on 3 cm past the rope's tip before rising: rising at once, they drag
-            if not clear_at:   # a tip caught between them
-                v = env.flex_vertices(name)
-                on = (v[0, :2] - v[1, :2]) / max(np.linalg.norm(v[0, :2] - v[1, :2]), 1e-9)
-                clear_at.append(release[0]()[:2] + 0.03 * on)
-            return np.array([*clear_at[0], FLEX_GRASP_Z + 0.01, yaw])
+        def past_tip(pose):   # open, the pads slide on 3 cm past the rope's tip before rising: rising at once,
+            v = env.flex_vertices(name)   # they drag a tip caught between them
+            on = (v[0, :2] - v[1, :2]) / max(np.linalg.norm(v[0, :2] - v[1, :2]), 1e-9)
+            return np.array([*(pose[:2] + 0.03 * on), FLEX_GRASP_Z + 0.01])
         return [(hang, 1.0, 0.01, SETTLE_STEPS, held), (lay, 1.0, 0.006, 1, held), (tighten, 1.0, 0.01, 0, held),
-                (down, 1.0, 0.008, 0, held), release, (clear, -1.0, 0.01, 0, None),
-                (lambda: np.array([*clear_at[0], Z_TRAVEL, yaw]), -1.0, 0.03, 0, None)]
+                (down, 1.0, 0.008, 0, held)] + self._let_go(yaw, slide=past_tip)
 
     def _flex_goal(self, sub, v) -> np.ndarray:
         """Where the held vertex goes (world x, y) and the TCP's height there, from the flex's vertices `v` when
