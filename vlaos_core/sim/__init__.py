@@ -12,5 +12,5 @@ from .expert import ScriptedExpert, make_expert  # noqa: E402
 from .perturb import PERTURBATIONS, perturbation_sets  # noqa: E402
 from .tasks import Subtask, Task, UnknownTaskError, get_suite, get_task, list_suites  # noqa: E402
 
-__all__ = ["EnvConfig", "Task", "Subtask", "TabletopEnv", "ScriptedExpert", "make_expert", "UnknownTaskError", "make_env",
-           "get_task", "get_suite", "list_suites", "PERTURBATIONS", "perturbation_sets"]
+__all__ = ["EnvConfig", "Task", "Subtask", "TabletopEnv", "ScriptedExpert", "make_expert", "UnknownTaskError",
+           "make_env", "get_task", "get_suite", "list_suites", "PERTURBATIONS", "perturbation_sets"]

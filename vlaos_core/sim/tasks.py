@@ -138,7 +138,8 @@ def slugify(text: str) -> str:
 # Per-subtask step budgets; a task's max_steps is their sum (the expert needs roughly half).
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
                "put_in_drawer": 120, "twist": 80, "turn_faucet": 90, "open_door": 110, "close_door": 90,
-               "turn_valve": 80, "open_lid": 90, "lift_handle": 90, "straighten_rope": 130, "bend_rope": 90, "fold_cloth": 90}
+               "turn_valve": 80, "open_lid": 90, "lift_handle": 90, "straighten_rope": 130, "bend_rope": 90,
+               "fold_cloth": 90}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -393,8 +394,8 @@ def _articulated_suite() -> list[Task]:
         ([Subtask("turn_faucet", "faucet"), Subtask("turn_valve", "valve")], [faucet, valve], (0.0, 0.0)),
         ([Subtask("open_lid", "laptop")], [fixed("laptop", (-0.1, 0.12), "gray", 0.02), cube("red", (0.16, -0.1))],
          (0.0, 0.0)),
-        ([Subtask("lift_handle", "bucket")], [fixed("bucket", (0.12, 0.12), "blue", 0.02), can("white", (-0.15, -0.05))],
-         (0.0, 0.0)),
+        ([Subtask("lift_handle", "bucket")],
+         [fixed("bucket", (0.12, 0.12), "blue", 0.02), can("white", (-0.15, -0.05))], (0.0, 0.0)),
     ]
     return [make_task("articulated", plan, props, joint_init=init) for plan, props, init in specs]
 
