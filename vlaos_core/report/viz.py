@@ -28,16 +28,7 @@ from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_d
 from vlaos_core.data.collect import record_demo  # noqa: E402
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
 from vlaos_core.model.point_encoder import group_points  # noqa: E402
-from vlaos_core.sim import (  # noqa: E402
-    EnvConfig,
-    Task,
-    get_suite,
-    get_task,
-    list_suites,
-    make_env,
-    make_expert,
-    perturbation_sets,
-)
+from vlaos_core.sim import EnvConfig, Task, get_suite, get_task, list_suites, make_env, make_expert, perturbation_sets  # noqa: E402
 
 DPI = 100
 CELL_IN = 2.4          # width of one contact-sheet cell, inches
