@@ -22,6 +22,7 @@ from vlaos_core.evaluate.bottleneck import (
 from vlaos_core.evaluate.rollouts import subtask_start_states
 from vlaos_core.experiment.bottleneck import GroundTruthPlans, bottleneck_scores, table4_frame
 from vlaos_core.experiment.profiles import get_profile
+from vlaos_core.experiment.results import ResultStore
 from vlaos_core.experiment.run_folder import load_run, run_folder
 from vlaos_core.experiment.runner import EVAL_SEED, run_specs
 from vlaos_core.sim import EnvConfig, get_suite
@@ -132,6 +133,15 @@ def test_bottleneck_scores_land_in_the_record_well_formed(trained):
     (row,) = table4_frame(table).to_dict("records")   # Table 4 pools the counts
     assert (row["paradigm"], row["plans"], row["subtasks"], row["dcs"], row["ifs"]) == \
         ("H", "L+V+IF", metrics["subtasks"], metrics["dcs"], metrics["ifs"])
+
+
+def test_the_study_scores_the_model_its_plain_twin_trained(trained):
+    root, spec, record, _ = trained
+    twin = tiny_spec("H", ("L", "V", "IF"))
+    assert spec.training_spec() == twin and run_folder(root, record) == root / "smoke" / "runs" / twin.config_hash()
+    assert ResultStore(root / "smoke" / "results").has(twin)   # trained and recorded first, as a perturbed spec's
+    assert record.config_hash != twin.config_hash() and "dcs" not in ResultStore(root / "smoke" / "results").load(
+        twin).tasks[0].metrics
 
 
 def test_integrated_implicit_is_judged_on_its_heads_plans_and_has_no_ifs(trained):

@@ -25,6 +25,7 @@ PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
 PROTOCOLS = ("multitask", "continual")
+EVALUATION_EXTRA = ("bottleneck",)   # spec.extra keys read only at evaluation (not part of what a run trains)
 # the tabletop suites (sim/tasks.py builds them): LIBERO's four and its pretraining suite, then the other families
 SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated", "deformable", "dual_arm")
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
@@ -155,13 +156,15 @@ class RunSpec:
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
     def training_spec(self) -> "RunSpec":
-        """The spec of what this run trains: perturbations act at evaluation only, so a perturbed spec trains
-        (and shares the folder of) its unperturbed twin, and evaluating a model under perturbation costs no
-        second training run. Not under the continual protocol, whose evaluations choose the checkpoint each
-        task carries forward: there a perturbed run trains a model of its own."""
+        """The spec of what this run trains: perturbations and the bottleneck study (extra["bottleneck"]) act
+        at evaluation only, so such a spec trains (and shares the folder of) its plain twin, and evaluating a
+        model under perturbation or at subtask starts costs no second training run (notebook 03 scores the
+        models notebook 01 trained). Not under the continual protocol, whose evaluations choose the checkpoint
+        each task carries forward: there a perturbed run trains a model of its own."""
         if self.protocol == "continual":
             return self
-        return dataclasses.replace(self, perturbations={}, eval_perturbations="none")
+        extra = {k: v for k, v in self.extra.items() if k not in EVALUATION_EXTRA}
+        return dataclasses.replace(self, perturbations={}, eval_perturbations="none", extra=extra)
 
     def label(self) -> str:
         """Human-readable name, e.g. "long I-E L+V S seed1"."""

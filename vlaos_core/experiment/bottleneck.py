@@ -19,8 +19,9 @@ Columns: task, subtasks (reset points), plans_correct, dcs, dcs_<plan> per repre
 several is correct when all are), executed, ifs.
 
 Records. A spec with `extra["bottleneck"] = {"seeds": n}` (n start-state seeds from the evaluation seeds
-on; the key is part of the config hash, so specs without it keep theirs) gets each task's dcs, ifs and
-their counts in TaskResult.metrics, where findings 8 and 9 read them (`with_bottleneck_scores`, called by
+on; the key is part of the record's config hash, but not of what the run trains: spec.training_spec drops it,
+so the study scores the model its plain twin trained, notebook 01's) gets each task's dcs, ifs and their
+counts in TaskResult.metrics, where findings 8 and 9 read them (`with_bottleneck_scores`, called by
 runner.run_spec, with the run's own policy and its options).
 """
 import numpy as np

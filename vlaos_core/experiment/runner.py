@@ -331,10 +331,8 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, dev
     """The trained integrated model H's high level starts from: the H_SOURCE spec with the same plans, size,
     seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
 
-    # the bottleneck study scores H alone: its source is the plain integrated run (shared with the grid's)
-    # (and a perturbed H's high level is its unperturbed twin's: perturbations act at evaluation only)
-    source = dataclasses.replace(spec.training_spec(), paradigm=H_SOURCE,
-                                 extra={k: v for k, v in spec.extra.items() if k != "bottleneck"})
+    # a perturbed or bottleneck-study H's high level is its plain twin's (spec.training_spec)
+    source = dataclasses.replace(spec.training_spec(), paradigm=H_SOURCE)
     store = ResultStore(Path(root) / profile.name / "results")
     folder = Path(root) / profile.name / "runs" / source.config_hash()
     checkpoint = folder / "checkpoint.pt"
