@@ -3,7 +3,8 @@ is not on the high one, a cube beside the holder is not in it) with 3D models en
 (parts fitted within millimetres: a peg on the socket's rim is not inserted, a lid 1 cm off is not on the box)
 and `articulated` (hinged parts scored by their angle), and `deformable` (a rope and a cloth, MuJoCo flexes,
 scored on their vertices; a flex that blows up ends its episode as a failure with its reason, the sweep goes
-on). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
+on), and `dual_arm` (two grippers: each on its own subtasks, or both on one tray; a bar handed from one to
+the other). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
 point clouds is refused by name for a 3D model."""
 import dataclasses
 
@@ -36,7 +37,7 @@ def _set_object(env, name, xyz):
 
 
 @pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 7), ("deformable", 4),
-                                           ("dual_arm", 4)])
+                                           ("dual_arm", 6)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
@@ -299,6 +300,39 @@ def test_two_grippers_take_ten_dimensional_actions_and_each_works_its_own_subtas
     assert "with the left gripper" in instruction and "with the right gripper" in instruction
     with pytest.raises(ValueError, match="expected 1 or 2 arms"):
         dataclasses.replace(env.task, arms=3)
+
+
+def test_the_tray_rises_only_in_both_grippers_and_a_handover_ends_in_the_other_one():
+    env = make_env("dual_arm/lift_tray_with_both_grippers", EnvConfig(image_size=32))
+    env.render_observations = False
+    ts = env.reset(seed=0)
+    rest = env.object_pos("tray")[2]
+    _set_object(env, "tray", [0.0, 0.03, rest + 0.08])
+    env.set_state(env.get_state())
+    assert not env.subtask_done(env.task.plan[0])          # up and level, but nobody holds it
+    ts, expert = env.reset(seed=0), make_expert(env)
+    for _ in range(100):                                   # the right gripper stays open where it starts
+        action = expert.act()
+        action[5:] = [0, 0, 0, 0, -1]
+        ts = env.step(action)
+    assert env.touching_both_pads("tray", 0) and env.object_pos("tray")[2] < rest + 0.01   # held, waiting, not up
+    ts, expert = env.reset(seed=0), make_expert(env)
+    while not ts.last():
+        ts = env.step(expert.act())
+    assert env.success() and all(env.touching_both_pads("tray", arm) for arm in (0, 1))
+    assert env.object_pos("tray")[2] > rest + 0.05 and env.subtasks_completed() == 2   # both halves at one step
+
+    env = make_env("dual_arm/hand_over_green_bar_and_put_it_on_plate", EnvConfig(image_size=32))
+    env.render_observations = False
+    ts, expert = env.reset(seed=0), make_expert(env)
+    holders = []
+    while not ts.last():
+        ts = env.step(expert.act())
+        holders.append(tuple(env.touching_both_pads("green bar", arm) for arm in (0, 1)))
+    assert env.success()
+    first = holders.index((False, True))                   # the right gripper holds it alone ...
+    assert (True, True) in holders[:first] and (True, False) in holders[:first]   # ... after both, after the left
+    assert not env.touching_both_pads("green bar") and env.inside_container(env.object_pos("green bar"), "plate")
 
 
 def test_a_dual_arm_demo_is_ten_dimensional_and_its_annotations_follow_both_grippers(tmp_path):

@@ -148,8 +148,9 @@ SUBTASK_REASONS = {
                 "Nothing needs to be carried: the gripper works on the {part} to {desc}."),
 }
 PROGRESS = ("", "Step {done} of the plan is done. ", "Progress: {done} of {n} steps complete. ")
-FLEX_DESTINATIONS = {"straighten_rope": "end of a straight line", "bend_rope": "bottom of the U",
-                     "fold_cloth": "opposite corner"}   # where the held vertex goes (sim/expert.py)
+# Where a primitive without a target prop takes what it holds (a flex's held vertex: sim/expert.py)
+DESTINATIONS = {"straighten_rope": "end of a straight line", "bend_rope": "bottom of the U",
+                "fold_cloth": "opposite corner", "hand_over": "other gripper"}
 MOVE_REASONS = {
     "stop": ("The gripper holds still for a moment.", "No motion is needed right now."),
     "close": ("Closing the gripper secures the {part}.", "The fingers are around the {part}, so the gripper closes."),
@@ -158,7 +159,7 @@ MOVE_REASONS = {
              "The {dest} lies that way, so the next motion is {moving}."),
 }
 CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer", "twist", "turn_faucet", "open_door", "close_door",
-                      "turn_valve", "open_lid", "lift_handle")
+                      "turn_valve", "open_lid", "lift_handle", "lift_tray")
 
 
 def sentence(text: str) -> str:
@@ -179,7 +180,7 @@ def reasoning(task, k: int, target_name: str, grasped, move: str, rng: np.random
     sub = task.plan[k]
     part = "drawer handle" if sub.primitive in ("open_drawer", "close_drawer") else target_name
     # put_in_drawer names no target prop, nor does a rope or a cloth moved into a shape
-    destination = sub.target or FLEX_DESTINATIONS.get(sub.primitive, "drawer")
+    destination = sub.target or DESTINATIONS.get(sub.primitive, "drawer")
     fields = {"obj": target_name, "target": destination, "desc": sub.description.rstrip("."), "part": part}
     if sub.primitive in CONTACT_PRIMITIVES:
         phase, dest = "contact", part

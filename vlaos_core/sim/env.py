@@ -76,6 +76,7 @@ FLEX_GRASP_VERTEX = {"straighten_rope": 0, "bend_rope": scene.ROPE_VERTICES // 2
 STRAIGHT_FRACTION = 0.85     # straightened: two of its vertices at least this fraction of its length apart
 U_DEPTH, U_WIDTH = 0.25, 0.6  # a U: the middle this fraction of the length off the ends' line, the ends this close
 FOLD_TOLERANCE = 0.025       # folded: the held corner within 2.5 cm of the opposite one
+TRAY_LIFT, TRAY_TILT = 0.05, np.deg2rad(10)   # lifted: the tray 5 cm up, tilted less than 10 degrees, both holding it
 FLEX_YAW_RANGE = 0.35        # a rope or cloth starts at a uniform yaw in +-this (rad)
 FLEX_BOUND = 1.0             # a vertex farther than this from the table's centre (m), or not finite: unstable
 
@@ -199,6 +200,8 @@ class TabletopEnv(dm_env.Environment):
                        if self._kind[n] in scene.ARTICULATED_KINDS}
         self._part_sites = {(n, site): self._id("site", f"{n}:{site}") for n in self._hinge   # a door also has a panel
                             for site in (("part", "panel") if self._kind[n] == "cupboard" else ("part",))}
+        self._part_sites |= {(n, f"handle{arm}"): self._id("site", f"{n}:handle{arm}") for n in self.object_names
+                             if self._kind[n] == "tray" for arm in range(2)}   # a tray's handle per arm
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
         self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
@@ -271,7 +274,8 @@ class TabletopEnv(dm_env.Environment):
                 self._episode_over = True
                 return dm_env.truncation(0.0, self._observation())
         plan = self.task.plan
-        if self._subtasks_done < len(plan) and self.subtask_done(plan[self._subtasks_done]):
+        # every subtask done by now, in plan order: both arms' halves of a joint lift end at the same step
+        while self._subtasks_done < len(plan) and self.subtask_done(plan[self._subtasks_done]):
             self._subtasks_done += 1
         obs = self._observation()
         if self.success():
@@ -553,6 +557,13 @@ class TabletopEnv(dm_env.Environment):
             half = self.prop_half_height(sub.obj) + self.prop_half_height(sub.target)
             return (released and np.linalg.norm(pos[:2] - below[:2]) < 0.025
                     and abs(pos[2] - below[2] - half) < 0.012)
+        if sub.primitive == "lift_tray":   # held up level by both grippers (tolerances at the top of this file)
+            level = self.data.xmat[self._body[sub.obj]][8] > np.cos(TRAY_TILT)   # the board's normal's z
+            return bool(pos[2] > self.prop_half_height(sub.obj) + TRAY_LIFT and level and
+                        all(self.touching_both_pads(sub.obj, arm) for arm in range(self.n_arms)))
+        if sub.primitive == "hand_over":   # the other arm holds it now, and this one has let go
+            return (self.touching_both_pads(sub.obj, 1 - sub.arm) and
+                    not self.touching_both_pads(sub.obj, sub.arm))
         if sub.obj in self._flex:   # let go, the pads clear of it: a rope slides in closed pads, touching one at times
             return bool(np.all(self._gripper_cmd < 0)) and not self.touching_a_pad(sub.obj) and self.flex_done(sub)
         if sub.primitive in ARTICULATED_DONE:
@@ -689,6 +700,10 @@ class TabletopEnv(dm_env.Environment):
         """Absolute TCP target (x, y, z, yaw) the position servos of `arm` track."""
         return self._target[arm].copy()
 
+    def ee_pose(self, arm: int = 0) -> np.ndarray:
+        """The TCP pose (x, y, z, yaw) of `arm`."""
+        return self.data.qpos[self._arm_ee_qpos[arm]].copy()
+
     def arm_gripper(self, arm: int = 0) -> float:
         return float(self._gripper_cmd[arm])
 
@@ -719,6 +734,8 @@ class TabletopEnv(dm_env.Environment):
             return self.handle_pos()
         if sub.obj in self._hinge:   # where the gripper acts: the door is pushed shut on its panel
             return self.part_pos(sub.obj, "panel" if sub.primitive == "close_door" else "part")
+        if sub.primitive == "lift_tray":   # the handle of the subtask's arm
+            return self.part_pos(sub.obj, f"handle{sub.arm}")
         if sub.obj in self._flex:    # the vertex it holds
             return self.flex_vertices(sub.obj)[FLEX_GRASP_VERTEX[sub.primitive]]
         return self.object_pos(sub.obj)
@@ -729,7 +746,7 @@ class TabletopEnv(dm_env.Environment):
 
     def part_pos(self, name: str, site: str = "part") -> np.ndarray:
         """Where the gripper acts on the hinged part: the lever's tip, the door's handle (site "panel": the
-        middle of the door's front face), the valve's bar."""
+        middle of the door's front face), the valve's bar; on a tray, site "handle<arm>": that arm's handle."""
         return self.data.site_xpos[self._part_sites[name, site]].copy()   # ids cached: the expert asks every step
 
     def turned(self, name: str, point, delta: float) -> np.ndarray:

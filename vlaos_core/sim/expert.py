@@ -27,6 +27,8 @@ DRAG_Z = 0.03                   # a rope is dragged with the held vertex this hi
 HANG_Z = 0.22                   # lifted by one end this high, the 24 cm rope hangs with its far end on the table
 SETTLE_STEPS = 3                # control steps for a hanging rope to stop swinging
 LAY_STEPS = 20                  # control steps to lay a hanging rope down
+TRAY_LIFT_Z = 0.11              # both grippers lift a tray's handles to this TCP height
+HANDOVER_XY, HANDOVER_Z = np.array([0.0, 0.02]), 0.12   # where a bar's centre is held out to the other gripper
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -64,7 +66,8 @@ class ScriptedExpert:
 
     # ------------------------------------------------------------------ waypoint machine
     def _current_waypoint(self):
-        """Pop reached waypoints; a waypoint is (pose fn, gripper, tolerance, wait steps, guard)."""
+        """Pop reached waypoints; a waypoint is (pose fn, gripper, tolerance, wait steps, guard). A pose fn that
+        returns None waits (on the other arm): the gripper holds still, and the waypoint is not reached."""
         env = self.env
         while True:
             fn, grip, tol, wait, guard = self._waypoints[0]
@@ -72,6 +75,9 @@ class ScriptedExpert:
                 self._waypoints = self._plan(env.task.plan[self._subtask])   # lost the object: start over
                 continue
             pose = fn()
+            if pose is None:
+                self._wait = 0
+                return env.controller_target, grip, guard
             reached = (np.abs(env.controller_target - pose).max() < 1e-3 and
                        np.abs(self._ee_pose() - pose)[:3].max() < tol and
                        env.gripper_command == grip)
@@ -104,8 +110,12 @@ class ScriptedExpert:
         here = self._ee_pose().copy()
         rise = (lambda: np.array([here[0], here[1], max(Z_TRAVEL, here[2]), here[3]]), self._grip_now(), 0.03, 0,
                 None)
+        if sub.primitive == "pick_place" and isinstance(self.env, ArmView) and self.env.receives(sub.obj):
+            return [rise] + self._take(sub.obj) + self._place(sub)
         if sub.primitive in ("pick_place", "stack", "put_in_drawer"):
             return [rise] + self._pick(sub.obj) + self._place(sub)
+        if sub.primitive == "hand_over":
+            return [rise] + self._hand_over(sub.obj)
         if sub.primitive == "twist":
             return [rise] + self._twist(sub.obj)
         if sub.primitive in ("turn_faucet", "close_door"):
@@ -121,6 +131,8 @@ class ScriptedExpert:
             return [rise] + self._lift_round_x(sub.obj, 1.45, 0.0, np.zeros(3))
         if sub.primitive == "push":
             return [rise] + self._push(sub.obj, sub.target)
+        if sub.primitive == "lift_tray":
+            return [rise] + self._lift_tray(sub.obj)
         if sub.primitive in FLEX_GRASP_VERTEX:
             return [rise] + self._flex(sub)
         if sub.primitive == "open_drawer":
@@ -183,7 +195,8 @@ class ScriptedExpert:
         # Onto a tight receiver (or one receiver_size shrank), aim the object rather than the TCP: it can sit a
         # few mm off centre in the grip.
         kind = env.kind(sub.target) if sub.target else ""
-        tight = kind in AIMED or (kind in scene.CONTAINER_KINDS and env.scale(sub.target) < 1.0)
+        tight = kind in AIMED or (kind in scene.CONTAINER_KINDS and env.scale(sub.target) < 1.0) or \
+            env.kind(name) == "bar"   # (a bar is held off its centre)
         aim = (lambda: spot()[:2] - (env.object_pos(name)[:2] - self._ee_pose()[:2])) if tight else lambda: spot()[:2]
         carry = lambda: np.array([*aim(), Z_TRAVEL, yaw])
         lower = lambda: np.array([*aim(), release_z(), yaw])
@@ -407,6 +420,66 @@ class ScriptedExpert:
         return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
                 (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.01, 0, held)] + self._let_go()
 
+    def _lift_tray(self, name):
+        """Pinch this arm's handle of the tray across its thickness, wait until the other arm holds its own, then
+        rise in step with it: each arm aims 1 cm above the lower of the two, so the tray stays level."""
+        env, arm = self.env, self.env.arm
+        other = 1 - arm
+        yaw = DRAWER_YAW   # the pads close along x
+        at = lambda: np.array([*env.part_pos(name, f"handle{arm}"), yaw])
+        held = lambda: env.touching_both_pads(name)
+        grasped = []
+
+        def lift():
+            if not grasped:
+                grasped.append(self._ee_pose().copy())
+            if not env.touching_both_pads(name, other):
+                return grasped[0]
+            lower = min(self._ee_pose()[2], env.ee_pose(other)[2])
+            return np.array([*grasped[0][:2], min(lower + 0.01, TRAY_LIFT_Z), yaw])
+        return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
+                (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.01, 0, held)]
+
+    # ------------------------------------------------------------------ a bar handed from one gripper to the other
+    def _bar_grip(self, name, arm) -> np.ndarray:
+        """Where `arm` holds a bar: scene.BAR_GRIP from its centre along it, the first arm on the -x side, the TCP
+        8 mm above its axis (the pads clear the table when it lies there)."""
+        yaw = self.env.object_yaw(name)
+        along = np.array([np.cos(yaw), np.sin(yaw), 0.0]) * np.sign(np.cos(yaw))
+        return self.env.object_pos(name) + (1 if arm else -1) * scene.BAR_GRIP * along + np.array([0, 0, 0.008])
+
+    def _hand_over(self, name):
+        """Pick the bar by this arm's end, hold its centre out at HANDOVER_XY, HANDOVER_Z, wait until the other
+        arm holds its own end, let go, rise."""
+        env, arm = self.env, self.env.arm
+        yaw = wrap_half_pi(env.object_yaw(name))   # the pads close across the bar
+        at = lambda: np.array([*self._bar_grip(name, arm), yaw])
+        held = lambda: env.touching_both_pads(name)
+        lift = lambda: np.array([*self._ee_pose()[:2], HANDOVER_Z, yaw])
+        present = lambda: np.array([*(HANDOVER_XY + self._ee_pose()[:2] - env.object_pos(name)[:2]), HANDOVER_Z, yaw])
+        taken = lambda: env.controller_target if env.touching_both_pads(name, 1 - arm) else None
+        return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
+                (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.02, 0, held), (present, 1.0, 0.006, 1, held),
+                (taken, 1.0, 0.01, 0, held)] + self._let_go(yaw)
+
+    def _take(self, name):
+        """Wait until the other arm holds the bar out at the handover point, grasp it by this arm's end, wait
+        until the other arm lets go."""
+        env, arm = self.env, self.env.arm
+        other = 1 - arm
+        yaw = self._carry_yaw = wrap_half_pi(env.object_yaw(name))
+        held = lambda: env.touching_both_pads(name)
+
+        def presented():
+            pos = env.object_pos(name)
+            return (env.touching_both_pads(name, other) and np.linalg.norm(pos[:2] - HANDOVER_XY) < 0.015 and
+                    pos[2] > HANDOVER_Z - 0.03)
+        above = lambda: np.array([*self._bar_grip(name, arm)[:2], Z_TRAVEL, yaw]) if presented() else None
+        at = lambda: np.array([*self._bar_grip(name, arm), yaw])
+        released = lambda: None if env.touching_both_pads(name, other) else env.controller_target
+        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
+                (released, 1.0, 0.01, 0, held)]
+
     def _push(self, name, zone):
         env = self.env
         # Push along the gripper's local x: the palm reaches only 2 cm along x (5 cm along y), so the gripper
@@ -494,6 +567,10 @@ class ArmView:
     def reset(self):
         self._done = 0
 
+    def receives(self, name: str) -> bool:
+        """Whether another arm hands `name` over to this one."""
+        return any(s.primitive == "hand_over" and s.obj == name and s.arm != self.arm for s in self._env.task.plan)
+
     @property
     def controller_target(self) -> np.ndarray:
         return self._env.arm_target(self.arm)
@@ -506,14 +583,17 @@ class ArmView:
     def _ee_qpos(self) -> np.ndarray:
         return self._env._arm_ee_qpos[self.arm]
 
-    def touching_both_pads(self, name: str) -> bool:
-        return self._env.touching_both_pads(name, self.arm)
+    def touching_both_pads(self, name: str, arm: int | None = None) -> bool:
+        """Between this arm's pads (`arm`: another arm's)."""
+        return self._env.touching_both_pads(name, self.arm if arm is None else arm)
 
 
 class DualArmExpert:
     """Both grippers of a dual-arm task, each a ScriptedExpert on its ArmView working through its own subtasks
-    at the same time; an arm with nothing left to do holds still, open. act() is the two 5-D actions, the first
-    arm's first."""
+    at the same time; an arm with nothing left to do holds still, open. Where the arms work together they
+    coordinate through the scene alone: lifting a tray, each rises only as far as the lower one (_lift_tray);
+    handing a bar over, each waits for the other's grasp or release (_hand_over, _take). act() is the two 5-D
+    actions, the first arm's first."""
 
     def __init__(self, env: TabletopEnv):
         self.env = env

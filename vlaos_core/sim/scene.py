@@ -55,6 +55,16 @@ ROPE_VERTICES, ROPE_SPACING, ROPE_RADIUS = 16, 0.016, 0.008
 CLOTH_GRID, CLOTH_SPACING, CLOTH_RADIUS = 4, 0.04, 0.004
 ROPE_LENGTH = (ROPE_VERTICES - 1) * ROPE_SPACING
 FLEX_MASS = 0.03
+# The dual_arm suite's tray (PerAct2's lift-tray): a board with an upright handle at each end (x), one per
+# gripper; the pads close across a handle (along x). Held by one handle it tips over the other end, so
+# lifting it level takes both grippers at once.
+TRAY_HALF = (0.085, 0.05, 0.005)            # the board
+TRAY_HANDLE_HALF = (0.006, 0.03, 0.02)      # each handle, standing on the board's end
+TRAY_HANDLE_X = TRAY_HALF[0] - TRAY_HANDLE_HALF[0]
+TRAY_HANDLE_Z = TRAY_HALF[2] + TRAY_HANDLE_HALF[2]   # the handle's centre above the board's
+# ... and its bar (PerAct2's handover): long enough for both grippers to hold it at once, BAR_GRIP either side of
+# its centre. Its torsional friction (0.02 m, a pad's contact patch) keeps it from pivoting in a pinch at one end.
+BAR_HALF, BAR_GRIP, BAR_TORSION = (0.075, 0.012, 0.012), 0.045, 0.02
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -66,8 +76,8 @@ DRAWER_BOTTOM_Z, DRAWER_WALL_TOP_Z = 0.012, 0.075
 DRAWER_TRAVEL = 0.13                     # slide range: 0 closed .. DRAWER_TRAVEL fully open
 HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer front
 
-GRASPABLE_KINDS = ("cube", "can", "peg", "lid")
-SQUARE_KINDS = ("cube", "peg", "lid")   # graspables with faces: their yaw matters to a grasp
+GRASPABLE_KINDS = ("cube", "can", "peg", "lid", "tray", "bar")
+SQUARE_KINDS = ("cube", "peg", "lid", "bar")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
 ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket")
 DEFORMABLE_KINDS = ("rope", "cloth")
@@ -102,6 +112,8 @@ def prop_geometry(kind: str) -> PropGeometry:
         "holder": PropGeometry("holder", 0.0, HOLDER_RADIUS + 0.004),
         "peg": PropGeometry("peg", PEG_HALF[2], PEG_HALF[0] * 1.42),
         "lid": PropGeometry("lid", LID_ORIGIN_Z, LID_PLATE_HALF[0] * 1.42),
+        "bar": PropGeometry("bar", BAR_HALF[2], BAR_HALF[0]),
+        "tray": PropGeometry("tray", TRAY_HALF[2], np.hypot(TRAY_HALF[0], TRAY_HALF[1])),
         "socket": PropGeometry("socket", 0.0, SOCKET_RADIUS + 0.008),
         "box": PropGeometry("box", 0.0, BOX_HALF * 1.42),
         "faucet": PropGeometry("faucet", 0.0, LEVER_LENGTH + 0.01),
@@ -209,6 +221,16 @@ def _add_graspable(root, name, kind, color):
                  rgba=_rgba(color))
         body.add("geom", name=f"{name}:plate", type="box", size=list(LID_PLATE_HALF),
                  pos=[0, 0, -LID_KNOB_HALF[1] - LID_PLATE_HALF[2]], mass=0.05, rgba=_rgba(color))
+    elif kind == "bar":
+        body.add("geom", name=name, type="box", size=list(BAR_HALF), mass=0.06, rgba=_rgba(color),
+                 friction=[1.5, BAR_TORSION, 0.0001])
+    elif kind == "tray":   # the body origin is the board's centre; site "<name>:handle<arm>" is where arm holds
+        body.add("geom", name=name, type="box", size=list(TRAY_HALF), mass=0.15, rgba=_rgba(color))
+        for arm, sign in enumerate((-1, 1)):
+            pos = [sign * TRAY_HANDLE_X, 0, TRAY_HANDLE_Z]
+            body.add("geom", name=f"{name}:handle{arm}", type="box", size=list(TRAY_HANDLE_HALF), pos=pos,
+                     mass=0.02, rgba=_rgba(color))
+            body.add("site", name=f"{name}:handle{arm}", pos=pos, size=[0.004], group=4)
     else:
         body.add("geom", name=name, type="cylinder", size=[CAN_RADIUS, CAN_HALF_HEIGHT], mass=0.05,
                  rgba=_rgba(color))

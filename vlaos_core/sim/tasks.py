@@ -3,7 +3,8 @@ plan of subtasks, and per-primitive success predicates. Five suites mirror LIBER
 long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Five more stand in for the
 paper's other benchmark families: 3d (10 tasks, COLOSSEUM's role: success depends on height and depth),
 assembly (5, FurnitureBench's: millimetre fits), articulated (7, DexArt's: hinged parts), deformable (4, the
-paper's real-world rope and cloth tasks: MuJoCo flexes) and dual_arm (4, PerAct2's: two grippers at once).
+paper's real-world rope and cloth tasks: MuJoCo flexes) and dual_arm (6, PerAct2's: two grippers at once,
+each on its own subtasks or both on one tray or bar).
 
 Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
 """
@@ -15,7 +16,7 @@ from .scene import KINDS
 
 PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist",
               "turn_faucet", "open_door", "close_door", "turn_valve", "open_lid", "lift_handle",
-              "straighten_rope", "bend_rope", "fold_cloth")
+              "straighten_rope", "bend_rope", "fold_cloth", "lift_tray", "hand_over")
 FLEX_INITS = ("rest", "curved")   # a rope or cloth starts at rest (straight, flat), or the rope bent (env.curved_rope)
 
 
@@ -115,6 +116,8 @@ def describe(primitive: str, obj: str, target: str) -> str:
         "straighten_rope": f"straighten the {obj}",
         "bend_rope": f"bend the {obj} into a U",
         "fold_cloth": f"fold the {obj} corner to corner",
+        "lift_tray": f"lift the {obj} level with the other gripper",
+        "hand_over": f"hand the {obj} over to the other gripper",
     }[primitive]
 
 
@@ -128,7 +131,8 @@ def short_name(s: Subtask) -> str:
                     "close_door": f"close {s.obj}", "turn_valve": f"turn {s.obj}", "open_lid": f"open {s.obj}",
                     "lift_handle": f"lift {s.obj} handle",
                     "straighten_rope": f"straighten {s.obj}", "bend_rope": f"bend {s.obj} into u",
-                    "fold_cloth": f"fold {s.obj}"}[s.primitive])
+                    "fold_cloth": f"fold {s.obj}", "lift_tray": f"lift {s.obj}",
+                    "hand_over": f"hand over {s.obj}"}[s.primitive])
 
 
 def slugify(text: str) -> str:
@@ -139,7 +143,7 @@ def slugify(text: str) -> str:
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
                "put_in_drawer": 120, "twist": 80, "turn_faucet": 90, "open_door": 110, "close_door": 90,
                "turn_valve": 80, "open_lid": 90, "lift_handle": 90, "straighten_rope": 130, "bend_rope": 90,
-               "fold_cloth": 90}
+               "fold_cloth": 90, "lift_tray": 80, "hand_over": 100}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -419,7 +423,8 @@ ARM_NAMES = ("left", "right")
 
 
 def _dual_arm_suite() -> list[Task]:
-    """Each gripper works on its own side of the table at the same time; the language names which does what."""
+    """Each gripper works on its own side of the table at the same time, or both on one thing (lift the tray,
+    each by its handle: one subtask per arm, both done when it is up); the language names which does what."""
     def by(arm, sub):
         return replace(sub, description=f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm=arm)
     left_bowl, right_bowl = fixed("bowl", (-0.16, 0.12), "white", name="left bowl"), \
@@ -436,8 +441,18 @@ def _dual_arm_suite() -> list[Task]:
          [fixed("basket", (-0.15, 0.13), "brown", 0.015), cube("yellow", (-0.1, -0.08)),
           fixed("zone", (0.17, 0.14), "green", name="green zone"), cube("purple", (0.1, -0.06))]),
     ]
-    return [make_task("dual_arm", plan, props, instruction=" while ".join(s.description for s in plan), arms=2,
-                      slug="_and_".join(short_name(s) for s in plan)) for plan, props in specs]
+    parallel = [make_task("dual_arm", plan, props, instruction=" while ".join(s.description for s in plan), arms=2,
+                          slug="_and_".join(short_name(s) for s in plan)) for plan, props in specs]
+    lift = [by(arm, Subtask("lift_tray", "tray")) for arm in range(2)]
+    hand = [by(0, Subtask("hand_over", "green bar")), by(1, pick("green bar", "plate"))]
+    together = [
+        make_task("dual_arm", lift, [Prop("tray", "tray", "orange", (0.0, 0.03), 0.02), cube("blue", (0.17, 0.17))],
+                  instruction="lift the tray with both grippers", arms=2, slug="lift_tray_with_both_grippers"),
+        make_task("dual_arm", hand, [Prop("green bar", "bar", "green", (-0.14, -0.04), 0.02),
+                                     fixed("plate", (0.16, 0.12), "gray"), cube("red", (0.0, 0.18))],
+                  instruction="hand the green bar from the left gripper to the right one and put it on the plate",
+                  arms=2, cube_yaw_range=0.2, slug="hand_over_green_bar_and_put_it_on_plate")]
+    return parallel + together
 
 
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
