@@ -36,7 +36,7 @@ def _set_object(env, name, xyz):
     env.data.qpos[adr + 3:adr + 7] = [1, 0, 0, 0]
 
 
-@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 7), ("deformable", 4),
+@pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 8), ("deformable", 4),
                                            ("dual_arm", 6)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
@@ -165,6 +165,7 @@ def test_hinged_parts_are_scored_by_their_angle_and_their_site_turns_with_them()
 
 
 @pytest.mark.parametrize("task,closed_enough,open_enough", [("articulated/open_laptop", 1.1, 1.3),
+                                                            ("articulated/open_toilet", 1.1, 1.3),
                                                             ("articulated/lift_bucket_handle", 1.2, 1.4)])
 def test_a_lid_and_a_bail_hinged_about_x_rise_round_it_and_are_scored_by_their_angle(task, closed_enough,
                                                                                      open_enough):
@@ -321,6 +322,16 @@ def test_the_tray_rises_only_in_both_grippers_and_a_handover_ends_in_the_other_o
         ts = env.step(expert.act())
     assert env.success() and all(env.touching_both_pads("tray", arm) for arm in (0, 1))
     assert env.object_pos("tray")[2] > rest + 0.05 and env.subtasks_completed() == 2   # both halves at one step
+
+    # Grown by manipulated_size, the tray's handles lie beyond the boxes MuJoCo's midphase culls contacts by (its
+    # inertial-frame tree, built at compile time): the perturbation grows those too, or the pads pass through them.
+    env = make_env(env.task, EnvConfig(image_size=32, perturbations={"manipulated_size": 1.0}))
+    env.render_observations = False
+    ts, expert = env.reset(seed=1), make_expert(env)
+    assert env.scale("tray") > 1.2
+    while not ts.last():
+        ts = env.step(expert.act())
+    assert env.success()
 
     env = make_env("dual_arm/hand_over_green_bar_and_put_it_on_plate", EnvConfig(image_size=32))
     env.render_observations = False

@@ -200,8 +200,8 @@ class TabletopEnv(dm_env.Environment):
                        if self._kind[n] in scene.ARTICULATED_KINDS}
         self._part_sites = {(n, site): self._id("site", f"{n}:{site}") for n in self._hinge   # a door also has a panel
                             for site in (("part", "panel") if self._kind[n] == "cupboard" else ("part",))}
-        self._part_sites |= {(n, f"handle{arm}"): self._id("site", f"{n}:handle{arm}") for n in self.object_names
-                             if self._kind[n] == "tray" for arm in range(2)}   # a tray's handle per arm
+        self._tray_handles = {(n, arm): self._id("geom", f"{n}:handle{arm}") for n in self.object_names
+                              if self._kind[n] == "tray" for arm in range(2)}   # geoms: a size perturbation moves them
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
         self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
@@ -735,7 +735,7 @@ class TabletopEnv(dm_env.Environment):
         if sub.obj in self._hinge:   # where the gripper acts: the door is pushed shut on its panel
             return self.part_pos(sub.obj, "panel" if sub.primitive == "close_door" else "part")
         if sub.primitive == "lift_tray":   # the handle of the subtask's arm
-            return self.part_pos(sub.obj, f"handle{sub.arm}")
+            return self.tray_handle(sub.obj, sub.arm)
         if sub.obj in self._flex:    # the vertex it holds
             return self.flex_vertices(sub.obj)[FLEX_GRASP_VERTEX[sub.primitive]]
         return self.object_pos(sub.obj)
@@ -746,8 +746,12 @@ class TabletopEnv(dm_env.Environment):
 
     def part_pos(self, name: str, site: str = "part") -> np.ndarray:
         """Where the gripper acts on the hinged part: the lever's tip, the door's handle (site "panel": the
-        middle of the door's front face), the valve's bar; on a tray, site "handle<arm>": that arm's handle."""
+        middle of the door's front face), the valve's bar."""
         return self.data.site_xpos[self._part_sites[name, site]].copy()   # ids cached: the expert asks every step
+
+    def tray_handle(self, name: str, arm: int) -> np.ndarray:
+        """The centre of the tray's handle that `arm` holds (the first arm's is on the -x end)."""
+        return self.data.geom_xpos[self._tray_handles[name, arm]].copy()
 
     def turned(self, name: str, point, delta: float) -> np.ndarray:
         """`point` (x, y) carried round the hinge as the joint turns by `delta` radians."""

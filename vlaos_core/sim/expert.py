@@ -426,7 +426,7 @@ class ScriptedExpert:
         env, arm = self.env, self.env.arm
         other = 1 - arm
         yaw = DRAWER_YAW   # the pads close along x
-        at = lambda: np.array([*env.part_pos(name, f"handle{arm}"), yaw])
+        at = lambda: np.array([*env.tray_handle(name, arm), yaw])
         held = lambda: env.touching_both_pads(name)
         grasped = []
 

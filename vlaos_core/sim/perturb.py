@@ -36,7 +36,7 @@ MASS_RANGE = 2.0             # mass scale within [1/2, 2] at strength 1
 
 # Model fields the factors write; snapshotted once so every reset starts from the unperturbed values.
 _FIELDS = ("geom_rgba", "geom_matid", "geom_group", "geom_pos", "geom_size", "geom_rbound", "geom_aabb", "geom_friction", "body_mass",
-           "body_inertia", "light_diffuse", "light_dir", "cam_pos", "cam_quat")
+           "body_inertia", "bvh_aabb", "light_diffuse", "light_dir", "cam_pos", "cam_quat")
 
 
 def validate(factors: dict) -> dict:
@@ -137,11 +137,21 @@ class Perturber:
         """Every geom of the prop scaled about the body's origin: its parts (a lid's knob and plate, a bowl's
         walls) move apart with it. A one-geom prop (a cube, a can) sits at the origin: only its size changes."""
         self.size_scale[name] = scale
+        m = self.model
         for g in self.prop_geoms[name]:
-            self.model.geom_size[g] *= scale
-            self.model.geom_rbound[g] *= scale
-            self.model.geom_aabb[g] *= scale    # centre and half extents (local frame), used by collision
-            self.model.geom_pos[g] *= scale
+            m.geom_size[g] *= scale
+            m.geom_rbound[g] *= scale
+            m.geom_aabb[g] *= scale    # centre and half extents (local frame), used by collision
+            m.geom_pos[g] *= scale
+        # The midphase culls contacts by each body's tree of boxes round its geoms (in its inertial frame, fixed
+        # at compile time): left as built, a grown prop's outer parts would pass through a gripper's pads.
+        for b in {m.geom_bodyid[g] for g in self.prop_geoms[name]}:
+            nodes = slice(m.body_bvhadr[b], m.body_bvhadr[b] + m.body_bvhnum[b])
+            rotation = np.zeros(9)
+            mujoco.mju_quat2Mat(rotation, m.body_iquat[b])
+            shift = (scale - 1.0) * rotation.reshape(3, 3).T @ m.body_ipos[b]   # body origin in the inertial frame
+            m.bvh_aabb[nodes, :3] = scale * m.bvh_aabb[nodes, :3] + shift
+            m.bvh_aabb[nodes, 3:] *= scale
 
     def _manipulated_size(self, s, rng):
         for name in self.graspable:

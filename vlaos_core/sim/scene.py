@@ -33,8 +33,8 @@ LID_KNOB_HALF = 0.01, 0.015                     # the knob the gripper holds: ha
 LID_ORIGIN_Z = 2 * LID_PLATE_HALF[2] + LID_KNOB_HALF[1]   # the lid's body origin (the knob's centre) above its base
 # The articulated suite's objects (DexArt's role), each a fixed base with one hinged part (joint "<name>:hinge",
 # site "<name>:part" where the gripper acts): a faucet lever pushed round, a cupboard door pulled open by
-# its handle and pushed shut, a valve bar grasped and turned (hinges about z), and a laptop lid and a bucket's
-# bail lifted round hinges about x (below).
+# its handle and pushed shut, a valve bar grasped and turned (hinges about z), and a laptop's or a toilet's lid
+# and a bucket's bail lifted round hinges about x (below).
 LEVER_LENGTH, LEVER_RADIUS, LEVER_Z = 0.075, 0.008, 0.07   # the faucet's lever, from its hinge axis
 CUPBOARD_HALF = (0.07, 0.06, 0.06)         # the cupboard's housing; its door is the front (-y) face
 DOOR_THICK = 0.006
@@ -43,6 +43,9 @@ VALVE_BAR_HALF, VALVE_Z = (0.035, 0.008, 0.008), 0.07       # the valve's bar (s
 # pads pinch the tab's sides, so it pivots in the pinch as the lid turns up).
 LAPTOP_HALF, LAPTOP_BASE_TOP, LID_THICK = (0.07, 0.05), 0.016, 0.008
 TAB_HALF = (0.01, 0.009, 0.004)             # the lift tab, in front of the lid's front edge
+# A toilet (DexArt's): a round bowl and a cistern behind it; its lid is a laptop's, hinged at the bowl's back
+# edge, and stops against the cistern just past upright.
+TOILET_RADIUS, TOILET_TOP, TOILET_LID_HALF, CISTERN_HALF = 0.055, 0.045, (0.05, 0.055), (0.055, 0.016, 0.05)
 # A bucket (a closed drum here) with a bail: pivots on its sides at the rim, lying forwards (-y) at angle 0,
 # lifted upright by the grip bar across its front, 10 cm out: the open pads (4.5 cm either side) clear the drum.
 BUCKET_RADIUS, BUCKET_HEIGHT, BAIL_REACH, BAIL_RADIUS = 0.045, 0.06, 0.1, 0.005
@@ -79,7 +82,7 @@ HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer f
 GRASPABLE_KINDS = ("cube", "can", "peg", "lid", "tray", "bar")
 SQUARE_KINDS = ("cube", "peg", "lid", "bar")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
-ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket")
+ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket", "toilet")
 DEFORMABLE_KINDS = ("rope", "cloth")
 KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone") + ARTICULATED_KINDS + DEFORMABLE_KINDS
 
@@ -121,6 +124,7 @@ def prop_geometry(kind: str) -> PropGeometry:
         "valve": PropGeometry("valve", 0.0, VALVE_BAR_HALF[0] + 0.01),
         "laptop": PropGeometry("laptop", 0.0, np.hypot(LAPTOP_HALF[0], LAPTOP_HALF[1] + 2 * TAB_HALF[1])),
         "bucket": PropGeometry("bucket", 0.0, BAIL_REACH + 0.01),
+        "toilet": PropGeometry("toilet", 0.0, np.hypot(CISTERN_HALF[0], TOILET_LID_HALF[1] + 0.01 + 2 * CISTERN_HALF[1])),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
         "rope": PropGeometry("rope", ROPE_RADIUS, ROPE_LENGTH / 2),
         "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING / np.sqrt(2)),   # half diagonal
@@ -224,13 +228,11 @@ def _add_graspable(root, name, kind, color):
     elif kind == "bar":
         body.add("geom", name=name, type="box", size=list(BAR_HALF), mass=0.06, rgba=_rgba(color),
                  friction=[1.5, BAR_TORSION, 0.0001])
-    elif kind == "tray":   # the body origin is the board's centre; site "<name>:handle<arm>" is where arm holds
+    elif kind == "tray":   # the body origin is the board's centre; geom "<name>:handle<arm>" is what arm holds
         body.add("geom", name=name, type="box", size=list(TRAY_HALF), mass=0.15, rgba=_rgba(color))
         for arm, sign in enumerate((-1, 1)):
-            pos = [sign * TRAY_HANDLE_X, 0, TRAY_HANDLE_Z]
-            body.add("geom", name=f"{name}:handle{arm}", type="box", size=list(TRAY_HANDLE_HALF), pos=pos,
-                     mass=0.02, rgba=_rgba(color))
-            body.add("site", name=f"{name}:handle{arm}", pos=pos, size=[0.004], group=4)
+            body.add("geom", name=f"{name}:handle{arm}", type="box", size=list(TRAY_HANDLE_HALF),
+                     pos=[sign * TRAY_HANDLE_X, 0, TRAY_HANDLE_Z], mass=0.02, rgba=_rgba(color))
     else:
         body.add("geom", name=name, type="cylinder", size=[CAN_RADIUS, CAN_HALF_HEIGHT], mass=0.05,
                  rgba=_rgba(color))
@@ -406,6 +408,22 @@ def _add_cabinet_geoms(body, name, rgba):
     drawer.add("site", name="drawer_interior", pos=[0, centre_y, DRAWER_BOTTOM_Z], size=[0.004], group=4)
 
 
+def _add_hinged_lid(body, name: str, lid: str, half, top: float, max_angle: float, lid_rgba, tab_rgba):
+    """A lid (geom "<name>:<lid>", half sizes `half` in x, y) lying closed at height `top`, hinged about x along
+    its back (+y) edge, and the tab in front of it that the gripper lifts it by (site "<name>:part")."""
+    hx, hy = half
+    part = body.add("body", name=f"{name}:lid", pos=[0, hy, top])
+    # about -x: a positive angle lifts the front; friction holds the lid where it is let go, as a laptop's
+    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, max_angle], damping=0.2,
+             frictionloss=0.05)
+    part.add("geom", name=f"{name}:{lid}", type="box", size=[hx, hy, LID_THICK / 2], pos=[0, -hy, LID_THICK / 2],
+             rgba=lid_rgba, mass=0.1)
+    tab_y = -2 * hy - TAB_HALF[1]
+    part.add("geom", name=f"{name}:tab", type="box", size=list(TAB_HALF), pos=[0, tab_y, LID_THICK / 2],
+             rgba=tab_rgba, mass=0.005)
+    part.add("site", name=f"{name}:part", pos=[0, tab_y, LID_THICK / 2], size=[0.004], group=4)
+
+
 def _add_articulated(body, name: str, kind: str, rgba):
     """A fixed base and one part on a hinge (about z; a laptop's lid about x); the part's site marks where the
     gripper acts."""
@@ -434,16 +452,14 @@ def _add_articulated(body, name: str, kind: str, rgba):
         hx, hy = LAPTOP_HALF
         body.add("geom", name=f"{name}:base", type="box", size=[hx, hy, LAPTOP_BASE_TOP / 2],
                  pos=[0, 0, LAPTOP_BASE_TOP / 2], rgba=rgba)
-        part = body.add("body", name=f"{name}:lid", pos=[0, hy, LAPTOP_BASE_TOP])
-        # about -x: a positive angle lifts the front; friction holds the lid where it is let go, as a laptop's
-        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, 1.9], damping=0.2,
-                 frictionloss=0.05)
-        part.add("geom", name=f"{name}:screen", type="box", size=[hx, hy, LID_THICK / 2], pos=[0, -hy, LID_THICK / 2],
-                 rgba=dark, mass=0.1)
-        tab_y = -2 * hy - TAB_HALF[1]
-        part.add("geom", name=f"{name}:tab", type="box", size=list(TAB_HALF), pos=[0, tab_y, LID_THICK / 2],
-                 rgba=rgba, mass=0.005)
-        part.add("site", name=f"{name}:part", pos=[0, tab_y, LID_THICK / 2], size=[0.004], group=4)
+        _add_hinged_lid(body, name, "screen", LAPTOP_HALF, LAPTOP_BASE_TOP, 1.9, dark, rgba)
+        return
+    if kind == "toilet":   # a bowl with a cistern behind it; the lid, hinged at the bowl's back, leans on the cistern
+        body.add("geom", name=f"{name}:bowl", type="cylinder", size=[TOILET_RADIUS, TOILET_TOP / 2],
+                 pos=[0, 0, TOILET_TOP / 2], rgba=rgba)
+        body.add("geom", name=f"{name}:cistern", type="box", size=list(CISTERN_HALF),
+                 pos=[0, TOILET_LID_HALF[1] + 0.01 + CISTERN_HALF[1], CISTERN_HALF[2]], rgba=rgba)
+        _add_hinged_lid(body, name, "seat", TOILET_LID_HALF, TOILET_TOP, 1.75, rgba, dark)
         return
     if kind == "bucket":
         body.add("geom", name=f"{name}:drum", type="cylinder", size=[BUCKET_RADIUS, BUCKET_HEIGHT / 2],

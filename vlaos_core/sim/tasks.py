@@ -2,7 +2,7 @@
 plan of subtasks, and per-primitive success predicates. Five suites mirror LIBERO's: spatial, object, goal,
 long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Five more stand in for the
 paper's other benchmark families: 3d (10 tasks, COLOSSEUM's role: success depends on height and depth),
-assembly (5, FurnitureBench's: millimetre fits), articulated (7, DexArt's: hinged parts), deformable (4, the
+assembly (5, FurnitureBench's: millimetre fits), articulated (8, DexArt's: hinged parts), deformable (4, the
 paper's real-world rope and cloth tasks: MuJoCo flexes) and dual_arm (6, PerAct2's: two grippers at once,
 each on its own subtasks or both on one tray or bar).
 
@@ -400,6 +400,8 @@ def _articulated_suite() -> list[Task]:
          (0.0, 0.0)),
         ([Subtask("lift_handle", "bucket")],
          [fixed("bucket", (0.12, 0.12), "blue", 0.02), can("white", (-0.15, -0.05))], (0.0, 0.0)),
+        ([Subtask("open_lid", "toilet")], [fixed("toilet", (0.1, 0.1), "white", 0.02), cube("green", (-0.15, -0.08))],
+         (0.0, 0.0)),
     ]
     return [make_task("articulated", plan, props, joint_init=init) for plan, props, init in specs]
 
