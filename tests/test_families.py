@@ -202,6 +202,15 @@ def test_a_rope_counts_straight_by_its_span_and_as_a_u_by_its_middle_and_ends():
     line = np.column_stack([np.arange(n) * step - 0.12, np.zeros(n)])
     _set_flex(env, "rope", line)
     assert env.subtask_done(straighten)
+    drawn = make_env(env.task, EnvConfig(image_size=64))   # (at 32 px the rope is half a pixel thick)
+    drawn.reset(seed=0)
+    for shift in (0.0, 0.08):   # drawn by one skin that follows its vertices: segmented where they are, as the rope
+        _set_flex(drawn, "rope", line + [0.0, shift])
+        rows, cols = np.nonzero(drawn.segmentation() == drawn.object_ids["rope"])
+        middle = drawn.project(drawn.flex_vertices("rope")[[n // 2]])[0]   # (u, v) = (column, row)
+        assert len(rows) > 10 and abs(np.median(cols) - middle[0]) < 2 and abs(np.median(rows) - middle[1]) < 2
+    xyz = drawn.surface_points()["xyz"]                   # and in the point cloud, along its line
+    assert np.sum((np.abs(xyz[:, 1] - 0.08) < 0.01) & (np.abs(xyz[:, 0]) < 0.12) & (xyz[:, 2] < 0.02)) >= 10
     folded = line.copy()
     folded[n // 2:, 1] = 0.03                       # the second half laid back beside the first
     folded[n // 2:, 0] = line[n // 2 - 1::-1, 0][: n - n // 2]

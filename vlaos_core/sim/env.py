@@ -78,6 +78,7 @@ U_DEPTH, U_WIDTH = 0.25, 0.6  # a U: the middle this fraction of the length off 
 FOLD_TOLERANCE = 0.025       # folded: the held corner within 2.5 cm of the opposite one
 TRAY_LIFT, TRAY_TILT = 0.05, np.deg2rad(10)   # lifted: the tray 5 cm up, tilted less than 10 degrees, both holding it
 FLEX_YAW_RANGE = 0.35        # a rope or cloth starts at a uniform yaw in +-this (rad)
+FLEX_DRAWN_AS = (mujoco.mjtObj.mjOBJ_FLEX, mujoco.mjtObj.mjOBJ_SKIN)   # segmentation types of a cloth's, a rope's pixels
 FLEX_BOUND = 1.0             # a vertex farther than this from the table's centre (m), or not finite: unstable
 
 
@@ -162,6 +163,12 @@ class TabletopEnv(dm_env.Environment):
         for n, f in self._flex.items():
             flex_to_prop[f] = self.object_ids[n]
         self._flex_to_prop = flex_to_prop
+        skin_to_prop = np.full(m.nskin + 1, -1, np.int32)   # a rope is drawn by a skin (scene._add_ball_chain_skin)
+        for n in self._flex:
+            skin = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, f"{n.replace(' ', '_')}:skin")
+            if skin >= 0:
+                skin_to_prop[skin] = self.object_ids[n]
+        self._skin_to_prop = skin_to_prop
         # each flex's vertices in MuJoCo's flex arrays, and the [n_vertices, 3] qpos addresses of their x, y, z
         # slides (at 0 a vertex sits at its rest pose)
         self._flex_verts = {n: slice(m.flex_vertadr[f], m.flex_vertadr[f] + m.flex_vertnum[f])
@@ -443,6 +450,8 @@ class TabletopEnv(dm_env.Environment):
         props = self._geom_to_prop[self.geom_ids(camera, seg)]     # -1 indexes the "no prop" slot
         flex = seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX     # a cloth is drawn by its flex, not by geoms
         props[flex] = self._flex_to_prop[seg[..., 0][flex]]
+        skin = seg[..., 1] == mujoco.mjtObj.mjOBJ_SKIN     # a rope by its skin
+        props[skin] = self._skin_to_prop[seg[..., 0][skin]]
         return props
 
     def surface_points(self, cameras=CAMERAS) -> dict:
@@ -456,7 +465,7 @@ class TabletopEnv(dm_env.Environment):
                                          self.data.cam_xmat[cid])
             seg = self._segment(camera)
             geoms, rgb = self.geom_ids(camera, seg), self.render(camera)
-            shown = (geoms >= 0) & ~np.isin(geoms, self._scenery) | (seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX)
+            shown = (geoms >= 0) & ~np.isin(geoms, self._scenery) | np.isin(seg[..., 1], FLEX_DRAWN_AS)
             keep = shown & pointcloud.in_workspace(xyz)
             parts.append((xyz[keep], rgb[keep] / 255.0, geoms[keep]))
         return {key: np.concatenate([part[k] for part in parts]) for k, key in enumerate(("xyz", "rgb", "geom"))}

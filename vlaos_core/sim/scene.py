@@ -240,9 +240,10 @@ def _add_graspable(root, name, kind, color):
 
 def _add_flex(root, name, kind, color):
     """A rope (dim 1) or a cloth (dim 2): a static body named after the prop holding one body per vertex. The
-    rope is drawn as a chain of spheres on its vertices (MuJoCo draws a 1-D flex as a hairline) and the flex
-    itself is invisible; the cloth is drawn by its flex surface, its vertex spheres hidden. The spheres only
-    carry the vertices' mass: the flex collides, its edges thickened to its radius."""
+    rope is drawn as a chain of balls on its vertices, one skin (MuJoCo draws a 1-D flex as a hairline, and 16
+    drawn spheres cost 16 draw calls: 1.3 ms a 64 px frame against the skin's 0.4); the cloth is drawn by its
+    flex surface. The vertex spheres are hidden and only carry the vertices' mass: the flex collides, its edges
+    thickened to its radius."""
     holder = root.worldbody.add("body", name=name)
     vertices = flex_rest_vertices(kind)
     rope = kind == "rope"
@@ -254,7 +255,9 @@ def _add_flex(root, name, kind, color):
         for axis in ((1, 0, 0), (0, 1, 0), (0, 0, 1)):
             body.add("joint", type="slide", axis=list(axis), damping=0.002)
         body.add("geom", type="sphere", size=[radius], mass=FLEX_MASS / len(vertices), contype=0, conaffinity=0,
-                 rgba=_rgba(color), group=0 if rope else HIDDEN_GROUP)
+                 rgba=_rgba(color), group=HIDDEN_GROUP)
+    if rope:
+        _add_ball_chain_skin(root, name, bodies, vertices, radius, color)
     if rope:
         elements = [k for i in range(ROPE_VERTICES - 1) for k in (i, i + 1)]
     else:
@@ -271,6 +274,30 @@ def _add_flex(root, name, kind, color):
     flex.contact.selfcollide = "none"
     # Stiff, so the edges barely stretch as it is dragged: MuJoCo's stiffest stable time constant, 2 timesteps.
     root.equality.add("flex", flex=flex, solref=[2 * physics_timestep([kind]), 1])
+
+
+def icosahedron() -> tuple[np.ndarray, np.ndarray]:
+    """(vertices [12, 3] on the unit sphere, outward triangles [20, 3])."""
+    t = (1 + 5 ** 0.5) / 2
+    vertices = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t],
+                         [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
+    faces = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4], [11, 10, 2],
+                      [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5],
+                      [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
+    return vertices / np.linalg.norm(vertices[0]), faces
+
+
+def _add_ball_chain_skin(root, name, bodies, centres, radius, color):
+    """One skin of a small ball (an icosahedron of `radius`) on each body, bound where the body rests."""
+    ball, ball_faces = icosahedron()
+    n = len(ball)
+    vertices = np.concatenate([centre + radius * ball for centre in centres])
+    faces = np.concatenate([ball_faces + n * i for i in range(len(centres))])
+    skin = root.deformable.add("skin", name=f"{name.replace(' ', '_')}:skin", vertex=vertices.ravel().tolist(),
+                               face=faces.ravel().tolist(), rgba=_rgba(color))
+    for i, (body, centre) in enumerate(zip(bodies, centres)):
+        skin.add("bone", body=body, bindpos=list(centre), bindquat=[1, 0, 0, 0], vertid=list(range(n * i, n * i + n)),
+                 vertweight=[1.0] * n)
 
 
 def _add_fixed_prop(root, name, kind, color):
