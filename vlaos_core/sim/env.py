@@ -125,13 +125,15 @@ class TabletopEnv(dm_env.Environment):
         self._physics_steps = round(CONTROL_PERIOD / self.model.opt.timestep)   # per control step
         self.data = mujoco.MjData(self.model)
         self._cache_ids()
-        # The COLOSSEUM factors leave a rope or a cloth as it is (they are written for rigid props).
+        # A rope or a cloth is perturbed as a flex (colour, mass, friction), not through its (hidden) geoms.
         rigid_geoms = {n: g for n, g in self._prop_geoms.items() if n not in self._flex}
+        flexes = {n: (f, self._flex_skin[n], self.model.flex_vertbodyid[self._flex_verts[n]].tolist())
+                  for n, f in self._flex.items()}
         self.perturber = perturb.Perturber(self.model, rigid_geoms, self._graspable,
                                            [self._id("geom", "table")],
                                            [self._id("geom", g) for g in ("floor", *scene.BACKDROP)],
                                            {p.name: self._receiver_size_range(p) for p in task.props
-                                            if p.kind in (*scene.CONTAINER_KINDS, "zone")})
+                                            if p.kind in (*scene.CONTAINER_KINDS, "zone")}, flexes)
         self._renderer = None
         self._physics_version, self._pad_cache_key = 0, -1
         self._pad_cache, self._pad_any, self._pad_touch = [], set(), set()   # per arm, any arm, either pad
@@ -163,9 +165,11 @@ class TabletopEnv(dm_env.Environment):
         for n, f in self._flex.items():
             flex_to_prop[f] = self.object_ids[n]
         self._flex_to_prop = flex_to_prop
-        skin_to_prop = np.full(m.nskin + 1, -1, np.int32)   # a rope is drawn by a skin (scene._add_ball_chain_skin)
-        for n in self._flex:
-            skin = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, f"{n.replace(' ', '_')}:skin")
+        # a rope is drawn by a skin (scene._add_ball_chain_skin), a cloth by its flex (-1: no skin)
+        self._flex_skin = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, f"{n.replace(' ', '_')}:skin")
+                           for n in self._flex}
+        skin_to_prop = np.full(m.nskin + 1, -1, np.int32)
+        for n, skin in self._flex_skin.items():
             if skin >= 0:
                 skin_to_prop[skin] = self.object_ids[n]
         self._skin_to_prop = skin_to_prop

@@ -22,6 +22,7 @@ PUSH_LEAD = 0.03                # how far ahead of the object's contact point th
 AIMED = ("holder", "socket", "box")   # receivers with millimetre tolerances: the expert aims the object, not the TCP
 GRASP_ABOVE = {"lid": 0.006}    # hold the lid's knob this far above its centre, the pads clear of its plate
 TWIST_GRASP_ABOVE = 0.02        # a seated peg is held this far above its centre: the pads clear the socket's rim
+PAD_BELOW_TCP = scene.PAD_HALF[2] - scene.PAD_CENTER_Z   # the pads reach this far below the TCP
 FLEX_GRASP_Z = 0.012            # the TCP pinches a rope or cloth at the workspace's floor (the pads touch the table)
 DRAG_Z = 0.03                   # a rope is dragged with the held vertex this high
 HANG_Z = 0.22                   # lifted by one end this high, the 24 cm rope hangs with its far end on the table
@@ -117,7 +118,7 @@ class ScriptedExpert:
         if sub.primitive == "hand_over":
             return [rise] + self._hand_over(sub.obj)
         if sub.primitive == "twist":
-            return [rise] + self._twist(sub.obj)
+            return [rise] + self._twist(sub.obj, sub.target)
         if sub.primitive in ("turn_faucet", "close_door"):
             return [rise] + self._push_round(sub.obj, "part" if sub.primitive == "turn_faucet" else "panel",
                                              delta=1.0 if sub.primitive == "turn_faucet" else -1.0)
@@ -251,13 +252,16 @@ class ScriptedExpert:
         best = max(candidates, key=lambda c: min([np.linalg.norm(c - o) for o in others] or [1.0]))
         return np.array([best[0], best[1], floor])
 
-    def _twist(self, name):
+    def _twist(self, name, socket):
         """Grasp the peg where it stands, by its top above the socket's rim, face-aligned at a yaw in [-pi/2, 0)
-        so that the turn stays inside the yaw range; turn it until its faces are 45 degrees off the axes, let go."""
+        so that the turn stays inside the yaw range; turn it until its faces are 45 degrees off the axes, let go.
+        A socket grown by receiver_size has a higher rim: the pads' bottom stays 2 mm above it."""
         env = self.env
         face = env.object_yaw(name)
         grasp_yaw = min(wrap_half_pi(face), wrap_half_pi(face + np.pi / 2))   # the two face-aligned yaws
-        steps = self._pick(name, yaw=grasp_yaw, grasp_above=TWIST_GRASP_ABOVE)[:3]   # above, down, close
+        rim = scene.SOCKET_HEIGHT * env.scale(socket)
+        above = max(TWIST_GRASP_ABOVE, rim + PAD_BELOW_TCP + 0.002 - env.object_pos(name)[2])
+        steps = self._pick(name, yaw=grasp_yaw, grasp_above=above)[:3]   # above, down, close
         turn = np.pi / 4 - wrap_quarter(face)                                    # in (0, pi/2]
         hold = lambda: np.array([*env.object_pos(name)[:2], self._ee_pose()[2], grasp_yaw + turn])
         held = lambda: env.touching_both_pads(name)

@@ -36,7 +36,8 @@ MASS_RANGE = 2.0             # mass scale within [1/2, 2] at strength 1
 
 # Model fields the factors write; snapshotted once so every reset starts from the unperturbed values.
 _FIELDS = ("geom_rgba", "geom_matid", "geom_group", "geom_pos", "geom_size", "geom_rbound", "geom_aabb", "geom_friction", "body_mass",
-           "body_inertia", "bvh_aabb", "light_diffuse", "light_dir", "cam_pos", "cam_quat")
+           "body_inertia", "bvh_aabb", "flex_rgba", "flex_friction", "skin_rgba", "light_diffuse", "light_dir",
+           "cam_pos", "cam_quat")
 
 
 def validate(factors: dict) -> dict:
@@ -62,10 +63,13 @@ def num_distractors(factors: dict) -> int:
 
 class Perturber:
     def __init__(self, model: mujoco.MjModel, prop_geoms: dict[str, list[int]], graspable: list[str],
-                 table_geoms: list[int], background_geoms: list[int], resizable: dict[str, tuple[float, float]]):
+                 table_geoms: list[int], background_geoms: list[int], resizable: dict[str, tuple[float, float]],
+                 flexes: dict[str, tuple[int, int, list[int]]] | None = None):
         """background_geoms: the floor, then the backdrop's geoms in scene.BACKDROP order; resizable: the
         receivers receiver_size may scale, name -> (smallest, largest) scale at strength 1 (the env's
-        _receiver_size_range: their layout's room)."""
+        _receiver_size_range: their layout's room); flexes: each rope or cloth, name -> (flex id, id of the skin
+        that draws it or -1, its vertex bodies). A flex is a manipulated prop for colour, mass and friction; it
+        keeps its size and takes no texture (neither its flex surface nor its skin has texture coordinates)."""
         self.model = model
         self.prop_geoms = prop_geoms          # prop name -> its geom ids
         self.graspable = graspable            # the manipulated props: their size, mass and friction may change
@@ -77,6 +81,7 @@ class Perturber:
         self.textures = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"perturb_mat{i}")
                          for i in range(PERTURB_TEXTURES)]
         self.size_scale = {}                  # prop name -> the scale a size factor gave it (absent: 1)
+        self.flexes = flexes or {}
 
     def apply(self, factors: dict, seed: int) -> None:
         m = self.model
@@ -109,6 +114,10 @@ class Perturber:
 
     def _manipulated_color(self, s, rng):
         self._per_prop(self.graspable, self._recolor, s, rng)
+        for flex, skin, _ in self.flexes.values():   # drawn after the rigid props', so theirs stay as they were
+            rgb = rng.uniform(0, 1, 3)
+            drawn = self.model.skin_rgba[skin] if skin >= 0 else self.model.flex_rgba[flex]
+            drawn[:3] = (1 - s) * drawn[:3] + s * rgb
 
     def _receiver_color(self, s, rng):
         self._per_prop(self.receivers, self._recolor, s, rng)
@@ -199,9 +208,15 @@ class Perturber:
             body = self.model.geom_bodyid[self.prop_geoms[name][0]]
             self.model.body_mass[body] *= scale
             self.model.body_inertia[body] *= scale
+        for _, _, bodies in self.flexes.values():   # every vertex by one scale
+            scale = np.exp(s * rng.uniform(-np.log(MASS_RANGE), np.log(MASS_RANGE)))
+            self.model.body_mass[bodies] *= scale
+            self.model.body_inertia[bodies] *= scale
 
     def _friction(self, s, rng):
         low, high = FRICTION_RANGE
         for name in self.graspable:
             scale = 1.0 - s * (1.0 - rng.uniform(low, high))
             self.model.geom_friction[self.prop_geoms[name], 0] *= scale
+        for flex, _, _ in self.flexes.values():
+            self.model.flex_friction[flex, 0] *= 1.0 - s * (1.0 - rng.uniform(low, high))
