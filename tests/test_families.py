@@ -363,6 +363,7 @@ def test_the_tray_rises_only_in_both_grippers_and_a_handover_ends_in_the_other_o
     env = make_env("dual_arm/hand_over_green_bar_and_put_it_on_plate", EnvConfig(image_size=32))
     env.render_observations = False
     ts, expert = env.reset(seed=0), make_expert(env)
+    assert expert.views[1].receives("green bar") and not expert.views[0].receives("green bar")
     holders = []
     while not ts.last():
         ts = env.step(expert.act())
@@ -371,6 +372,7 @@ def test_the_tray_rises_only_in_both_grippers_and_a_handover_ends_in_the_other_o
     first = holders.index((False, True))                   # the right gripper holds it alone ...
     assert (True, True) in holders[:first] and (True, False) in holders[:first]   # ... after both, after the left
     assert not env.touching_both_pads("green bar") and env.inside_container(env.object_pos("green bar"), "plate")
+    assert not expert.views[1].receives("green bar")       # handed over: dropped now, it would be picked up
 
 
 def test_a_dual_arm_demo_is_ten_dimensional_and_its_annotations_follow_both_grippers(tmp_path):

@@ -160,7 +160,7 @@ class RunSpec:
         at evaluation only, so such a spec trains (and shares the folder of) its plain twin, and evaluating a
         model under perturbation or at subtask starts costs no second training run (notebook 03 scores the
         models notebook 01 trained). Not under the continual protocol, whose evaluations choose the checkpoint
-        each task carries forward: there a perturbed run trains a model of its own."""
+        each task carries forward: there every run trains a model of its own."""
         if self.protocol == "continual":
             return self
         extra = {k: v for k, v in self.extra.items() if k not in EVALUATION_EXTRA}

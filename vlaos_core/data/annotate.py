@@ -179,7 +179,7 @@ def reasoning(task, k: int, target_name: str, grasped, move: str, rng: np.random
 
     sub = task.plan[k]
     part = "drawer handle" if sub.primitive in ("open_drawer", "close_drawer") else target_name
-    # put_in_drawer names no target prop, nor does a rope or a cloth moved into a shape
+    # put_in_drawer names no target prop, nor does a rope or a cloth moved into a shape, nor a handover
     destination = sub.target or DESTINATIONS.get(sub.primitive, "drawer")
     fields = {"obj": target_name, "target": destination, "desc": sub.description.rstrip("."), "part": part}
     if sub.primitive in CONTACT_PRIMITIVES:

@@ -76,9 +76,9 @@ FLEX_GRASP_VERTEX = {"straighten_rope": 0, "bend_rope": scene.ROPE_VERTICES // 2
 STRAIGHT_FRACTION = 0.85     # straightened: two of its vertices at least this fraction of its length apart
 U_DEPTH, U_WIDTH = 0.25, 0.6  # a U: the middle this fraction of the length off the ends' line, the ends this close
 FOLD_TOLERANCE = 0.025       # folded: the held corner within 2.5 cm of the opposite one
-TRAY_LIFT, TRAY_TILT = 0.05, np.deg2rad(10)   # lifted: the tray 5 cm up, tilted less than 10 degrees, both holding it
+TRAY_LIFT, TRAY_TILT = 0.05, np.deg2rad(10)   # lifted: 5 cm up, tilted under 10 degrees, held by both grippers
 FLEX_YAW_RANGE = 0.35        # a rope or cloth starts at a uniform yaw in +-this (rad)
-FLEX_DRAWN_AS = (mujoco.mjtObj.mjOBJ_FLEX, mujoco.mjtObj.mjOBJ_SKIN)   # segmentation types of a cloth's, a rope's pixels
+FLEX_DRAWN_AS = (mujoco.mjtObj.mjOBJ_FLEX, mujoco.mjtObj.mjOBJ_SKIN)   # segmentation types: a cloth's, a rope's
 FLEX_BOUND = 1.0             # a vertex farther than this from the table's centre (m), or not finite: unstable
 
 
@@ -153,6 +153,13 @@ class TabletopEnv(dm_env.Environment):
             raise KeyError(f"scene has no {kind} named {name!r}")
         return i
 
+    def _lookup(self, size: int, ids: dict) -> np.ndarray:
+        """[size + 1] prop index of each MuJoCo id in `ids` (prop name -> id), -1 for the rest and the last slot."""
+        table = np.full(size + 1, -1, np.int32)
+        for name, i in ids.items():
+            table[i] = self.object_ids[name]
+        return table
+
     def _cache_ids(self):
         m = self.model
         self.object_names = [name for name, _, _ in self._prop_specs]
@@ -161,18 +168,10 @@ class TabletopEnv(dm_env.Environment):
         self._graspable = [n for n in self.object_names if self._kind[n] in scene.GRASPABLE_KINDS]
         self._flex = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, n.replace(" ", "_")) for n in self.object_names
                       if self._kind[n] in scene.DEFORMABLE_KINDS}
-        flex_to_prop = np.full(m.nflex + 1, -1, np.int32)
-        for n, f in self._flex.items():
-            flex_to_prop[f] = self.object_ids[n]
-        self._flex_to_prop = flex_to_prop
+        self._flex_to_prop = self._lookup(m.nflex, self._flex)
         # a rope is drawn by a skin (scene._add_ball_chain_skin), a cloth by its flex (-1: no skin)
-        self._flex_skin = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, f"{n.replace(' ', '_')}:skin")
-                           for n in self._flex}
-        skin_to_prop = np.full(m.nskin + 1, -1, np.int32)
-        for n, skin in self._flex_skin.items():
-            if skin >= 0:
-                skin_to_prop[skin] = self.object_ids[n]
-        self._skin_to_prop = skin_to_prop
+        self._flex_skin = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SKIN, scene.flex_skin(n)) for n in self._flex}
+        self._skin_to_prop = self._lookup(m.nskin, {n: k for n, k in self._flex_skin.items() if k >= 0})
         # each flex's vertices in MuJoCo's flex arrays, and the [n_vertices, 3] qpos addresses of their x, y, z
         # slides (at 0 a vertex sits at its rest pose)
         self._flex_verts = {n: slice(m.flex_vertadr[f], m.flex_vertadr[f] + m.flex_vertnum[f])
@@ -444,7 +443,8 @@ class TabletopEnv(dm_env.Environment):
             r.disable_segmentation_rendering()
 
     def geom_ids(self, camera: str = "agentview", seg=None) -> np.ndarray:
-        """[H, W] int: the MuJoCo geom each pixel shows, -1 for the background (and for a flex)."""
+        """[H, W] int: the MuJoCo geom each pixel shows, -1 for the background (and for a flex, drawn by itself
+        or by a skin)."""
         seg = self._segment(camera) if seg is None else seg
         return np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
 
@@ -460,8 +460,8 @@ class TabletopEnv(dm_env.Environment):
 
     def surface_points(self, cameras=CAMERAS) -> dict:
         """Every pixel of `cameras` that shows a prop or the gripper inside the workspace, back-projected into
-        the world: {"xyz" [M, 3] metres, "rgb" [M, 3] in [0, 1], "geom" [M] geom ids}. The table, the floor
-        and the background are dropped by segmentation (pointcloud.py)."""
+        the world: {"xyz" [M, 3] metres, "rgb" [M, 3] in [0, 1], "geom" [M] geom ids, -1 on a rope or a cloth}.
+        The table, the floor and the background are dropped by segmentation (pointcloud.py)."""
         parts = []
         for camera in cameras:
             cid = self._cam[camera]

@@ -29,7 +29,7 @@ HANG_Z = 0.22                   # lifted by one end this high, the 24 cm rope ha
 SETTLE_STEPS = 3                # control steps for a hanging rope to stop swinging
 LAY_STEPS = 20                  # control steps to lay a hanging rope down
 TRAY_LIFT_Z = 0.11              # both grippers lift a tray's handles to this TCP height
-HANDOVER_XY, HANDOVER_Z = np.array([0.0, 0.02]), 0.12   # where a bar's centre is held out to the other gripper
+HANDOVER_XY, HANDOVER_Z = np.array([0.0, 0.02]), 0.12   # a bar held out: its centre over this, the TCP this high
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -147,6 +147,8 @@ class ScriptedExpert:
         """Of the two grasp yaws that fit a cube's faces (any yaw fits a can), the one whose open fingers
         (along the gripper's local y) point most away from nearby props."""
         env = self.env
+        if env.kind(name) == "bar":   # only across it: along its length it is wider than the open fingers
+            return wrap_half_pi(env.object_yaw(name))
         base = env.object_yaw(name) if env.kind(name) in scene.SQUARE_KINDS else 0.0
         here = env.object_pos(name)[:2]
 
@@ -453,8 +455,8 @@ class ScriptedExpert:
         return self.env.object_pos(name) + (1 if arm else -1) * scene.BAR_GRIP * along + np.array([0, 0, 0.008])
 
     def _hand_over(self, name):
-        """Pick the bar by this arm's end, hold its centre out at HANDOVER_XY, HANDOVER_Z, wait until the other
-        arm holds its own end, let go, rise."""
+        """Pick the bar by this arm's end, hold it out (its centre over HANDOVER_XY, the TCP at HANDOVER_Z), wait
+        until the other arm holds its own end, let go, rise."""
         env, arm = self.env, self.env.arm
         yaw = wrap_half_pi(env.object_yaw(name))   # the pads close across the bar
         at = lambda: np.array([*self._bar_grip(name, arm), yaw])
@@ -572,8 +574,15 @@ class ArmView:
         self._done = 0
 
     def receives(self, name: str) -> bool:
-        """Whether another arm hands `name` over to this one."""
-        return any(s.primitive == "hand_over" and s.obj == name and s.arm != self.arm for s in self._env.task.plan)
+        """Whether another arm is still to hand `name` over to this one (once it has, a dropped bar is picked up
+        from where it fell)."""
+        plan, done = self._env.task.plan, self._env.subtasks_completed()
+        return any(s.primitive == "hand_over" and s.obj == name and s.arm != self.arm and k >= done
+                   for k, s in enumerate(plan))
+
+    def ee_pose(self, arm: int | None = None) -> np.ndarray:
+        """The TCP pose of this arm (`arm`: another arm's)."""
+        return self._env.ee_pose(self.arm if arm is None else arm)
 
     @property
     def controller_target(self) -> np.ndarray:

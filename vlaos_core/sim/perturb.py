@@ -20,9 +20,10 @@ from .scene import (
 
 # COLOSSEUM's 14 factors (its docs/source/overview.rst), by the kit's names, plus `lighting` (intensity and
 # direction, beside COLOSSEUM's light colour), the kit's own. "Manipulated" props are the ones a gripper can
-# move (cubes, cans, and the distractors), "receivers" the fixed ones (containers, stands, zones, the cabinet);
-# receiver_size leaves the cabinet alone (its drawer's travel is fixed). receiver_size comes last so that the
-# factors before it keep their random streams (one per factor index, see Perturber.apply).
+# move (cubes, cans, pegs, lids, trays, bars, ropes, cloths and the distractors), "receivers" the fixed ones
+# (containers, stands, zones, the cabinet, the hinged objects); receiver_size leaves the cabinet alone (its
+# drawer's travel is fixed). receiver_size comes last so that the factors before it keep their random streams
+# (one per factor index, see Perturber.apply).
 PERTURBATIONS = ("manipulated_color", "manipulated_texture", "manipulated_size", "receiver_color",
                  "receiver_texture", "light_color", "lighting", "table_color", "table_texture", "background_texture",
                  "distractors", "camera_pose", "mass", "friction", "receiver_size")
@@ -64,7 +65,7 @@ def num_distractors(factors: dict) -> int:
 class Perturber:
     def __init__(self, model: mujoco.MjModel, prop_geoms: dict[str, list[int]], graspable: list[str],
                  table_geoms: list[int], background_geoms: list[int], resizable: dict[str, tuple[float, float]],
-                 flexes: dict[str, tuple[int, int, list[int]]] | None = None):
+                 flexes: dict[str, tuple[int, int, list[int]]]):
         """background_geoms: the floor, then the backdrop's geoms in scene.BACKDROP order; resizable: the
         receivers receiver_size may scale, name -> (smallest, largest) scale at strength 1 (the env's
         _receiver_size_range: their layout's room); flexes: each rope or cloth, name -> (flex id, id of the skin
@@ -81,7 +82,7 @@ class Perturber:
         self.textures = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"perturb_mat{i}")
                          for i in range(PERTURB_TEXTURES)]
         self.size_scale = {}                  # prop name -> the scale a size factor gave it (absent: 1)
-        self.flexes = flexes or {}
+        self.flexes = flexes
 
     def apply(self, factors: dict, seed: int) -> None:
         m = self.model

@@ -46,6 +46,7 @@ TAB_HALF = (0.01, 0.009, 0.004)             # the lift tab, in front of the lid'
 # A toilet (DexArt's): a round bowl and a cistern behind it; its lid is a laptop's, hinged at the bowl's back
 # edge, and stops against the cistern just past upright.
 TOILET_RADIUS, TOILET_TOP, TOILET_LID_HALF, CISTERN_HALF = 0.055, 0.045, (0.05, 0.055), (0.055, 0.016, 0.05)
+CISTERN_Y = TOILET_LID_HALF[1] + 0.01 + CISTERN_HALF[1]   # its centre, 1 cm behind the lid's hinge
 # A bucket (a closed drum here) with a bail: pivots on its sides at the rim, lying forwards (-y) at angle 0,
 # lifted upright by the grip bar across its front, 10 cm out: the open pads (4.5 cm either side) clear the drum.
 BUCKET_RADIUS, BUCKET_HEIGHT, BAIL_REACH, BAIL_RADIUS = 0.045, 0.06, 0.1, 0.005
@@ -124,7 +125,7 @@ def prop_geometry(kind: str) -> PropGeometry:
         "valve": PropGeometry("valve", 0.0, VALVE_BAR_HALF[0] + 0.01),
         "laptop": PropGeometry("laptop", 0.0, np.hypot(LAPTOP_HALF[0], LAPTOP_HALF[1] + 2 * TAB_HALF[1])),
         "bucket": PropGeometry("bucket", 0.0, BAIL_REACH + 0.01),
-        "toilet": PropGeometry("toilet", 0.0, np.hypot(CISTERN_HALF[0], TOILET_LID_HALF[1] + 0.01 + 2 * CISTERN_HALF[1])),
+        "toilet": PropGeometry("toilet", 0.0, np.hypot(CISTERN_HALF[0], CISTERN_Y + CISTERN_HALF[1])),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
         "rope": PropGeometry("rope", ROPE_RADIUS, ROPE_LENGTH / 2),
         "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING / np.sqrt(2)),   # half diagonal
@@ -151,6 +152,11 @@ def physics_timestep(kinds) -> float:
 
 def flex_vertex_body(name: str, i: int) -> str:
     return f"{name.replace(' ', '_')}:v{i}"    # the flex lists its bodies space-separated
+
+
+def flex_skin(name: str) -> str:
+    """The skin that draws a rope (scene._add_ball_chain_skin)."""
+    return f"{name.replace(' ', '_')}:skin"
 
 
 def _rgba(color: str, alpha: float = 1.0) -> tuple:
@@ -258,7 +264,6 @@ def _add_flex(root, name, kind, color):
                  rgba=_rgba(color), group=HIDDEN_GROUP)
     if rope:
         _add_ball_chain_skin(root, name, bodies, vertices, radius, color)
-    if rope:
         elements = [k for i in range(ROPE_VERTICES - 1) for k in (i, i + 1)]
     else:
         n = CLOTH_GRID
@@ -293,7 +298,7 @@ def _add_ball_chain_skin(root, name, bodies, centres, radius, color):
     n = len(ball)
     vertices = np.concatenate([centre + radius * ball for centre in centres])
     faces = np.concatenate([ball_faces + n * i for i in range(len(centres))])
-    skin = root.deformable.add("skin", name=f"{name.replace(' ', '_')}:skin", vertex=vertices.ravel().tolist(),
+    skin = root.deformable.add("skin", name=flex_skin(name), vertex=vertices.ravel().tolist(),
                                face=faces.ravel().tolist(), rgba=_rgba(color))
     for i, (body, centre) in enumerate(zip(bodies, centres)):
         skin.add("bone", body=body, bindpos=list(centre), bindquat=[1, 0, 0, 0], vertid=list(range(n * i, n * i + n)),
@@ -452,8 +457,8 @@ def _add_hinged_lid(body, name: str, lid: str, half, top: float, max_angle: floa
 
 
 def _add_articulated(body, name: str, kind: str, rgba):
-    """A fixed base and one part on a hinge (about z; a laptop's lid about x); the part's site marks where the
-    gripper acts."""
+    """A fixed base and one part on a hinge (about z; a laptop's or a toilet's lid and a bucket's bail about x);
+    the part's site marks where the gripper acts."""
     dark = [0.2, 0.2, 0.22, 1]
     if kind == "faucet":   # a spout column; the lever points along +x when off and turns counter-clockwise
         body.add("geom", name=f"{name}:column", type="cylinder", size=[0.018, LEVER_Z / 2], pos=[0, 0, LEVER_Z / 2],
@@ -485,7 +490,7 @@ def _add_articulated(body, name: str, kind: str, rgba):
         body.add("geom", name=f"{name}:bowl", type="cylinder", size=[TOILET_RADIUS, TOILET_TOP / 2],
                  pos=[0, 0, TOILET_TOP / 2], rgba=rgba)
         body.add("geom", name=f"{name}:cistern", type="box", size=list(CISTERN_HALF),
-                 pos=[0, TOILET_LID_HALF[1] + 0.01 + CISTERN_HALF[1], CISTERN_HALF[2]], rgba=rgba)
+                 pos=[0, CISTERN_Y, CISTERN_HALF[2]], rgba=rgba)
         _add_hinged_lid(body, name, "seat", TOILET_LID_HALF, TOILET_TOP, 1.75, rgba, dark)
         return
     if kind == "bucket":

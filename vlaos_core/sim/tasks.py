@@ -425,8 +425,10 @@ ARM_NAMES = ("left", "right")
 
 
 def _dual_arm_suite() -> list[Task]:
-    """Each gripper works on its own side of the table at the same time, or both on one thing (lift the tray,
-    each by its handle: one subtask per arm, both done when it is up); the language names which does what."""
+    """Each gripper works on its own side of the table at the same time, or both on one thing: lift the tray,
+    each by its handle (one subtask per arm, both done at the step it is up, so the plan's index never rests on
+    the second), or hand the bar from the left to the right, which puts it on the plate. The language names
+    which gripper does what."""
     def by(arm, sub):
         return replace(sub, description=f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm=arm)
     left_bowl, right_bowl = fixed("bowl", (-0.16, 0.12), "white", name="left bowl"), \
