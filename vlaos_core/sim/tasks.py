@@ -456,7 +456,7 @@ def _dual_arm_suite() -> list[Task]:
                                      fixed("plate", (0.16, 0.12), "gray"), cube("red", (0.0, 0.18))],
                   instruction="hand the green bar from the left gripper to the right one and put it on the plate",
                   arms=2, cube_yaw_range=0.2, slug="hand_over_green_bar_and_put_it_on_plate")]
-    return parallel + together
+    return together + parallel   # the coordinated ones first: a profile's first tasks per suite include them
 
 
 _SUITE_BUILDERS = {"spatial": _spatial_suite, "object": _object_suite, "goal": _goal_suite,
