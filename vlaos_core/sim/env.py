@@ -78,7 +78,11 @@ U_DEPTH, U_WIDTH = 0.25, 0.6  # a U: the middle this fraction of the length off 
 FOLD_TOLERANCE = 0.025       # folded: the held corner within 2.5 cm of the opposite one
 TRAY_LIFT, TRAY_TILT = 0.05, np.deg2rad(10)   # lifted: 5 cm up, tilted under 10 degrees, held by both grippers
 FLEX_YAW_RANGE = 0.35        # a rope or cloth starts at a uniform yaw in +-this (rad)
-FLEX_DRAWN_AS = (mujoco.mjtObj.mjOBJ_FLEX, mujoco.mjtObj.mjOBJ_SKIN)   # segmentation types: a cloth's, a rope's
+# Segmentation's object types as plain ints: compared with MuJoCo's enum objects, a numpy array is compared
+# element by element in Python (about 9 ms a 64 px frame, most of a point cloud's cost).
+SEG_GEOM, SEG_FLEX, SEG_SKIN = (int(t) for t in (mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_FLEX,
+                                                 mujoco.mjtObj.mjOBJ_SKIN))
+FLEX_DRAWN_AS = (SEG_FLEX, SEG_SKIN)   # a cloth's pixels, a rope's
 FLEX_BOUND = 1.0             # a vertex farther than this from the table's centre (m), or not finite: unstable
 
 
@@ -446,15 +450,15 @@ class TabletopEnv(dm_env.Environment):
         """[H, W] int: the MuJoCo geom each pixel shows, -1 for the background (and for a flex, drawn by itself
         or by a skin)."""
         seg = self._segment(camera) if seg is None else seg
-        return np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
+        return np.where(seg[..., 1] == SEG_GEOM, seg[..., 0], -1)
 
     def segmentation(self, camera: str = "agentview", seg=None) -> np.ndarray:
         """[H, W] int: the prop each pixel shows (its index in object_names), -1 for anything else."""
         seg = self._segment(camera) if seg is None else seg
         props = self._geom_to_prop[self.geom_ids(camera, seg)]     # -1 indexes the "no prop" slot
-        flex = seg[..., 1] == mujoco.mjtObj.mjOBJ_FLEX     # a cloth is drawn by its flex, not by geoms
+        flex = seg[..., 1] == SEG_FLEX     # a cloth is drawn by its flex, not by geoms
         props[flex] = self._flex_to_prop[seg[..., 0][flex]]
-        skin = seg[..., 1] == mujoco.mjtObj.mjOBJ_SKIN     # a rope by its skin
+        skin = seg[..., 1] == SEG_SKIN     # a rope by its skin
         props[skin] = self._skin_to_prop[seg[..., 0][skin]]
         return props
 

@@ -40,9 +40,19 @@ def farthest_point_sample(points: np.ndarray, n: int, seed: int = 0) -> np.ndarr
                               "(lower the point count or raise the image size)")
     chosen = np.empty(n, dtype=np.int64)
     chosen[0] = np.random.default_rng(seed).integers(m)
-    distance = np.full(m, np.inf)
+    # One contiguous array per axis, updated in place: a sum over the short axis of [M, 3] and its temporaries
+    # cost several times more, for the same squared distances (the same points are chosen).
+    x, y, z = (np.ascontiguousarray(points[:, k]) for k in range(3))
+    distance, squared, term = np.full(m, np.inf), np.empty_like(x), np.empty_like(x)
     for i in range(1, n):
-        distance = np.minimum(distance, np.sum((points - points[chosen[i - 1]]) ** 2, axis=1))
+        c = chosen[i - 1]
+        np.subtract(x, x[c], out=squared)
+        squared *= squared
+        for axis in (y, z):
+            np.subtract(axis, axis[c], out=term)
+            term *= term
+            squared += term
+        np.minimum(distance, squared, out=distance)
         chosen[i] = int(np.argmax(distance))
     return chosen
 
