@@ -13,7 +13,7 @@
 
 On a 3D suite (`3d`) every VLA (not DP, which is RGB only) also reads a point cloud of `point_cloud` points
 per observation, as the paper's models do on COLOSSEUM: smoke 32, quick 128, full 512 (a 512-point cloud of
-both 64 px cameras costs about 26 CPU-ms, farthest-point sampling two thirds of it; 128 points about 13).
+both 64 px cameras costs about 12 CPU-ms, 128 points about 9; measured 2026-12-18).
 
 `run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment/runner.py`'s
 docstring lists the keys it reads (image_tokenizer_steps, model, train, data, policy, demo_noise).
