@@ -90,8 +90,7 @@ class ScriptedExpert:
             return pose, grip, guard
 
     def _ee_pose(self):
-        obs = self.env.data.qpos[self.env._ee_qpos]
-        return np.asarray(obs, np.float64)
+        return self.env.ee_pose()   # an ArmView's: its own arm's
 
     def _move_towards(self, target, pose):
         scale = self.env.action_scale
@@ -171,7 +170,6 @@ class ScriptedExpert:
         offset = GRASP_ABOVE.get(env.kind(name), 0.0) if grasp_above is None else grasp_above
         self._carry_yaw = yaw
         grasp_z = lambda: max(env.object_pos(name)[2] + offset, 0.02)
-        above = lambda: np.array([*env.object_pos(name)[:2], Z_TRAVEL, yaw])
         at = lambda: np.array([*env.object_pos(name)[:2], grasp_z(), yaw])
         held = lambda: env.touching_both_pads(name)
         self._lift_from = None
@@ -180,8 +178,13 @@ class ScriptedExpert:
             if self._lift_from is None:
                 self._lift_from = at()
             return np.array([*self._lift_from[:2], Z_TRAVEL, yaw])
-        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
-                (lift, 1.0, 0.02, 0, held)]
+        return self._close_on(at) + [(lift, 1.0, 0.02, 0, held)]
+
+    def _close_on(self, at, above=None):
+        """Waypoints onto the pose fn `at`: above it at Z_TRAVEL (or at the pose fn `above`) and down to it with
+        the gripper open, then closed there."""
+        above = above or (lambda: np.array([*at()[:2], Z_TRAVEL, at()[3]]))
+        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None)]
 
     def _place(self, sub):
         env = self.env
@@ -300,9 +303,7 @@ class ScriptedExpert:
         at = lambda: np.array([*handle(), yaw()])
         held = lambda: env.touching_both_pads(name)
         pull = lambda: np.array([*env.turned(name, handle()[:2], min(0.3, target - angle())), handle()[2], yaw(0.3)])
-        return [(lambda: np.array([*handle()[:2], Z_TRAVEL, yaw()]), -1.0, 0.01, 0, None),
-                (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None), (pull, 1.0, 0.01, 0, held)] + \
-            self._let_go()
+        return self._close_on(at) + [(pull, 1.0, 0.01, 0, held)] + self._let_go()
 
     def _turn_valve(self, name):
         """Grasp the bar across its width (its long side is 45 degrees off x at angle 0) and turn it to 1.45 rad."""
@@ -317,9 +318,7 @@ class ScriptedExpert:
             if not offset:
                 offset.append(self._ee_pose()[3] - env.joint_angle(name))
             return np.array([*env.part_pos(name)[:2], self._ee_pose()[2], offset[0] + target])
-        return [(lambda: np.array([*grasp()[:2], Z_TRAVEL, bar_yaw()]), -1.0, 0.01, 0, None),
-                (grasp, -1.0, 0.004, 0, None), (grasp, 1.0, 0.01, CLOSE_STEPS, None), (turn, 1.0, 0.01, 3, held)] + \
-            self._let_go()
+        return self._close_on(grasp) + [(turn, 1.0, 0.01, 3, held)] + self._let_go()
 
     # ------------------------------------------------------------------ a rope or a cloth (env.flex_vertices)
     def _flex(self, sub):
@@ -423,8 +422,7 @@ class ScriptedExpert:
             radius, angle = np.hypot(rel[1], rel[2]), np.arctan2(rel[2], -rel[1])
             ahead = angle + min(0.3, target - env.joint_angle(name))
             return np.array([site()[0], hinge[1] - radius * np.cos(ahead), hinge[2] + radius * np.sin(ahead), yaw])
-        return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
-                (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.01, 0, held)] + self._let_go()
+        return self._close_on(at) + [(lift, 1.0, 0.01, 0, held)] + self._let_go()
 
     def _lift_tray(self, name):
         """Pinch this arm's handle of the tray across its thickness, wait until the other arm holds its own, then
@@ -443,8 +441,7 @@ class ScriptedExpert:
                 return grasped[0]
             lower = min(self._ee_pose()[2], env.ee_pose(other)[2])
             return np.array([*grasped[0][:2], min(lower + 0.01, TRAY_LIFT_Z), yaw])
-        return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
-                (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.01, 0, held)]
+        return self._close_on(at) + [(lift, 1.0, 0.01, 0, held)]
 
     # ------------------------------------------------------------------ a bar handed from one gripper to the other
     def _bar_grip(self, name, arm) -> np.ndarray:
@@ -464,9 +461,8 @@ class ScriptedExpert:
         lift = lambda: np.array([*self._ee_pose()[:2], HANDOVER_Z, yaw])
         present = lambda: np.array([*(HANDOVER_XY + self._ee_pose()[:2] - env.object_pos(name)[:2]), HANDOVER_Z, yaw])
         taken = lambda: env.controller_target if env.touching_both_pads(name, 1 - arm) else None
-        return [(lambda: np.array([*at()[:2], Z_TRAVEL, yaw]), -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None),
-                (at, 1.0, 0.01, CLOSE_STEPS, None), (lift, 1.0, 0.02, 0, held), (present, 1.0, 0.006, 1, held),
-                (taken, 1.0, 0.01, 0, held)] + self._let_go(yaw)
+        return self._close_on(at) + [(lift, 1.0, 0.02, 0, held), (present, 1.0, 0.006, 1, held),
+                                     (taken, 1.0, 0.01, 0, held)] + self._let_go(yaw)
 
     def _take(self, name):
         """Wait until the other arm holds the bar out at the handover point, grasp it by this arm's end, wait
@@ -483,8 +479,7 @@ class ScriptedExpert:
         above = lambda: np.array([*self._bar_grip(name, arm)[:2], Z_TRAVEL, yaw]) if presented() else None
         at = lambda: np.array([*self._bar_grip(name, arm), yaw])
         released = lambda: None if env.touching_both_pads(name, other) else env.controller_target
-        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
-                (released, 1.0, 0.01, 0, held)]
+        return self._close_on(at, above) + [(released, 1.0, 0.01, 0, held)]
 
     def _push(self, name, zone):
         env = self.env
@@ -530,13 +525,11 @@ class ScriptedExpert:
         env = self.env
         yaw = DRAWER_YAW                # pads close along x on the vertical handle bar
         handle = env.handle_pos
-        above = lambda: np.array([*handle()[:2], Z_TRAVEL, yaw])
         at = lambda: np.array([*handle(), yaw])
         held = lambda: env.touching_both_pads("cabinet")
         closed_y = env.handle_pos()[1] + env.drawer_open() * scene.DRAWER_TRAVEL
         pulled = lambda: np.array([handle()[0], closed_y - scene.DRAWER_TRAVEL + 0.004, handle()[2], yaw])
-        return [(above, -1.0, 0.01, 0, None), (at, -1.0, 0.004, 0, None), (at, 1.0, 0.01, CLOSE_STEPS, None),
-                (pulled, 1.0, 0.01, 0, held)] + self._let_go(yaw)
+        return self._close_on(at) + [(pulled, 1.0, 0.01, 0, held)] + self._let_go(yaw)
 
     def _close_drawer(self):
         env = self.env
@@ -591,10 +584,6 @@ class ArmView:
     @property
     def gripper_command(self) -> float:
         return self._env.arm_gripper(self.arm)
-
-    @property
-    def _ee_qpos(self) -> np.ndarray:
-        return self._env._arm_ee_qpos[self.arm]
 
     def touching_both_pads(self, name: str, arm: int | None = None) -> bool:
         """Between this arm's pads (`arm`: another arm's)."""
