@@ -204,20 +204,17 @@ class Perturber:
         self.model.cam_quat[self.agentview] = quat
 
     def _mass(self, s, rng):
-        for name in self.graspable:
+        bodies = [self.model.geom_bodyid[self.prop_geoms[name][0]] for name in self.graspable]
+        bodies += [vertices for _, _, vertices in self.flexes.values()]   # a flex's every vertex by one scale
+        for body in bodies:
             scale = np.exp(s * rng.uniform(-np.log(MASS_RANGE), np.log(MASS_RANGE)))
-            body = self.model.geom_bodyid[self.prop_geoms[name][0]]
             self.model.body_mass[body] *= scale
             self.model.body_inertia[body] *= scale
-        for _, _, bodies in self.flexes.values():   # every vertex by one scale
-            scale = np.exp(s * rng.uniform(-np.log(MASS_RANGE), np.log(MASS_RANGE)))
-            self.model.body_mass[bodies] *= scale
-            self.model.body_inertia[bodies] *= scale
 
     def _friction(self, s, rng):
         low, high = FRICTION_RANGE
-        for name in self.graspable:
-            scale = 1.0 - s * (1.0 - rng.uniform(low, high))
-            self.model.geom_friction[self.prop_geoms[name], 0] *= scale
-        for flex, _, _ in self.flexes.values():
-            self.model.flex_friction[flex, 0] *= 1.0 - s * (1.0 - rng.uniform(low, high))
+        m = self.model
+        sliding = [(m.geom_friction, (self.prop_geoms[name], 0)) for name in self.graspable]
+        sliding += [(m.flex_friction, (flex, 0)) for flex, _, _ in self.flexes.values()]
+        for friction, index in sliding:
+            friction[index] *= 1.0 - s * (1.0 - rng.uniform(low, high))
