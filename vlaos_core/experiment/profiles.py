@@ -31,8 +31,9 @@ stays off.
 Calibration of quick (2-core CPU, 2026-12-15). A run of the recipe costs about 0.6 CPU-s a step of batch 64;
 Table 1 is 4 suites x 2 paradigms x 3 seeds = 24 runs, so 200 steps a run (2 CPU-minutes) keep notebook 00
 near an hour on one core. That buys success rates off the floor on the easier suites, well short of the
-curves' 30% at 4.4 CPU-minutes. Table 2 (13 variants x 3 seeds, the language head about 3x A's step cost)
-does not fit an hour at this budget: notebook 01 at quick needs parallel runs or fewer variants per seed.
+curves' 30% at 4.4 CPU-minutes. Table 2 (13 variants x 3 seeds; a language head then cost about 3x A's step,
+2x since the heads' attention has no dropout) does not fit an hour at this budget: notebook 01 at quick needs
+parallel runs or fewer variants per seed.
 Before this recipe quick ran 100 steps of batch 16 and every success rate was 0.
 
 Power: seeds against episodes. The seed is the unit of replication (stats.py), so the number of seeds sets

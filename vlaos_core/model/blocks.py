@@ -52,7 +52,7 @@ class SwiGLU(nn.Module):
         return self.down(F.silu(self.gate(x)) * self.up(x))
 
 
-def attention(q, k, v, allowed: torch.Tensor | None = None, dropout: float = 0.0) -> torch.Tensor:
+def attention(q, k, v, allowed: torch.Tensor | None = None) -> torch.Tensor:
     """Scaled dot-product attention with grouped-query heads.
 
     q [B, Hq, Tq, D]; k, v [B, Hkv, Tk, D] with Hq a multiple of Hkv; allowed broadcastable to [B, Hq, Tq, Tk].
@@ -62,7 +62,7 @@ def attention(q, k, v, allowed: torch.Tensor | None = None, dropout: float = 0.0
         repeats = q.shape[1] // k.shape[1]
         k = k.repeat_interleave(repeats, dim=1)
         v = v.repeat_interleave(repeats, dim=1)
-    return F.scaled_dot_product_attention(q, k, v, attn_mask=allowed, dropout_p=dropout)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=allowed)
 
 
 def split_heads(x: torch.Tensor, n_heads: int) -> torch.Tensor:
@@ -88,12 +88,15 @@ class HeadBlock(nn.Module):
     VLM decoder layer with the same index (and, for explicit planning, from a planning head's layer); each
     context gets its own linear projection into the head's width, because their widths differ. Contexts
     never attend to the head's tokens: information flows from the backbone into the head only.
+
+    `dropout` acts on the residual branches, not on the attention weights (Qwen2's attention_dropout is 0 too):
+    under a mask, dropout on the weights forces PyTorch's unfused CPU attention, and over a 194-token language
+    plan that made a language-planning model's training step 2.2x slower (`bench model`).
     """
 
     def __init__(self, dim: int, n_heads: int, context_dims: list[int], mlp_ratio: int = 4, dropout: float = 0.0):
         super().__init__()
         self.n_heads = n_heads
-        self.dropout = dropout
         self.norm1 = nn.LayerNorm(dim)
         self.qkv = nn.Linear(dim, 3 * dim)
         self.ctx_k = nn.ModuleList(nn.Linear(c, dim) for c in context_dims)
@@ -129,8 +132,7 @@ class HeadBlock(nn.Module):
         if self_allowed.dim() == 2:
             self_allowed = self_allowed.expand(b, -1, -1)
         allowed = torch.cat([ctx_mask[:, None, :].expand(b, n, -1), self_allowed], dim=2)[:, None]
-        out = attention(q, torch.cat([ctx_k, k], dim=2), torch.cat([ctx_v, v], dim=2), allowed,
-                        self.dropout if self.training else 0.0)
+        out = attention(q, torch.cat([ctx_k, k], dim=2), torch.cat([ctx_v, v], dim=2), allowed)
         x = x + self.drop(self.proj(merge_heads(out)))
         x = x + self.drop(self.mlp(self.norm2(x)))
         return x, (k, v)
