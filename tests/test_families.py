@@ -4,7 +4,7 @@ is not on the high one, a cube beside the holder is not in it) with 3D models en
 and `articulated` (hinged parts scored by their angle), and `deformable` (a rope and a cloth, MuJoCo flexes,
 scored on their vertices; a flex that blows up ends its episode as a failure with its reason, the sweep goes
 on), and `dual_arm` (two grippers: each on its own subtasks, or both on one tray; a bar handed from one to
-the other). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
+the other; a chest's lid held open by one while the other puts a can in). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
 point clouds is refused by name for a 3D model."""
 import dataclasses
 
@@ -37,7 +37,7 @@ def _set_object(env, name, xyz):
 
 
 @pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 8), ("deformable", 4),
-                                           ("dual_arm", 6)])
+                                           ("dual_arm", 7)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
@@ -373,6 +373,27 @@ def test_the_tray_rises_only_in_both_grippers_and_a_handover_ends_in_the_other_o
     assert (True, True) in holders[:first] and (True, False) in holders[:first]   # ... after both, after the left
     assert not env.touching_both_pads("green bar") and env.inside_container(env.object_pos("green bar"), "plate")
     assert not expert.views[1].receives("green bar")       # handed over: dropped now, it would be picked up
+
+
+def test_a_chest_lid_falls_shut_unless_one_gripper_holds_it_while_the_other_puts_the_can_in():
+    env = make_env("dual_arm/hold_chest_open_and_put_white_can_in_it", EnvConfig(image_size=32))
+    env.render_observations = False
+    ts, expert = env.reset(seed=0), make_expert(env)
+    opened, lid_after_letting_go = False, []
+    while not ts.last():                                   # the left gripper lets go once the lid is open, rises
+        action = expert.act()
+        opened = opened or env.subtasks_completed() >= 1
+        if opened:
+            action[:5] = [-0.5, 0, 1, 0, -1]
+            lid_after_letting_go.append(env.joint_angle("chest"))
+        ts = env.step(action)
+    assert opened and not env.success() and lid_after_letting_go[-1] < 0.05   # shut again: no can goes in
+    assert not env.inside_container(env.object_pos("white can"), "chest")
+    ts, expert = env.reset(seed=0), make_expert(env)
+    while not ts.last():
+        ts = env.step(expert.act())
+    assert env.success() and env.joint_angle("chest") > 1.1 and env.touching_both_pads("chest", 0)   # still held
+    assert env.inside_container(env.object_pos("white can"), "chest") and not env.touching_both_pads("white can", 1)
 
 
 def test_a_dual_arm_demo_is_ten_dimensional_and_its_annotations_follow_both_grippers(tmp_path):

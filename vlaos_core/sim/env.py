@@ -69,7 +69,8 @@ class EnvConfig:
 # have let go.
 ARTICULATED_DONE = {"turn_faucet": ((0.9, np.inf), False), "open_door": ((1.1, np.inf), True),
                     "close_door": ((-np.inf, 0.1), False), "turn_valve": ((1.3, np.inf), True),
-                    "open_lid": ((1.2, np.inf), True), "lift_handle": ((1.3, np.inf), True)}
+                    "open_lid": ((1.2, np.inf), True), "lift_handle": ((1.3, np.inf), True),
+                    "hold_lid": ((1.1, np.inf), False)}
 # The deformable primitives: the vertex the gripper holds (an index into scene.flex_rest_vertices), and the
 # tolerances of their success predicates (see subtask_done).
 FLEX_GRASP_VERTEX = {"straighten_rope": 0, "bend_rope": scene.ROPE_VERTICES // 2, "fold_cloth": 0}
@@ -632,7 +633,10 @@ class TabletopEnv(dm_env.Environment):
         if kind == "box":      # a lid resting on the walls, within 6 mm of centred
             rest = scene.BOX_WALL_HEIGHT * k + (scene.LID_ORIGIN_Z if half_height is None else half_height)
             return np.all(np.abs(offset) < 0.006) and abs(pos[2] - rest) < 0.006
-        raise ValueError(f"{container!r} is a {kind}, not a container {scene.CONTAINER_KINDS}")
+        if kind == "chest":    # on its floor, clear of its walls
+            (hx, hy), wall = scene.CHEST_HALF, scene.CHEST_WALL
+            return np.all(np.abs(offset) < np.array([hx, hy]) - wall - 0.01) and pos[2] < scene.CHEST_TOP
+        raise ValueError(f"{container!r} is a {kind}, not a container {(*scene.CONTAINER_KINDS, 'chest')}")
 
     # ------------------------------------------------------------------ privileged state
     def object_pos(self, name: str) -> np.ndarray:

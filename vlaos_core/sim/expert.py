@@ -30,6 +30,7 @@ SETTLE_STEPS = 3                # control steps for a hanging rope to stop swing
 LAY_STEPS = 20                  # control steps to lay a hanging rope down
 TRAY_LIFT_Z = 0.11              # both grippers lift a tray's handles to this TCP height
 HANDOVER_XY, HANDOVER_Z = np.array([0.0, 0.02]), 0.12   # a bar held out: its centre over this, the TCP this high
+HOLD_LID_ANGLE, LID_OPEN_ENOUGH = 1.35, 1.2   # a chest's lid is held this far open; the other arm waits for this
 
 
 def wrap_half_pi(angle: float) -> float:
@@ -127,6 +128,9 @@ class ScriptedExpert:
             return [rise] + self._turn_valve(sub.obj)
         if sub.primitive == "open_lid":   # the lid's tab by its sides, 5 mm in front (the pads clear the base)
             return [rise] + self._lift_round_x(sub.obj, 1.4, DRAWER_YAW, np.array([0.0, -0.005, 0.0]))
+        if sub.primitive == "hold_lid":   # as open_lid, then held open until the task is done (DualArmExpert)
+            return [rise] + self._lift_round_x(sub.obj, HOLD_LID_ANGLE, DRAWER_YAW, np.array([0.0, -0.005, 0.0]),
+                                               hold=True)
         if sub.primitive == "lift_handle":   # the bail's grip bar across its length
             return [rise] + self._lift_round_x(sub.obj, 1.45, 0.0, np.zeros(3))
         if sub.primitive == "push":
@@ -189,8 +193,10 @@ class ScriptedExpert:
     def _place(self, sub):
         env = self.env
         name = sub.obj
-        # Into the drawer, turn the palm (5 cm long along local y) to lie along x, clear of the cabinet front.
-        yaw = DRAWER_YAW if sub.primitive == "put_in_drawer" else self._carry_yaw
+        # Into the drawer, turn the palm (5 cm long along local y) to lie along x, clear of the cabinet front (into
+        # a chest, clear of the other gripper holding its lid).
+        into_chest = bool(sub.target) and env.kind(sub.target) == "chest"
+        yaw = DRAWER_YAW if sub.primitive == "put_in_drawer" or into_chest else self._carry_yaw
         held = lambda: env.touching_both_pads(name)
         spot = lambda: self._place_spot(sub)
 
@@ -204,7 +210,9 @@ class ScriptedExpert:
         tight = kind in AIMED or (kind in scene.CONTAINER_KINDS and env.scale(sub.target) < 1.0) or \
             env.kind(name) == "bar"   # (a bar is held off its centre)
         aim = (lambda: spot()[:2] - (env.object_pos(name)[:2] - self._ee_pose()[:2])) if tight else lambda: spot()[:2]
-        carry = lambda: np.array([*aim(), Z_TRAVEL, yaw])
+        # Into a chest, wait (None) until the other arm holds its lid open: its lid sweeps the space above it.
+        shut = lambda: into_chest and env.joint_angle(sub.target) < LID_OPEN_ENOUGH
+        carry = lambda: None if shut() else np.array([*aim(), Z_TRAVEL, yaw])
         lower = lambda: np.array([*aim(), release_z(), yaw])
         return [(carry, 1.0, 0.015, 0, held), (lower, 1.0, 0.006, 1, held)] + self._let_go(yaw)
 
@@ -241,10 +249,13 @@ class ScriptedExpert:
             drawer_front = interior[1] - scene.DRAWER_INNER_HALF[1]
             return np.array([interior[0], (drawer_front + cabinet_front) / 2, interior[2]])
         centre = env.object_pos(sub.target)
+        if env.kind(sub.target) == "chest":   # 2 cm in front of its middle: its lid and the gripper holding it
+            centre = centre + np.array([0.0, -0.02, 0.0])   # stand over the back
         k = env.scale(sub.target)   # receiver_size's scale
         # A peg is let go with its end 5 mm inside the socket's rim (lower, the pads would hit the rim).
         floor = k * {"bowl": 0.008, "plate": scene.PLATE_TOP, "basket": 0.008, "holder": 0.008, **scene.STAND_TOPS,
-                     "socket": scene.SOCKET_HEIGHT - 0.013, "box": scene.BOX_WALL_HEIGHT}[env.kind(sub.target)]
+                     "socket": scene.SOCKET_HEIGHT - 0.013, "box": scene.BOX_WALL_HEIGHT,
+                     "chest": scene.CHEST_WALL}[env.kind(sub.target)]
         # In a basket or on a plate, pick the free spot farthest from objects already there. A shrunken
         # basket's walls come closer to the pads, which need 3.6 cm from the object's centre (they do not shrink).
         kind = env.kind(sub.target)
@@ -407,10 +418,11 @@ class ScriptedExpert:
         inward = v.mean(axis=0)[:2] - v[-1, :2]
         return np.array([*(v[-1, :2] + 0.01 * inward / np.linalg.norm(inward)), 0.02])
 
-    def _lift_round_x(self, name, target, yaw, offset):
+    def _lift_round_x(self, name, target, yaw, offset, hold=False):
         """A part hinged about x (a laptop's lid, a bucket's bail): pinch it at its site (`offset` from it, at
         `yaw`) and carry it up round the hinge in the y-z plane, 0.3 rad ahead of the part each step, to
-        `target` rad; let go; rise. The pinched tab or bar pivots between the pads as the part turns."""
+        `target` rad; let go and rise, or with `hold`, hold it there. The pinched tab or bar pivots between the
+        pads as the part turns."""
         env = self.env
         site = lambda: env.part_pos(name)
         held = lambda: env.touching_both_pads(name)
@@ -422,7 +434,8 @@ class ScriptedExpert:
             radius, angle = np.hypot(rel[1], rel[2]), np.arctan2(rel[2], -rel[1])
             ahead = angle + min(0.3, target - env.joint_angle(name))
             return np.array([site()[0], hinge[1] - radius * np.cos(ahead), hinge[2] + radius * np.sin(ahead), yaw])
-        return self._close_on(at) + [(lift, 1.0, 0.01, 0, held)] + self._let_go()
+        end = [(lambda: None, 1.0, 0.01, 0, held)] if hold else self._let_go()   # (None: hold still, never reached)
+        return self._close_on(at) + [(lift, 1.0, 0.01, 0, held)] + end
 
     def _lift_tray(self, name):
         """Pinch this arm's handle of the tray across its thickness, wait until the other arm holds its own, then
@@ -590,12 +603,16 @@ class ArmView:
         return self._env.touching_both_pads(name, self.arm if arm is None else arm)
 
 
+HOLDING = ("hold_lid",)   # primitives whose arm holds on, once done, until the whole task is done
+
+
 class DualArmExpert:
     """Both grippers of a dual-arm task, each a ScriptedExpert on its ArmView working through its own subtasks
     at the same time; an arm with nothing left to do holds still, open. Where the arms work together they
     coordinate through the scene alone: lifting a tray, each rises only as far as the lower one (_lift_tray);
-    handing a bar over, each waits for the other's grasp or release (_hand_over, _take). act() is the two 5-D
-    actions, the first arm's first."""
+    handing a bar over, each waits for the other's grasp or release (_hand_over, _take); one holds a chest's lid
+    open (HOLDING) while the other waits for it and puts the can in (_place). act() is the two 5-D actions, the
+    first arm's first."""
 
     def __init__(self, env: TabletopEnv):
         self.env = env
@@ -610,8 +627,11 @@ class DualArmExpert:
 
     def act(self, ts=None) -> np.ndarray:
         actions, targets = [], []
+        task_left = self.env.subtasks_completed() < len(self.env.task.plan)
         for arm, (view, expert) in enumerate(zip(self.views, self.experts)):
-            if view.task.plan and view.subtasks_completed() < len(view.task.plan):
+            plan = view.task.plan
+            holding = bool(plan) and plan[-1].primitive in HOLDING and task_left   # holds on while the other works
+            if plan and (view.subtasks_completed() < len(plan) or holding):
                 actions.append(expert.act())
                 targets.append(expert.abs_target)
             else:

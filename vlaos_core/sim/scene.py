@@ -47,6 +47,10 @@ TAB_HALF = (0.01, 0.009, 0.004)             # the lift tab, in front of the lid'
 # edge, and stops against the cistern just past upright.
 TOILET_RADIUS, TOILET_TOP, TOILET_LID_HALF, CISTERN_HALF = 0.055, 0.045, (0.05, 0.055), (0.055, 0.016, 0.05)
 CISTERN_Y = TOILET_LID_HALF[1] + 0.01 + CISTERN_HALF[1]   # its centre, 1 cm behind the lid's hinge
+# A chest (the dual_arm suite's fridge, PerAct2's put-bottle-in-fridge with a top-down gripper): an open box
+# whose lid, hinged along its back edge, has almost no joint friction and stops short of upright, so it falls
+# shut when let go: one gripper holds it open while the other puts something in.
+CHEST_HALF, CHEST_TOP, CHEST_WALL, CHEST_LID_MAX = (0.075, 0.065), 0.06, 0.006, 1.45
 # A bucket (a closed drum here) with a bail: pivots on its sides at the rim, lying forwards (-y) at angle 0,
 # lifted upright by the grip bar across its front, 10 cm out: the open pads (4.5 cm either side) clear the drum.
 BUCKET_RADIUS, BUCKET_HEIGHT, BAIL_REACH, BAIL_RADIUS = 0.045, 0.06, 0.1, 0.005
@@ -83,7 +87,7 @@ HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer f
 GRASPABLE_KINDS = ("cube", "can", "peg", "lid", "tray", "bar")
 SQUARE_KINDS = ("cube", "peg", "lid", "bar")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
-ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket", "toilet")
+ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket", "toilet", "chest")
 DEFORMABLE_KINDS = ("rope", "cloth")
 KINDS = GRASPABLE_KINDS + CONTAINER_KINDS + ("cabinet", "zone") + ARTICULATED_KINDS + DEFORMABLE_KINDS
 
@@ -126,6 +130,7 @@ def prop_geometry(kind: str) -> PropGeometry:
         "laptop": PropGeometry("laptop", 0.0, np.hypot(LAPTOP_HALF[0], LAPTOP_HALF[1] + 2 * TAB_HALF[1])),
         "bucket": PropGeometry("bucket", 0.0, BAIL_REACH + 0.01),
         "toilet": PropGeometry("toilet", 0.0, np.hypot(CISTERN_HALF[0], CISTERN_Y + CISTERN_HALF[1])),
+        "chest": PropGeometry("chest", 0.0, np.hypot(CHEST_HALF[0], CHEST_HALF[1] + 2 * TAB_HALF[1])),
         "cabinet": PropGeometry("cabinet", 0.0, CABINET_HALF[0] * 1.3),
         "rope": PropGeometry("rope", ROPE_RADIUS, ROPE_LENGTH / 2),
         "cloth": PropGeometry("cloth", CLOTH_RADIUS, (CLOTH_GRID - 1) * CLOTH_SPACING / np.sqrt(2)),   # half diagonal
@@ -440,14 +445,16 @@ def _add_cabinet_geoms(body, name, rgba):
     drawer.add("site", name="drawer_interior", pos=[0, centre_y, DRAWER_BOTTOM_Z], size=[0.004], group=4)
 
 
-def _add_hinged_lid(body, name: str, lid: str, half, top: float, max_angle: float, lid_rgba, tab_rgba):
+def _add_hinged_lid(body, name: str, lid: str, half, top: float, max_angle: float, lid_rgba, tab_rgba,
+                    friction: float = 0.05, damping: float = 0.2):
     """A lid (geom "<name>:<lid>", half sizes `half` in x, y) lying closed at height `top`, hinged about x along
-    its back (+y) edge, and the tab in front of it that the gripper lifts it by (site "<name>:part")."""
+    its back (+y) edge, and the tab in front of it that the gripper lifts it by (site "<name>:part"). The
+    default joint friction holds the lid where it is let go, as a laptop's; a lid with less falls shut."""
     hx, hy = half
     part = body.add("body", name=f"{name}:lid", pos=[0, hy, top])
-    # about -x: a positive angle lifts the front; friction holds the lid where it is let go, as a laptop's
-    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, max_angle], damping=0.2,
-             frictionloss=0.05)
+    # about -x: a positive angle lifts the front
+    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, max_angle], damping=damping,
+             frictionloss=friction)
     part.add("geom", name=f"{name}:{lid}", type="box", size=[hx, hy, LID_THICK / 2], pos=[0, -hy, LID_THICK / 2],
              rgba=lid_rgba, mass=0.1)
     tab_y = -2 * hy - TAB_HALF[1]
@@ -492,6 +499,17 @@ def _add_articulated(body, name: str, kind: str, rgba):
         body.add("geom", name=f"{name}:cistern", type="box", size=list(CISTERN_HALF),
                  pos=[0, CISTERN_Y, CISTERN_HALF[2]], rgba=rgba)
         _add_hinged_lid(body, name, "seat", TOILET_LID_HALF, TOILET_TOP, 1.75, rgba, dark)
+        return
+    if kind == "chest":    # four walls on a floor (one drawn mesh), the lid on top
+        (hx, hy), t, wall = CHEST_HALF, CHEST_WALL, CHEST_TOP / 2
+        _add_rigid_boxes(body, name, "chest", [("floor", [hx, hy, t / 2], [0, 0, t / 2])] + [
+            (f"wall{i}", [sx, sy, wall], [x, y, wall])
+            for i, (x, y, sx, sy) in enumerate(((hx - t, 0, t, hy), (-hx + t, 0, t, hy), (0, hy - t, hx, t),
+                                                (0, -hy + t, hx, t)))], rgba)
+        # gravity's pull on the open lid (about 9 mN m at 80 degrees) beats the joint friction, and the light
+        # damping lets it fall shut within about a second
+        _add_hinged_lid(body, name, "top", CHEST_HALF, CHEST_TOP, CHEST_LID_MAX, rgba, dark, friction=0.002,
+                        damping=0.01)
         return
     if kind == "bucket":
         body.add("geom", name=f"{name}:drum", type="cylinder", size=[BUCKET_RADIUS, BUCKET_HEIGHT / 2],
