@@ -4,7 +4,8 @@ is not on the high one, a cube beside the holder is not in it) with 3D models en
 and `articulated` (hinged parts scored by their angle), and `deformable` (a rope and a cloth, MuJoCo flexes,
 scored on their vertices; a flex that blows up ends its episode as a failure with its reason, the sweep goes
 on), and `dual_arm` (two grippers: each on its own subtasks, or both on one tray; a bar handed from one to
-the other; a chest's lid held open by one while the other puts a can in). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
+the other; a chest's lid held open by one while the other puts a can in; a dustpan held while the other sweeps a
+cube into it). The expert solves every task, A-S trains and is evaluated closed loop on each, and a demo file without
 point clouds is refused by name for a 3D model."""
 import dataclasses
 
@@ -37,7 +38,7 @@ def _set_object(env, name, xyz):
 
 
 @pytest.mark.parametrize("suite,n_tasks", [("3d", 10), ("assembly", 5), ("articulated", 8), ("deformable", 4),
-                                           ("dual_arm", 7)])
+                                           ("dual_arm", 8)])
 def test_the_expert_solves_every_task_of_the_family(suite, n_tasks):
     tasks = get_suite(suite)
     assert len(tasks) == n_tasks and len({t.name for t in tasks}) == n_tasks
@@ -394,6 +395,26 @@ def test_a_chest_lid_falls_shut_unless_one_gripper_holds_it_while_the_other_puts
         ts = env.step(expert.act())
     assert env.success() and env.joint_angle("chest") > 1.1 and env.touching_both_pads("chest", 0)   # still held
     assert env.inside_container(env.object_pos("white can"), "chest") and not env.touching_both_pads("white can", 1)
+
+
+def test_a_free_dustpan_slides_away_from_the_pushed_cube_and_a_held_one_takes_it_in():
+    env = make_env("dual_arm/sweep_red_cube_into_held_dustpan", EnvConfig(image_size=32))
+    env.render_observations = False
+    ts, expert = env.reset(seed=0), make_expert(env)
+    start, let_go = env.object_pos("dustpan"), False
+    while not ts.last():                                   # the left gripper lets go once the right one pushes
+        action = expert.act()
+        let_go = let_go or env.subtasks_completed() >= 1 and env.ee_pose(1)[2] < 0.03
+        if let_go:
+            action[:5] = [0, 0, 1, 0, -1]
+        ts = env.step(action)
+    assert let_go and not env.success() and env.object_pos("dustpan")[1] - start[1] > 0.1   # pushed away
+    assert not env.inside_container(env.object_pos("red cube"), "dustpan")
+    ts, expert = env.reset(seed=0), make_expert(env)
+    while not ts.last():
+        ts = env.step(expert.act())
+    assert env.success() and env.touching_both_pads("dustpan", 0)
+    assert np.linalg.norm(env.object_pos("dustpan")[:2] - start[:2]) < 0.01   # held where it lay
 
 
 def test_a_dual_arm_demo_is_ten_dimensional_and_its_annotations_follow_both_grippers(tmp_path):

@@ -159,7 +159,7 @@ MOVE_REASONS = {
              "The {dest} lies that way, so the next motion is {moving}."),
 }
 CONTACT_PRIMITIVES = ("push", "open_drawer", "close_drawer", "twist", "turn_faucet", "open_door", "close_door",
-                      "turn_valve", "open_lid", "lift_handle", "lift_tray", "hold_lid")
+                      "turn_valve", "open_lid", "lift_handle", "lift_tray", "hold_lid", "hold_dustpan", "sweep")
 
 
 def sentence(text: str) -> str:

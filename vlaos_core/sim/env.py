@@ -217,6 +217,7 @@ class TabletopEnv(dm_env.Environment):
                             for site in (("part", "panel") if self._kind[n] == "cupboard" else ("part",))}
         self._tray_handles = {(n, arm): self._id("geom", f"{n}:handle{arm}") for n in self.object_names
                               if self._kind[n] == "tray" for arm in range(2)}   # geoms: a size perturbation moves them
+        self._handle_geoms = {n: self._id("geom", f"{n}:handle") for n in self.object_names if self._kind[n] == "dustpan"}
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
         self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
@@ -579,6 +580,8 @@ class TabletopEnv(dm_env.Environment):
             level = self.data.xmat[self._body[sub.obj]][8] > np.cos(TRAY_TILT)   # the board's normal's z
             return bool(pos[2] > self.prop_half_height(sub.obj) + TRAY_LIFT and level and
                         all(self.touching_both_pads(sub.obj, arm) for arm in range(self.n_arms)))
+        if sub.primitive == "hold_dustpan":
+            return self.touching_both_pads(sub.obj, sub.arm)
         if sub.primitive == "hand_over":   # the other arm holds it now, and this one has let go
             return (self.touching_both_pads(sub.obj, 1 - sub.arm) and
                     not self.touching_both_pads(sub.obj, sub.arm))
@@ -633,6 +636,10 @@ class TabletopEnv(dm_env.Environment):
         if kind == "box":      # a lid resting on the walls, within 6 mm of centred
             rest = scene.BOX_WALL_HEIGHT * k + (scene.LID_ORIGIN_Z if half_height is None else half_height)
             return np.all(np.abs(offset) < 0.006) and abs(pos[2] - rest) < 0.006
+        if kind == "dustpan":  # on its floor, not on the ramp or the table (in the dustpan's own frame)
+            local = self.data.xmat[self._body[container]].reshape(3, 3).T @ (pos - c)
+            inner = np.array(scene.DUSTPAN_HALF) - 0.003 - scene.CUBE_HALF * 0.7
+            return np.all(np.abs(local[:2]) < inner) and local[2] > scene.DUSTPAN_SKID + scene.DUSTPAN_FLOOR
         if kind == "chest":    # on its floor, clear of its walls
             (hx, hy), wall = scene.CHEST_HALF, scene.CHEST_WALL
             return np.all(np.abs(offset) < np.array([hx, hy]) - wall - 0.01) and pos[2] < scene.CHEST_TOP
@@ -757,6 +764,8 @@ class TabletopEnv(dm_env.Environment):
             return self.part_pos(sub.obj, "panel" if sub.primitive == "close_door" else "part")
         if sub.primitive == "lift_tray":   # the handle of the subtask's arm
             return self.tray_handle(sub.obj, sub.arm)
+        if sub.primitive == "hold_dustpan":
+            return self.dustpan_handle(sub.obj)
         if sub.obj in self._flex:    # the vertex it holds
             return self.flex_vertices(sub.obj)[FLEX_GRASP_VERTEX[sub.primitive]]
         return self.object_pos(sub.obj)
@@ -769,6 +778,10 @@ class TabletopEnv(dm_env.Environment):
         """Where the gripper acts on the hinged part: the lever's tip, the door's handle (site "panel": the
         middle of the door's front face), the valve's bar."""
         return self.data.site_xpos[self._part_sites[name, site]].copy()   # ids cached: the expert asks every step
+
+    def dustpan_handle(self, name: str) -> np.ndarray:
+        """The centre of the dustpan's handle."""
+        return self.data.geom_xpos[self._handle_geoms[name]].copy()
 
     def tray_handle(self, name: str, arm: int) -> np.ndarray:
         """The centre of the tray's handle that `arm` holds (the first arm's is on the -x end)."""

@@ -131,6 +131,12 @@ class ScriptedExpert:
         if sub.primitive == "hold_lid":   # as open_lid, then held open until the task is done (DualArmExpert)
             return [rise] + self._lift_round_x(sub.obj, HOLD_LID_ANGLE, DRAWER_YAW, np.array([0.0, -0.005, 0.0]),
                                                hold=True)
+        if sub.primitive == "hold_dustpan":   # its handle pinched across x, then held until the task is done
+            at = lambda: np.array([*self.env.dustpan_handle(sub.obj), DRAWER_YAW])
+            held = lambda: self.env.touching_both_pads(sub.obj)
+            return [rise] + self._close_on(at) + [(lambda: None, 1.0, 0.01, 0, held)]
+        if sub.primitive == "sweep":
+            return [rise] + self._push(sub.obj, sub.target)
         if sub.primitive == "lift_handle":   # the bail's grip bar across its length
             return [rise] + self._lift_round_x(sub.obj, 1.45, 0.0, np.zeros(3))
         if sub.primitive == "push":
@@ -516,7 +522,9 @@ class ScriptedExpert:
                 self._push_yaw = wrap_half_pi(min(faces, key=lambda f: abs(wrap_half_pi(f - heading))))
             return self._push_yaw
         behind = lambda: env.object_pos(name)[:2] - direction() * (contact + 0.02)
-        pre_above = lambda: np.array([*behind(), Z_TRAVEL, yaw()])
+        # Into a dustpan, wait (None) until the other arm holds it: pushed into, a free one slides away.
+        loose = lambda: env.kind(zone) == "dustpan" and not env.touching_both_pads(zone, 1 - env.arm)
+        pre_above = lambda: None if loose() else np.array([*behind(), Z_TRAVEL, yaw()])
         pre_low = lambda: np.array([*behind(), 0.02, yaw()])
 
         def push():
@@ -603,7 +611,7 @@ class ArmView:
         return self._env.touching_both_pads(name, self.arm if arm is None else arm)
 
 
-HOLDING = ("hold_lid",)   # primitives whose arm holds on, once done, until the whole task is done
+HOLDING = ("hold_lid", "hold_dustpan")   # primitives whose arm holds on, once done, until the whole task is done
 
 
 class DualArmExpert:
@@ -611,8 +619,8 @@ class DualArmExpert:
     at the same time; an arm with nothing left to do holds still, open. Where the arms work together they
     coordinate through the scene alone: lifting a tray, each rises only as far as the lower one (_lift_tray);
     handing a bar over, each waits for the other's grasp or release (_hand_over, _take); one holds a chest's lid
-    open (HOLDING) while the other waits for it and puts the can in (_place). act() is the two 5-D actions, the
-    first arm's first."""
+    open or a dustpan still (HOLDING) while the other waits for it and puts the can in (_place) or pushes the
+    cube in (_push). act() is the two 5-D actions, the first arm's first."""
 
     def __init__(self, env: TabletopEnv):
         self.env = env

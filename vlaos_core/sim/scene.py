@@ -73,6 +73,13 @@ TRAY_HANDLE_Z = TRAY_HALF[2] + TRAY_HANDLE_HALF[2]   # the handle's centre above
 # ... and its bar (PerAct2's handover): long enough for both grippers to hold it at once, BAR_GRIP either side of
 # its centre. Its torsional friction (0.02 m, a pad's contact patch) keeps it from pivoting in a pinch at one end.
 BAR_HALF, BAR_GRIP, BAR_TORSION = (0.075, 0.012, 0.012), 0.045, 0.02
+# ... and its dustpan (PerAct2's sweep-to-dustpan): a floor with a ramp at its mouth (-y), low walls, and a
+# handle behind its back wall for the holding gripper (pinched across x). It stands on four ball skids that slide on
+# the table at friction 0.02 (their `priority` makes theirs the contact's); the rest of it grips at the default
+# friction and does not touch the table. A cube pushed up the ramp (about 1.2 N) drives a free dustpan away
+# (about 0.03 N): the other gripper must hold it. The body origin is on the table under the floor's centre.
+DUSTPAN_HALF, DUSTPAN_FLOOR, DUSTPAN_RAMP, DUSTPAN_WALL, DUSTPAN_SKID = (0.06, 0.045), 0.005, 0.024, 0.012, 0.001
+DUSTPAN_HANDLE_HALF = (0.006, 0.015, 0.02)
 FINGER_MAX_OPENING = 0.04          # per finger; the gap is twice this
 PAD_HALF = (0.012, 0.005, 0.022)   # finger pad half sizes (x along the pad, y = closing direction, z)
 PAD_CENTER_Z = 0.007               # pad centre above the TCP: pads span TCP-0.015 .. TCP+0.029
@@ -84,7 +91,7 @@ DRAWER_BOTTOM_Z, DRAWER_WALL_TOP_Z = 0.012, 0.075
 DRAWER_TRAVEL = 0.13                     # slide range: 0 closed .. DRAWER_TRAVEL fully open
 HANDLE_STANDOFF, HANDLE_Z = 0.035, 0.045 # vertical bar in front of the drawer front
 
-GRASPABLE_KINDS = ("cube", "can", "peg", "lid", "tray", "bar")
+GRASPABLE_KINDS = ("cube", "can", "peg", "lid", "tray", "bar", "dustpan")
 SQUARE_KINDS = ("cube", "peg", "lid", "bar")   # graspables with faces: their yaw matters to a grasp
 CONTAINER_KINDS = ("bowl", "plate", "basket", *STAND_TOPS, "holder", "socket", "box")
 ARTICULATED_KINDS = ("faucet", "cupboard", "valve", "laptop", "bucket", "toilet", "chest")
@@ -122,6 +129,7 @@ def prop_geometry(kind: str) -> PropGeometry:
         "lid": PropGeometry("lid", LID_ORIGIN_Z, LID_PLATE_HALF[0] * 1.42),
         "bar": PropGeometry("bar", BAR_HALF[2], BAR_HALF[0]),
         "tray": PropGeometry("tray", TRAY_HALF[2], np.hypot(TRAY_HALF[0], TRAY_HALF[1])),
+        "dustpan": PropGeometry("dustpan", 0.0, np.hypot(DUSTPAN_HALF[0], DUSTPAN_HALF[1] + DUSTPAN_RAMP)),
         "socket": PropGeometry("socket", 0.0, SOCKET_RADIUS + 0.008),
         "box": PropGeometry("box", 0.0, BOX_HALF * 1.42),
         "faucet": PropGeometry("faucet", 0.0, LEVER_LENGTH + 0.01),
@@ -244,6 +252,28 @@ def _add_graspable(root, name, kind, color):
         for arm, sign in enumerate((-1, 1)):
             body.add("geom", name=f"{name}:handle{arm}", type="box", size=list(TRAY_HANDLE_HALF),
                      pos=[sign * TRAY_HANDLE_X, 0, TRAY_HANDLE_Z], mass=0.02, rgba=_rgba(color))
+    elif kind == "dustpan":   # geom "<name>:handle" is what the holding arm pinches
+        (hx, hy), floor, wall, skid = DUSTPAN_HALF, DUSTPAN_FLOOR, DUSTPAN_WALL, DUSTPAN_SKID
+        hidden = dict(rgba=_rgba(color), group=COLLISION_ONLY_GROUP)   # drawn as one mesh, below
+        for i, (sx, sy) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
+            body.add("geom", name=f"{name}:skid{i}", type="sphere", size=[skid / 2],   # one contact each
+                     pos=[sx * (hx - 0.01), sy * (hy - 0.01), skid / 2], priority=1, friction=[0.02, 0.005, 0.0001],
+                     mass=0.005, **hidden)
+        top, hh = skid + floor, DUSTPAN_HANDLE_HALF
+        parts = [(name, [hx, hy, floor / 2], [0, 0, skid + floor / 2], 0.05),
+                 (f"{name}:back", [hx, 0.003, wall / 2], [0, hy - 0.003, top + wall / 2], 0.01),
+                 (f"{name}:side0", [0.003, hy, wall / 2], [-hx + 0.003, 0, top + wall / 2], 0.01),
+                 (f"{name}:side1", [0.003, hy, wall / 2], [hx - 0.003, 0, top + wall / 2], 0.01)]
+        for part, size, pos, mass in parts:
+            body.add("geom", name=part, type="box", size=size, pos=pos, mass=mass, contype=0, conaffinity=1, **hidden)
+        slope, t = np.arctan2(top, DUSTPAN_RAMP), 0.0005   # its top face rises from the table to the floor's top
+        body.add("geom", name=f"{name}:ramp", type="box", size=[hx, DUSTPAN_RAMP / 2 / np.cos(slope), t],
+                 pos=[0, -hy - DUSTPAN_RAMP / 2 + t * np.sin(slope), top / 2 - t * np.cos(slope)],
+                 euler=[slope, 0, 0], mass=0.005, contype=0, conaffinity=1, rgba=_rgba(color))
+        handle = (list(hh), [0, hy + hh[1], hh[2]])
+        body.add("geom", name=f"{name}:handle", type="box", size=handle[0], pos=handle[1], mass=0.01, **hidden)
+        _add_mesh(body, f"{name}:mesh", "dustpan", boxes_mesh([(size, pos) for _, size, pos, _ in parts] + [handle]),
+                  _rgba(color))
     else:
         body.add("geom", name=name, type="cylinder", size=[CAN_RADIUS, CAN_HALF_HEIGHT], mass=0.05,
                  rgba=_rgba(color))
@@ -599,8 +629,10 @@ def build_scene(props: list[tuple[str, str, str]], image_size: int, arms: int = 
     # The table collides as a plane (cheaper than box-box contacts); the box is only what the cameras see.
     root.worldbody.add("geom", name="table", type="box", size=[0.45, 0.4, 0.02], pos=[0, 0.05, -0.02],
                        rgba=[0.62, 0.5, 0.38, 1], contype=0, conaffinity=0)
+    # contype 2, not the default 1: a geom of contype 0 and conaffinity 1 (a dustpan's floor) touches every
+    # prop but not the table; every other pair collides as before
     root.worldbody.add("geom", name="table_surface", type="plane", size=[0.45, 0.4, 0.01], pos=[0, 0.05, 0],
-                       group=3)
+                       group=3, contype=2, conaffinity=1)
     # A backdrop behind the table that only background_texture shows (perturb.py moves it into place from a
     # speck under the table, in a geom group the cameras do not draw). Built at full size it would enlarge the
     # model's extent, which scales the depth range, and change every unperturbed image by a few pixels.

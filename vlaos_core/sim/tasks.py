@@ -3,8 +3,8 @@ plan of subtasks, and per-primitive success predicates. Five suites mirror LIBER
 long (10 tasks each) and pretrain (the LIBERO-90 analogue, disjoint from long). Five more stand in for the
 paper's other benchmark families: 3d (10 tasks, COLOSSEUM's role: success depends on height and depth),
 assembly (5, FurnitureBench's: millimetre fits), articulated (8, DexArt's: hinged parts), deformable (4, the
-paper's real-world rope and cloth tasks: MuJoCo flexes) and dual_arm (7, PerAct2's: two grippers at once,
-each on its own subtasks or both on one tray, bar or chest).
+paper's real-world rope and cloth tasks: MuJoCo flexes) and dual_arm (8, PerAct2's: two grippers at once,
+each on its own subtasks or both on one tray, bar, chest or dustpan).
 
 Layout coordinates are table-top metres (see scene.py: +x right, +y away from the agentview camera).
 """
@@ -16,7 +16,8 @@ from .scene import KINDS
 
 PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put_in_drawer", "twist",
               "turn_faucet", "open_door", "close_door", "turn_valve", "open_lid", "lift_handle",
-              "straighten_rope", "bend_rope", "fold_cloth", "lift_tray", "hand_over", "hold_lid")
+              "straighten_rope", "bend_rope", "fold_cloth", "lift_tray", "hand_over", "hold_lid",
+              "hold_dustpan", "sweep")
 FLEX_INITS = ("rest", "curved")   # a rope or cloth starts at rest (straight, flat), or the rope bent (env.curved_rope)
 
 
@@ -119,6 +120,8 @@ def describe(primitive: str, obj: str, target: str) -> str:
         "lift_tray": f"lift the {obj} level with the other gripper",
         "hand_over": f"hand the {obj} over to the other gripper",
         "hold_lid": f"open the lid of the {obj} and hold it open",
+        "hold_dustpan": f"hold the {obj} still",
+        "sweep": f"sweep the {obj} into the {target}",
     }[primitive]
 
 
@@ -133,7 +136,8 @@ def short_name(s: Subtask) -> str:
                     "lift_handle": f"lift {s.obj} handle",
                     "straighten_rope": f"straighten {s.obj}", "bend_rope": f"bend {s.obj} into u",
                     "fold_cloth": f"fold {s.obj}", "lift_tray": f"lift {s.obj}",
-                    "hand_over": f"hand over {s.obj}", "hold_lid": f"hold {s.obj} open"}[s.primitive])
+                    "hand_over": f"hand over {s.obj}", "hold_lid": f"hold {s.obj} open",
+                    "hold_dustpan": f"hold {s.obj}", "sweep": f"sweep {s.obj} into {s.target}"}[s.primitive])
 
 
 def slugify(text: str) -> str:
@@ -144,7 +148,8 @@ def slugify(text: str) -> str:
 STEP_BUDGET = {"pick_place": 110, "stack": 110, "push": 130, "open_drawer": 90, "close_drawer": 80,
                "put_in_drawer": 120, "twist": 80, "turn_faucet": 90, "open_door": 110, "close_door": 90,
                "turn_valve": 80, "open_lid": 90, "lift_handle": 90, "straighten_rope": 130, "bend_rope": 90,
-               "fold_cloth": 90, "lift_tray": 80, "hand_over": 100, "hold_lid": 90}
+               "fold_cloth": 90, "lift_tray": 80, "hand_over": 100, "hold_lid": 90,
+               "hold_dustpan": 60, "sweep": 130}
 
 
 def make_task(suite: str, plan: list[Subtask], props: list[Prop], instruction: str = "", slug: str = "",
@@ -428,9 +433,9 @@ ARM_NAMES = ("left", "right")
 def _dual_arm_suite() -> list[Task]:
     """Each gripper works on its own side of the table at the same time, or both on one thing: lift the tray,
     each by its handle (one subtask per arm, both done at the step it is up, so the plan's index never rests on
-    the second), hand the bar from the left to the right, which puts it on the plate, or hold the chest's lid
-    open (it falls shut when let go) while the other puts the can in. The language names which gripper does
-    what."""
+    the second), hand the bar from the left to the right, which puts it on the plate, hold the chest's lid
+    open (it falls shut when let go) while the other puts the can in, or hold the dustpan (it slides away when
+    pushed) while the other sweeps the cube in. The language names which gripper does what."""
     def by(arm, sub):
         return replace(sub, description=f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm=arm)
     left_bowl, right_bowl = fixed("bowl", (-0.16, 0.12), "white", name="left bowl"), \
@@ -452,6 +457,7 @@ def _dual_arm_suite() -> list[Task]:
     lift = [by(arm, Subtask("lift_tray", "tray")) for arm in range(2)]
     hand = [by(0, Subtask("hand_over", "green bar")), by(1, pick("green bar", "plate"))]
     chest = [by(0, Subtask("hold_lid", "chest")), by(1, pick("white can", "chest"))]   # PerAct2's fridge
+    sweep = [by(0, Subtask("hold_dustpan", "dustpan")), by(1, Subtask("sweep", "red cube", "dustpan"))]
     together = [
         make_task("dual_arm", lift, [Prop("tray", "tray", "orange", (0.0, 0.03), 0.02), cube("blue", (0.17, 0.17))],
                   instruction="lift the tray with both grippers", arms=2, slug="lift_tray_with_both_grippers"),
@@ -462,7 +468,11 @@ def _dual_arm_suite() -> list[Task]:
         make_task("dual_arm", chest, [fixed("chest", (-0.06, 0.12), "blue", 0.015), can("white", (0.15, -0.07)),
                                       cube("red", (-0.16, -0.1))],
                   instruction="hold the lid of the chest open with the left gripper while the right gripper puts "
-                              "the white can in the chest", arms=2, slug="hold_chest_open_and_put_white_can_in_it")]
+                              "the white can in the chest", arms=2, slug="hold_chest_open_and_put_white_can_in_it"),
+        make_task("dual_arm", sweep, [Prop("dustpan", "dustpan", "gray", (-0.02, 0.1), 0.015),
+                                      cube("red", (0.0, -0.08), 0.015), can("white", (0.17, 0.15))],
+                  instruction="hold the dustpan with the left gripper while the right gripper sweeps the red cube "
+                              "into it", arms=2, cube_yaw_range=0.2, slug="sweep_red_cube_into_held_dustpan")]
     return together + parallel   # the coordinated ones first: a profile's first tasks per suite include them
 
 
