@@ -19,6 +19,7 @@ Loc token i = row * P + col with bins of image_size / P pixels. Boxes are inclus
 import argparse
 import json
 import os
+import re
 import shutil
 import sys
 from dataclasses import asdict, dataclass
@@ -181,7 +182,10 @@ def reasoning(task, k: int, target_name: str, grasped, move: str, rng: np.random
     part = "drawer handle" if sub.primitive in ("open_drawer", "close_drawer") else target_name
     # put_in_drawer names no target prop, nor does a rope or a cloth moved into a shape, nor a handover
     destination = sub.target or DESTINATIONS.get(sub.primitive, "drawer")
-    fields = {"obj": target_name, "target": destination, "desc": sub.description.rstrip("."), "part": part}
+    desc = sub.description.rstrip(".")
+    arm = re.match(r"with the (\w+) gripper, (.*)", desc)   # a dual-arm subtask: the gripper after the verb phrase
+    desc = f"{arm.group(2)} with the {arm.group(1)} gripper" if arm else desc
+    fields = {"obj": target_name, "target": destination, "desc": desc, "part": part}
     if sub.primitive in CONTACT_PRIMITIVES:
         phase, dest = "contact", part
     elif grasped == target_name:
