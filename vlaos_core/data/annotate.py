@@ -19,7 +19,6 @@ Loc token i = row * P + col with bins of image_size / P pixels. Boxes are inclus
 import argparse
 import json
 import os
-import re
 import shutil
 import sys
 from dataclasses import asdict, dataclass
@@ -33,7 +32,7 @@ from vlaos_core import paths
 from vlaos_core.data.demos import DemoFile, store
 from vlaos_core.data.visual_plan import format_visual_plan, loc_token, loc_tokens
 from vlaos_core.sim import get_task, make_env
-from vlaos_core.sim.tasks import ARM_NAMES
+from vlaos_core.sim.tasks import ARM_NAMES, arm_phrase
 
 LANGUAGE_KEYS = ("TASK", "PLAN", "VISIBLE OBJECTS", "SUBTASK REASONING", "SUBTASK", "MOVE REASONING", "MOVE",
                  "GRIPPER POSITION")
@@ -183,8 +182,8 @@ def reasoning(task, k: int, target_name: str, grasped, move: str, rng: np.random
     # put_in_drawer names no target prop, nor does a rope or a cloth moved into a shape, nor a handover
     destination = sub.target or DESTINATIONS.get(sub.primitive, "drawer")
     desc = sub.description.rstrip(".")
-    arm = re.match(r"with the (\w+) gripper, (.*)", desc)   # a dual-arm subtask: the gripper after the verb phrase
-    desc = f"{arm.group(2)} with the {arm.group(1)} gripper" if arm else desc
+    if task.arms > 1:   # "with the left gripper, open ..." -> "open ... with the left gripper"
+        desc = f"{desc.removeprefix(arm_phrase(sub.arm) + ', ')} {arm_phrase(sub.arm)}"
     fields = {"obj": target_name, "target": destination, "desc": desc, "part": part}
     if sub.primitive in CONTACT_PRIMITIVES:
         phase, dest = "contact", part

@@ -215,9 +215,8 @@ class TabletopEnv(dm_env.Environment):
                        if self._kind[n] in scene.ARTICULATED_KINDS}
         self._part_sites = {(n, site): self._id("site", f"{n}:{site}") for n in self._hinge   # a door also has a panel
                             for site in (("part", "panel") if self._kind[n] == "cupboard" else ("part",))}
-        self._tray_handles = {(n, arm): self._id("geom", f"{n}:handle{arm}") for n in self.object_names
-                              if self._kind[n] == "tray" for arm in range(2)}   # geoms: a size perturbation moves them
-        self._handle_geoms = {n: self._id("geom", f"{n}:handle") for n in self.object_names if self._kind[n] == "dustpan"}
+        self._handles = {(n, i): self._id("geom", f"{n}:handle{i}") for n in self.object_names
+                         for i in range(scene.HANDLES.get(self._kind[n], 0))}   # geoms: a size perturbation moves them
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
         self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
 
@@ -643,7 +642,7 @@ class TabletopEnv(dm_env.Environment):
         if kind == "chest":    # on its floor, clear of its walls
             (hx, hy), wall = scene.CHEST_HALF, scene.CHEST_WALL
             return np.all(np.abs(offset) < np.array([hx, hy]) - wall - 0.01) and pos[2] < scene.CHEST_TOP
-        raise ValueError(f"{container!r} is a {kind}, not a container {(*scene.CONTAINER_KINDS, 'chest')}")
+        raise ValueError(f"{container!r} is a {kind}, not a container {(*scene.CONTAINER_KINDS, 'dustpan', 'chest')}")
 
     # ------------------------------------------------------------------ privileged state
     def object_pos(self, name: str) -> np.ndarray:
@@ -763,9 +762,9 @@ class TabletopEnv(dm_env.Environment):
         if sub.obj in self._hinge:   # where the gripper acts: the door is pushed shut on its panel
             return self.part_pos(sub.obj, "panel" if sub.primitive == "close_door" else "part")
         if sub.primitive == "lift_tray":   # the handle of the subtask's arm
-            return self.tray_handle(sub.obj, sub.arm)
+            return self.handle(sub.obj, sub.arm)
         if sub.primitive == "hold_dustpan":
-            return self.dustpan_handle(sub.obj)
+            return self.handle(sub.obj)
         if sub.obj in self._flex:    # the vertex it holds
             return self.flex_vertices(sub.obj)[FLEX_GRASP_VERTEX[sub.primitive]]
         return self.object_pos(sub.obj)
@@ -779,13 +778,10 @@ class TabletopEnv(dm_env.Environment):
         middle of the door's front face), the valve's bar."""
         return self.data.site_xpos[self._part_sites[name, site]].copy()   # ids cached: the expert asks every step
 
-    def dustpan_handle(self, name: str) -> np.ndarray:
-        """The centre of the dustpan's handle."""
-        return self.data.geom_xpos[self._handle_geoms[name]].copy()
-
-    def tray_handle(self, name: str, arm: int) -> np.ndarray:
-        """The centre of the tray's handle that `arm` holds (the first arm's is on the -x end)."""
-        return self.data.geom_xpos[self._tray_handles[name, arm]].copy()
+    def handle(self, name: str, index: int = 0) -> np.ndarray:
+        """The centre of a prop's handle `index` (scene.HANDLES): the tray's that arm `index` holds (the first
+        arm's on the -x end), the dustpan's one."""
+        return self.data.geom_xpos[self._handles[name, index]].copy()
 
     def turned(self, name: str, point, delta: float) -> np.ndarray:
         """`point` (x, y) carried round the hinge as the joint turns by `delta` radians."""

@@ -132,9 +132,8 @@ class ScriptedExpert:
             return [rise] + self._lift_round_x(sub.obj, HOLD_LID_ANGLE, DRAWER_YAW, np.array([0.0, -0.005, 0.0]),
                                                hold=True)
         if sub.primitive == "hold_dustpan":   # its handle pinched across x, then held until the task is done
-            at = lambda: np.array([*self.env.dustpan_handle(sub.obj), DRAWER_YAW])
-            held = lambda: self.env.touching_both_pads(sub.obj)
-            return [rise] + self._close_on(at) + [(lambda: None, 1.0, 0.01, 0, held)]
+            at = lambda: np.array([*self.env.handle(sub.obj), DRAWER_YAW])
+            return [rise] + self._close_on(at) + self._hold(sub.obj)
         if sub.primitive == "sweep":
             return [rise] + self._push(sub.obj, sub.target)
         if sub.primitive == "lift_handle":   # the bail's grip bar across its length
@@ -221,6 +220,11 @@ class ScriptedExpert:
         carry = lambda: None if shut() else np.array([*aim(), Z_TRAVEL, yaw])
         lower = lambda: np.array([*aim(), release_z(), yaw])
         return [(carry, 1.0, 0.015, 0, held), (lower, 1.0, 0.006, 1, held)] + self._let_go(yaw)
+
+    def _hold(self, name):
+        """Hold still, closed on `name`, for good (a pose fn of None is never reached); lost, the subtask starts
+        over. The arm goes on holding after its subtask is done (DualArmExpert, HOLDING)."""
+        return [(lambda: None, 1.0, 0.01, 0, lambda: self.env.touching_both_pads(name))]
 
     def _let_go(self, yaw=None, slide=None):
         """Open the gripper where it is, then rise straight up: the pose is frozen when the release begins
@@ -440,8 +444,7 @@ class ScriptedExpert:
             radius, angle = np.hypot(rel[1], rel[2]), np.arctan2(rel[2], -rel[1])
             ahead = angle + min(0.3, target - env.joint_angle(name))
             return np.array([site()[0], hinge[1] - radius * np.cos(ahead), hinge[2] + radius * np.sin(ahead), yaw])
-        end = [(lambda: None, 1.0, 0.01, 0, held)] if hold else self._let_go()   # (None: hold still, never reached)
-        return self._close_on(at) + [(lift, 1.0, 0.01, 0, held)] + end
+        return self._close_on(at) + [(lift, 1.0, 0.01, 0, held)] + (self._hold(name) if hold else self._let_go())
 
     def _lift_tray(self, name):
         """Pinch this arm's handle of the tray across its thickness, wait until the other arm holds its own, then
@@ -449,7 +452,7 @@ class ScriptedExpert:
         env, arm = self.env, self.env.arm
         other = 1 - arm
         yaw = DRAWER_YAW   # the pads close along x
-        at = lambda: np.array([*env.tray_handle(name, arm), yaw])
+        at = lambda: np.array([*env.handle(name, arm), yaw])
         held = lambda: env.touching_both_pads(name)
         grasped = []
 

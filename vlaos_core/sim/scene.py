@@ -70,6 +70,7 @@ TRAY_HALF = (0.085, 0.05, 0.005)            # the board
 TRAY_HANDLE_HALF = (0.006, 0.03, 0.02)      # each handle, standing on the board's end
 TRAY_HANDLE_X = TRAY_HALF[0] - TRAY_HANDLE_HALF[0]
 TRAY_HANDLE_Z = TRAY_HALF[2] + TRAY_HANDLE_HALF[2]   # the handle's centre above the board's
+HANDLES = {"tray": 2, "dustpan": 1}         # graspables held by handle geoms "<name>:handle<i>" (env.handle)
 # ... and its bar (PerAct2's handover): long enough for both grippers to hold it at once, BAR_GRIP either side of
 # its centre. Its torsional friction (0.02 m, a pad's contact patch) keeps it from pivoting in a pinch at one end.
 BAR_HALF, BAR_GRIP, BAR_TORSION = (0.075, 0.012, 0.012), 0.045, 0.02
@@ -252,7 +253,7 @@ def _add_graspable(root, name, kind, color):
         for arm, sign in enumerate((-1, 1)):
             body.add("geom", name=f"{name}:handle{arm}", type="box", size=list(TRAY_HANDLE_HALF),
                      pos=[sign * TRAY_HANDLE_X, 0, TRAY_HANDLE_Z], mass=0.02, rgba=_rgba(color))
-    elif kind == "dustpan":   # geom "<name>:handle" is what the holding arm pinches
+    elif kind == "dustpan":   # geom "<name>:handle0" is what the holding arm pinches
         (hx, hy), floor, wall, skid = DUSTPAN_HALF, DUSTPAN_FLOOR, DUSTPAN_WALL, DUSTPAN_SKID
         hidden = dict(rgba=_rgba(color), group=COLLISION_ONLY_GROUP)   # drawn as one mesh, below
         for i, (sx, sy) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
@@ -271,7 +272,7 @@ def _add_graspable(root, name, kind, color):
                  pos=[0, -hy - DUSTPAN_RAMP / 2 + t * np.sin(slope), top / 2 - t * np.cos(slope)],
                  euler=[slope, 0, 0], mass=0.005, contype=0, conaffinity=1, rgba=_rgba(color))
         handle = (list(hh), [0, hy + hh[1], hh[2]])
-        body.add("geom", name=f"{name}:handle", type="box", size=handle[0], pos=handle[1], mass=0.01, **hidden)
+        body.add("geom", name=f"{name}:handle0", type="box", size=handle[0], pos=handle[1], mass=0.01, **hidden)
         _add_mesh(body, f"{name}:mesh", "dustpan", boxes_mesh([(size, pos) for _, size, pos, _ in parts] + [handle]),
                   _rgba(color))
     else:

@@ -430,6 +430,11 @@ def _deformable_suite() -> list[Task]:
 ARM_NAMES = ("left", "right")
 
 
+def arm_phrase(arm: int) -> str:
+    """How a dual-arm subtask's description names its gripper: "with the left gripper"."""
+    return f"with the {ARM_NAMES[arm]} gripper"
+
+
 def _dual_arm_suite() -> list[Task]:
     """Each gripper works on its own side of the table at the same time, or both on one thing: lift the tray,
     each by its handle (one subtask per arm, both done at the step it is up, so the plan's index never rests on
@@ -437,7 +442,7 @@ def _dual_arm_suite() -> list[Task]:
     open (it falls shut when let go) while the other puts the can in, or hold the dustpan (it slides away when
     pushed) while the other sweeps the cube in. The language names which gripper does what."""
     def by(arm, sub):
-        return replace(sub, description=f"with the {ARM_NAMES[arm]} gripper, {sub.description}", arm=arm)
+        return replace(sub, description=f"{arm_phrase(arm)}, {sub.description}", arm=arm)
     left_bowl, right_bowl = fixed("bowl", (-0.16, 0.12), "white", name="left bowl"), \
         fixed("bowl", (0.16, 0.12), "white", name="right bowl")
     specs = [
