@@ -24,13 +24,14 @@ def test_notebooks_run_with_injected_parameters_and_a_failure_is_reported(tmp_pa
                    "out = pathlib.Path(figures_dir)\nout.mkdir(parents=True, exist_ok=True)\n"
                    "(out / 'seen.json').write_text(json.dumps(dict(profile=profile, runs_dir=runs_dir, "
                    "figures_dir=figures_dir, use_cache=use_cache, seeds=seeds)))")
-    write_notebook(notebooks / "01_broken.ipynb", "x = 1", "raise ValueError('boom in the third cell')",
-                   "open('never.txt', 'w')")
+    write_notebook(notebooks / "01_broken.ipynb", "print('training run 1 of 2')",
+                   "raise ValueError('boom in the third cell')", "open('never.txt', 'w')")
     runs, figures = tmp_path / "runs", tmp_path / "figures"
     code = reproduce.main(["--notebook-dir", str(notebooks), "--runs", str(runs), "--figures", str(figures),
                            "--no-cache"])
     assert code == 1
     err = capsys.readouterr().err
+    assert "training run 1 of 2\n" in err   # what a cell prints is echoed as it runs
     assert "[01_broken] FAILED in cell 3 `raise ValueError('boom in the third cell')`: ValueError: boom in the " \
            "third cell" in err
 
@@ -50,6 +51,11 @@ def test_notebooks_run_with_injected_parameters_and_a_failure_is_reported(tmp_pa
     assert failed["status"] == "failed" and failed["cell"] == 3
     assert failed["error"] == "ValueError: boom in the third cell"
     assert not list(quick.glob(".*.tmp"))   # atomic writes leave no temp files behind
+
+    assert reproduce.main(["--notebook-dir", str(notebooks), "--runs", str(runs), "--figures", str(figures),
+                           "--notebooks", "01", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "[01_broken] FAILED in cell 3" in err and "training run 1 of 2" not in err
 
 
 def test_unknown_notebook_or_profile_is_rejected_with_the_valid_ones(tmp_path, capsys):

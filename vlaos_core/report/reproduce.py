@@ -12,8 +12,10 @@ figures_dir. `<figures>/<profile>/manifest.json` records, per notebook, its stat
 "failed" with the failing cell and error), wall seconds, commit and date, plus the machine; it is
 rewritten atomically before and after each notebook, and entries of notebooks not run this time are kept.
 
-A failing notebook is reported (which cell, which error) and the next one runs; the exit code is then 1.
-Each notebook's own runs are cached in `<runs>/<profile>/`, so rerunning after a kill redoes only what
+What the cells print (each run's log lines, the sweep's progress bar) is echoed to this terminal's stderr as
+it arrives, so a notebook that trains for hours is not silent until it ends (`--quiet`: only this runner's
+own lines). A failing notebook is reported (which cell, which error) and the next one runs; the exit code is
+then 1. Each notebook's own runs are cached in `<runs>/<profile>/`, so rerunning after a kill redoes only what
 was not finished (`--no-cache` recomputes everything).
 """
 import argparse
@@ -77,12 +79,27 @@ def inject_parameters(nb, parameters: dict):
     return nb
 
 
-def execute_notebook(path: Path, out: Path, parameters: dict, cell_timeout: int | None = None) -> dict:
+class EchoingClient(NotebookClient):
+    """A NotebookClient that also writes the cells' printed text to `echo` (a file) as the kernel sends it."""
+
+    def __init__(self, nb, echo=None, **kwargs):
+        super().__init__(nb, **kwargs)
+        self.echo = echo
+
+    def output(self, outs, msg, display_id, cell_index):
+        if self.echo is not None and msg["msg_type"] == "stream":
+            self.echo.write(msg["content"]["text"])
+            self.echo.flush()
+        return super().output(outs, msg, display_id, cell_index)
+
+
+def execute_notebook(path: Path, out: Path, parameters: dict, cell_timeout: int | None = None, echo=None) -> dict:
     """Execute a copy of the notebook at `path` with `parameters` injected, write it to `out` (also when
-    it fails) and return {"status", "wall_seconds"} plus, on failure, {"cell", "error"}."""
+    it fails) and return {"status", "wall_seconds"} plus, on failure, {"cell", "error"}. What the cells print
+    is also written to `echo` (a file, e.g. sys.stderr) as it arrives."""
     nb = inject_parameters(nbformat.read(path, as_version=4), parameters)
-    client = NotebookClient(nb, timeout=cell_timeout, kernel_name="python3",
-                            resources={"metadata": {"path": str(REPO)}})
+    client = EchoingClient(nb, echo, timeout=cell_timeout, kernel_name="python3",
+                           resources={"metadata": {"path": str(REPO)}})
     # The kernel imports the kit from this checkout whatever the caller's environment.
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
     start = time.perf_counter()
@@ -147,6 +164,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", default="figures", help="figures go to FIGURES/<profile>/")
     p.add_argument("--notebook-dir", default=str(REPO / "notebooks"), help="where the NN_*.ipynb files are")
     p.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
+    p.add_argument("--quiet", action="store_true", help="do not echo what the notebooks print (run logs, "
+                   "progress bars) to stderr")
     p.add_argument("--cell-timeout", type=int, help="seconds a cell may run (default: no limit)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes for the notebooks' runs (default 1)")
     p.add_argument("--device", default="auto", help="where the runs train and evaluate: auto, cpu, cuda (default auto)")
@@ -185,7 +204,7 @@ def main(argv: list[str]) -> int:
         out = executed_dir / path.name
         print(f"[{path.stem}] running (profile {args.profile}) ...", file=sys.stderr, flush=True)
         manifest.update(path.stem, {"status": "running", "executed": _portable(out)})
-        outcome = execute_notebook(path, out, parameters, args.cell_timeout)
+        outcome = execute_notebook(path, out, parameters, args.cell_timeout, None if args.quiet else sys.stderr)
         manifest.update(path.stem, {**outcome, "executed": _portable(out)})
         if outcome["status"] == "ok":
             print(f"[{path.stem}] ok in {outcome['wall_seconds']:.0f} s -> {out}", file=sys.stderr)
