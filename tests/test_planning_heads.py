@@ -2,6 +2,7 @@
 import pytest
 import torch
 
+from vlaos_core.model.blocks import KVCache
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
 
@@ -60,6 +61,16 @@ def test_kv_cache_generation_equals_full_recomputation():
             logits = head.logits(contexts, ids, torch.ones_like(ids, dtype=torch.bool))
         ids = torch.cat([ids, logits[:, -1].argmax(-1, keepdim=True)], dim=1)
     assert torch.equal(cached, ids)
+
+
+def test_kv_cache_refuses_more_tokens_than_it_holds():
+    context = random_contexts(2)[0][0]
+    cache = KVCache(context, capacity=3)
+    keys, values, allowed = cache.append(torch.randn(2, 2, 2, 16), torch.randn(2, 2, 2, 16))
+    assert keys.shape == (2, 2, 8, 16) and torch.equal(keys[:, :, :6], context[0])
+    assert allowed.tolist() == [[[[True] * 5 + [False] + [True] * 2]]] * 2   # the context's padding stays hidden
+    with pytest.raises(ValueError, match="2 more tokens exceed its capacity"):
+        cache.append(torch.randn(2, 2, 2, 16), torch.randn(2, 2, 2, 16))
 
 
 def test_causal_padding_and_plan_contexts():

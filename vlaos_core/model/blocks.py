@@ -118,24 +118,58 @@ class HeadBlock(nn.Module):
             masks.append(mask)
         return torch.cat(ks, dim=2), torch.cat(vs, dim=2), torch.cat(masks, dim=1)
 
-    def forward(self, x, context, self_allowed, past=None):
-        """x [B, N, dim]; context from project_context; self_allowed [N, N_total_self] or [B, N, N_total_self].
+    def forward(self, x, context, self_allowed):
+        """x [B, N, dim]; context from project_context; self_allowed [N, N] or [B, N, N] over x's own tokens.
 
-        past: this layer's own (k, v) from earlier generation steps, or None. Returns (x, (k, v)) where (k, v)
-        are the layer's own keys/values including past ones: the KV cache, and what explicit planning exposes.
-        """
+        Returns (x, (k, v)) with (k, v) the layer's own keys/values: what explicit planning exposes."""
         ctx_k, ctx_v, ctx_mask = context
         b, n, _ = x.shape
-        q, k, v = (split_heads(t, self.n_heads) for t in self.qkv(self.norm1(x)).chunk(3, dim=-1))
-        if past is not None:
-            k, v = torch.cat([past[0], k], dim=2), torch.cat([past[1], v], dim=2)
+        q, k, v = self.own_qkv(x)
         if self_allowed.dim() == 2:
             self_allowed = self_allowed.expand(b, -1, -1)
         allowed = torch.cat([ctx_mask[:, None, :].expand(b, n, -1), self_allowed], dim=2)[:, None]
         out = attention(q, torch.cat([ctx_k, k], dim=2), torch.cat([ctx_v, v], dim=2), allowed)
-        x = x + self.drop(self.proj(merge_heads(out)))
-        x = x + self.drop(self.mlp(self.norm2(x)))
-        return x, (k, v)
+        return self.finish(x, out), (k, v)
+
+    def step(self, x, cache: "KVCache"):
+        """One generation step: x [B, n, dim] (one token, or one foresight scale) sees the cache's context and
+        every own token so far, its own step's included. Appends its keys/values to the cache."""
+        q, k, v = self.own_qkv(x)
+        keys, values, allowed = cache.append(k, v)
+        return self.finish(x, attention(q, keys, values, allowed))
+
+    def own_qkv(self, x):
+        return (split_heads(t, self.n_heads) for t in self.qkv(self.norm1(x)).chunk(3, dim=-1))
+
+    def finish(self, x, attended):
+        x = x + self.drop(self.proj(merge_heads(attended)))
+        return x + self.drop(self.mlp(self.norm2(x)))
+
+
+class KVCache:
+    """One head layer's keys/values during generation, in buffers allocated once: the projected context, then
+    each step's own keys/values written in place after it. (Concatenating the context and the cache at every
+    step copied them all per token: a language plan decoded 1.15x slower at batch 8, 1.10x at batch 1.)"""
+
+    def __init__(self, context, capacity: int):
+        ctx_k, ctx_v, ctx_mask = context
+        b, h, n_context, d = ctx_k.shape
+        self.keys = ctx_k.new_empty(b, h, n_context + capacity, d)
+        self.values = ctx_v.new_empty(b, h, n_context + capacity, d)
+        self.keys[:, :, :n_context], self.values[:, :, :n_context] = ctx_k, ctx_v
+        self.allowed = torch.ones(b, 1, 1, n_context + capacity, dtype=torch.bool, device=ctx_k.device)
+        self.allowed[:, 0, 0, :n_context] = ctx_mask
+        self.length = n_context
+
+    def append(self, k, v):
+        """Write k, v [B, H, n, d] after what is held; (keys, values, allowed) over everything held so far."""
+        end = self.length + k.shape[2]
+        if end > self.keys.shape[2]:
+            raise ValueError(f"KVCache: {end - self.length} more tokens exceed its capacity "
+                             f"({self.keys.shape[2]} keys with the context)")
+        self.keys[:, :, self.length:end], self.values[:, :, self.length:end] = k, v
+        self.length = end
+        return self.keys[:, :, :end], self.values[:, :, :end], self.allowed[..., :end]
 
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:

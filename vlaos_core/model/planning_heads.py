@@ -25,7 +25,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .action_head import check_contexts
-from .blocks import HeadBlock, block_causal_mask, merge_heads
+from .blocks import HeadBlock, KVCache, block_causal_mask, merge_heads
 from .image_tokenizer import ImageTokenizer
 
 
@@ -115,13 +115,11 @@ class TokenPlanHead(nn.Module):
         ids = torch.full((b, 1), bos_id, dtype=torch.long, device=device)
         done = torch.zeros(b, dtype=torch.bool, device=device)
         mask = torch.ones(b, 1, dtype=torch.bool, device=device)
-        past = [None] * self.cfg.n_layers
+        caches = [KVCache(context, max_len) for context in projected]
         while ids.shape[1] < max_len and not bool(done.all()):
-            position = ids.shape[1] - 1
-            x = self.embed(ids[:, -1:]) + self.pos[position]
-            allowed = torch.ones(1, position + 1, dtype=torch.bool, device=device)
-            for i, (block, context) in enumerate(zip(self.blocks, projected)):
-                x, past[i] = block(x, context, allowed, past[i])
+            x = self.embed(ids[:, -1:]) + self.pos[ids.shape[1] - 1]
+            for block, cache in zip(self.blocks, caches):
+                x = block.step(x, cache)
             next_id = self.lm_head(self.norm(x))[:, -1].argmax(-1)
             next_id = next_id.masked_fill(done, pad_id)
             mask = torch.cat([mask, ~done[:, None]], dim=1)
@@ -256,13 +254,12 @@ class ForesightHead(nn.Module):
         projected = self.project_contexts(contexts_per_layer)
         x = self.embed(self.start_token(contexts_per_layer), [])
         f_hat = None
-        labels, past = [], [None] * self.cfg.n_layers
-        for k, n in enumerate(self.sizes):
+        labels, caches = [], [KVCache(context, sum(self.sizes)) for context in projected]
+        for k in range(len(self.sizes)):
             if k > 0:
                 x = self.embed(None, [tok.next_scale_input(f_hat, k)], first_scale=k)
-            allowed = torch.ones(n, sum(self.sizes[:k + 1]), dtype=torch.bool, device=x.device)
-            for i, (block, context) in enumerate(zip(self.blocks, projected)):
-                x, past[i] = block(x, context, allowed, past[i])
+            for block, cache in zip(self.blocks, caches):   # a scale sees itself and every earlier scale
+                x = block.step(x, cache)
             logits = self.bits_out(self.norm(x)).unflatten(-1, (tok.cfg.bits, 2))
             if temperature > 0:
                 bits = torch.distributions.Categorical(logits=logits / temperature).sample()
