@@ -66,8 +66,8 @@ def head_shares(params: pd.DataFrame) -> pd.DataFrame:
 
 def _passes_to_count(model: nn.Module) -> dict[str, nn.Module]:
     """Per part, the module whose every call is one sequential pass through that part."""
-    def first_layer(module):
-        return next(m for m in module.modules() if isinstance(m, HeadBlock))
+    def first_layer(module):   # its qkv runs once per pass, teacher-forced (forward) or generating (step)
+        return next(m for m in module.modules() if isinstance(m, HeadBlock)).qkv
 
     if isinstance(model, (IntegratedVLA, HierarchicalVLA)):
         trunk = model.high if isinstance(model, HierarchicalVLA) else model
