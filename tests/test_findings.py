@@ -103,6 +103,19 @@ def f9(visual=0.8, wobble=0.0, metric="ifs"):
                  *[runs("H", plans, task_metrics={metric: visual}, wobble=wobble) for plans in ("V", "IF")])
 
 
+def test_dcs_counts_make_one_plan_in_eight_against_none_no_evidence():
+    """1 correct plan of 8 subtask starts in every seed and cell against 0 of 8: with its counts in the table
+    the DCS claim is at the floor; the same shares without counts, a measured quantity that does not vary
+    over seeds, would have read reproduced."""
+    def dcs(paradigm, correct, counts=True):
+        metrics = {"dcs": correct / 8, **({"plans_correct": correct, "subtasks": 8} if counts else {})}
+        return [record for plans in ("L", "V") for record in runs(paradigm, plans, task_metrics=metrics)]
+
+    counted = FINDINGS[8](table(dcs("H", 1), dcs("I-I", 0)))
+    assert counted.label == "inconclusive (at floor)" and "x 8 subtask starts" in counted.statistic
+    assert FINDINGS[8](table(dcs("H", 1, False), dcs("I-I", 0, False))).status == "reproduced"
+
+
 def f10(l_planning=70, with_if=True):
     parts = []
     for paradigm in ("I-I", "I-E", "H"):
@@ -255,7 +268,7 @@ def test_identical_seeds_do_not_make_a_zero_width_interval():
                                               unit_cells(tie[tie.paradigm == "A"], "rate", UNIT)))
     assert ii.diff.mean == pytest.approx(0.125) and ii.diff.low < 0 < ii.diff.high and ii.outcome(0.1) == "unclear"
     assert "I-I - A (expected >0): unclear (the interval contains 0)" in verdict.detail
-    assert "I-E - A (expected <0): at floor (a side's success is within 5 points of 0)" in verdict.detail
+    assert "I-E - A (expected <0): at floor (a side's rate is within 5 points of 0)" in verdict.detail
 
 
 def test_all_zeros_is_at_the_floor_not_equal():

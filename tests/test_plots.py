@@ -99,7 +99,7 @@ def test_table1_differences_and_figure_label_the_paper(tmp_path):
     assert lines[-1].endswith("paper: +13.2 pp")
     assert "long: +25.0 [+8.7, +41.3] pp (95% interval, paired over 3 seeds x 2 tasks x 10 episodes" in lines[3]
     floor = plots.table1_verdicts(sanity_table(a=(0, 0), dp=(0, 0)))
-    assert all("at floor (a side's success is within 5 points of 0): no conclusion" in line for line in floor)
+    assert all("at floor (a side's rate is within 5 points of 0): no conclusion" in line for line in floor)
     assert "one seed" in plots.table1_verdicts(sanity_table(seeds=(0,)))[0]
     fig = plots.table1_figure(table)
     ax = fig.axes[0]

@@ -152,6 +152,21 @@ def test_unit_cells_pool_episodes_and_count_run_level_values_once():
         unit_values(table, "dcs", ("seed",))
 
 
+def test_dcs_and_ifs_pool_their_counts_like_success():
+    """A share of counted trials (stats.COUNTED) is binomial: DCS pools correct plans over subtask starts, IFS
+    executed subtasks; a row whose score is NaN (I-I's IFS, "--") adds no trials though its counts read 0."""
+    rows = pd.DataFrame([dict(seed=0, task=t, subtasks=8, plans_correct=c, dcs=c / 8, executed=e,
+                              ifs=e / 8 if e is not None else math.nan) for t, c, e in
+                         (("t0", 1, 2), ("t1", 3, 0), ("t2", 0, None))])
+    rows["executed"] = rows["executed"].fillna(0)
+    dcs = unit_cells(rows, "dcs", ("seed",))
+    assert dcs["value"].tolist() == [4 / 24] and dcs["episodes"].tolist() == [24]
+    assert dcs["variance"].tolist() == pytest.approx(binomial_variance([4], [24]))
+    ifs = unit_cells(rows, "ifs", ("seed",))
+    assert ifs["value"].tolist() == [2 / 16] and ifs["episodes"].tolist() == [16]
+    assert (unit_cells(rows.drop(columns="plans_correct"), "dcs", ("seed",))["variance"] == 0).all()   # no counts
+
+
 def test_compare_units_pairs_cells_and_replicates_seeds():
     table = _table()
     a, b = (unit_cells(table[table.variant == v], "rate", ("seed", "task")) for v in ("A", "B"))

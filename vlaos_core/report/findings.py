@@ -13,9 +13,10 @@ expected direction:
   ">=0"        (the paper's "no better") agrees when the interval's lower end is above -margin, contradicts
                when the interval lies below 0, unclear otherwise.
 Guards come first (`guard`): a claim is "one seed" when its runs share a single seed (no seed-to-seed
-spread, so no interval), and a claim on success is "at floor" / "at ceiling" when either side's rate is
-within 5 points of 0 or 1 (every variant failing, or every variant succeeding, says nothing about which is
-better, and "about equal" there is empty). A guarded claim neither agrees nor contradicts.
+spread, so no interval), and a claim on a share of counted trials (success, DCS, IFS: stats.COUNTED) is
+"at floor" / "at ceiling" when either side's rate is within 5 points of 0 or 1 (every variant failing, or
+every variant succeeding, says nothing about which is better, and "about equal" there is empty). A guarded
+claim neither agrees nor contradicts.
 The verdict: "reproduced" if every claim agrees, "not reproduced" if any contradicts, "inconclusive"
 otherwise, labelled with the guards that fired (e.g. "inconclusive (at floor)"), and "not testable" when
 the kit cannot run the experiment (Finding 1) or the table lacks the runs a claim needs (the detail names
@@ -52,7 +53,7 @@ from vlaos_core.report.stats import Difference, compare_units, contrast, unit_ce
 STATUSES = ("reproduced", "not reproduced", "inconclusive", "not testable")
 EXPECTATIONS = (">0", "<0", "~0", ">=0")
 GUARDS = ("one seed", "at floor", "at ceiling")
-FLOOR = 0.05    # a success rate within 5 points of 0 (or 1) is at the floor (ceiling)
+FLOOR = 0.05    # a rate (success, DCS, IFS) within 5 points of 0 (or 1) is at the floor (ceiling)
 UNIT = ("suite", "size", "action_loss", "seed", "task")
 RUN_UNIT = ("suite", "size", "action_loss", "seed")
 MAIN = dict(eval_perturbations="none", planning_pretrain=False, protocol="multitask", data_fraction=1.0)
@@ -151,8 +152,8 @@ def guard(seeds: int, rates=()) -> str:
 
 
 WHY_GUARDED = {"one seed": "a single seed has no seed-to-seed spread, so no interval",
-               "at floor": f"a side's success is within {100 * FLOOR:g} points of 0",
-               "at ceiling": f"a side's success is within {100 * FLOOR:g} points of 100%"}
+               "at floor": f"a side's rate is within {100 * FLOOR:g} points of 0",
+               "at ceiling": f"a side's rate is within {100 * FLOOR:g} points of 100%"}
 WHY_UNCLEAR = {">0": "the interval contains 0", "<0": "the interval contains 0",
                ">=0": "the interval reaches past -margin and contains 0", "~0": "the interval is not inside +-margin"}
 

@@ -18,8 +18,10 @@ binomial draws. So
   success rates is clipped to what rates allow ([-1, 1] for a - b).
 - one seed has no seed-to-seed spread to measure: the interval is (-inf, inf), and the findings say "one
   seed" rather than invent one.
-- measured quantities (latency, training cost, DCS, FWT, ...) have no episode noise: the same t over
-  seeds, with the binomial term 0.
+- a share of counted trials is binomial like success (`COUNTED`): DCS (correct plans of the subtask starts)
+  and IFS (subtasks executed of the starts), so seeds that all read 1/8 plans against 2/8 make no point
+  either. Measured quantities (latency, training cost, FWT, ...) have no such noise: the same t over seeds,
+  with the binomial term 0.
 - a single success rate (Table 1, `success_summary`) gets the exact Clopper-Pearson interval at the
   effective number of episodes (Korn & Graubard 1998): all N of them, or fewer when the seeds vary more
   than binomial draws would, n_eff = min(N, p (1 - p) / V_seeds * (z / t_{S-1})^2), V_seeds the variance
@@ -32,8 +34,7 @@ distinct resamples of the seeds and no small-sample correction. Simulated as in 
 tests/test_calibration.py holds every design it simulates to at most 7%. The rule needs no random
 numbers: every interval is deterministic.
 
-Pure numpy / pandas / stdlib: no scipy. The Student-t and beta quantiles invert the regularised incomplete
-beta function (continued fraction) by bisection.
+The Student-t and beta quantiles are scipy's.
 """
 import math
 from dataclasses import dataclass
@@ -45,6 +46,10 @@ from scipy import stats as scipy_stats
 from vlaos_core.evaluate.metrics import check_confidence, z_for
 
 CLUSTER = "seed"    # the unit of replication
+# Shares of counted trials: value -> (its successes column, its trials column, what a trial is), pooled per
+# unit as binomial draws. An IFS trial is one episode from a subtask start; a DCS trial is the plan at one.
+COUNTED = {"rate": ("successes", "episodes", "episodes"), "dcs": ("plans_correct", "subtasks", "subtask starts"),
+           "ifs": ("executed", "subtasks", "episodes")}
 NOUNS = {"task": "tasks", "plans": "planning sets", "paradigm": "paradigms", "suite": "suites", "size": "sizes"}
 
 
@@ -120,7 +125,7 @@ class Difference:
     """A contrast between groups of runs (a - b, or a gain minus a gain) with its interval.
 
     seeds: how many seeds were paired (the unit of replication); cells: paired cells in all; means: each
-    group's mean over those cells, in the contrast's order; binomial: the values are success rates (so a
+    group's mean over those cells, in the contrast's order; binomial: the values are shares of counted trials (so a
     rate's floor and ceiling matter); design: what was paired, in words.
     """
     mean: float
@@ -157,16 +162,21 @@ def unit_values(table: pd.DataFrame, value: str, unit: tuple[str, ...]) -> pd.Se
 def unit_cells(table: pd.DataFrame, value: str, unit: tuple[str, ...]) -> pd.DataFrame:
     """Per unit: `value`, its binomial `variance` and its `episodes` (columns), indexed by unit.
 
-    Success ("rate", in a table with successes and episodes) pools the unit's episodes: value k / n,
-    variance binomial_variance(k, n). Any other column is a measured quantity: its mean per unit
+    A share of counted trials (`COUNTED`: success "rate", "dcs", "ifs", in a table with its two count
+    columns) pools the unit's trials: value k / n, variance binomial_variance(k, n), `episodes` n (the
+    trials: episodes, or subtask starts). Any other column is a measured quantity: its mean per unit
     (`unit_values`), variance 0, episodes NaN.
     """
-    if value == "rate" and {"successes", "episodes"} <= set(table.columns):
-        _check_columns(table, unit)
-        counts = table.groupby(list(unit), sort=True)[["successes", "episodes"]].sum()
-        return pd.DataFrame({"value": counts["successes"] / counts["episodes"],
-                             "variance": binomial_variance(counts["successes"], counts["episodes"]),
-                             "episodes": counts["episodes"]})
+    if value in COUNTED and set(COUNTED[value][:2]) <= set(table.columns):
+        _check_columns(table, (value, *unit))
+        hits, trials, noun = COUNTED[value]
+        scored = table.dropna(subset=[value])   # e.g. I-I's IFS: NaN ("--"), though its counts read 0
+        counts = scored.groupby(list(unit), sort=True)[[hits, trials]].sum()
+        cells = pd.DataFrame({"value": counts[hits] / counts[trials],
+                              "variance": binomial_variance(counts[hits], counts[trials]),
+                              "episodes": counts[trials]})
+        cells.attrs["trials"] = noun
+        return cells
     values = unit_values(table, value, unit)
     return pd.DataFrame({"value": values, "variance": 0.0, "episodes": math.nan}, index=values.index)
 
@@ -194,8 +204,9 @@ def contrast(parts: list[tuple[float, pd.DataFrame]], confidence: float = 0.95) 
         high = min(high, sum(weight for weight, _ in parts if weight > 0))
     means = tuple(float(np.nanmean(_by_seed(cells["value"]), axis=1).mean()) for _, cells in aligned)
     episodes = np.concatenate([cells["episodes"].to_numpy() for _, cells in aligned]) if binomial else None
+    noun = parts[0][1].attrs.get("trials", "episodes")
     return Difference(mean, low, high, seeds=values.shape[0], cells=len(common), means=means, binomial=binomial,
-                      design=_design(common, values, episodes), confidence=confidence)
+                      design=_design(common, values, episodes, noun), confidence=confidence)
 
 
 def compare_units(a: pd.DataFrame, b: pd.DataFrame, confidence: float = 0.95) -> Difference | None:
@@ -214,7 +225,7 @@ def _by_seed(series: pd.Series) -> np.ndarray:
     return series.unstack(others).to_numpy(dtype=np.float64)
 
 
-def _design(cells: pd.Index, values: np.ndarray, episodes: np.ndarray | None) -> str:
+def _design(cells: pd.Index, values: np.ndarray, episodes: np.ndarray | None, trials: str = "episodes") -> str:
     """What a contrast paired, e.g. "paired over 3 seeds x 2 tasks x 8 episodes, t over seeds"."""
     varying = [name for name in cells.names if name != CLUSTER and cells.get_level_values(name).nunique() > 1]
     seeds = values.shape[0]
@@ -224,7 +235,7 @@ def _design(cells: pd.Index, values: np.ndarray, episodes: np.ndarray | None) ->
             f"cells ({' x '.join(varying)})"
         words.append(f"{_span(np.sum(~np.isnan(values), axis=1))} {noun}")
     if episodes is not None:
-        words.append(f"{_span(episodes)} episodes")
+        words.append(f"{_span(episodes)} {trials}")
     return f"paired over {' x '.join(words)}, t over seeds"
 
 
