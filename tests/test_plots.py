@@ -284,9 +284,16 @@ def test_inference_table_counts_what_each_paradigm_runs():
     assert table.loc["I-E", "planning ms"] > 0 and table.loc["A", "planning ms"] == 0
 
 
-def test_table4_gets_the_papers_scores_where_the_paper_has_the_row():
-    frame = pd.DataFrame({"paradigm": ["I-I", "H", "I-E", "H"], "plans": ["V", "IF", "L", "L+V+IF"],
-                          "dcs": [0.5] * 4, "ifs": [None, 0.4, 0.3, 0.2]})
-    out = plots.table4_with_paper(frame)
+def test_table4_pools_the_counts_gives_intervals_and_the_papers_scores_where_the_paper_has_the_row():
+    rows = []
+    for paradigm, plans in (("I-I", "V"), ("H", "IF"), ("I-E", "L"), ("H", "L+V+IF")):
+        for seed, (correct, executed) in enumerate(((4, 2), (6, 4))):
+            rows.append({"paradigm": paradigm, "plans": plans, "seed": seed, "subtasks": 8, "plans_correct": correct,
+                         "dcs": correct / 8, "executed": 0 if paradigm == "I-I" else executed,
+                         "ifs": math.nan if paradigm == "I-I" else executed / 8})
+    out = plots.table4(pd.DataFrame(rows))
+    assert out.dcs.tolist() == [10 / 16] * 4 and pd.isna(out.ifs.iloc[0]) and out.ifs.iloc[1] == 6 / 16
+    assert (out.dcs_low < out.dcs).all() and (out.dcs < out.dcs_high).all()   # two seeds: an interval
+    assert out[["ifs_low", "ifs_high"]].iloc[0].isna().all() and out.ifs_low.iloc[1] < 6 / 16 < out.ifs_high.iloc[1]
     assert out.paper_dcs.tolist()[:2] == [0.83, 0.94] and out.paper_dcs.iloc[2:].isna().all()
     assert pd.isna(out.paper_ifs.iloc[0]) and out.paper_ifs.iloc[1] == 0.90 and out.paper_ifs.iloc[2:].isna().all()

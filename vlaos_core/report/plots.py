@@ -25,11 +25,12 @@ import pandas as pd
 from matplotlib.colors import TwoSlopeNorm
 from matplotlib.patches import Patch
 
+from vlaos_core.experiment.bottleneck import table4_frame
 from vlaos_core.model.blocks import block_causal_mask
 from vlaos_core.model.vla import VLAConfig
 from vlaos_core.report.findings import MAIN, WHY_GUARDED, guard, select
 from vlaos_core.report.paper_numbers import PAPER
-from vlaos_core.report.stats import differences_from, success_summary
+from vlaos_core.report.stats import COUNTED, differences_from, rate_interval, success_summary
 from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES
 
 NAMES = {"A": "VLA-OS-A-S", "DP": "Diffusion Policy", "I-I": "VLA-OS-I-I", "I-E": "VLA-OS-I-E", "H": "VLA-OS-H"}
@@ -398,9 +399,24 @@ def attention_mask_figure(chunk: int | None = None, n_hist: int | None = None, n
 
 
 # ----------------------------------------------------------------------------------------------- Table 4
-def table4_with_paper(frame: pd.DataFrame) -> pd.DataFrame:
-    """Table 4 (experiment.bottleneck.table4_frame: DCS / IFS per paradigm and planning set) with the paper's
+def table4(table: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
+    """Table 4 from the results table: DCS / IFS per paradigm and planning set pooled over seeds and tasks
+    (experiment.bottleneck.table4_frame), each with its interval (dcs_low / dcs_high, ifs_low / ifs_high:
+    stats.rate_interval over the seeds, the subtask starts as trials; NaN with one seed), and the paper's
     scores beside ours, labelled paper_*; the paper has rows for I-I and H on L, V and IF only."""
+    frame = table4_frame(table)
+    for metric in ("dcs", "ifs"):
+        hits, trials, _ = COUNTED[metric]
+        bounds = []
+        for paradigm, plans in zip(frame["paradigm"], frame["plans"]):
+            rows = select(table, paradigm=paradigm, plans=plans)
+            rows = rows.dropna(subset=[metric]) if metric in rows.columns else rows.iloc[:0]
+            per_seed = rows.groupby("seed")[[hits, trials]].sum()
+            bounds.append(rate_interval((per_seed[hits] / per_seed[trials]).to_numpy(), int(per_seed[trials].sum()),
+                                        confidence)[1:] if len(per_seed) else (math.nan, math.nan))
+        frame.insert(frame.columns.get_loc(metric) + 1, f"{metric}_low", [low for low, _ in bounds])
+        frame.insert(frame.columns.get_loc(metric) + 2, f"{metric}_high", [high for _, high in bounds])
+
     def paper(metric):
         return [PAPER["table4"].get(p, {}).get(plans, {}).get(metric) for p, plans in zip(frame["paradigm"], frame["plans"])]
     return frame.assign(paper_dcs=pd.to_numeric(paper("dcs")), paper_ifs=pd.to_numeric(paper("ifs")))
