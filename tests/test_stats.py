@@ -165,6 +165,8 @@ def test_dcs_and_ifs_pool_their_counts_like_success():
     ifs = unit_cells(rows, "ifs", ("seed",))
     assert ifs["value"].tolist() == [2 / 16] and ifs["episodes"].tolist() == [16]
     assert (unit_cells(rows.drop(columns="plans_correct"), "dcs", ("seed",))["variance"] == 0).all()   # no counts
+    summary = success_summary(rows, ["seed"], value="ifs")   # Table 4's intervals: the same trials
+    assert summary[["subtasks", "executed"]].values.tolist() == [[16, 2]] and summary["rate"].tolist() == [1 / 8]
 
 
 def test_compare_units_pairs_cells_and_replicates_seeds():

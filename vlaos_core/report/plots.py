@@ -30,7 +30,7 @@ from vlaos_core.model.blocks import block_causal_mask
 from vlaos_core.model.vla import VLAConfig
 from vlaos_core.report.findings import MAIN, WHY_GUARDED, guard, select
 from vlaos_core.report.paper_numbers import PAPER
-from vlaos_core.report.stats import COUNTED, differences_from, rate_interval, success_summary
+from vlaos_core.report.stats import differences_from, success_summary
 from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES
 
 NAMES = {"A": "VLA-OS-A-S", "DP": "Diffusion Policy", "I-I": "VLA-OS-I-I", "I-E": "VLA-OS-I-E", "H": "VLA-OS-H"}
@@ -402,20 +402,18 @@ def attention_mask_figure(chunk: int | None = None, n_hist: int | None = None, n
 def table4(table: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
     """Table 4 from the results table: DCS / IFS per paradigm and planning set pooled over seeds and tasks
     (experiment.bottleneck.table4_frame), each with its interval (dcs_low / dcs_high, ifs_low / ifs_high:
-    stats.rate_interval over the seeds, the subtask starts as trials; NaN with one seed), and the paper's
+    stats.success_summary's, over the seeds with the subtask starts as trials; NaN with one seed), and the paper's
     scores beside ours, labelled paper_*; the paper has rows for I-I and H on L, V and IF only."""
     frame = table4_frame(table)
     for metric in ("dcs", "ifs"):
-        hits, trials, _ = COUNTED[metric]
-        bounds = []
-        for paradigm, plans in zip(frame["paradigm"], frame["plans"]):
-            rows = select(table, paradigm=paradigm, plans=plans)
-            rows = rows.dropna(subset=[metric]) if metric in rows.columns else rows.iloc[:0]
-            per_seed = rows.groupby("seed")[[hits, trials]].sum()
-            bounds.append(rate_interval((per_seed[hits] / per_seed[trials]).to_numpy(), int(per_seed[trials].sum()),
-                                        confidence)[1:] if len(per_seed) else (math.nan, math.nan))
-        frame.insert(frame.columns.get_loc(metric) + 1, f"{metric}_low", [low for low, _ in bounds])
-        frame.insert(frame.columns.get_loc(metric) + 2, f"{metric}_high", [high for _, high in bounds])
+        scored = metric in table.columns and table[metric].notna().any()
+        bounds = success_summary(table, ["paradigm", "plans"], confidence, value=metric) if scored else \
+            pd.DataFrame(columns=["paradigm", "plans", "ci_low", "ci_high"])
+        bounds = bounds[["paradigm", "plans", "ci_low", "ci_high"]].rename(
+            columns={"ci_low": f"{metric}_low", "ci_high": f"{metric}_high"})
+        frame = frame.merge(bounds, on=["paradigm", "plans"], how="left")   # a row that scored nothing: NaN
+    frame = frame[["paradigm", "plans", "subtasks", "plans_correct", "executed", "dcs", "dcs_low", "dcs_high", "ifs",
+                   "ifs_low", "ifs_high"]]
 
     def paper(metric):
         return [PAPER["table4"].get(p, {}).get(plans, {}).get(metric) for p, plans in zip(frame["paradigm"], frame["plans"])]

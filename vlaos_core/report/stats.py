@@ -271,20 +271,23 @@ def differences_from(table: pd.DataFrame, baseline: dict, by: list[str], value: 
                                        "design"])
 
 
-def success_summary(table: pd.DataFrame, by: list[str], confidence: float = 0.95) -> pd.DataFrame:
-    """Per group of `by`: episodes, successes, the rate (mean over seeds of each seed's mean over its rows,
-    a row being one run x task) with its `rate_interval` (ci_low, ci_high), the number of seeds and the
-    spread of the per-seed rates (seed_std)."""
-    _check_columns(table, (*by, "seed", "episodes", "successes"))
-    if table.empty:
-        raise ValueError("success_summary needs a non-empty results table")
-    rows = table.assign(cell_rate=table["successes"] / table["episodes"])
+def success_summary(table: pd.DataFrame, by: list[str], confidence: float = 0.95, value: str = "rate") -> pd.DataFrame:
+    """Per group of `by`: the trials and hits (for success, episodes and successes; `value` another share of
+    counted trials in COUNTED: DCS, IFS, over its rows where it is not NaN), the rate (mean over seeds of each
+    seed's mean over its rows, a row being one run x task) with its `rate_interval` (ci_low, ci_high), the
+    number of seeds and the spread of the per-seed rates (seed_std)."""
+    hits, trials, _ = COUNTED[value]
+    _check_columns(table, (*by, "seed", trials, hits))
+    rows = table if value == "rate" else table.dropna(subset=[value])
+    if rows.empty:
+        raise ValueError(f"success_summary needs a non-empty results table (with {value} scored)")
+    rows = rows.assign(cell_rate=rows[hits] / rows[trials])
     records = []
     for key, group in rows.groupby(by, sort=True, dropna=False):
         seed_rates = group.groupby("seed", sort=True)["cell_rate"].mean()
-        episodes = int(group["episodes"].sum())
-        rate, low, high = rate_interval(seed_rates.to_numpy(), episodes, confidence)
-        records.append({**dict(zip(by, key)), "episodes": episodes, "successes": int(group["successes"].sum()),
+        n = int(group[trials].sum())
+        rate, low, high = rate_interval(seed_rates.to_numpy(), n, confidence)
+        records.append({**dict(zip(by, key)), trials: n, hits: int(group[hits].sum()),
                         "rate": rate, "ci_low": low, "ci_high": high, "n_seeds": len(seed_rates),
                         "seed_std": float(seed_rates.std(ddof=1))})
     return pd.DataFrame(records)
