@@ -66,20 +66,20 @@ def head_shares(params: pd.DataFrame) -> pd.DataFrame:
 
 def _passes_to_count(model: nn.Module) -> dict[str, nn.Module]:
     """Per part, the module whose every call is one sequential pass through that part."""
-    def first_layer(module):   # its qkv runs once per pass, teacher-forced (forward) or generating (step)
+    def first_qkv(module):   # runs once per pass, teacher-forced (HeadBlock.forward) or generating (step)
         return next(m for m in module.modules() if isinstance(m, HeadBlock)).qkv
 
     if isinstance(model, (IntegratedVLA, HierarchicalVLA)):
         trunk = model.high if isinstance(model, HierarchicalVLA) else model
         parts = {"VLM": trunk.vlm}
-        parts.update({f"{plan} head": first_layer(head) for plan, head in trunk.heads.items()})
+        parts.update({f"{plan} head": first_qkv(head) for plan, head in trunk.heads.items()})
         if isinstance(model, IntegratedVLA):
-            parts["action head"] = first_layer(model.action_head)
+            parts["action head"] = first_qkv(model.action_head)
         else:
-            parts["low-level encoder"] = first_layer(model.low.encoder)
-            parts["low-level action head"] = first_layer(model.low.decoder)
+            parts["low-level encoder"] = first_qkv(model.low.encoder)
+            parts["low-level action head"] = first_qkv(model.low.decoder)
         return parts
-    return {"image encoders": model.view_encoders[0], "denoiser": first_layer(model.blocks)}
+    return {"image encoders": model.view_encoders[0], "denoiser": first_qkv(model.blocks)}
 
 
 def inference_table(size: str = "S", image_size: int = 64, variants=INFERENCE_VARIANTS) -> pd.DataFrame:
