@@ -16,16 +16,18 @@ def record(paradigm, plans=(), rate=0.5, seed=0, suite="long", metrics=None, res
                         resolved_config=resolved or {}, commit="test", machine={})
 
 
-def test_the_best_integrated_and_hierarchical_variants_are_chosen_with_ties_to_l_v_if_then_i_i():
+def test_the_best_integrated_and_hierarchical_variants_are_chosen_with_ties_to_l_v_if_then_i_i_and_the_bias_named():
     table = records_table([record("A", rate=0.3), record("I-I", "L", 0.6), record("I-E", "V", 0.7),
                            record("I-I", "L+V+IF", 0.55), record("H", "V", 0.5), record("H", "L+V+IF", 0.5)])
     chosen, why = paradigms.choose_variants(table)
     assert chosen == {"I": ("I-E", "V"), "H": ("H", "L+V+IF")}
     assert "VLA-OS-I: I-E V (70.0% mean success over 1 seed(s); next: I-I L 60.0%" in why
+    assert "best of several noisy means" in why     # chosen from runs: the comparisons with A favour it
     tie = records_table([record("I-E", "L+V+IF", 0.5), record("I-I", "L+V+IF", 0.5)])
     assert paradigms.choose_variants(tie)[0]["I"] == ("I-I", "L+V+IF")
     chosen, why = paradigms.choose_variants(records_table([]))
     assert chosen == paradigms.DEFAULT and "no Table 2 runs" in why
+    assert "noisy means" not in why                  # the default was not chosen, so no selection bias
 
 
 def test_families_that_are_not_built_are_listed_beside_the_papers_number():
