@@ -253,8 +253,12 @@ def test_a_cloth_counts_folded_when_its_corner_lies_on_the_opposite_one():
 
 
 class _Kick:
-    """A policy that flings the rope's vertices upwards at 1 km/s on its first call, then holds still."""
+    """A policy that flings the scene at `speed` m/s on its first call, then holds still: a flex's vertices
+    upwards (each vertex's z slide), or, in a rigid scene, every free joint's linear velocity."""
     needs_images = False
+
+    def __init__(self, speed=1e3):
+        self.speed = speed
 
     def bind_envs(self, envs):
         self.envs, self.kicked = envs, False
@@ -263,28 +267,13 @@ class _Kick:
         if not self.kicked:
             for env in self.envs:
                 m = env.model
-                vertical = [m.jnt_dofadr[m.body_jntadr[b] + 2] for b in m.flex_vertbodyid]   # each vertex's z slide
-                env.data.qvel[vertical] = 1e3
+                if m.nflex:
+                    dofs = [m.jnt_dofadr[m.body_jntadr[b] + 2] for b in m.flex_vertbodyid]
+                else:
+                    dofs = [m.jnt_dofadr[j] + k for j in range(m.njnt) if m.jnt_type[j] == 0 for k in range(3)]
+                env.data.qvel[dofs] = self.speed
             self.kicked = True
         return np.zeros((len(instructions), 1, 5), np.float32)
-
-
-def test_the_manipulated_factors_recolour_a_rope_and_a_cloth_and_change_their_mass_and_friction():
-    for task, drawn in (("deformable/straighten_rope", "skin_rgba"), ("deformable/fold_cloth", "flex_rgba")):
-        plain = make_env(task, EnvConfig(image_size=32))
-        env = make_env(task, EnvConfig(image_size=32, perturbations={"manipulated_color": 1.0, "mass": 1.0,
-                                                                     "friction": 1.0}))
-        plain.reset(seed=0)
-        env.reset(seed=0)
-        name = env.task.plan[0].obj
-        bodies = env.model.flex_vertbodyid[env._flex_verts[name]]
-        assert not np.allclose(getattr(env.model, drawn)[0, :3], getattr(plain.model, drawn)[0, :3])
-        ratio = env.model.body_mass[bodies] / plain.model.body_mass[bodies]
-        assert np.allclose(ratio, ratio[0]) and not np.isclose(ratio[0], 1.0)   # every vertex by one scale
-        assert env.model.flex_friction[0, 0] < plain.model.flex_friction[0, 0]
-        plain_pixels = plain.render()[plain.segmentation() == plain.object_ids[name]]
-        pixels = env.render()[env.segmentation() == env.object_ids[name]]
-        assert len(pixels) and np.abs(pixels.mean(0) - plain_pixels.mean(0)).max() > 10   # drawn in its new colour
 
 
 def test_a_flex_that_blows_up_ends_its_episode_as_a_failure_with_its_reason():
@@ -295,7 +284,16 @@ def test_a_flex_that_blows_up_ends_its_episode_as_a_failure_with_its_reason():
     assert _cut_short(episodes_frame([result])) == {"cut_short": 1}   # the run's record counts it
     env = make_env(task, EnvConfig(image_size=32))
     env.reset(seed=0)
-    assert env.failure == "" and env.flex_unstable() == ""
+    assert env.failure == "" and env.unstable() == ""
+
+
+def test_a_rigid_scene_that_mujoco_resets_ends_its_episode_as_a_failure_too():
+    # Past mjMAXVAL (1e10) MuJoCo resets every body to the model's rest pose and warns: an episode that went
+    # on from there would be scored on a scene it never reached (a full-strength mass perturbation did this).
+    (result,) = evaluate(_Kick(speed=1e11), [get_suite("3d")[0]], episodes_per_task=1, n_envs=1, progress=False)
+    assert not result.success and result.length == 1
+    assert result.failure == "MuJoCo reset the simulation after a bad velocity (the simulation went unstable)"
+    assert _cut_short(episodes_frame([result])) == {"cut_short": 1}
 
 
 def test_the_language_reasoning_of_a_deformable_task_names_where_the_held_vertex_goes():

@@ -58,7 +58,7 @@ class EpisodeResult:
     subtasks_completed: int   # of the subtasks this episode was asked to do
     n_subtasks: int
     subtask_start: int = 0    # index of the first subtask (0 unless started from an InitState)
-    failure: str = ""         # why the episode ended early, if it did (the env's `failure`: an unstable flex)
+    failure: str = ""         # why the episode ended early, if it did (the env's `failure`: an unstable simulation)
 
 
 @dataclass(frozen=True)

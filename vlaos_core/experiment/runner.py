@@ -450,8 +450,8 @@ def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: di
 
 
 def _cut_short(rows) -> dict:
-    """{"cut_short": n} for a task whose episodes the simulator ended early (an unstable flex: EpisodeResult's
-    failure), so the record shows them; {} otherwise, as every record before the flexes."""
+    """{"cut_short": n} for a task whose episodes the simulator ended early (an unstable simulation:
+    EpisodeResult's failure), so the record shows them; {} otherwise, as every record with none."""
     n = int((rows["failure"] != "").sum())
     return {"cut_short": n} if n else {}
 

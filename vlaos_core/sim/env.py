@@ -142,7 +142,7 @@ class TabletopEnv(dm_env.Environment):
         self._renderer = None
         self._physics_version, self._pad_cache_key = 0, -1
         self._pad_cache, self._pad_any, self._pad_touch = [], set(), set()   # per arm, any arm, either pad
-        self.failure = ""     # why the episode ended early, if it did (an unstable flex)
+        self.failure = ""     # why the episode ended early, if it did (an unstable simulation)
         self.seed = None
         self._episode_over = True
         self._reset_rng = np.random.default_rng(0)   # seeds for reset() without an explicit seed
@@ -283,11 +283,10 @@ class TabletopEnv(dm_env.Environment):
         mujoco.mj_step(self.model, self.data, nstep=self._physics_steps)
         self._physics_version += 1
         self._step_count += 1
-        if self._flex:
-            self.failure = self.flex_unstable()
-            if self.failure:   # the episode ends as a failure; the sweep goes on
-                self._episode_over = True
-                return dm_env.truncation(0.0, self._observation())
+        self.failure = self.unstable()
+        if self.failure:   # the episode ends as a failure; the sweep goes on
+            self._episode_over = True
+            return dm_env.truncation(0.0, self._observation())
         plan = self.task.plan
         # every subtask done by now, in plan order: both arms' halves of a joint lift end at the same step
         while self._subtasks_done < len(plan) and self.subtask_done(plan[self._subtasks_done]):
@@ -655,15 +654,17 @@ class TabletopEnv(dm_env.Environment):
         """[n, 3] a rope's or a cloth's vertices (world, m), in scene.flex_rest_vertices' order."""
         return self.data.flexvert_xpos[self._flex_verts[name]].copy()
 
-    def flex_unstable(self) -> str:
-        """Why the flex simulation has blown up ("" if it has not): a vertex not finite or off the table, or
-        MuJoCo's own reset after a bad position, velocity or acceleration (it puts every vertex back at rest and
-        warns)."""
+    def unstable(self) -> str:
+        """Why the simulation has blown up ("" if it has not): MuJoCo's own reset after a bad position, velocity
+        or acceleration (it puts every body back at the model's rest pose and warns, so the episode cannot go
+        on: a perturbed mass or a policy's wild action can cause it in any scene), or a flex's vertex not
+        finite or off the table."""
         warnings = {"position": mujoco.mjtWarning.mjWARN_BADQPOS, "velocity": mujoco.mjtWarning.mjWARN_BADQVEL,
                     "acceleration": mujoco.mjtWarning.mjWARN_BADQACC}
         bad = [what for what, w in warnings.items() if self.data.warning[w].number]
         if bad:
-            return f"MuJoCo reset the simulation after a bad {' and '.join(bad)} (the flex simulation went unstable)"
+            return (f"MuJoCo reset the simulation after a bad {' and '.join(bad)} "
+                    f"(the {'flex ' if self._flex else ''}simulation went unstable)")
         for name in self._flex:
             vertices = self.flex_vertices(name)
             if not np.all(np.isfinite(vertices)):
