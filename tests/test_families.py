@@ -276,6 +276,24 @@ class _Kick:
         return np.zeros((len(instructions), 1, 5), np.float32)
 
 
+def test_the_manipulated_factors_recolour_a_rope_and_a_cloth_and_change_their_mass_and_friction():
+    for task, drawn in (("deformable/straighten_rope", "skin_rgba"), ("deformable/fold_cloth", "flex_rgba")):
+        plain = make_env(task, EnvConfig(image_size=32))
+        env = make_env(task, EnvConfig(image_size=32, perturbations={"manipulated_color": 1.0, "mass": 1.0,
+                                                                     "friction": 1.0}))
+        plain.reset(seed=0)
+        env.reset(seed=0)
+        name = env.task.plan[0].obj
+        bodies = env.model.flex_vertbodyid[env._flex_verts[name]]
+        assert not np.allclose(getattr(env.model, drawn)[0, :3], getattr(plain.model, drawn)[0, :3])
+        ratio = env.model.body_mass[bodies] / plain.model.body_mass[bodies]
+        assert np.allclose(ratio, ratio[0]) and not np.isclose(ratio[0], 1.0)   # every vertex by one scale
+        assert env.model.flex_friction[0, 0] < plain.model.flex_friction[0, 0]
+        plain_pixels = plain.render()[plain.segmentation() == plain.object_ids[name]]
+        pixels = env.render()[env.segmentation() == env.object_ids[name]]
+        assert len(pixels) and np.abs(pixels.mean(0) - plain_pixels.mean(0)).max() > 10   # drawn in its new colour
+
+
 def test_a_flex_that_blows_up_ends_its_episode_as_a_failure_with_its_reason():
     task = get_suite("deformable")[0]
     (result,) = evaluate(_Kick(), [task], episodes_per_task=1, n_envs=1, progress=False)
