@@ -85,6 +85,9 @@ SEG_GEOM, SEG_FLEX, SEG_SKIN = (int(t) for t in (mujoco.mjtObj.mjOBJ_GEOM, mujoc
                                                  mujoco.mjtObj.mjOBJ_SKIN))
 FLEX_DRAWN_AS = (SEG_FLEX, SEG_SKIN)   # a cloth's pixels, a rope's
 FLEX_BOUND = 1.0             # a vertex farther than this from the table's centre (m), or not finite: unstable
+# MuJoCo's warnings that it reset the simulation (read after every step, in every scene)
+RESET_WARNINGS = {"position": mujoco.mjtWarning.mjWARN_BADQPOS, "velocity": mujoco.mjtWarning.mjWARN_BADQVEL,
+                  "acceleration": mujoco.mjtWarning.mjWARN_BADQACC}
 
 
 def wrap_quarter(angle: float) -> float:
@@ -659,9 +662,7 @@ class TabletopEnv(dm_env.Environment):
         or acceleration (it puts every body back at the model's rest pose and warns, so the episode cannot go
         on: a perturbed mass or a policy's wild action can cause it in any scene), or a flex's vertex not
         finite or off the table."""
-        warnings = {"position": mujoco.mjtWarning.mjWARN_BADQPOS, "velocity": mujoco.mjtWarning.mjWARN_BADQVEL,
-                    "acceleration": mujoco.mjtWarning.mjWARN_BADQACC}
-        bad = [what for what, w in warnings.items() if self.data.warning[w].number]
+        bad = [what for what, w in RESET_WARNINGS.items() if self.data.warning[w].number]
         if bad:
             return (f"MuJoCo reset the simulation after a bad {' and '.join(bad)} "
                     f"(the {'flex ' if self._flex else ''}simulation went unstable)")
