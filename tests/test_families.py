@@ -9,6 +9,7 @@ cube into it). The expert solves every task, A-S trains and is evaluated closed 
 point clouds is refused by name for a 3D model."""
 import dataclasses
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -267,10 +268,11 @@ class _Kick:
         if not self.kicked:
             for env in self.envs:
                 m = env.model
-                if m.nflex:
+                if m.nflex:   # each vertex's z slide
                     dofs = [m.jnt_dofadr[m.body_jntadr[b] + 2] for b in m.flex_vertbodyid]
-                else:
-                    dofs = [m.jnt_dofadr[j] + k for j in range(m.njnt) if m.jnt_type[j] == 0 for k in range(3)]
+                else:         # each free joint's linear velocity (its first 3 dofs)
+                    dofs = [m.jnt_dofadr[j] + k for j in range(m.njnt)
+                            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE for k in range(3)]
                 env.data.qvel[dofs] = self.speed
             self.kicked = True
         return np.zeros((len(instructions), 1, 5), np.float32)
