@@ -51,6 +51,21 @@ def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_ro
     assert paper.to_dict() == {"A": 6.1, "H": 7.4, "I": 6.2} and frame[frame.eval_perturbations != "all"].paper_colosseum_all_pct.isna().all()
 
 
+def test_pretraining_losses_average_seeds_per_role_and_leave_a_missing_plan_type_empty():
+    chosen = {"I": ("I-I", "L"), "H": ("H", "L+V+IF")}
+    losses = lambda lang, visual=None: {"train_lang": lang, "train_action": 0.2,
+                                        **({} if visual is None else {"train_visual": visual})}
+    records = [record("I-I", "L", seed=s, metrics=losses(lang), planning_pretrain=pre)
+               for s in (0, 1) for pre, lang in ((False, 1.0 + s), (True, 0.5 + s))]
+    records += [record("H", "L+V+IF", metrics=losses(0.7, 0.9), planning_pretrain=True),
+                record("I-I", "L", seed=5, metrics=losses(9.0), suite="3d")]        # another suite: left out
+    frame = paradigms.pretraining_losses_frame(records_table(records), chosen).set_index(["role", "planning_pretrain"])
+    assert frame.loc[("I", False), "language_loss"] == 1.5 and frame.loc[("I", True), "language_loss"] == 1.0
+    assert frame.loc[("I", True), "n_seeds"] == 2 and frame.loc[("I", True), "language_loss_std"] == pytest.approx(0.5 ** 0.5)
+    assert np.isnan(frame.loc[("I", True), "visual_loss"])            # an L-only variant has no visual loss
+    assert frame.loc[("H", True), "visual_loss"] == 0.9 and ("H", False) not in frame.index
+
+
 def continual_record(paradigm, plans, seed, fwt, nbt, replay=0.0):
     c = np.full((2, 2, 2), np.nan)
     c[0, 0], c[1, 0], c[1, 1] = [0.0, fwt], [fwt - nbt, fwt - nbt], [0.0, 1.0]

@@ -7,6 +7,7 @@ perturbation, and after planning pretraining; and the choice of VLA-OS-I and VLA
     frame = generalization_frame(table, chosen)      # success per perturbation factor and paradigm
     fig = generalization_figure(frame)               # one bar group per factor
     frame = pretraining_frame(table, chosen)         # scratch vs planning-pretrained, per paradigm
+    frame = pretraining_losses_frame(table, chosen)  # the same runs' final training losses (not the paper's metric)
 """
 from pathlib import Path
 
@@ -143,3 +144,27 @@ def pretraining_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") ->
     frame = frame[frame["role"] != "A"].reset_index(drop=True)
     return frame.assign(paper_success_pct=[PAPER["table3"]["planning_pretrain"][r] if p else np.nan
                                            for p, r in zip(frame["planning_pretrain"], frame["role"])])
+
+
+PLANNING_LOSSES = {"train_lang": "language", "train_visual": "visual", "train_foresight": "foresight",
+                   "train_action": "action"}
+
+
+def pretraining_losses_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
+    """The final training losses (mean of the last log window) of the runs pretraining_frame compares, mean and
+    spread over seeds per role x planning_pretrain. Not the paper's metric: it says whether stage 1 left the
+    planning heads ahead after an equal stage-2 budget, which success cannot tell while every rate is 0. A plan
+    type the variant lacks reads NaN."""
+    rows = select(table, suite=suite, **main_but("planning_pretrain")).drop_duplicates("config_hash")
+    parts = []
+    for role in ("I", "H"):
+        mine = select(rows, paradigm=chosen[role][0], plans=chosen[role][1])
+        for pretrained, group in mine.groupby("planning_pretrain", sort=True):
+            row = {"role": role, "variant": variant_label(*chosen[role]), "planning_pretrain": bool(pretrained),
+                   "n_seeds": group["seed"].nunique()}
+            for column, name in PLANNING_LOSSES.items():
+                values = group[column] if column in group else pd.Series(dtype=float)
+                row |= {f"{name}_loss": values.mean(), f"{name}_loss_std": values.std(ddof=1)}
+            parts.append(row)
+    return pd.DataFrame(parts, columns=["role", "variant", "planning_pretrain", "n_seeds",
+                                        *[f"{n}_loss{s}" for n in PLANNING_LOSSES.values() for s in ("", "_std")]])
