@@ -28,6 +28,9 @@ def test_the_best_integrated_and_hierarchical_variants_are_chosen_with_ties_to_l
     chosen, why = paradigms.choose_variants(records_table([]))
     assert chosen == paradigms.DEFAULT and "no Table 2 runs" in why
     assert "noisy means" not in why                  # the default was not chosen, so no selection bias
+    only = records_table([record("I-I", "L+V+IF", 0.5), record("H", "L+V+IF", 0.5)])
+    chosen, why = paradigms.choose_variants(only)
+    assert "the only candidate" in why and "noisy means" not in why    # nothing to choose among: no bias
 
 
 def test_families_that_are_not_built_are_listed_beside_the_papers_number():

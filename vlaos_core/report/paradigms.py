@@ -33,7 +33,7 @@ ROLES = ("A", "I", "H")
 def choose_variants(table: pd.DataFrame, suite: str = "long") -> tuple[dict, str]:
     """VLA-OS-I (the best integrated variant, I-I or I-E, over every planning set) and VLA-OS-H (the best
     H planning set) by mean success over seeds and tasks on `suite`'s main runs, as the paper picks them from
-    Table 2; ties go to L+V+IF, then to I-I. No runs of a role: the default (L+V+IF). A choice made from runs
+    Table 2; ties go to L+V+IF, then to I-I. No runs of a role: the default (L+V+IF). A choice among several variants
     is made on the same runs that later compare I and H with A, so those comparisons favour the chosen
     variants (the best of several noisy means): the text says so then. -> (choice, what it rests on)."""
     rows = select(table, suite=suite, **MAIN)
@@ -52,7 +52,7 @@ def choose_variants(table: pd.DataFrame, suite: str = "long") -> tuple[dict, str
                                for k, v in means.drop(best).sort_values(ascending=False).head(2).items())
         lines.append(f"VLA-OS-{role}: {' '.join(best)} ({100 * means[best]:.1f}% mean success over {seeds} seed(s)"
                      + (f"; next: {runners_up})" if runners_up else "; the only candidate)"))
-        picked = True
+        picked |= len(means) > 1   # a choice among several: the selection bias below
     if picked:
         lines.append(f"The choice is the best of several noisy means on the same `{suite}` runs that compare I and H "
                      f"with A there, so a 'reproduced' I - A or H - A on `{suite}` is optimistic.")
