@@ -64,7 +64,8 @@ def test_pretraining_losses_average_seeds_per_role_and_leave_a_missing_plan_type
                 record("I-I", "L", seed=5, metrics=losses(9.0), suite="3d")]        # another suite: left out
     frame = paradigms.pretraining_losses_frame(records_table(records), chosen).set_index(["role", "planning_pretrain"])
     assert frame.loc[("I", False), "language_loss"] == 1.5 and frame.loc[("I", True), "language_loss"] == 1.0
-    assert frame.loc[("I", True), "n_seeds"] == 2 and frame.loc[("I", True), "language_loss_std"] == pytest.approx(0.5 ** 0.5)
+    assert frame.loc[("I", True), "n_seeds"] == 2
+    assert frame.loc[("I", True), "language_loss_std"] == pytest.approx(0.5 ** 0.5)
     assert np.isnan(frame.loc[("I", True), "visual_loss"])            # an L-only variant has no visual loss
     assert frame.loc[("H", True), "visual_loss"] == 0.9 and ("H", False) not in frame.index
 
