@@ -18,7 +18,7 @@ EXPECTED = {
                 "table1_success.png", "table1.csv", "table1_runs.csv"],
     "01_representations": ["table2_heatmap.png", "representation_time.png", "table2.csv", "table2_runs.csv"],
     "02_paradigms": ["table3_families.csv", "point_cloud.png", "perturbation_factors.png", "generalization.png",
-                     "generalization.csv", "planning_pretraining.csv"],
+                     "generalization.csv", "planning_pretraining.csv", "planning_pretraining_losses.csv"],
     "03_bottleneck": ["bottleneck_subtask_starts.png", "bottleneck_foresight.png", "table4.csv", "table4_runs.csv"],
     "04_scalability": ["data_fraction_demos.png", "data_scalability.png", "data_scalability.csv",
                        "model_scalability.png", "model_scalability.csv"],
