@@ -42,6 +42,21 @@ def test_families_that_are_not_built_are_listed_beside_the_papers_number():
     assert set(frame.xs("dual_arm", level="family").status) == {"not run"}     # listed beside the paper's number
 
 
+def test_family_differences_pair_each_family_alone_and_say_what_each_interval_reads():
+    chosen = {"I": ("I-I", "L"), "H": ("H", "V")}
+    rates = {"A": (0.5, 0.6, 0.55), "I-I": (0.7, 0.8, 0.75), "H": (0.1, 0.2, 0.15)}
+    records = [record(p, plans, rates[p][s], seed=s, suite="articulated")
+               for p, plans in (("A", ()), ("I-I", "L"), ("H", "V")) for s in range(3)]
+    records += [record("A", seed=s, rate=0.0) for s in range(3)]      # long: A only, so its pairs are missing
+    frame = paradigms.family_differences_frame(records_table(records), chosen).set_index(["family", "comparison"])
+    assert frame.loc[("articulated", "I-I - A"), "diff_pct"] == pytest.approx(20.0)
+    assert frame.loc[("articulated", "I-I - A"), "reading"] == "agrees"
+    assert frame.loc[("articulated", "H - A"), "reading"] == "contradicts"       # H well below A here
+    assert frame.loc[("articulated", "H - I-I"), "seeds"] == 3
+    assert frame.loc[("long", "H - A"), "reading"] == "missing" and np.isnan(frame.loc[("long", "H - A"), "diff_pct"])
+    assert "3d" not in frame.index.get_level_values("family")                   # a family without runs: no rows
+
+
 def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_row():
     chosen = paradigms.DEFAULT
     records = [record(p, plans, rate, perturbations=factors, eval_perturbations=label)

@@ -4,6 +4,7 @@ perturbation, and after planning pretraining; and the choice of VLA-OS-I and VLA
     chosen, why = choose_variants(table2_runs)       # {"I": ("I-I", "L+IF"), "H": ("H", "L+V+IF")}, and why
     chosen, why = chosen_from_runs(profile, runs_dir)   # the same, from notebook 01's cached records
     frame = families_frame(table, chosen)            # Table 3's benchmark rows; a family without runs says so
+    frame = family_differences_frame(table, chosen)  # Finding 5's paired comparisons on each family alone
     frame = generalization_frame(table, chosen)      # success per perturbation factor and paradigm
     fig = generalization_figure(frame)               # one bar group per factor
     frame = pretraining_frame(table, chosen)         # scratch vs planning-pretrained, per paradigm
@@ -17,7 +18,7 @@ import pandas as pd
 
 from vlaos_core.experiment.profiles import Profile
 from vlaos_core.experiment.results import ResultStore, records_table
-from vlaos_core.report.findings import MAIN, main_but, select
+from vlaos_core.report.findings import MAIN, Options, compare, main_but, select
 from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
@@ -99,6 +100,30 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
                         "ci_high_pct": 100 * r["ci_high"]}
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def family_differences_frame(table: pd.DataFrame, chosen: dict, options: Options = Options()) -> pd.DataFrame:
+    """Finding 5's three comparisons (I - A, H - A, H - I), paired by seed and task, on each family with runs
+    alone. The verdict pools the families, so one family off the floor can be hidden among those at it; this
+    shows each. `reading` is what the interval says for that family (findings.Claim.outcome), not a verdict."""
+    roles = {"A": {"paradigm": "A"}, **{r: {"paradigm": p, "plans": plans} for r, (p, plans) in chosen.items()}}
+    pairs = [(f"{chosen['I'][0]} - A", ">0", "I", "A"), ("H - A", ">0", "H", "A"),
+             (f"H - {chosen['I'][0]}", "~0", "H", "I")]
+    rows = []
+    for family in FAMILIES:
+        if select(table, suite=family, **MAIN).empty:
+            continue
+        for label, expected, x, y in pairs:
+            claim = compare(table, label, expected, {"suite": family, **roles[x]}, {"suite": family, **roles[y]},
+                            options)
+            diff = claim.diff
+            rows.append({"family": family, "comparison": label, "expected": expected,
+                         "diff_pct": 100 * diff.mean if diff else np.nan,
+                         "ci_low_pct": 100 * diff.low if diff else np.nan,
+                         "ci_high_pct": 100 * diff.high if diff else np.nan,
+                         "seeds": diff.seeds if diff else 0, "reading": claim.outcome(options.margin)})
+    return pd.DataFrame(rows, columns=["family", "comparison", "expected", "diff_pct", "ci_low_pct", "ci_high_pct",
+                                       "seeds", "reading"])
 
 
 def generalization_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
