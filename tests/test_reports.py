@@ -28,6 +28,9 @@ def test_the_best_integrated_and_hierarchical_variants_are_chosen_with_ties_to_l
     chosen, why = paradigms.choose_variants(records_table([]))
     assert chosen == paradigms.DEFAULT and "no Table 2 runs" in why
     assert "noisy means" not in why                  # the default was not chosen, so no selection bias
+    only = records_table([record("I-I", "L+V+IF", 0.5), record("H", "L+V+IF", 0.5)])
+    chosen, why = paradigms.choose_variants(only)
+    assert "the only candidate" in why and "noisy means" not in why    # nothing to choose among: no bias
 
 
 def test_families_that_are_not_built_are_listed_beside_the_papers_number():
@@ -37,6 +40,21 @@ def test_families_that_are_not_built_are_listed_beside_the_papers_number():
     assert frame.loc[("long", "I"), "success_pct"] == 50.0 and frame.loc[("long", "H"), "variant"] == "H V"
     assert frame.loc[("3d", "A"), "status"] == "not run" and frame.loc[("3d", "A"), "paper_success_pct"] == 34.4
     assert set(frame.xs("dual_arm", level="family").status) == {"not run"}     # listed beside the paper's number
+
+
+def test_family_differences_pair_each_family_alone_and_say_what_each_interval_reads():
+    chosen = {"I": ("I-I", "L"), "H": ("H", "V")}
+    rates = {"A": (0.5, 0.6, 0.55), "I-I": (0.7, 0.8, 0.75), "H": (0.1, 0.2, 0.15)}
+    records = [record(p, plans, rates[p][s], seed=s, suite="articulated")
+               for p, plans in (("A", ()), ("I-I", "L"), ("H", "V")) for s in range(3)]
+    records += [record("A", seed=s, rate=0.0) for s in range(3)]      # long: A only, so its pairs are missing
+    frame = paradigms.family_differences_frame(records_table(records), chosen).set_index(["family", "comparison"])
+    assert frame.loc[("articulated", "I-I - A"), "diff_pct"] == pytest.approx(20.0)
+    assert frame.loc[("articulated", "I-I - A"), "reading"] == "agrees"
+    assert frame.loc[("articulated", "H - A"), "reading"] == "contradicts"       # H well below A here
+    assert frame.loc[("articulated", "H - I-I"), "seeds"] == 3
+    assert frame.loc[("long", "H - A"), "reading"] == "missing" and np.isnan(frame.loc[("long", "H - A"), "diff_pct"])
+    assert "3d" not in frame.index.get_level_values("family")                   # a family without runs: no rows
 
 
 def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_row():
@@ -49,6 +67,22 @@ def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_ro
     assert list(dict.fromkeys(frame.eval_perturbations)) == ["none", "lighting", "all"]
     paper = frame[frame.eval_perturbations == "all"].set_index("role").paper_colosseum_all_pct
     assert paper.to_dict() == {"A": 6.1, "H": 7.4, "I": 6.2} and frame[frame.eval_perturbations != "all"].paper_colosseum_all_pct.isna().all()
+
+
+def test_pretraining_losses_average_seeds_per_role_and_leave_a_missing_plan_type_empty():
+    chosen = {"I": ("I-I", "L"), "H": ("H", "L+V+IF")}
+    losses = lambda lang, visual=None: {"train_lang": lang, "train_action": 0.2,
+                                        **({} if visual is None else {"train_visual": visual})}
+    records = [record("I-I", "L", seed=s, metrics=losses(lang), planning_pretrain=pre)
+               for s in (0, 1) for pre, lang in ((False, 1.0 + s), (True, 0.5 + s))]
+    records += [record("H", "L+V+IF", metrics=losses(0.7, 0.9), planning_pretrain=True),
+                record("I-I", "L", seed=5, metrics=losses(9.0), suite="3d")]        # another suite: left out
+    frame = paradigms.pretraining_losses_frame(records_table(records), chosen).set_index(["role", "planning_pretrain"])
+    assert frame.loc[("I", False), "language_loss"] == 1.5 and frame.loc[("I", True), "language_loss"] == 1.0
+    assert frame.loc[("I", True), "n_seeds"] == 2
+    assert frame.loc[("I", True), "language_loss_std"] == pytest.approx(0.5 ** 0.5)
+    assert np.isnan(frame.loc[("I", True), "visual_loss"])            # an L-only variant has no visual loss
+    assert frame.loc[("H", True), "visual_loss"] == 0.9 and ("H", False) not in frame.index
 
 
 def continual_record(paradigm, plans, seed, fwt, nbt, replay=0.0):

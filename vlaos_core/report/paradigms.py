@@ -4,9 +4,11 @@ perturbation, and after planning pretraining; and the choice of VLA-OS-I and VLA
     chosen, why = choose_variants(table2_runs)       # {"I": ("I-I", "L+IF"), "H": ("H", "L+V+IF")}, and why
     chosen, why = chosen_from_runs(profile, runs_dir)   # the same, from notebook 01's cached records
     frame = families_frame(table, chosen)            # Table 3's benchmark rows; a family without runs says so
+    frame = family_differences_frame(table, chosen)  # Finding 5's paired comparisons on each family alone
     frame = generalization_frame(table, chosen)      # success per perturbation factor and paradigm
     fig = generalization_figure(frame)               # one bar group per factor
     frame = pretraining_frame(table, chosen)         # scratch vs planning-pretrained, per paradigm
+    frame = pretraining_losses_frame(table, chosen)  # the same runs' final training losses (not the paper's metric)
 """
 from pathlib import Path
 
@@ -16,7 +18,7 @@ import pandas as pd
 
 from vlaos_core.experiment.profiles import Profile
 from vlaos_core.experiment.results import ResultStore, records_table
-from vlaos_core.report.findings import MAIN, main_but, select
+from vlaos_core.report.findings import MAIN, Options, compare, main_but, select
 from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.plots import COLORS, variant_label, whiskers
 from vlaos_core.report.stats import success_summary
@@ -32,7 +34,7 @@ ROLES = ("A", "I", "H")
 def choose_variants(table: pd.DataFrame, suite: str = "long") -> tuple[dict, str]:
     """VLA-OS-I (the best integrated variant, I-I or I-E, over every planning set) and VLA-OS-H (the best
     H planning set) by mean success over seeds and tasks on `suite`'s main runs, as the paper picks them from
-    Table 2; ties go to L+V+IF, then to I-I. No runs of a role: the default (L+V+IF). A choice made from runs
+    Table 2; ties go to L+V+IF, then to I-I. No runs of a role: the default (L+V+IF). A choice among several variants
     is made on the same runs that later compare I and H with A, so those comparisons favour the chosen
     variants (the best of several noisy means): the text says so then. -> (choice, what it rests on)."""
     rows = select(table, suite=suite, **MAIN)
@@ -51,7 +53,7 @@ def choose_variants(table: pd.DataFrame, suite: str = "long") -> tuple[dict, str
                                for k, v in means.drop(best).sort_values(ascending=False).head(2).items())
         lines.append(f"VLA-OS-{role}: {' '.join(best)} ({100 * means[best]:.1f}% mean success over {seeds} seed(s)"
                      + (f"; next: {runners_up})" if runners_up else "; the only candidate)"))
-        picked = True
+        picked |= len(means) > 1   # a choice among several: the selection bias below
     if picked:
         lines.append(f"The choice is the best of several noisy means on the same `{suite}` runs that compare I and H "
                      f"with A there, so a 'reproduced' I - A or H - A on `{suite}` is optimistic.")
@@ -100,6 +102,30 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def family_differences_frame(table: pd.DataFrame, chosen: dict, options: Options = Options()) -> pd.DataFrame:
+    """Finding 5's three comparisons (I - A, H - A, H - I), paired by seed and task, on each family with runs
+    alone. The verdict pools the families, so one family off the floor can be hidden among those at it; this
+    shows each. `reading` is what the interval says for that family (findings.Claim.outcome), not a verdict."""
+    roles = {"A": {"paradigm": "A"}, **{r: {"paradigm": p, "plans": plans} for r, (p, plans) in chosen.items()}}
+    pairs = [(f"{chosen['I'][0]} - A", ">0", "I", "A"), ("H - A", ">0", "H", "A"),
+             (f"H - {chosen['I'][0]}", "~0", "H", "I")]
+    rows = []
+    for family in FAMILIES:
+        if select(table, suite=family, **MAIN).empty:
+            continue
+        for label, expected, x, y in pairs:
+            claim = compare(table, label, expected, {"suite": family, **roles[x]}, {"suite": family, **roles[y]},
+                            options)
+            diff = claim.diff
+            rows.append({"family": family, "comparison": label, "expected": expected,
+                         "diff_pct": 100 * diff.mean if diff else np.nan,
+                         "ci_low_pct": 100 * diff.low if diff else np.nan,
+                         "ci_high_pct": 100 * diff.high if diff else np.nan,
+                         "seeds": diff.seeds if diff else 0, "reading": claim.outcome(options.margin)})
+    return pd.DataFrame(rows, columns=["family", "comparison", "expected", "diff_pct", "ci_low_pct", "ci_high_pct",
+                                       "seeds", "reading"])
+
+
 def generalization_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
     """Success per evaluation-perturbation set ("none", each factor, "all") and role, trained unperturbed; the
     paper's COLOSSEUM all-perturbation success (another benchmark than ours) beside our "all" rows."""
@@ -143,3 +169,27 @@ def pretraining_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") ->
     frame = frame[frame["role"] != "A"].reset_index(drop=True)
     return frame.assign(paper_success_pct=[PAPER["table3"]["planning_pretrain"][r] if p else np.nan
                                            for p, r in zip(frame["planning_pretrain"], frame["role"])])
+
+
+PLANNING_LOSSES = {"train_lang": "language", "train_visual": "visual", "train_foresight": "foresight",
+                   "train_action": "action"}
+
+
+def pretraining_losses_frame(table: pd.DataFrame, chosen: dict, suite: str = "long") -> pd.DataFrame:
+    """The final training losses (mean of the last log window) of the runs pretraining_frame compares, mean and
+    spread over seeds per role x planning_pretrain. Not the paper's metric: it says whether stage 1 left the
+    planning heads ahead after an equal stage-2 budget, which success cannot tell while every rate is 0. A plan
+    type the variant lacks reads NaN."""
+    rows = select(table, suite=suite, **main_but("planning_pretrain")).drop_duplicates("config_hash")
+    parts = []
+    for role in ("I", "H"):
+        mine = select(rows, paradigm=chosen[role][0], plans=chosen[role][1])
+        for pretrained, group in mine.groupby("planning_pretrain", sort=True):
+            row = {"role": role, "variant": variant_label(*chosen[role]), "planning_pretrain": bool(pretrained),
+                   "n_seeds": group["seed"].nunique()}
+            for column, name in PLANNING_LOSSES.items():
+                values = group[column] if column in group else pd.Series(dtype=float)
+                row |= {f"{name}_loss": values.mean(), f"{name}_loss_std": values.std(ddof=1)}
+            parts.append(row)
+    return pd.DataFrame(parts, columns=["role", "variant", "planning_pretrain", "n_seeds",
+                                        *[f"{n}_loss{s}" for n in PLANNING_LOSSES.values() for s in ("", "_std")]])
