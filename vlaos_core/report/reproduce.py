@@ -195,7 +195,8 @@ def main(argv: list[str]) -> int:
         return 2
     runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
     executed_dir = runs / "executed" / args.profile
-    parameters = {"profile": args.profile, "runs_dir": str(runs), "figures_dir": str(figures),
+    # The kernel runs in the repository: paths inside it go in relative, so records name no machine's folders
+    parameters = {"profile": args.profile, "runs_dir": _portable(runs), "figures_dir": _portable(figures),
                   "use_cache": not args.no_cache, "jobs": args.jobs, "device": args.device,
                   "launcher": dataclasses.asdict(launcher) if launcher else None}
     manifest = Manifest(figures / "manifest.json", args.profile)
