@@ -106,7 +106,7 @@ def family_differences_frame(table: pd.DataFrame, chosen: dict, options: Options
     """Finding 5's three comparisons (I - A, H - A, H - I), paired by seed and task, on each family with runs
     alone. The verdict pools the families, so one family off the floor can be hidden among those at it; this
     shows each. `reading` is what the interval says for that family (findings.Claim.outcome), not a verdict."""
-    roles = {"A": {"paradigm": "A"}, **{r: {"paradigm": p, "plans": plans} for r, (p, plans) in chosen.items()}}
+    roles = {role: {"paradigm": p, "plans": plans} for role, (p, plans) in _variants(chosen).items()}
     pairs = [(f"{chosen['I'][0]} - A", ">0", "I", "A"), ("H - A", ">0", "H", "A"),
              (f"H - {chosen['I'][0]}", "~0", "H", "I")]
     rows = []
