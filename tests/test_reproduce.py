@@ -57,6 +57,10 @@ def test_notebooks_run_with_injected_parameters_and_a_failure_is_reported(tmp_pa
     err = capsys.readouterr().err
     assert "[01_broken] FAILED in cell 3" in err and "training run 1 of 2" not in err
 
+    assert reproduce.main(["--notebook-dir", str(notebooks), "--runs", str(runs), "--figures", str(figures),
+                           "--notebooks", "00", "--redraw", "--quiet"]) == 0
+    assert json.loads((quick / "seen.json").read_text())["use_cache"] == "only"   # run_specs then trains nothing
+
 
 def test_unknown_notebook_or_profile_is_rejected_with_the_valid_ones(tmp_path, capsys):
     write_notebook(tmp_path / "00_tour.ipynb", "pass")

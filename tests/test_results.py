@@ -13,6 +13,7 @@ import pytest
 
 from vlaos_core.experiment.profiles import UnknownProfileError, get_profile
 from vlaos_core.experiment.results import (
+    MissingRecordsError,
     RecordError,
     ResultRecord,
     ResultStore,
@@ -202,6 +203,25 @@ def test_run_experiment_runs_only_missing_specs_once(tmp_path):
     assert [r.spec.seed for r in records] == [0, 1, 2, 0]
     assert "total" in records[0].phase_seconds and "total" in store.load(specs[2]).phase_seconds
     assert run_experiment(specs, run_fn, store, progress=False) and calls == [0, 2]
+
+
+def test_a_redraw_trains_nothing_and_names_the_specs_without_a_record(tmp_path):
+    store, calls = ResultStore(tmp_path), []
+    store.write(make_record(spec(seed=0)))
+
+    def run_fn(s):
+        calls.append(s.seed)
+        return make_record(s)
+
+    assert [r.spec.seed for r in run_experiment([spec(seed=0)], run_fn, store, progress=False,
+                                                use_cache="only")] == [0]
+    missing = [spec(seed=1), spec(seed=2, data_fraction=0.5)]
+    with pytest.raises(MissingRecordsError, match="2 of 3 spec\\(s\\) have no record") as error:
+        run_experiment([spec(seed=0), *missing], run_fn, store, progress=False, use_cache="only")
+    assert all(store.path_for(s).name in str(error.value) for s in missing)
+    assert calls == [] and not store.has(missing[0])
+    with pytest.raises(ConfigError, match="use_cache='sometimes': expected True, False or 'only'"):
+        run_experiment([spec()], run_fn, store, progress=False, use_cache="sometimes")
 
 
 def test_run_experiment_reruns_a_corrupt_record_by_name_and_on_request(tmp_path):

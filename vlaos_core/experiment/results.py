@@ -49,6 +49,10 @@ from vlaos_core.experiment.launch import Launcher, SweepError, cluster_runs
 from vlaos_core.spec import SCHEMA_VERSION, ConfigError, RunSpec, plans_label
 
 
+class MissingRecordsError(ConfigError):
+    """A redraw (use_cache="only") met specs that have no record; the message lists them."""
+
+
 class RecordError(ValueError):
     """A result record (in memory or on disk) is malformed."""
 
@@ -348,14 +352,15 @@ class ResultStore:
 
 
 def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
-                   use_cache: bool = True, jobs: int = 1, launcher: Launcher | None = None) -> list[ResultRecord]:
+                   use_cache: bool | str = True, jobs: int = 1, launcher: Launcher | None = None) -> list[ResultRecord]:
     """Run every spec that has no valid record yet; return the records of all specs, in order.
 
     `run_fn(spec) -> ResultRecord` trains and evaluates one spec. Each record is written atomically as soon
     as its run returns, so a killed experiment resumes where it stopped. Specs with the same config run
     once. A phase "total" (the run_fn's wall time) is added unless the run_fn reported one. A record file
     that exists but cannot be used is named in a ResultsWarning and rerun; use_cache=False reruns every
-    spec and replaces its record.
+    spec and replaces its record; use_cache="only" runs nothing (a redraw from records) and raises a
+    MissingRecordsError naming every spec without one.
 
     jobs > 1 runs the specs in that many worker processes (spawned: a forked torch can deadlock); `run_fn`
     must then be picklable (a module-level function or a functools.partial of one). Only this process
@@ -369,6 +374,8 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
         raise ConfigError(f"run_experiment expects RunSpecs, got {type(bad[0]).__name__}: {bad[0]!r:.80}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ConfigError(f"jobs={jobs!r}: expected a number of worker processes >= 1")
+    if use_cache not in (True, False, "only"):
+        raise ConfigError(f"use_cache={use_cache!r}: expected True, False or 'only' (never train)")
     unique = list({s.config_hash(): s for s in specs}.values())
     done = {}
     with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:
@@ -378,6 +385,10 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
                 done[spec.config_hash()] = record
                 bar.update(1)
         todo = [s for s in unique if s.config_hash() not in done]
+        if todo and use_cache == "only":
+            raise MissingRecordsError(f"{len(todo)} of {len(unique)} spec(s) have no record in {store.root} and "
+                                      "use_cache='only' trains nothing; run them first (use_cache=True):\n  "
+                                      + "\n  ".join(store.path_for(s).name for s in todo))
         for spec, record in _runs(todo, run_fn, jobs, bar, launcher):
             store.write(record)
             done[spec.config_hash()] = record

@@ -97,10 +97,11 @@ H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's hig
 PLANNING_PRETRAIN = {"demos_per_task": 5, "steps": None}   # stage 1 of planning pretraining (None: train_steps)
 
 
-def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: bool = True, jobs: int = 1,
+def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progress: bool = True, jobs: int = 1,
               device: str = "auto", launcher: Launcher | dict | None = None):
     """Run every spec without a record in `root/<profile>/results` (all of them with use_cache=False, which
-    also retrains from scratch); return (records in spec order, their tidy table: one row per run x task).
+    also retrains from scratch; none with use_cache="only", which raises on a missing record); return
+    (records in spec order, their tidy table: one row per run x task).
 
     jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
     cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs run after the
@@ -120,7 +121,7 @@ def run_specs(specs, profile, root="runs", use_cache: bool = True, progress: boo
     trained = list(dict.fromkeys(s for s in specs + twins if s.training_spec() == s))
     devices = _devices(device, specs + twins)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
-                               progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
+                               progress=progress and jobs == 1 and launcher is None, retrain=use_cache is False)
     waves = [[s for s in trained if s.paradigm != "H"], [s for s in trained if s.paradigm == "H"],
              [s for s in specs if s.training_spec() != s]]
     for wave in waves:

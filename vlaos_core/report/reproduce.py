@@ -16,7 +16,8 @@ What the cells print (each run's log lines, the sweep's progress bar) is echoed 
 it arrives, so a notebook that trains for hours is not silent until it ends (`--quiet`: only this runner's
 own lines). A failing notebook is reported (which cell, which error) and the next one runs; the exit code is
 then 1. Each notebook's own runs are cached in `<runs>/<profile>/`, so rerunning after a kill redoes only what
-was not finished (`--no-cache` recomputes everything).
+was not finished (`--no-cache` recomputes everything; `--redraw` trains nothing and fails, naming them, on
+runs without a record, so a redraw of committed records can never start hours of training).
 """
 import argparse
 import dataclasses
@@ -163,7 +164,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", default="runs", help="results, checkpoints, demos and executed notebooks")
     p.add_argument("--figures", default="figures", help="figures go to FIGURES/<profile>/")
     p.add_argument("--notebook-dir", default=str(REPO / "notebooks"), help="where the NN_*.ipynb files are")
-    p.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
+    cache = p.add_mutually_exclusive_group()
+    cache.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
+    cache.add_argument("--redraw", action="store_true", help="train nothing: redraw the tables and figures from "
+                       "the records in RUNS/<profile>/results; a run without a record is an error naming it")
     p.add_argument("--quiet", action="store_true", help="do not echo what the notebooks print (run logs, "
                    "progress bars) to stderr")
     p.add_argument("--cell-timeout", type=int, help="seconds a cell may run (default: no limit)")
@@ -197,7 +201,7 @@ def main(argv: list[str]) -> int:
     executed_dir = runs / "executed" / args.profile
     # The kernel runs in the repository: paths inside it go in relative, so records name no machine's folders
     parameters = {"profile": args.profile, "runs_dir": _portable(runs), "figures_dir": _portable(figures),
-                  "use_cache": not args.no_cache, "jobs": args.jobs, "device": args.device,
+                  "use_cache": "only" if args.redraw else not args.no_cache, "jobs": args.jobs, "device": args.device,
                   "launcher": dataclasses.asdict(launcher) if launcher else None}
     manifest = Manifest(figures / "manifest.json", args.profile)
     failed = []
