@@ -100,7 +100,8 @@ PLANNING_PRETRAIN = {"demos_per_task": 5, "steps": None}   # stage 1 of planning
 def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progress: bool = True, jobs: int = 1,
               device: str = "auto", launcher: Launcher | dict | None = None):
     """Run every spec without a record in `root/<profile>/results` (all of them with use_cache=False, which
-    also retrains from scratch; none with use_cache="only", which raises on a missing record); return
+    also retrains from scratch; none with use_cache="only", which raises on a missing record, though a profile
+    with `vlm_pretrain` still prepares its pretrained VLM, whose id is part of every spec); return
     (records in spec order, their tidy table: one row per run x task).
 
     jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
