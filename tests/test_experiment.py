@@ -9,7 +9,7 @@ import torch
 from vlaos_core.data.demos import DemoFile
 from vlaos_core.experiment import runner as experiment
 from vlaos_core.experiment.profiles import get_profile
-from vlaos_core.experiment.results import ResultStore
+from vlaos_core.experiment.results import MissingRecordsError, ResultStore
 from vlaos_core.experiment.runner import EVAL_SEED, run_spec, run_specs
 from vlaos_core.sim import get_suite
 from vlaos_core.spec import ConfigError, RunSpec
@@ -354,3 +354,14 @@ def test_a_perturbed_spec_alone_gets_its_twin_trained_and_recorded_first_and_con
     continual = tiny_spec(protocol="continual", tasks_per_suite=2, perturbations={"lighting": 1.0},
                           eval_perturbations="lighting")
     assert continual.training_spec() == continual   # its evaluations pick the checkpoint it carries forward
+
+
+def test_a_redraw_names_every_missing_record_of_every_wave_and_builds_nothing(tmp_path):
+    plain, h = tiny_spec(), tiny_spec("H", ("L",))
+    perturbed = dataclasses.replace(plain, perturbations={"lighting": 1.0}, eval_perturbations="lighting")
+    store = ResultStore(tmp_path / "smoke" / "results")
+    with pytest.raises(MissingRecordsError, match="3 of 3 spec") as error:
+        run_specs([plain, h, perturbed], PROFILE, root=tmp_path, progress=False, use_cache="only")
+    # H's wave and the perturbed wave are named with the first: nothing ran, so no demo or run folder exists
+    assert all(store.path_for(s).name in str(error.value) for s in (plain, h, perturbed))
+    assert not (tmp_path / "data").exists() and not (tmp_path / "smoke" / "runs").exists()

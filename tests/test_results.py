@@ -216,12 +216,13 @@ def test_a_redraw_trains_nothing_and_names_the_specs_without_a_record(tmp_path):
     assert [r.spec.seed for r in run_experiment([spec(seed=0)], run_fn, store, progress=False,
                                                 use_cache="only")] == [0]
     missing = [spec(seed=1), spec(seed=2, data_fraction=0.5)]
-    with pytest.raises(MissingRecordsError, match="2 of 3 spec\\(s\\) have no record") as error:
+    with pytest.raises(MissingRecordsError, match="2 of 3 spec\\(s\\) have no usable record") as error:
         run_experiment([spec(seed=0), *missing], run_fn, store, progress=False, use_cache="only")
     assert all(store.path_for(s).name in str(error.value) for s in missing)
     assert calls == [] and not store.has(missing[0])
-    with pytest.raises(ConfigError, match="use_cache='sometimes': expected True, False or 'only'"):
-        run_experiment([spec()], run_fn, store, progress=False, use_cache="sometimes")
+    for bad in ("sometimes", 0):
+        with pytest.raises(ConfigError, match=f"use_cache={bad!r}: expected True, False or 'only'"):
+            run_experiment([spec()], run_fn, store, progress=False, use_cache=bad)
 
 
 def test_run_experiment_reruns_a_corrupt_record_by_name_and_on_request(tmp_path):

@@ -351,6 +351,12 @@ class ResultStore:
         return atomic_write_text(path, self.table().to_csv(index=False))
 
 
+def check_use_cache(use_cache) -> None:
+    """True (reuse records), False (rerun and replace) or "only" (run nothing); 0 or "yes" is an error."""
+    if not (isinstance(use_cache, bool) or use_cache == "only"):
+        raise ConfigError(f"use_cache={use_cache!r}: expected True, False or 'only' (never train)")
+
+
 def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
                    use_cache: bool | str = True, jobs: int = 1, launcher: Launcher | None = None) -> list[ResultRecord]:
     """Run every spec that has no valid record yet; return the records of all specs, in order.
@@ -374,8 +380,7 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
         raise ConfigError(f"run_experiment expects RunSpecs, got {type(bad[0]).__name__}: {bad[0]!r:.80}")
     if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
         raise ConfigError(f"jobs={jobs!r}: expected a number of worker processes >= 1")
-    if use_cache not in (True, False, "only"):
-        raise ConfigError(f"use_cache={use_cache!r}: expected True, False or 'only' (never train)")
+    check_use_cache(use_cache)
     unique = list({s.config_hash(): s for s in specs}.values())
     done = {}
     with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:
@@ -386,8 +391,8 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
                 bar.update(1)
         todo = [s for s in unique if s.config_hash() not in done]
         if todo and use_cache == "only":
-            raise MissingRecordsError(f"{len(todo)} of {len(unique)} spec(s) have no record in {store.root} and "
-                                      "use_cache='only' trains nothing; run them first (use_cache=True):\n  "
+            raise MissingRecordsError(f"{len(todo)} of {len(unique)} spec(s) have no usable record in {store.root}"
+                                      " and use_cache='only' trains nothing; run them first (use_cache=True):\n  "
                                       + "\n  ".join(store.path_for(s).name for s in todo))
         for spec, record in _runs(todo, run_fn, jobs, bar, launcher):
             store.write(record)

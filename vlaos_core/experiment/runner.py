@@ -73,7 +73,14 @@ from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_s
 from vlaos_core.experiment.continual import ordered, run_sequence
 from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
-from vlaos_core.experiment.results import ResultRecord, ResultStore, TaskResult, records_table, run_experiment
+from vlaos_core.experiment.results import (
+    ResultRecord,
+    ResultStore,
+    TaskResult,
+    check_use_cache,
+    records_table,
+    run_experiment,
+)
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, Policy, VLAConfig, time_chunk, trunk_state, vlm_config
 from vlaos_core.sim import EnvConfig, get_suite, make_env
@@ -112,6 +119,7 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     visible GPUs places the runs round-robin on them. `launcher` (launch.Launcher, or its fields as a dict)
     submits each spec as a cluster job instead of running it here."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
+    check_use_cache(use_cache)
     specs = with_pretrained_vlm(list(specs), profile, root, progress)
     store = ResultStore(Path(root) / profile.name / "results")
     launcher = Launcher(**launcher) if isinstance(launcher, dict) else launcher
@@ -122,9 +130,11 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     trained = list(dict.fromkeys(s for s in specs + twins if s.training_spec() == s))
     devices = _devices(device, specs + twins)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
-                               progress=progress and jobs == 1 and launcher is None, retrain=use_cache is False)
+                               progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
     waves = [[s for s in trained if s.paradigm != "H"], [s for s in trained if s.paradigm == "H"],
              [s for s in specs if s.training_spec() != s]]
+    if use_cache == "only":   # nothing runs, so one check names every missing record at once
+        waves = [[s for wave in waves for s in wave]]
     for wave in waves:
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     records = run_experiment(specs, run_fn, store, progress=False)   # all cached now: in spec order

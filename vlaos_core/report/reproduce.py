@@ -17,7 +17,8 @@ it arrives, so a notebook that trains for hours is not silent until it ends (`--
 own lines). A failing notebook is reported (which cell, which error) and the next one runs; the exit code is
 then 1. Each notebook's own runs are cached in `<runs>/<profile>/`, so rerunning after a kill redoes only what
 was not finished (`--no-cache` recomputes everything; `--redraw` trains nothing and fails, naming them, on
-runs without a record, so a redraw of committed records can never start hours of training).
+runs without a record, so a redraw of committed records can never start hours of training; a profile with
+`vlm_pretrain` still prepares its pretrained VLM).
 """
 import argparse
 import dataclasses
