@@ -356,12 +356,12 @@ def test_a_perturbed_spec_alone_gets_its_twin_trained_and_recorded_first_and_con
     assert continual.training_spec() == continual   # its evaluations pick the checkpoint it carries forward
 
 
-def test_a_redraw_names_every_missing_record_of_every_wave_and_builds_nothing(tmp_path):
+def test_a_redraw_names_every_missing_record_at_once_and_builds_nothing(tmp_path):
     plain, h = tiny_spec(), tiny_spec("H", ("L",))
     perturbed = dataclasses.replace(plain, perturbations={"lighting": 1.0}, eval_perturbations="lighting")
     store = ResultStore(tmp_path / "smoke" / "results")
     with pytest.raises(MissingRecordsError, match="3 of 3 spec") as error:
         run_specs([plain, h, perturbed], PROFILE, root=tmp_path, progress=False, use_cache="only")
-    # H's wave and the perturbed wave are named with the first: nothing ran, so no demo or run folder exists
+    # the H and perturbed specs are named with the plain one: nothing ran, so no demo or run folder exists
     assert all(store.path_for(s).name in str(error.value) for s in (plain, h, perturbed))
     assert not (tmp_path / "data").exists() and not (tmp_path / "smoke" / "runs").exists()

@@ -133,11 +133,10 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
     waves = [[s for s in trained if s.paradigm != "H"], [s for s in trained if s.paradigm == "H"],
              [s for s in specs if s.training_spec() != s]]
-    if use_cache == "only":   # nothing runs, so one check names every missing record at once
-        waves = [[s for wave in waves for s in wave]]
-    for wave in waves:
+    for wave in waves if use_cache != "only" else []:   # a redraw runs nothing: only the read below
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
-    records = run_experiment(specs, run_fn, store, progress=False)   # all cached now: in spec order
+    # all cached now, read in spec order; for a redraw, one check that names every missing record at once
+    records = run_experiment(specs, run_fn, store, progress=False, use_cache="only")
     return records, records_table(records)
 
 
