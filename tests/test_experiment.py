@@ -365,3 +365,20 @@ def test_a_redraw_names_every_missing_record_at_once_and_builds_nothing(tmp_path
     # the H and perturbed specs are named with the plain one: nothing ran, so no demo or run folder exists
     assert all(store.path_for(s).name in str(error.value) for s in (plain, h, perturbed))
     assert not (tmp_path / "data").exists() and not (tmp_path / "smoke" / "runs").exists()
+
+
+def test_only_h_that_starts_from_an_integrated_model_waits_for_the_first_wave(tmp_path, monkeypatch):
+    waves = []
+
+    def record_waves(specs, run_fn, store, use_cache=True, **kwargs):
+        if use_cache == "only":   # the final read: the waves are what this test is about
+            raise StopIteration
+        waves.append([s.label() for s in specs])
+
+    monkeypatch.setattr(experiment, "run_experiment", record_waves)
+    multitask_h, a = tiny_spec("H", ("L",)), tiny_spec()
+    continual_h = tiny_spec("H", ("L",), protocol="continual", tasks_per_suite=2)
+    with pytest.raises(StopIteration):
+        run_specs([multitask_h, continual_h, a], PROFILE, root=tmp_path, progress=False)
+    # continual H learns both levels from scratch, so it starts with A instead of after it
+    assert waves == [[continual_h.label(), a.label()], [multitask_h.label()], []]

@@ -112,12 +112,13 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     (records in spec order, their tidy table: one row per run x task).
 
     jobs > 1: that many worker processes, each with `profile.threads` torch threads or an equal share of the
-    cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs run after the
-    others, so the integrated runs their high levels start from are done first, and perturbed specs last, after
-    the unperturbed twins whose trained models they evaluate (run as well, and recorded, when not listed); shared files (demos, image
-    tokenizers, an H source outside the grid) are built once under a file lock. device "cuda" with several
-    visible GPUs places the runs round-robin on them. `launcher` (launch.Launcher, or its fields as a dict)
-    submits each spec as a cluster job instead of running it here."""
+    cores (two 2-thread processes on 2 cores run far slower than two 1-thread ones). H specs whose high level
+    starts from an integrated run (starts_from_integrated) run after the others, so those runs are done first,
+    and perturbed specs last, after the unperturbed twins whose trained models they evaluate (run as well, and
+    recorded, when not listed); shared files (demos, image tokenizers, an H source outside the grid) are built
+    once under a file lock. device "cuda" with several visible GPUs places the runs round-robin on them.
+    `launcher` (launch.Launcher, or its fields as a dict) submits each spec as a cluster job instead of running it
+    here."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     check_use_cache(use_cache)
     specs = with_pretrained_vlm(list(specs), profile, root, progress)
@@ -131,13 +132,20 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     devices = _devices(device, specs + twins)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
-    waves = [[s for s in trained if s.paradigm != "H"], [s for s in trained if s.paradigm == "H"],
+    waves = [[s for s in trained if not starts_from_integrated(s)], [s for s in trained if starts_from_integrated(s)],
              [s for s in specs if s.training_spec() != s]]
     for wave in waves if use_cache != "only" else []:   # a redraw runs nothing: only the read below
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     # all cached now, read in spec order; for a redraw, one check that names every missing record at once
     records = run_experiment(specs, run_fn, store, progress=False, use_cache="only")
     return records, records_table(records)
+
+
+def starts_from_integrated(spec: RunSpec) -> bool:
+    """Whether the run's high level starts from a trained integrated model (integrated_source). Not under
+    planning pretraining (stage 1 trains it) nor the continual protocol (both levels learn task by task,
+    continual.py: an integrated model that saw every task is what continual learning forbids)."""
+    return spec.paradigm == "H" and spec.protocol != "continual" and not spec.planning_pretrain
 
 
 def _run_with_threads(spec: RunSpec, threads: int, devices: dict, **kwargs) -> ResultRecord:
@@ -236,9 +244,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     if spec.planning_pretrain:
         source = planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
     else:
-        # continual H learns both levels task by task (continual.py): no integrated model that saw every task
-        with_source = spec.paradigm == "H" and spec.protocol != "continual"
-        source = integrated_source(spec, profile, root, progress, device) if with_source else None
+        source = integrated_source(spec, profile, root, progress, device) if starts_from_integrated(spec) else None
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
                     image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
                     tokenizer=source["tokenizer"] if source else None, **(source or {}).get("budgets", {}))
