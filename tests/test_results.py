@@ -327,3 +327,8 @@ def test_profile_grids_are_paired_run_specs():
     assert (one.image_size, one.tasks_per_suite) == (quick.image_size, quick.tasks_per_suite)
     smoke_spec = get_profile("smoke").spec("long", "A")
     assert smoke_spec.config_hash() != quick.spec("long", "A").config_hash()
+    continual = quick.continual_specs([("A", ()), ("I-I", "L")], replay=5)
+    assert {(s.suite, s.tasks_per_suite, s.protocol) for s in continual} == \
+        {(quick.continual_suite, quick.continual_tasks, "continual")} and len(continual) == 2 * len(quick.seeds)
+    assert all(s.extra["continual"] == {"points": quick.continual_points, "replay": 5} for s in continual)
+    assert get_profile("full").continual_suite == "long"   # the paper's LIBERO-Long

@@ -92,7 +92,8 @@ class Profile:
     vlm_pretrain: dict | None = None      # {"demos_per_task", "steps"}: every VLM starts caption-pretrained
     threads: int | None = None            # torch CPU threads while its runs train and evaluate (None: torch's)
     planning_pretrain: dict = field(default_factory=dict)   # notebook 02: stage 1's settings (runner.PLANNING_PRETRAIN)
-    continual_tasks: int = 10             # notebook 05: the first N `long` tasks, learned one after another ...
+    continual_suite: str = "long"         # notebook 05: the suite (the paper's is LIBERO-Long) whose ...
+    continual_tasks: int = 10             # ... first N tasks are learned one after another, ...
     continual_points: int = 11            # ... each evaluated at N points along its training (e = 0 included)
     point_cloud: int = 128                # points each observation's cloud has for a model on a 3D suite
 
@@ -143,11 +144,12 @@ class Profile:
         """Fig. 6b: each variant at each of the profile's model sizes, with the same steps and batch."""
         return [spec for size in self.model_sizes for spec in self.specs(suite, variants, size=size)]
 
-    def continual_specs(self, variants, replay: int = 0, suite: str = "long") -> list[RunSpec]:
-        """Tables 5-6: each variant learns the suite's first `continual_tasks` tasks in sequence (train_steps
-        per task), with `replay` samples per earlier task replayed (0: Sequential, the paper's protocol)."""
+    def continual_specs(self, variants, replay: int = 0, suite: str | None = None) -> list[RunSpec]:
+        """Tables 5-6: each variant learns the first `continual_tasks` tasks of `suite` (the profile's
+        `continual_suite`) in sequence (train_steps per task), with `replay` samples per earlier task replayed
+        (0: Sequential, the paper's protocol)."""
         settings = {"points": self.continual_points, **({"replay": replay} if replay else {})}
-        return self.specs(suite, variants, protocol="continual", tasks_per_suite=self.continual_tasks,
+        return self.specs(suite or self.continual_suite, variants, protocol="continual", tasks_per_suite=self.continual_tasks,
                           extra={"continual": settings})
 
     def to_dict(self) -> dict:
@@ -167,6 +169,9 @@ PROFILES = {
         seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=200, batch_size=64, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
         notebook_minutes=60.0, tasks_per_suite=2, continual_tasks=4, continual_points=3,
+        # every quick model scores 0 on `long` (notebooks 01, 02), which would make every FWT and NBT 0;
+        # `articulated` is the one family notebook 02 measured off the floor at this budget
+        continual_suite="articulated",
         run_extra={"image_tokenizer_steps": 100, **RECIPE}),
     "full": Profile(
         name="full", description="the paper's grid, 3 seeds, 50 episodes per task; a GPU or a long CPU run",
