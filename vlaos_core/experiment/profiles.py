@@ -149,8 +149,8 @@ class Profile:
         `continual_suite`) in sequence (train_steps per task), with `replay` samples per earlier task replayed
         (0: Sequential, the paper's protocol)."""
         settings = {"points": self.continual_points, **({"replay": replay} if replay else {})}
-        return self.specs(suite or self.continual_suite, variants, protocol="continual", tasks_per_suite=self.continual_tasks,
-                          extra={"continual": settings})
+        return self.specs(suite or self.continual_suite, variants, protocol="continual",
+                          tasks_per_suite=self.continual_tasks, extra={"continual": settings})
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}

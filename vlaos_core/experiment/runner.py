@@ -132,8 +132,8 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     devices = _devices(device, specs + twins)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
-    waves = [[s for s in trained if not starts_from_integrated(s)], [s for s in trained if starts_from_integrated(s)],
-             [s for s in specs if s.training_spec() != s]]
+    after_source = [s for s in trained if starts_from_integrated(s)]
+    waves = [[s for s in trained if s not in after_source], after_source, [s for s in specs if s.training_spec() != s]]
     for wave in waves if use_cache != "only" else []:   # a redraw runs nothing: only the read below
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     # all cached now, read in spec order; for a redraw, one check that names every missing record at once
@@ -243,8 +243,10 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
     if spec.planning_pretrain:
         source = planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
+    elif starts_from_integrated(spec):
+        source = integrated_source(spec, profile, root, progress, device)
     else:
-        source = integrated_source(spec, profile, root, progress, device) if starts_from_integrated(spec) else None
+        source = None
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
                     image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
                     tokenizer=source["tokenizer"] if source else None, **(source or {}).get("budgets", {}))
