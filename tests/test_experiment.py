@@ -2,6 +2,7 @@
 evaluation, latency) at a tiny budget, the cache hit, resume after a run dies mid-training, early errors."""
 import dataclasses
 import json
+import time
 
 import pytest
 import torch
@@ -281,10 +282,21 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
         run_spec(spec, PROFILE, root=tmp_path, progress=False)
     first, second = (t.name for t in get_suite("spatial")[:2])
     assert calls == ([[first]] * 3 + [[first, second]] * 2)[:kill_at]   # task 0's points 0-2, then task 1's
-    monkeypatch.setattr(experiment, "_evaluate", lambda run, spec, tasks, *a: calls.append("again") or real(run, spec, tasks, *a))
+    evaluating = []
+
+    def evaluate_again(run, spec, tasks, *args):
+        calls.append("again")
+        start = time.perf_counter()
+        results = real(run, spec, tasks, *args)
+        evaluating.append(time.perf_counter() - start)
+        return results
+
+    monkeypatch.setattr(experiment, "_evaluate", evaluate_again)
     record = run_spec(spec, PROFILE, root=tmp_path, progress=False)
     # the points not measured before the kill (6 in all), then the final evaluation: nothing repeated or skipped
     assert calls[kill_at:] == ["again"] * (6 - (kill_at - 1) + 1)
+    # the evaluations along the sequence count as evaluation time, not training time
+    assert record.phase_seconds["eval"] >= sum(evaluating) and record.phase_seconds["train"] > 0
     folder = tmp_path / "smoke" / "runs" / spec.config_hash()
     progress = json.loads((folder / "progress.json").read_text())
     assert progress["order"] == [first, second] and sorted(progress["points"]) == ["0/0", "0/1", "0/2", "1/0", "1/1", "1/2"]

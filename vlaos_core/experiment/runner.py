@@ -268,7 +268,8 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
         result = train(run.model, run.dataset, train_cfg)
         load_weights(run.model, result.checkpoint)   # the EMA weights when the run keeps an EMA
         log_dir, steps_trained = out_dir, result.step
-    phases["train"] = time.perf_counter() - start
+    sequence_eval = sequence["eval_seconds"] if sequence else 0.0   # a continual run evaluates as it trains
+    phases["train"] = time.perf_counter() - start - sequence_eval
     _log(progress, f"{spec.label()}: trained {steps_trained} steps in {out_dir}")
 
     start = time.perf_counter()
@@ -277,7 +278,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     task_results = with_bottleneck_scores(task_results, _policy(run, policy_options), spec, tasks, eval_env,
                                           EVAL_SEED, profile.n_envs)
     latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
-    phases["eval"] = time.perf_counter() - start
+    phases["eval"] = time.perf_counter() - start + sequence_eval
 
     log = [json.loads(line) for line in (log_dir / "metrics.jsonl").read_text().splitlines() if line]
     # Median log window: robust to the first window's warm-up and to a window cut by a resume.
