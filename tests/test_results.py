@@ -94,9 +94,12 @@ def test_record_round_trip_and_derived_values():
     assert rows[1]["rate"] == 0.3 and rows[1]["dcs"] == 0.5 and rows[1]["fwt"] == 0.4
 
 
-def test_record_defaults_fill_commit_machine_and_time():
+def test_record_defaults_fill_commit_machine_and_time(monkeypatch):
     record = ResultRecord(spec(), [TaskResult("long/t", 5, 1)], "test", {}, 10, 0.1)
     assert record.commit == "unknown" or re.fullmatch(r"[0-9a-f]{40}", record.commit)
+    # a commit made while a sweep runs: its later records still name the commit of the code it imported
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 0, "f" * 40 + "\n", ""))
+    assert ResultRecord(spec(), [TaskResult("long/t", 5, 1)], "test", {}, 10, 0.1).commit == record.commit
     assert record.machine["cpu_count"] >= 1 and "platform" in record.machine and "torch" in record.machine
     assert re.match(r"\d{4}-\d\d-\d\dT", record.created)
 

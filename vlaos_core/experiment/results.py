@@ -95,14 +95,19 @@ class TaskResult:
         return cls(data["task"], data["episodes"], data["successes"], data.get("metrics", {}))
 
 
+@lru_cache(maxsize=1)
 def git_commit() -> str:
-    """HEAD of the repository this file lives in, or "unknown" outside git."""
+    """HEAD of the repository this file lives in when this process imported it, or "unknown" outside git.
+    Read once: a sweep's record made hours later names the commit of the code it ran, not one made since."""
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
                              capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
+
+
+git_commit()   # at import, when the code was read
 
 
 def machine_info() -> dict:
