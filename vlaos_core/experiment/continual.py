@@ -79,8 +79,8 @@ def ordered(spec: RunSpec, tasks: list) -> list:
 def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, evaluate_on, train, progress) -> dict:
     """Learn `tasks` in order with `run` (build_run's model and dataset of the whole suite). `train_config(steps,
     stop_at, folder)` gives a task's TrainConfig, `evaluate_on(model, tasks)` the TaskResults on those tasks,
-    `train` is the trainer. -> {"matrix": c as nested lists, "metrics": FWT / NBT / AUC, "final": TaskResults
-    of the model after the last task, "order": task names, "eval_seconds": the time its evaluations took}."""
+    `train` is the trainer. Leaves run.model with the weights kept after the last task. -> {"matrix": c as
+    nested lists, "metrics": FWT / NBT / AUC, "order": task names, "eval_seconds": the time its evaluations took}."""
     points, replay = (settings(spec)[k] for k in ("points", "replay"))
     stops = np.linspace(0, spec.train_steps, points).round().astype(int).tolist()
     progress_path = out_dir / "progress.json"
@@ -90,15 +90,7 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
         raise ConfigError(f"{progress_path}: a continual run over {state['order']}; this spec's order is "
                           f"{[t.name for t in tasks]}: expected the same tasks in the same order (or another folder)")
     model = run.model
-    eval_seconds = 0.0
-
-    def timed_evaluation(subset):   # the record's phase_seconds splits this run's time into training and evaluation
-        nonlocal eval_seconds
-        start = time.perf_counter()
-        results = evaluate_on(model, subset)
-        eval_seconds += time.perf_counter() - start
-        return results
-
+    eval_seconds = 0.0   # the record's phase_seconds splits this run's time into training and evaluation
     for i, task in enumerate(tasks):
         folder = out_dir / f"task_{i}"
         if i:   # start from the best checkpoint of the task before
@@ -116,7 +108,9 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
                 model.load_state_dict(start_weights)   # a fresh task starts here; a resumed one from its checkpoint
                 result = train(model, dataset, train_config(spec.train_steps, stop, folder))
                 model.load_state_dict(evaluated_state(load_checkpoint(result.checkpoint)[0]))
-            rates = {r.task: r.successes / r.episodes for r in timed_evaluation(tasks[:i + 1])}
+            start = time.perf_counter()
+            rates = {r.task: r.successes / r.episodes for r in evaluate_on(model, tasks[:i + 1])}
+            eval_seconds += time.perf_counter() - start
             earlier = [state["points"][f"{i}/{x}"][task.name] for x in range(e)]
             if not earlier or rates[task.name] > max(earlier):   # strict improvement: the first best is kept
                 atomic_write(folder / BEST, lambda f: torch.save(model.state_dict(), f))
@@ -132,7 +126,6 @@ def run_sequence(spec: RunSpec, run, tasks: list, out_dir: Path, train_config, e
         for j, name in enumerate(names[:i + 1]):
             c[i, j, e] = rates[name]
     metrics = continual_metrics(c)
-    final = timed_evaluation(tasks)
     return {"matrix": np.where(np.isnan(c), None, c).tolist(), "order": names, "stops": stops,
             "metrics": {**{k: metrics[k] for k in ("fwt", "nbt", "auc", "nbt_libero")}, "replay": float(replay)},
-            "final": final, "eval_seconds": eval_seconds}
+            "eval_seconds": eval_seconds}

@@ -273,8 +273,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     _log(progress, f"{spec.label()}: trained {steps_trained} steps in {out_dir}")
 
     start = time.perf_counter()
-    task_results = (sequence["final"] if sequence else
-                    _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress))
+    task_results = _evaluate(run, spec, tasks, eval_env, profile.n_envs, policy_options, progress)
     task_results = with_bottleneck_scores(task_results, _policy(run, policy_options), spec, tasks, eval_env,
                                           EVAL_SEED, profile.n_envs)
     latency_ms, planning_ms = chunk_latency(run, tasks[0], eval_env)
