@@ -3,6 +3,7 @@ evaluation, latency) at a tiny budget, the cache hit, resume after a run dies mi
 import dataclasses
 import json
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -84,6 +85,18 @@ def test_a_finished_spec_is_a_cache_hit_and_use_cache_false_retrains(root, finis
     (fresh,), _ = run_specs([spec], "smoke", root=root, use_cache=False, progress=False)
     assert [(r.start_step, r.step) for r in spy.results] == [(0, 2)]   # from scratch, not from the checkpoint
     assert fresh.created >= record.created and fresh.steps_trained == 2
+
+
+def test_a_records_demo_file_is_collected_again_the_same_where_runs_lacks_it(root, finished, tmp_path):
+    spec, (record,), _ = finished   # a redraw from committed records has no runs/data: notebook 04 looks inside it
+    again = experiment.spec_demo_file(spec, root=tmp_path, progress=False)
+    assert again.parent == tmp_path / "data" and again.name == Path(record.resolved_config["demos"]["file"]).name
+    with DemoFile(record.resolved_config["demos"]["file"]) as first, DemoFile(again) as second:
+        assert first.demo_names == second.demo_names
+        assert [first.seed(n) for n in first.demo_names] == [second.seed(n) for n in second.demo_names]
+    written = again.stat().st_mtime_ns
+    assert experiment.spec_demo_file(spec, root=tmp_path, progress=False) == again
+    assert again.stat().st_mtime_ns == written   # reused, not collected twice
 
 
 def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, monkeypatch):

@@ -230,8 +230,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     phases = {}
 
     start = time.perf_counter()
-    data_path = demo_file(spec.suite, tasks, spec.demos_per_task, image_size, root / "data", progress,
-                          noise=extra.get("demo_noise", 0.0), point_cloud=model_cfg.point_cloud)
+    data_path = spec_demo_file(spec, root, progress)
     phases["data"] = time.perf_counter() - start
 
     start = time.perf_counter()
@@ -304,6 +303,13 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     return ResultRecord(spec=spec, tasks=task_results, profile=profile.name, phase_seconds=phases,
                         steps_trained=steps_trained, seconds_per_step=seconds_per_step, latency_ms=latency_ms,
                         planning_ms=planning_ms, metrics=losses, resolved_config=resolved)
+
+
+def spec_demo_file(spec: RunSpec, root="runs", progress: bool = True) -> Path:
+    """The demo file the spec trains on, in root/data: collected when missing, so a notebook redrawn from
+    committed records can still look inside its data."""
+    return demo_file(spec.suite, _tasks(spec), spec.demos_per_task, spec.image_size, Path(root) / "data", progress,
+                     noise=spec.extra.get("demo_noise", 0.0), point_cloud=_model_config(spec).point_cloud)
 
 
 def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True,
