@@ -141,6 +141,14 @@ def test_bad_specs_fail_before_any_work(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_batch_the_data_cannot_fill_is_refused_by_name_and_writes_no_record(root):
+    spec = tiny_spec(batch_size=10_000)   # e.g. notebook 04's size grid on too few pretrain demonstrations
+    with pytest.raises(ValueError, match=r"the dataset has \d+ samples, fewer than one global batch "
+                                         r"\(batch_size 10000 x 1 processes\); lower batch_size"):
+        run_spec(spec, PROFILE, root=root, progress=False)
+    assert not ResultStore(root / "smoke" / "results").has(spec)
+
+
 def test_the_dp_baseline_runs_through_the_same_path(root, finished):
     (record,), table = run_specs([tiny_spec("DP")], PROFILE, root=root, progress=False)
     assert record.resolved_config["model"]["paradigm"] == "DP" and record.steps_trained == 2

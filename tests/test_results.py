@@ -1,5 +1,6 @@
 """The results store: spec hashing, record round-trips, atomic writes, cache hits, problem reporting,
 and an experiment killed mid-way (a real subprocess, SIGKILL) that resumes without rerunning finished runs."""
+import dataclasses
 import json
 import os
 import re
@@ -312,6 +313,10 @@ def test_profiles_are_data_with_growing_budgets():
     assert full.data_fractions == (0.1, 0.4, 0.7, 1.0) and full.model_sizes == ("S", "B", "M", "L")
     with pytest.raises(UnknownProfileError, match=r"unknown profile 'quik'; expected one of \['full', 'quick'"):
         get_profile("quik")
+    with pytest.raises(ValueError, match=r"model_sizes \['XL'\] are not sizes; expected some of \('S', 'B'"):
+        dataclasses.replace(quick, model_sizes=("S", "XL"))   # notebook 04's size grid
+    with pytest.raises(ValueError, match=r"data_fractions must lie in \(0, 1\], got \(0.0, 1.0\)"):
+        dataclasses.replace(quick, data_fractions=(0.0, 1.0))
 
 
 def test_profile_grids_are_paired_run_specs():
