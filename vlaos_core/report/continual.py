@@ -80,9 +80,8 @@ def matrices_figure(records) -> plt.Figure:
     """Per variant, the success matrix M[i, j] (task j after learning task i, at task i's best point; the
     seeds' mean): the diagonal is what each task learned, the columns below it what later tasks left."""
     matrices = _matrices(records)
-    columns = 4
-    fig, axes = panels(len(matrices), columns, (2.8, 2.9), (0.8, 0.0))
-    for index, (ax, (label, seeds)) in enumerate(zip(axes, matrices.items())):
+    fig, axes = panels(len(matrices), 4, (2.8, 2.9), (0.8, 0.0))
+    for ax, (label, seeds) in zip(axes, matrices.items()):
         m = np.mean([continual_metrics(c)["matrix"] for c in seeds], axis=0)
         image = ax.imshow(np.ma.masked_invalid(m), vmin=0, vmax=1, cmap="viridis")
         for (i, j), value in np.ndenumerate(m):
@@ -94,7 +93,7 @@ def matrices_figure(records) -> plt.Figure:
         ax.set_yticks(range(k), [f"{i + 1}" for i in range(k)], fontsize=8)
         ax.set_title(f"{label} ({len(seeds)} seed{'s' if len(seeds) > 1 else ''})", fontsize=9)
         ax.set_xlabel("evaluated on task j", fontsize=8)
-        if index % columns == 0:   # one label per row: beside the next panel it would run into its ticks
+        if ax.get_subplotspec().is_first_col():   # one per row: beside a panel it runs into its ticks
             ax.set_ylabel("after learning task i", fontsize=8)
     fig.colorbar(image, ax=axes, shrink=0.8, label="success")
     return fig
