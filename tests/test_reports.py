@@ -119,3 +119,13 @@ def test_model_scaling_orders_sizes_and_carries_parameter_counts():
     assert frame["size"].tolist() == ["S", "B"] and frame.parameters.tolist() == [2_000_000, 8_000_000]
     assert frame.rate.tolist() == [0.6, 0.4]
     assert scalability.scaling_figure(frame, "parameters", "t").axes[0].get_xscale() == "log"
+
+
+def test_model_scaling_size_labels_of_coinciding_points_do_not_overlap():
+    records = [record(p, plans, size="B", suite="pretrain", rate=0.0, resolved={"parameters": 7_100_000})
+               for p, plans in (("I-E", "L+V+IF"), ("H", "L+V+IF"))]
+    frame = scalability.model_scaling_frame(records_table(records), records)
+    labels = scalability.scaling_figure(frame, "parameters", "t").axes[0].texts
+    assert [t.get_text() for t in labels] == ["B", "B"]
+    assert labels[0].xy == labels[1].xy and labels[0].xyann != labels[1].xyann   # same point, labels apart
+    assert labels[0].get_color() != labels[1].get_color()                        # each in its line's colour

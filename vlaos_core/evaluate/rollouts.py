@@ -98,7 +98,8 @@ class ExpertPolicy:
 def subtask_start_states(task: Task | str, seeds, config: EnvConfig | None = None) -> list[InitState]:
     """Run the scripted expert and keep the state at the start of every subtask (the DCS / IFS reset points).
 
-    Returns, per seed, one InitState per subtask the expert reached (subtask_start 0, 1, ...).
+    Returns, per seed, one InitState per subtask the expert reached (subtask_start 0, 1, ...). A step that
+    completes two subtasks at once gives no start to the first of them: no state has it begun but not done.
     """
     task = get_task(task) if isinstance(task, str) else task
     env = make_env(task, config or EnvConfig())

@@ -146,7 +146,9 @@ class ResultRecord:
     spec: RunSpec
     tasks: tuple[TaskResult, ...]
     profile: str
-    phase_seconds: dict              # wall time per phase, e.g. {"train": 412.0, "eval": 95.3}
+    # Wall time per phase in the process that finished the run, e.g. {"train": 412.0, "eval": 95.3}: a run
+    # resumed after a kill counts only what it trained since. steps_trained x seconds_per_step is its cost.
+    phase_seconds: dict
     steps_trained: int
     seconds_per_step: float
     latency_ms: float | None = None  # inference per action chunk at batch 1 ...

@@ -51,12 +51,13 @@ def scaling_figure(frame: pd.DataFrame, x: str, title: str) -> plt.Figure:
     """Success (%) against `x` ("data_fraction" or "parameters", log scale), one line per variant with 95%
     whiskers (none with one seed)."""
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
-    for (paradigm, plans), rows in frame.groupby(VARIANT, sort=False):
-        whiskers(ax, rows[x], rows, marker="o", color=COLORS.get(paradigm), label=variant_label(paradigm, plans))
-        if x == "parameters":
+    for line, ((paradigm, plans), rows) in enumerate(frame.groupby(VARIANT, sort=False)):
+        color = COLORS.get(paradigm)
+        whiskers(ax, rows[x], rows, marker="o", color=color, label=variant_label(paradigm, plans))
+        if x == "parameters":   # size names in the line's colour, stacked per line: points at one rate overlap
             for _, row in rows.iterrows():
                 ax.annotate(row["size"], (row["parameters"], 100 * row["rate"]), textcoords="offset points",
-                            xytext=(4, 4), fontsize=7)
+                            xytext=(4, 4 + 8 * line), fontsize=7, color=color)
     if x == "parameters":
         ax.set_xscale("log")
         ax.set_xlabel("trainable parameters")
