@@ -11,7 +11,8 @@ Spec fields the findings read (see report/findings.py): `planning_pretrain` (the
 on the `pretrain` suite first, Table 3's last row), `eval_perturbations` ("none", or the label of the
 perturbations applied at evaluation only, e.g. "all" for the generalization row), `protocol` ("multitask",
 or "continual" for sequential fine-tuning, whose record carries run-level metrics fwt / nbt / auc). Paradigm
-"DP" is the from-scratch Diffusion-Policy-style baseline of Table 1. A spec's config hash is the sha256 of its
+"DP" is the from-scratch Diffusion-Policy-style baseline of Table 1; "blind", "oracle" and "pixel" are the reference
+policies (no image; privileged object state; a plain conv pixel policy) read beside every learned rate. A spec's config hash is the sha256 of its
 canonical JSON and SCHEMA_VERSION, so dict order never matters.
 """
 import dataclasses
@@ -20,7 +21,10 @@ import json
 from dataclasses import dataclass, field
 
 SCHEMA_VERSION = 3                 # 2: RunSpec.pretrained_vlm; 3: typed image_size, tasks_per_suite, eval_max_steps, perturbations
-PARADIGMS = ("A", "I-I", "I-E", "H", "DP")
+REFERENCES = ("blind", "oracle", "pixel")   # reference policies (model/reference.py): instruments, not the paper's
+PARADIGMS = ("A", "I-I", "I-E", "H", "DP") + REFERENCES
+WITHOUT_VLM = ("DP",) + REFERENCES   # paradigms with no VLM (nothing to caption-pretrain, no planning heads)
+WITHOUT_PLANS = ("A",) + WITHOUT_VLM
 PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
@@ -85,7 +89,7 @@ class RunSpec:
 
     def __post_init__(self):
         object.__setattr__(self, "plans", parse_plans(self.plans))
-        if not isinstance(self.pretrained_vlm, str) or (self.pretrained_vlm and self.paradigm == "DP"):
+        if not isinstance(self.pretrained_vlm, str) or (self.pretrained_vlm and self.paradigm in WITHOUT_VLM):
             raise ConfigError(f"pretrained_vlm must be a pretrained VLM id (str) for a paradigm with a VLM, got "
                             f"{self.pretrained_vlm!r} for paradigm {self.paradigm}")
         if self.pretrained_vlm and not self.pretrained_vlm.startswith(f"{self.size}-"):
@@ -98,9 +102,9 @@ class RunSpec:
                               ("protocol", PROTOCOLS)):
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        if self.paradigm in ("A", "DP") and self.plans:
+        if self.paradigm in WITHOUT_PLANS and self.plans:
             raise ConfigError(f"paradigm {self.paradigm} has no planning heads; plans must be empty, got {self.plans}")
-        if self.paradigm not in ("A", "DP") and not self.plans:
+        if self.paradigm not in WITHOUT_PLANS and not self.plans:
             raise ConfigError(f"paradigm {self.paradigm} needs at least one planning representation of {PLANS}")
         if self.planning_pretrain and not self.plans:
             raise ConfigError("planning_pretrain=True needs a paradigm with planning heads")

@@ -6,7 +6,9 @@
 Each configuration is trained on the suite's first `--tasks` tasks for a budget of training CPU-minutes and
 evaluated in closed loop at `--evals` points along the way, every point on the same evaluation seeds
 (experiment.EVAL_SEED + i), so the curves of one invocation are paired. `--compare` runs several
-configurations in one invocation: their ratios come from one machine in one state.
+configurations in one invocation: their ratios come from one machine in one state. `--seeds 0,1,2` trains each
+configuration once per seed (one seed is not a number: seeds of one pixel policy span 34-74% here); the
+ablation and the figure pool them, learning.csv keeps every seed's points.
 
 CPU time, not wall time: a curve's x axis is the process's CPU seconds (all threads) spent in training, so a
 shared machine does not bend it and a 2-thread configuration pays for both threads. The number of steps
@@ -26,11 +28,18 @@ A configuration is a JSON object; every key but `name` is optional:
     policy       Policy options, e.g. {"execute": 4}
     vlm_pretrain {"demos_per_task": N, "steps": N}: start from the VLM caption-pretrained on the pretrain suite
     demo_noise   DART noise injected while collecting the demonstrations (labels stay the expert's)
+    steps        train this many steps instead of what the CPU budget buys (a cheap reference's 3,000)
+
+References. `--references` (or `--references blind,pixel`) adds the reference policies (model/reference.py)
+to the same invocation, after the configurations, on the kit's recipe (profiles.RECIPE, quick's batch): `blind`
+(pose, gripper, task index) and `oracle` (+ the simulator's object positions) for REFERENCE_STEPS steps, which
+they need only seconds for, and `pixel` (+ a conv net with spatial-softmax keypoints per camera) for the CPU
+budget, as the configurations: the bar a VLA's curve is read against at equal training CPU.
 
 Outputs under --out: learning.csv (a row per configuration x evaluation point), ablation.csv (a row per
 configuration: throughput and its ratio to the first configuration, final and best success with Wilson
 intervals, mean success over the points), learning_curves.png (success against CPU-minutes with Wilson 95%
-bands), configs.json (the bench settings and each resolved
+bands; the blind and oracle references as levels across it), configs.json (the bench settings and each resolved
 configuration). Each configuration trains in --root/learn/<hash of its settings>/ (checkpoint, metrics,
 progress.json), so a killed bench resumes: a configuration's finished points are kept and its training resumes
 from its checkpoint; the same settings under another name reuse them. The last
@@ -54,10 +63,12 @@ from vlaos_core.bench.model import count_flops, peak_matmul_gflops
 from vlaos_core.data.dataset import DatasetConfig
 from vlaos_core.evaluate.metrics import wilson_interval
 from vlaos_core.evaluate.rollouts import evaluate
+from vlaos_core.experiment.profiles import RECIPE, get_profile
 from vlaos_core.experiment.runner import EVAL_SEED, demo_file, init_pretrained_vlm, prepare_pretrained_vlm
 from vlaos_core.model.vla import Policy, VLAConfig
 from vlaos_core.report.viz import save_figure
 from vlaos_core.sim import EnvConfig, get_suite
+from vlaos_core.spec import REFERENCES
 from vlaos_core.train.build import build_run
 from vlaos_core.train.trainer import EMA, TrainConfig, load_weights, make_optimizer, train, train_step
 
@@ -81,6 +92,7 @@ class LearnConfig:
     policy: dict = field(default_factory=dict)
     vlm_pretrain: dict | None = None
     demo_noise: float = 0.0        # DART noise of the demonstrations (a demo file of its own)
+    steps: int | None = None       # a fixed step count instead of what the CPU budget buys
 
     @classmethod
     def parse(cls, given) -> "LearnConfig":
@@ -104,11 +116,32 @@ class LearnConfig:
             if value is not None and (not isinstance(value, dict) or set(value) - set(allowed)):
                 raise ValueError(f"bench learn configuration {cfg.name!r}: {key}={value!r}; expected an object "
                                  f"with keys among {list(allowed)}")
-        if not isinstance(cfg.threads, int) or cfg.threads < 1 or not isinstance(cfg.batch_size, int) \
-                or cfg.batch_size < 1:
-            raise ValueError(f"bench learn configuration {cfg.name!r}: threads and batch_size must be integers "
-                             f">= 1, got {cfg.threads!r} and {cfg.batch_size!r}")
+        for name in ("threads", "batch_size") + (("steps",) if cfg.steps is not None else ()):
+            value = getattr(cfg, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"bench learn configuration {cfg.name!r}: {name} must be an integer >= 1, "
+                                 f"got {value!r}")
         return cfg
+
+
+REFERENCE_STEPS = 3000   # blind and oracle: their curves are flat long before (about 7 CPU-seconds)
+FLAT_REFERENCES = ("blind", "oracle")   # drawn as a level with its band (learning_curves.png)
+REFERENCE_NOTES = {"blind": "reference: pose, gripper and task index, no image",
+                   "oracle": "reference: blind + the simulator's object positions and articulation angles",
+                   "pixel": "reference: blind + a conv net with spatial-softmax keypoints per camera"}
+
+
+def reference_configs(names: str) -> list[LearnConfig]:
+    """The reference policies named (comma-separated, from REFERENCES) on the kit's recipe and quick's batch."""
+    wanted = [n.strip() for n in names.split(",") if n.strip()]
+    unknown = [n for n in wanted if n not in REFERENCES]
+    if unknown or not wanted:
+        raise ValueError(f"--references {names!r}: unknown reference(s) {unknown}; expected a comma-separated "
+                         f"subset of {','.join(REFERENCES)}")
+    return [LearnConfig(name=f"{name} reference", note=REFERENCE_NOTES[name], paradigm=name,
+                        batch_size=get_profile("quick").batch_size, train=dict(RECIPE["train"]),
+                        data=dict(RECIPE["data"]), steps=None if name == "pixel" else REFERENCE_STEPS)
+            for name in wanted]
 
 
 @dataclass
@@ -142,10 +175,24 @@ def _config_list(values: list[str]) -> list[LearnConfig]:
             parsed += [LearnConfig.parse(c) for c in (loaded if isinstance(loaded, list) else [loaded])]
         else:
             parsed.append(LearnConfig.parse(value))
-    names = [c.name for c in parsed]
+    return _distinct(parsed)
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(part) for part in text.split(",")]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds {text!r}: expected distinct integers >= 0, comma-separated (e.g. 0,1,2)")
+    return seeds
+
+
+def _distinct(configs: list[LearnConfig]) -> list[LearnConfig]:
+    names = [c.name for c in configs]
     if len(set(names)) != len(names):
         raise ValueError(f"bench learn: configuration names must be distinct, got {names}")
-    return parsed
+    return configs
 
 
 def resolved_configs(cfg: LearnConfig, bench: BenchSettings):
@@ -225,7 +272,9 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
     """Train one configuration for the budget with evaluations along the way; resumes a killed bench."""
 
     # What the points depend on (the name and note do not change them): its folder's name.
-    identity = {"config": {k: v for k, v in asdict(cfg).items() if k not in ("name", "note")},
+    # (steps only when set: configurations from before the field keep their folders)
+    identity = {"config": {k: v for k, v in asdict(cfg).items()
+                           if k not in ("name", "note") and not (k == "steps" and v is None)},
                 "bench": asdict(bench)}
     key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
     out_dir = root / "learn" / key
@@ -237,12 +286,15 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
         run, train_cfg, tasks, pretrain_cpu = build(cfg, bench, root, out_dir)
         if "steps" not in state:
             seconds = measure_step_cpu(run, train_cfg, bench.probe_steps)
-            steps = int(60 * bench.budget_min / seconds)
+            steps = cfg.steps or int(60 * bench.budget_min / seconds)
             if steps < bench.evals:
-                raise ValueError(f"bench learn configuration {cfg.name!r}: a budget of {bench.budget_min} CPU-minutes "
-                                 f"buys {steps} steps at the measured {seconds:.2f} CPU-s per step, fewer than one "
-                                 f"per evaluation point (--evals {bench.evals}); raise --budget-min or lower --evals")
+                raise ValueError(f"bench learn configuration {cfg.name!r}: {steps} steps (a budget of "
+                                 f"{bench.budget_min} CPU-minutes at the measured {seconds:.2f} CPU-s per step, or its "
+                                 f"own 'steps'), fewer than one per evaluation point (--evals {bench.evals}); raise "
+                                 "--budget-min or lower --evals")
             state.update(steps=steps, cpu_s_per_step=seconds, flops_per_step=train_flops_per_step(run, cfg.batch_size))
+            # kept before training starts: a bench killed before its first point resumes the same schedule
+            atomic_write_text(state_path, json.dumps(state, indent=2) + "\n")
         steps = state["steps"]
         train_cfg = replace(train_cfg, steps=steps, ckpt_every=max(1, steps // bench.evals),
                             log_every=max(1, min(50, steps // bench.evals)),
@@ -263,11 +315,11 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
             print(f"{cfg.name}: step {row['step']}/{steps}, {row['cpu_min']:.1f} CPU-min, success "
                   f"{row['successes']}/{row['episodes']} [{row['low']:.2f}, {row['high']:.2f}], loss {row['loss']:.4f}",
                   file=sys.stderr, flush=True)
-        points = [{"config": cfg.name, **p} for p in state["points"]]
+        points = [{"config": cfg.name, "seed": bench.seed, **p} for p in state["points"]]
         train_cpu, train_wall = points[-1]["train_cpu_s"], points[-1]["train_wall_s"]
         samples = points[-1]["samples"]
         peak = peak_gflops(cfg.threads)
-        return {"name": cfg.name, "config": asdict(cfg), "steps": steps, "samples": samples,
+        return {"name": cfg.name, "seed": bench.seed, "config": asdict(cfg), "steps": steps, "samples": samples,
                 "samples_per_s": samples / train_wall, "samples_per_cpu_s": samples / train_cpu,
                 "gflop_per_step": state["flops_per_step"] / 1e9, "peak_gflops_fp32": peak,
                 "fraction_of_peak": state["flops_per_step"] * steps / train_wall / 1e9 / peak,
@@ -280,30 +332,57 @@ def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, pe
         torch.set_num_threads(threads_before)
 
 
-CSV_COLUMNS = ("config", "point", "step", "samples", "train_cpu_s", "pretrain_cpu_s_amortised", "cpu_min",
+CSV_COLUMNS = ("config", "seed", "point", "step", "samples", "train_cpu_s", "pretrain_cpu_s_amortised", "cpu_min",
                "train_wall_s", "samples_per_s", "loss", "successes", "episodes", "rate", "low", "high",
                "eval_wall_s", "eval_cpu_s")
 
 
-def ablation_rows(results: list[dict]) -> list[dict]:
-    """One row per configuration; throughput ratios are to the first configuration of the same invocation."""
-    base = results[0]
-    rows = []
+def by_config(results: list[dict]) -> dict[str, list[dict]]:
+    """Each configuration's results, one per training seed, in invocation order."""
+    grouped: dict[str, list[dict]] = {}
     for r in results:
-        points = r["rows"]
+        grouped.setdefault(r["name"], []).append(r)
+    return grouped
+
+
+def pooled_points(runs: list[dict]) -> list[dict]:
+    """A configuration's points pooled over its seeds: successes and episodes summed (Wilson interval of the
+    pool), step and CPU-minutes averaged. One seed: its own points."""
+    pooled = []
+    for same in zip(*(r["rows"] for r in runs)):
+        successes, episodes = sum(p["successes"] for p in same), sum(p["episodes"] for p in same)
+        low, high = wilson_interval(successes, episodes)
+        pooled.append({"step": round(sum(p["step"] for p in same) / len(same)),
+                       "cpu_min": sum(p["cpu_min"] for p in same) / len(same), "successes": successes,
+                       "episodes": episodes, "rate": successes / episodes, "low": low, "high": high})
+    return pooled
+
+
+def ablation_rows(results: list[dict]) -> list[dict]:
+    """One row per configuration, pooled over its seeds; throughput ratios are to the first configuration of
+    the same invocation (seeds averaged)."""
+    mean = lambda runs, key: sum(r[key] for r in runs) / len(runs)
+    grouped = by_config(results)
+    base = mean(next(iter(grouped.values())), "samples_per_s")
+    rows = []
+    for name, runs in grouped.items():
+        points, first = pooled_points(runs), runs[0]
         last, best = points[-1], max(points, key=lambda p: p["rate"])
-        rows.append({"config": r["name"], "note": r["config"]["note"], "steps": r["steps"],
-                     "batch_size": r["config"]["batch_size"], "threads": r["config"]["threads"],
-                     "samples_per_s": round(r["samples_per_s"], 1),
-                     "samples_per_cpu_s": round(r["samples_per_cpu_s"], 1),
-                     "throughput_ratio": round(r["samples_per_s"] / base["samples_per_s"], 2),
-                     "fraction_of_peak": round(r["fraction_of_peak"], 3),
+        rows.append({"config": name, "note": first["config"]["note"], "seeds": len(runs),
+                     "steps": round(mean(runs, "steps")),
+                     "batch_size": first["config"]["batch_size"], "threads": first["config"]["threads"],
+                     "samples_per_s": round(mean(runs, "samples_per_s"), 1),
+                     "samples_per_cpu_s": round(mean(runs, "samples_per_cpu_s"), 1),
+                     "throughput_ratio": round(mean(runs, "samples_per_s") / base, 2),
+                     "fraction_of_peak": round(mean(runs, "fraction_of_peak"), 3),
                      "cpu_min": round(last["cpu_min"], 2),
                      "final_success": f"{last['successes']}/{last['episodes']}", "final_rate": round(last["rate"], 3),
                      "final_low": round(last["low"], 3), "final_high": round(last["high"], 3),
+                     "final_by_seed": " ".join(f"{r['rows'][-1]['successes']}/{r['rows'][-1]['episodes']}"
+                                               for r in runs),
                      "best_success": f"{best['successes']}/{best['episodes']}", "best_at_cpu_min": round(best["cpu_min"], 2),
                      "mean_rate_over_points": round(sum(p["rate"] for p in points) / len(points), 3),
-                     "eval_s_per_episode": round(r["eval_s_per_episode"], 3)})
+                     "eval_s_per_episode": round(mean(runs, "eval_s_per_episode"), 3)})
     return rows
 
 
@@ -321,12 +400,24 @@ def curves_figure(results: list[dict], title: str):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(10, 5))
-    for result in results:
-        points = result["rows"]   # measured points only: nothing is drawn before the first evaluation
+    for name, runs in by_config(results).items():
+        points = pooled_points(runs)   # measured points only: nothing is drawn before the first evaluation
+        seeds = f", {len(runs)} seeds pooled" if len(runs) > 1 else ""
+        paradigm = runs[0]["config"]["paradigm"]
+        if paradigm in FLAT_REFERENCES:   # trained in seconds: a level, not a curve
+            last = points[-1]
+            line = ax.axhline(last["rate"], linestyle="--", linewidth=1.5,
+                              label=f"{name} ({last['step']} steps, {60 * last['cpu_min']:.0f} CPU-s{seeds})")
+            ax.axhspan(last["low"], last["high"], color=line.get_color(), alpha=0.08, linewidth=0)
+            continue
         x = [p["cpu_min"] for p in points]
-        line, = ax.plot(x, [p["rate"] for p in points], marker="o", label=result["name"])
+        style = "--" if paradigm in REFERENCES else "-"
+        line, = ax.plot(x, [p["rate"] for p in points], marker="o", linestyle=style, label=name + seeds, lw=2)
         ax.fill_between(x, [p["low"] for p in points], [p["high"] for p in points], color=line.get_color(),
                         alpha=0.12, linewidth=0)
+        for r in runs if len(runs) > 1 else []:   # each seed thin, so the spread between seeds shows
+            ax.plot([p["cpu_min"] for p in r["rows"]], [p["rate"] for p in r["rows"]], linestyle=style,
+                    color=line.get_color(), alpha=0.35, lw=0.8)
     ax.set_xlabel("training CPU-minutes (pretraining amortised where used)")
     ax.set_ylabel("closed-loop success (Wilson 95% band)")
     ax.set_ylim(-0.02, 1.02)
@@ -345,6 +436,8 @@ def _parser() -> argparse.ArgumentParser:
     which = p.add_mutually_exclusive_group()
     which.add_argument("--config", help="one configuration (JSON object, or @file)")
     which.add_argument("--compare", nargs="+", help="several configurations (JSON objects, or @file with a list)")
+    p.add_argument("--references", nargs="?", const=",".join(REFERENCES), metavar="NAMES",
+                   help=f"also run the reference policies (default all: {','.join(REFERENCES)}) in this invocation")
     p.add_argument("--suite", default=d.suite)
     p.add_argument("--tasks", type=int, default=d.tasks, help="the suite's first N tasks")
     p.add_argument("--demos-per-task", type=int, default=d.demos_per_task)
@@ -354,7 +447,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=d.episodes, help="episodes per task and evaluation point")
     p.add_argument("--eval-max-steps", type=int, help="cap on an episode's control steps (default: the task's)")
     p.add_argument("--n-envs", type=int, default=d.n_envs)
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seeds", "--seed", default=str(d.seed),
+                   help="training seed(s), comma-separated: each configuration trains once per seed, pooled in "
+                        "ablation.csv and the figure (the evaluation episodes are the same for every seed)")
     p.add_argument("--amortise-over", type=int, default=d.amortise_over,
                    help="runs that share one pretrained VLM (its CPU time is divided by this)")
     p.add_argument("--probe-steps", type=int, default=d.probe_steps, help="timed steps that size the budget")
@@ -372,8 +467,9 @@ def main(argv: list[str]) -> int:
     bench = BenchSettings(suite=args.suite, tasks=args.tasks, demos_per_task=args.demos_per_task,
                           image_size=args.image_size, budget_min=args.budget_min, evals=args.evals,
                           episodes=args.episodes, eval_max_steps=args.eval_max_steps, n_envs=args.n_envs,
-                          seed=args.seed, amortise_over=args.amortise_over, probe_steps=args.probe_steps)
+                          amortise_over=args.amortise_over, probe_steps=args.probe_steps)
     try:
+        seeds = _seeds(args.seeds)
         for name in ("tasks", "demos_per_task", "evals", "episodes", "n_envs", "amortise_over", "probe_steps"):
             if getattr(bench, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')}={getattr(bench, name)}: expected an integer >= 1")
@@ -382,7 +478,10 @@ def main(argv: list[str]) -> int:
         n_tasks = len(get_suite(bench.suite))   # an unknown suite is named here
         if bench.tasks > n_tasks:
             raise ValueError(f"--tasks={bench.tasks}: suite {bench.suite!r} has {n_tasks} tasks")
-        configs = _config_list([args.config] if args.config else args.compare or ['{"name": "default"}'])
+        given = [args.config] if args.config else args.compare or ([] if args.references else ['{"name": "default"}'])
+        configs = _config_list(given)
+        if args.references:
+            configs = _distinct(configs + reference_configs(args.references))
         for cfg in configs:
             resolved_configs(cfg, bench)
         out, root = Path(args.out), Path(args.root)
@@ -396,22 +495,24 @@ def main(argv: list[str]) -> int:
                 torch.set_num_threads(before)
             return peaks[threads]
 
-        results = [run_config(cfg, bench, root, out, peak) for cfg in configs]
+        results = [run_config(cfg, replace(bench, seed=seed), root, out, peak) for cfg in configs for seed in seeds]
     except ValueError as error:   # a bad configuration, ConfigError, DatasetError, UnknownTaskError
         print(f"error: {error}", file=sys.stderr)
         return 2
-    atomic_write_text(out / "configs.json",
-                      json.dumps({"bench": asdict(bench), "configs": [r["config"] for r in results]}, indent=2) + "\n")
+    atomic_write_text(out / "configs.json", json.dumps({"bench": asdict(bench), "seeds": seeds, "configs": [
+        runs[0]["config"] for runs in by_config(results).values()]}, indent=2) + "\n")
     write_rows(out / "learning.csv", [row for r in results for row in r["rows"]], CSV_COLUMNS)
     ablation = ablation_rows(results)
     write_rows(out / "ablation.csv", ablation, list(ablation[0]))
     title = (f"{bench.suite}, first {bench.tasks} task(s), {bench.demos_per_task} demos each, {bench.episodes} "
-             f"episodes per task and point, {bench.budget_min:g} CPU-min per configuration")
+             f"episodes per task and point, {bench.budget_min:g} CPU-min per configuration"
+             + (f", seeds {','.join(map(str, seeds))}" if len(seeds) > 1 else ""))
     save_figure(curves_figure(results, title), out / "learning_curves.png")
-    report = {"bench": asdict(bench), "configs": [{k: v for k, v in r.items() if k != "rows"} for r in results]}
+    report = {"bench": asdict(bench), "seeds": seeds,
+              "configs": [{k: v for k, v in r.items() if k != "rows"} for r in results]}
     for r in results:
         last = r["checkpoints"][-1]
-        print(f"{r['name']:<24} {r['steps']:>6} steps  {r['samples_per_s']:>7.1f} samples/s  "
+        print(f"{r['name']:<24} seed {r['seed']} {r['steps']:>6} steps  {r['samples_per_s']:>7.1f} samples/s  "
               f"{r['samples_per_cpu_s']:>7.1f} per CPU-s  {100 * r['fraction_of_peak']:>5.1f}% of peak  "
               f"final {last['successes']}/{last['episodes']} [{last['low']:.2f}, {last['high']:.2f}]")
     if args.json:

@@ -9,6 +9,8 @@ HDF5 read. Each (demo, step) pair is one sample:
     for the kit's two positive finger slides and for LIBERO's +q/-q pair alike), normalised;
   - `actions` [chunk, A]: this step's action and the next chunk-1, normalised; past the episode end the last
     action is repeated and `action_is_pad` is True, so losses can mask it;
+  - `privileged` [n_hist, S] (with `privileged=True`): the objects' positions and articulation angles replayed
+    from the demo's simulator `states` (data/privileged.py; the state oracle's input), raw;
   - `text_ids`/`text_mask`: "What action should the robot take to {instruction}?" (BOS, no EOS: it is a
     prompt the VLM continues, not a finished sentence);
   - per requested plan: `lang_ids`/`lang_mask` ("L"), `visual_ids`/`visual_mask` ("V") with BOS and EOS
@@ -39,6 +41,7 @@ import torch
 import torch.nn.functional as F
 
 from vlaos_core.data.demos import KIT_SPEC, DemoFile, DemoFormatError
+from vlaos_core.data.privileged import demo_privileged, state_names
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
 from vlaos_core.spec import PLANS
 
@@ -142,6 +145,9 @@ class DatasetConfig:
     shift: int = 0                         # random-shift augmentation: up to this many pixels (0: off)
     proprio_dropout: float = 0.0           # share of samples whose proprio (all history steps) reads 0
     point_cloud: bool = False              # also `points` [n_hist, N, 6] from obs/point_cloud (a 3D model's input)
+    privileged: bool = False               # also `privileged` [n_hist, S]: object positions replayed from `states`
+    mask_padding: bool = True              # chunk steps past a demo's end left out of the loss (False: learned as
+                                           # the last action repeated, so "open and stay" after a release)
 
     def validate(self) -> "DatasetConfig":
         if self.chunk < 1 or self.n_hist < 1:
@@ -290,10 +296,13 @@ class DemoDataset(torch.utils.data.Dataset):
         self.tasks = sorted({task for _, _, task, _ in demos})
         self.loc_grid = None
         self.loc_first = tokenizer.loc_id(0) if hasattr(tokenizer, "loc_id") else None  # id of <loc_0>
-        frames, proprio, actions, goal_frames, prompts, points = [], [], [], [], [], []
+        frames, proprio, actions, goal_frames, prompts, points, privileged = [], [], [], [], [], [], []
+        self.state_names = ()
         lang, visual, goal_index, starts, size = [], [], [], [0], cfg.image_size
         with contextlib.ExitStack() as stack:
             files = {path: stack.enter_context(DemoFile(path)) for path in self.paths}
+            if cfg.privileged:
+                self.state_names = self._state_layout(files.values())
             for path, name, _, instruction in demos:
                 demo = files[path].demo(name)
                 ann = _annotations(files[path], name, cfg.plans) if cfg.plans else None
@@ -305,6 +314,8 @@ class DemoDataset(torch.utils.data.Dataset):
                         raise DatasetError(f"{path}: {name} has no obs/point_cloud, which point_cloud=True (a 3D "
                                            "model) reads; collect the demos with `collect --point-cloud N`")
                     points.append(demo["obs"]["point_cloud"].astype(np.float32))
+                if cfg.privileged:
+                    privileged.append(self._privileged(files[path], name))
                 actions.append(demo[cfg.action_key].astype(np.float32))
                 prompts.append(prompt(instruction))
                 n = len(actions[-1])
@@ -328,6 +339,8 @@ class DemoDataset(torch.utils.data.Dataset):
             if len(counts) != 1:
                 raise DatasetError(f"the demos' point clouds have {counts} points; expected one count in every file")
             self.points = np.concatenate(points)
+        if cfg.privileged:
+            self.privileged = np.concatenate(privileged)
         self.action_dim, self.proprio_dim = raw_actions.shape[1], raw_proprio.shape[1]
         self.demo_start, self.demo_end = np.asarray(starts[:-1]), np.asarray(starts[1:])
         self.step_demo = np.repeat(np.arange(len(demos)), self.demo_end - self.demo_start)
@@ -360,6 +373,20 @@ class DemoDataset(torch.utils.data.Dataset):
         views = [_fit(obs[f"{v}_rgb"], size) for v in self.cfg.views]
         return np.stack(views, axis=1).transpose(0, 1, 4, 2, 3)
 
+    def _state_layout(self, files) -> tuple[str, ...]:
+        """The privileged vector's entries (data/privileged.py) for this dataset's tasks."""
+        libero = [str(f.path) for f in files if f.is_libero]
+        if libero:
+            raise DatasetError(f"{libero[0]}: a LIBERO file; privileged=True (the state oracle) replays the kit's "
+                               "simulator states, expected a demo file collected by the kit")
+        return state_names(self.tasks)
+
+    def _privileged(self, demos: DemoFile, name: str) -> np.ndarray:
+        try:
+            return demo_privileged(demos, name, self.state_names)
+        except ValueError as error:
+            raise DatasetError(str(error)) from None
+
     def __len__(self) -> int:
         return len(self.step_demo)
 
@@ -390,10 +417,11 @@ class DemoDataset(torch.utils.data.Dataset):
             "images": torch.from_numpy(self.images[hist]),
             "proprio": torch.from_numpy(self.proprio[hist]),
             **({"points": torch.from_numpy(self.points[hist])} if self.cfg.point_cloud else {}),
+            **({"privileged": torch.from_numpy(self.privileged[hist])} if self.cfg.privileged else {}),
             "text_ids": torch.from_numpy(self.prompt_ids[demo]),
             "text_mask": torch.from_numpy(self.prompt_mask[demo]),
             "actions": torch.from_numpy(self.actions[np.minimum(future, end - 1)]),
-            "action_is_pad": torch.from_numpy(future >= end),
+            "action_is_pad": torch.from_numpy((future >= end) & self.cfg.mask_padding),
         }
         if "L" in self.cfg.plans:
             batch["lang_ids"], batch["lang_mask"] = (torch.from_numpy(a[steps]) for a in (self.lang_ids, self.lang_mask))
@@ -480,21 +508,23 @@ def observation_batch(obs: dict, instructions: list[str], tokenizer, stats: Norm
     obs: the evaluator's stacked observation dict, `{view}_rgb` uint8 [n, h, H, W, 3] (or [n, H, W, 3]),
     `ee_states` [n, (h,) E], `gripper_states` [n, (h,) 2], and `point_cloud` [n, (h,) N, 6] when the env
     observes one (it becomes the batch's `points`, as in training); instructions: n task instructions.
+    views=() gives no `images` (a model that reads none).
     """
     missing = [k for k in observation_keys(views) if k not in obs]
     if missing:
         raise DatasetError(f"observation_batch: observation keys {missing} are missing; got {sorted(obs)}")
-    frames = np.stack([np.asarray(obs[f"{v}_rgb"]) for v in views], axis=-4)  # [n, (h,) V, H, W, 3]
     proprio = stats.normalize_proprio(proprio_vector(np.asarray(obs["ee_states"]), np.asarray(obs["gripper_states"])))
-    if frames.ndim == 5:  # no history axis
-        frames, proprio = frames[:, None], proprio[:, None]
+    history = proprio.ndim == 3
     ids, mask = _tokenize(tokenizer, [prompt(i) for i in instructions], bos=True, eos=False)
     batch = {
-        "images": torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 1, 2, 5, 3, 4))).float().div_(255),
-        "proprio": torch.from_numpy(proprio.astype(np.float32)),
+        "proprio": torch.from_numpy((proprio if history else proprio[:, None]).astype(np.float32)),
         "text_ids": torch.from_numpy(ids),
         "text_mask": torch.from_numpy(mask),
     }
+    if views:   # none for a model that reads no image
+        frames = np.stack([np.asarray(obs[f"{v}_rgb"]) for v in views], axis=-4)  # [n, (h,) V, H, W, 3]
+        frames = frames if history else frames[:, None]
+        batch["images"] = torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 1, 2, 5, 3, 4))).float().div_(255)
     if "point_cloud" in obs:
         points = np.asarray(obs["point_cloud"], np.float32)
         batch["points"] = torch.from_numpy(points[:, None] if points.ndim == 3 else points)

@@ -55,7 +55,9 @@ only, so quick's success verdicts say "inconclusive" unless the variants differ 
 """
 from dataclasses import dataclass, field
 
-from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, SIZES, TABLE1_SUITES, ConfigError, RunSpec, parse_plans
+from vlaos_core.spec import (
+    ALL_PLAN_SETS, PLANNING_PARADIGMS, SIZES, TABLE1_SUITES, WITHOUT_VLM, ConfigError, RunSpec, parse_plans
+)
 
 # Training choices shared by every profile (measured by bench learn, see the module docstring).
 RECIPE = {"data": {"action_key": "abs_actions", "shift": 4}, "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
@@ -116,7 +118,7 @@ class Profile:
                       image_size=self.image_size, tasks_per_suite=self.tasks_per_suite,
                       eval_max_steps=self.eval_max_steps)
         budget.update(overrides)
-        if suite in POINT_CLOUD_SUITES and paradigm != "DP":   # the paper's 3D action head (DP is RGB only)
+        if suite in POINT_CLOUD_SUITES and paradigm not in WITHOUT_VLM:   # the paper's 3D action head (VLAs only)
             extra = {**extra, "model": {"point_cloud": self.point_cloud, **extra.get("model", {})}}
         return RunSpec(suite=suite, paradigm=paradigm, plans=parse_plans(plans),
                        seed=self.seeds[0] if seed is None else seed, extra=extra, **budget)

@@ -18,9 +18,10 @@ from vlaos_core import paths
 from vlaos_core.data.dataset import DatasetConfig, DemoDataset, NormStats
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
+from vlaos_core.model.reference import ReferenceConfig, ReferencePolicy
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import HierarchicalVLA, Policy, VLAConfig, build_vla
-from vlaos_core.spec import ConfigError
+from vlaos_core.spec import REFERENCES, ConfigError
 from vlaos_core.train.trainer import CHECKPOINT, PREVIOUS_CHECKPOINT, load_weights
 
 
@@ -31,7 +32,7 @@ class TrainedRun:
     model: torch.nn.Module
     tokenizer: Tokenizer
     stats: NormStats
-    model_cfg: VLAConfig | DPConfig
+    model_cfg: VLAConfig | DPConfig | ReferenceConfig
     data_cfg: DatasetConfig
     data_files: list[str]
     step: int                # training steps behind the checkpoint
@@ -75,9 +76,13 @@ def load_run(folder) -> TrainedRun:
         raise ConfigError(f"{folder / 'config.json'} lacks the 'model', 'data' and 'data_files' entries; expected "
                           "the trainer's config.json")
     tokenizer = Tokenizer.load(folder / "tokenizer.json")
-    if config["model"].get("paradigm") == "DP":   # the baseline saves its own config, not a VLAConfig
+    paradigm = config["model"].get("paradigm")
+    if paradigm == "DP":   # the baseline saves its own config, not a VLAConfig
         model_cfg = DPConfig(**config["model"])
         model = DiffusionPolicy(model_cfg, tokenizer)
+    elif paradigm in REFERENCES:   # so does a reference policy
+        model_cfg = ReferenceConfig.from_dict(config["model"])
+        model = ReferencePolicy(model_cfg, tokenizer)
     else:
         model_cfg = VLAConfig.from_dict(config["model"])
         image_tokenizer = (ImageTokenizer(ImageTokenizerConfig(image_size=model_cfg.image_size)).freeze()

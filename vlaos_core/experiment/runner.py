@@ -68,6 +68,7 @@ import torch
 from vlaos_core.atomic import file_lock
 from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch, observation_keys, text_corpus
+from vlaos_core.data.privileged import privileged_vector
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
 from vlaos_core.experiment.continual import ordered, run_sequence
@@ -85,7 +86,7 @@ from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, Policy, VLAConfig, time_chunk, trunk_state, vlm_config
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
-from vlaos_core.spec import ConfigError, RunSpec
+from vlaos_core.spec import WITHOUT_VLM, ConfigError, RunSpec
 from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
 from vlaos_core.train.pretrain import PretrainConfig, cache_path, init_from_file, pretrained_vlm, scene_captions
 from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, load_checkpoint, load_weights, train
@@ -176,14 +177,14 @@ def _devices(device: str, specs: list[RunSpec]) -> dict[str, str]:
 
 
 def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: bool = True) -> list[RunSpec]:
-    """The specs, each with a VLM (every paradigm but DP) set to start from the profile's pretrained VLM of
+    """The specs, each with a VLM (every paradigm but DP and the references) set to start from the profile's pretrained VLM of
     its size (prepared once per size) when the profile has `vlm_pretrain` and the spec names none."""
     if not profile.vlm_pretrain:
         return specs
     ids = {}
     out = []
     for spec in specs:
-        if spec.paradigm != "DP" and not spec.pretrained_vlm:
+        if spec.paradigm not in WITHOUT_VLM and not spec.pretrained_vlm:
             key = (spec.size, spec.image_size)
             if key not in ids:
                 ids[key] = prepare_pretrained_vlm(spec.size, spec.image_size, profile.vlm_pretrain, root, progress)
@@ -341,12 +342,15 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     env = make_env(task, config)
     try:
         obs = env.reset(seed=EVAL_SEED).observation
+        privileged = env.privileged()
     finally:
         env.close()
     model, n_hist = run.model.eval(), run.model_cfg.n_hist
     keys = observation_keys(run.data_cfg.views, getattr(run.model_cfg, "point_cloud", 0))
     batch = observation_batch({k: np.stack([obs[k]] * n_hist)[None] for k in keys}, [task.instruction],
                               run.tokenizer, run.dataset.stats, run.data_cfg.views)
+    if getattr(run.model_cfg, "state_names", ()):   # the oracle's input
+        batch["privileged"] = torch.from_numpy(privileged_vector(privileged, run.model_cfg.state_names))[None, None]
     device = next(model.parameters()).device
     timing = time_chunk(model, {k: v.to(device) for k, v in batch.items()})
     return timing["total_ms"], timing.get("planning_ms", 0.0)

@@ -179,3 +179,13 @@ def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0)
     # x1000: the 0..1000 step range these frequencies were designed for in diffusion models.
     angles = 1000.0 * t.float()[:, None] * freqs[None]
     return torch.cat([angles.cos(), angles.sin()], dim=-1)
+
+
+def spatial_softmax(maps: torch.Tensor) -> torch.Tensor:
+    """Keypoints of feature maps [N, K, H, W] -> [N, K, 2]: each map's softmax over its pixels, and the expected
+    (y, x) position under it in [-1, 1] (robomimic's and Diffusion Policy's SpatialSoftmax, no temperature)."""
+    n, k, h, w = maps.shape
+    attention = maps.flatten(2).softmax(-1).view(n, k, h, w)
+    ys = torch.linspace(-1, 1, h, device=maps.device, dtype=maps.dtype)
+    xs = torch.linspace(-1, 1, w, device=maps.device, dtype=maps.dtype)
+    return torch.stack([(attention.sum(3) * ys).sum(2), (attention.sum(2) * xs).sum(2)], dim=-1)

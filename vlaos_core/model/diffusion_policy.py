@@ -25,7 +25,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
-from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, split_heads
+from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, spatial_softmax, split_heads
 from vlaos_core.spec import ConfigError
 
 
@@ -130,12 +130,7 @@ class ViewEncoder(nn.Module):
         self.out = nn.Linear(2 * cfg.keypoints, cfg.width)
 
     def forward(self, x):
-        maps = self.keypoint_maps(self.stages(self.stem(x)))
-        n, k, h, w = maps.shape
-        attention = maps.flatten(2).softmax(-1).view(n, k, h, w)
-        ys, xs = torch.linspace(-1, 1, h, device=x.device), torch.linspace(-1, 1, w, device=x.device)
-        points = torch.stack([(attention.sum(3) * ys).sum(2), (attention.sum(2) * xs).sum(2)], dim=-1)
-        return self.out(points.flatten(1))
+        return self.out(spatial_softmax(self.keypoint_maps(self.stages(self.stem(x)))).flatten(1))
 
 
 class DiffusionPolicy(nn.Module):

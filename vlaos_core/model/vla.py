@@ -26,6 +26,7 @@ import torch
 import torch.nn as nn
 
 from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM, observation_batch, observation_keys
+from vlaos_core.data.privileged import privileged_vector
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
@@ -34,7 +35,9 @@ from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder, newest_cloud
 from vlaos_core.sim.env import ACTION_SCALE
-from vlaos_core.spec import ACTION_LOSSES, PARADIGMS, PLANS, SIZES, ConfigError, parse_plans
+from vlaos_core.spec import (
+    ACTION_LOSSES, PARADIGMS, PLANS, REFERENCES, SIZES, WITHOUT_PLANS, WITHOUT_VLM, ConfigError, parse_plans
+)
 
 PLAN_NAMES = {"L": "lang", "V": "visual", "IF": "foresight"}   # keys of forward()'s loss dict
 
@@ -83,9 +86,9 @@ class VLAConfig:
                 fail("plans", self.plans, f"planning heads from {PLANS}, got unknown {plan!r}")
         if len(set(self.plans)) != len(self.plans):
             fail("plans", self.plans, "each planning head at most once")
-        if self.paradigm in ("A", "DP") and self.plans:
+        if self.paradigm in WITHOUT_PLANS and self.plans:
             fail("plans", self.plans, f"() for paradigm {self.paradigm!r} (it has no planning head)")
-        if self.paradigm not in ("A", "DP") and not self.plans:
+        if self.paradigm not in WITHOUT_PLANS and not self.plans:
             fail("plans", self.plans, f"a non-empty subset of {PLANS} for paradigm {self.paradigm!r}")
         if self.size not in SIZES:
             fail("size", self.size, f"one of {SIZES}")
@@ -100,8 +103,8 @@ class VLAConfig:
                 not (self.point_cloud == 0 or self.point_cloud >= POINT_TOKENS):
             fail("point_cloud", self.point_cloud, f"0 (RGB only) or a number of points >= {POINT_TOKENS} "
                  "(the point encoder's tokens)")
-        if self.point_cloud and self.paradigm == "DP":
-            fail("point_cloud", self.point_cloud, "0 for paradigm 'DP' (the Diffusion Policy baseline is RGB only)")
+        if self.point_cloud and self.paradigm in WITHOUT_VLM:
+            fail("point_cloud", self.point_cloud, f"0 for paradigm {self.paradigm!r} (only the VLAs read point clouds)")
         if self.image_size % self.loc_grid:
             fail("image_size", self.image_size, f"a multiple of loc_grid={self.loc_grid} (the loc-token bins)")
         if self.head_dim % self.head_heads:
@@ -429,6 +432,10 @@ def time_chunk(model, batch, calls: int = TIMED_CALLS) -> dict:
 def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:
     """The model of cfg.paradigm. Needs a trained, frozen ImageTokenizer when "IF" is planned."""
     cfg.validate()
+    if cfg.paradigm in REFERENCES:
+        raise ConfigError(f"VLAConfig.paradigm={cfg.paradigm!r} is a reference policy, built from its dataset (its "
+                          "instructions, its privileged layout): expected train.build.build_run or "
+                          "model.reference.build_reference")
     if cfg.paradigm == "DP":
 
         return DiffusionPolicy(DPConfig(chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views,
@@ -472,10 +479,10 @@ class Policy:
     end-effector targets (`action_key="abs_actions"`) has them turned into the environment's delta actions:
     each target minus the previous one (the first minus the observed pose), over the env's action scale.
     `select_action(obs, instruction)` drives one environment: it keeps the last n_hist observations and a
-    queue of actions, refilled with a new chunk when empty.
+    queue of actions, refilled with a new chunk when empty. A model that reads no image (the blind and oracle
+    references: `reads_images` False) is given none, and the evaluator renders none for it; the oracle's
+    privileged state is read from the environments the evaluator binds (`bind_envs`).
     """
-
-    needs_images = True
 
     def __init__(self, model: nn.Module, tokenizer, stats, views=("agentview", "eye_in_hand"), device=None,
                  execute: int | None = None, action_key: str = "actions"):
@@ -492,12 +499,20 @@ class Policy:
                               f"for {model_dims[0]}-D and {model_dims[1]}-D; expected the stats of its training data")
         self.model, self.tokenizer, self.stats, self.views = model.eval(), tokenizer, stats, tuple(views)
         self.execute, self.absolute = execute, action_key == "abs_actions"
+        self.needs_images = getattr(model, "reads_images", True)
+        self.observed_views = self.views if self.needs_images else ()
+        self.state_names = getattr(model.cfg, "state_names", ())   # the oracle's privileged entries
+        self.envs = None
         self.device = torch.device(device) if device else next(model.parameters()).device
         self.reset(1)
 
     def reset(self, n: int = 1):
         self.queue = deque()
         self.history = deque(maxlen=self.model.cfg.n_hist)
+
+    def bind_envs(self, envs):
+        """The evaluator's environments of a wave (batch row env_index is envs[env_index]): the oracle's state."""
+        self.envs = envs
 
     def __call__(self, batch_obs: dict, instructions: list[str], plans: dict | None = None) -> np.ndarray:
         """plans: I-E / H only, plans to act on instead of the model's own (generate_plans' form, on its device)."""
@@ -511,10 +526,16 @@ class Policy:
         return actions[:, :self.execute]
 
     def _batch(self, batch_obs: dict, instructions: list[str]) -> dict:
-        batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.views)
-        if batch["images"].shape[1] != self.model.cfg.n_hist:
-            raise ConfigError(f"Policy: observations carry a history of {batch['images'].shape[1]} steps, the "
+        batch = observation_batch(batch_obs, instructions, self.tokenizer, self.stats, self.observed_views)
+        if batch["proprio"].shape[1] != self.model.cfg.n_hist:
+            raise ConfigError(f"Policy: observations carry a history of {batch['proprio'].shape[1]} steps, the "
                               f"model expects n_hist={self.model.cfg.n_hist} (evaluate(..., history=n_hist))")
+        if self.state_names:
+            if self.envs is None or "env_index" not in batch_obs:
+                raise ConfigError("Policy: the oracle reads the simulator's privileged state; expected to run in "
+                                  "evaluate(), which binds the environments (bind_envs)")
+            vectors = [privileged_vector(self.envs[i].privileged(), self.state_names) for i in batch_obs["env_index"]]
+            batch["privileged"] = torch.from_numpy(np.stack(vectors))[:, None]
         return {k: v.to(self.device) for k, v in batch.items()}
 
     @torch.no_grad()
@@ -542,7 +563,7 @@ class Policy:
         self.history.append(obs)
         if not self.queue:
             window = [self.history[0]] * (self.history.maxlen - len(self.history)) + list(self.history)
-            keys = observation_keys(self.views, getattr(self.model.cfg, "point_cloud", 0))   # DPConfig has none
+            keys = observation_keys(self.observed_views, getattr(self.model.cfg, "point_cloud", 0))   # DP has none
             stacked = {k: np.stack([np.asarray(o[k]) for o in window])[None] for k in keys}
             self.queue.extend(self(stacked, [instruction])[0])
         return self.queue.popleft()

@@ -15,8 +15,9 @@ import torch.distributed as dist
 from vlaos_core.data.dataset import DemoDataset, text_corpus
 from vlaos_core.model.image_tokenizer import ImageTokenizerConfig
 from vlaos_core.model.tokenizer import Tokenizer
+from vlaos_core.model.reference import build_reference
 from vlaos_core.model.vla import build_vla
-from vlaos_core.spec import ConfigError
+from vlaos_core.spec import REFERENCES, ConfigError
 from vlaos_core.train.image_tokenizer import cached_image_tokenizer
 from vlaos_core.train.pretrain import init_from_pretrained
 
@@ -71,7 +72,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
     data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
                        plans=model_cfg.plans, point_cloud=bool(model_cfg.point_cloud),
-                       visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans).validate()
+                       visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans,
+                       privileged=model_cfg.paradigm == "oracle").validate()
     out_dir = Path(out_dir)
     tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)
     dataset = DemoDataset(data, data_cfg, tokenizer)
@@ -98,7 +100,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
         image_tokenizer = one_rank_at_a_time(
             lambda: cached_image_tokenizer(path, frames, tok_cfg, image_tokenizer_steps, seed=seed))
     torch.manual_seed(seed)
-    model = build_vla(model_cfg, tokenizer, image_tokenizer)
+    model = (build_reference(model_cfg, tokenizer, dataset) if model_cfg.paradigm in REFERENCES
+             else build_vla(model_cfg, tokenizer, image_tokenizer))
     if vlm_pretrain:
         _init_vlm_from_pretrained(model, tokenizer, vlm_pretrain, rank)
     if rank == 0:

@@ -1,0 +1,192 @@
+"""Reference policies: instruments that say how much of a success rate needs which input. Not paradigms of
+the paper: a VLA's rate means little until it is read beside what a policy gets without seeing anything.
+
+    blind    pose, gripper and task index only: what a rate is with no perception at all
+    oracle   blind + the simulator's object positions and articulation angles (data/privileged.py): perfect
+             perception, the ceiling of what seeing can add
+    pixel    blind + per camera a small conv net with spatial-softmax keypoints: a plain pixel policy, the bar
+             a VLA's vision has to clear at equal training
+
+Each is one MLP (`hidden` x `layers`, ReLU) from the concatenated inputs to the whole action chunk; L1 on the
+chunk steps that are not padding, as the VLAs' L1 head. Same batches (data/dataset.py), targets, chunking,
+norm stats and evaluator (`Policy`) as the VLAs: `build_run` builds one where it would build a VLA. The task
+index is the instruction's position among the instructions the reference was trained on (a one-hot), so an
+unknown instruction is refused rather than guessed. The oracle normalises its privileged vector with bounds
+taken from its training data (q01 / q99, as the proprio), kept in its weights.
+"""
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from vlaos_core.data.dataset import prompt
+from vlaos_core.model.blocks import spatial_softmax
+from vlaos_core.spec import ConfigError, REFERENCES
+
+
+@dataclass
+class ReferenceConfig:
+    paradigm: str = "blind"          # one of spec.REFERENCES
+    chunk: int = 8
+    n_hist: int = 1
+    n_views: int = 2
+    image_size: int = 64
+    action_dim: int = 5              # the data's, filled in by build_reference
+    proprio_dim: int = 5
+    instructions: tuple = ()         # the task index of an instruction is its position here
+    state_names: tuple = ()          # oracle: the privileged vector's entries (data/privileged.py)
+    state_dim: int = 0               # oracle: their width
+    hidden: int = 256
+    layers: int = 2
+    channels: int = 32               # pixel: conv channels, which are also the keypoints per camera
+    dropout: float = 0.0
+
+    def __post_init__(self):
+        for name in ("instructions", "state_names"):   # from JSON
+            if isinstance(getattr(self, name), list):
+                setattr(self, name, tuple(getattr(self, name)))
+
+    @property
+    def plans(self) -> tuple:
+        """No planning heads (read by the trainer and batch builders, as VLAConfig.plans)."""
+        return ()
+
+    @property
+    def reads_images(self) -> bool:
+        return self.paradigm == "pixel"
+
+    def validate(self) -> "ReferenceConfig":
+        def fail(name, expected):
+            raise ConfigError(f"ReferenceConfig.{name}={getattr(self, name)!r}: expected {expected}")
+
+        if self.paradigm not in REFERENCES:
+            fail("paradigm", f"one of {REFERENCES}")
+        for name in ("chunk", "n_hist", "n_views", "image_size", "action_dim", "proprio_dim", "hidden", "layers",
+                     "channels"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                fail(name, "an integer >= 1")
+        if not self.instructions:
+            fail("instructions", "the training tasks' instructions (build_reference fills them in)")
+        if (self.paradigm == "oracle") != (self.state_dim > 0):
+            fail("state_dim", "> 0 for the oracle (its privileged vector's width) and 0 otherwise")
+        if self.paradigm == "oracle" and self.n_hist != 1:
+            fail("n_hist", "1 for the oracle (it reads the current privileged state)")
+        if not 0.0 <= self.dropout < 1.0:
+            fail("dropout", "a value in [0, 1)")
+        return self
+
+    def to_dict(self) -> dict:
+        return {**asdict(self), "instructions": list(self.instructions), "state_names": list(self.state_names)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ReferenceConfig":
+        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ConfigError(f"ReferenceConfig has no field(s) {unknown}; expected keys among "
+                              f"{sorted(f.name for f in fields(cls))}")
+        return cls(**d)
+
+
+class KeypointEncoder(nn.Module):
+    """One camera [N, 3, H, W] in [0, 1] -> [N, 2 * channels]: conv 5x5 stride 2, two 3x3, then each channel's
+    spatial-softmax keypoint (y, x): where something is, which is what a policy needs from a frame."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.convs = nn.Sequential(nn.Conv2d(3, channels, 5, stride=2, padding=2), nn.ReLU(),
+                                   nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+                                   nn.Conv2d(channels, channels, 3, padding=1))
+
+    def forward(self, x):
+        return spatial_softmax(self.convs(x - 0.5)).flatten(1)
+
+
+class ReferencePolicy(nn.Module):
+    def __init__(self, cfg: ReferenceConfig, tokenizer):
+        super().__init__()
+        self.cfg = cfg.validate()
+        self.reads_images = cfg.reads_images
+        prompts = [tokenizer.encode(prompt(i), bos=True, eos=False) for i in cfg.instructions]
+        width = max(len(p) for p in prompts)
+        # The instructions' prompt ids, padded with -1 (no token): the table the task index is looked up in.
+        self.register_buffer("prompt_ids", torch.tensor([p + [-1] * (width - len(p)) for p in prompts]),
+                             persistent=False)
+        self.encoders = nn.ModuleList(KeypointEncoder(cfg.channels) for _ in range(cfg.n_views)) \
+            if cfg.reads_images else nn.ModuleList()
+        # The oracle's q01 / q99 bounds of its privileged vector, set from its training data (set_state_bounds).
+        self.register_buffer("state_low", torch.zeros(cfg.state_dim))
+        self.register_buffer("state_high", torch.ones(cfg.state_dim))
+        inputs = (cfg.n_hist * cfg.proprio_dim + len(cfg.instructions) + cfg.state_dim
+                  + cfg.n_hist * cfg.n_views * 2 * cfg.channels * cfg.reads_images)
+        layers, width = [], inputs
+        for _ in range(cfg.layers):
+            layers += [nn.Linear(width, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout)]
+            width = cfg.hidden
+        self.mlp = nn.Sequential(*layers, nn.Linear(width, cfg.chunk * cfg.action_dim))
+
+    def set_state_bounds(self, privileged: np.ndarray) -> None:
+        """The oracle's normalisation from its training vectors [N, state_dim]: q01 / q99 per entry."""
+        low, high = np.quantile(privileged.astype(np.float64), (0.01, 0.99), axis=0)
+        self.state_low.copy_(torch.as_tensor(low, dtype=torch.float32))
+        self.state_high.copy_(torch.as_tensor(high, dtype=torch.float32))
+
+    def task_onehot(self, text_ids, text_mask) -> torch.Tensor:
+        """[B, tasks]: which training instruction each row's prompt is; an unknown one is a ValueError."""
+        table = self.prompt_ids
+        width = max(table.shape[1], text_ids.shape[1])
+        ids = F.pad(text_ids.masked_fill(~text_mask, -1), (0, width - text_ids.shape[1]), value=-1)
+        match = (ids[:, None, :] == F.pad(table, (0, width - table.shape[1]), value=-1)[None]).all(-1)
+        if not match.any(-1).all():
+            raise ValueError(f"reference policy ({self.cfg.paradigm}): an instruction is not among the "
+                             f"{len(self.cfg.instructions)} it was trained on; expected one of "
+                             f"{list(self.cfg.instructions)}")
+        return match.float()
+
+    def features(self, batch) -> torch.Tensor:
+        cfg = self.cfg
+        parts = [batch["proprio"].flatten(1), self.task_onehot(batch["text_ids"], batch["text_mask"])]
+        if cfg.state_dim:
+            if "privileged" not in batch:
+                raise ValueError("the oracle reads batch['privileged'] (the objects' positions); expected a dataset "
+                                 "with privileged=True, or a Policy bound to its environments")
+            span = (self.state_high - self.state_low).clamp(min=1e-6)
+            parts.append((2 * (batch["privileged"][:, -1] - self.state_low) / span - 1).clamp(-1, 1))
+        if cfg.reads_images:
+            images = batch["images"]   # [B, n_hist, n_views, 3, H, W]
+            parts += [encoder(images[:, :, v].flatten(0, 1)).view(images.shape[0], -1)
+                      for v, encoder in enumerate(self.encoders)]
+        return torch.cat(parts, dim=1)
+
+    def chunk(self, batch) -> torch.Tensor:
+        return self.mlp(self.features(batch)).view(-1, self.cfg.chunk, self.cfg.action_dim)
+
+    @torch.no_grad()
+    def predict_chunk(self, batch, **_) -> torch.Tensor:
+        """Normalised actions [B, chunk, action_dim]."""
+        return self.chunk(batch)
+
+    def forward(self, batch) -> dict:
+        error = (self.chunk(batch) - batch["actions"]).abs()
+        valid = (~batch["action_is_pad"]).to(error.dtype)[:, :, None]
+        loss = (error * valid).sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1.0)
+        return {"loss": loss, "action": loss}
+
+
+def build_reference(cfg, tokenizer, dataset) -> ReferencePolicy:
+    """The reference of cfg.paradigm (a VLAConfig or ReferenceConfig) with the dataset's shapes, instructions
+    and (oracle) privileged layout and bounds."""
+    oracle = cfg.paradigm == "oracle"
+    if oracle and not getattr(dataset, "state_names", ()):
+        raise ConfigError("the oracle reads privileged state: expected a dataset built with privileged=True")
+    ref_cfg = ReferenceConfig(paradigm=cfg.paradigm, chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views,
+                              image_size=cfg.image_size, action_dim=dataset.action_dim,
+                              proprio_dim=dataset.proprio_dim,
+                              instructions=tuple(sorted(set(dataset.instructions.values()))),
+                              state_names=tuple(dataset.state_names) if oracle else (),
+                              state_dim=dataset.privileged.shape[1] if oracle else 0)
+    model = ReferencePolicy(ref_cfg, tokenizer)
+    if oracle:
+        model.set_state_bounds(dataset.privileged)
+    return model
