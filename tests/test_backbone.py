@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from vlaos_core.model.backbone import SIZES, VLM, VLMConfig, load_vlm, param_table, save_vlm, vlm_contexts
+from vlaos_core.model.blocks import spatial_softmax
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.train import pretrain as pretrain_module
 from vlaos_core.train.pretrain import (
@@ -59,6 +60,29 @@ def test_output_shapes_at_size_s(vlm_s):
     contexts = vlm_contexts(out)
     assert len(contexts) == cfg.n_layers and all(len(c) == 1 and c[0][2] is out.mask for c in contexts)
     assert vlm_s.lm_logits(out.hidden).shape == (2, t, VOCAB)
+
+
+def test_keypoint_tokens_follow_each_image_and_place_what_they_see():
+    torch.manual_seed(0)
+    vlm = VLM(VLMConfig(**{**TINY, "keypoints": 4})).eval()
+    images, ids, mask = batch(b=2, n=2, length=5, image_size=32)
+    with torch.no_grad():
+        out = vlm(images, ids, mask)
+    assert vlm.cfg.tokens_per_image == 16 + 1 and out.image_tokens == 2 * 17
+    # a keypoint is where its map's mass lies: a peak in the top-right corner reads (y, x) = (-1, +1)
+    maps = torch.zeros(1, 2, 8, 8)
+    maps[0, 0, 0, 7] = maps[0, 1, 4, 0] = 50.0
+    np.testing.assert_allclose(spatial_softmax(maps)[0].numpy(), [[-1.0, 1.0], [1 / 7, -1.0]], atol=1e-4)
+    # the token is the image's: changing the second image changes its own keypoint token's output
+    changed = images.clone()
+    changed[:, 1] = 1.0 - changed[:, 1]
+    with torch.no_grad():
+        other = vlm(changed, ids, mask).hidden
+    first_image_end = 1 + 17
+    assert torch.allclose(out.hidden[:, :first_image_end], other[:, :first_image_end], atol=1e-6)
+    assert not torch.allclose(out.hidden[:, first_image_end + 16], other[:, first_image_end + 16])
+    with pytest.raises(ValueError, match="VLMConfig.keypoints"):
+        VLMConfig(**{**TINY, "keypoints": -1}).validate()
 
 
 def test_parameter_counts_grow_like_qwen25():

@@ -61,7 +61,9 @@ def test_show_batch_has_both_views_and_the_chunk_per_sample_and_shows_the_paddin
     assert len(fig.axes) == 3 * 3   # 3 samples x (agentview, wrist, action chunk)
     padded_end = int(dataset.demo_end[0]) - 3   # the third default sample: its chunk runs 5 steps past the end
     assert titles(fig)[:2] == ["sample 0: agentview", "sample 0: eye_in_hand"]
-    assert titles(fig)[-1].endswith("action_is_pad = 00011111") and titles(fig)[-3] == f"sample {padded_end}: agentview"
+    # the recipe learns the steps past the end (nothing masked); they are shaded all the same
+    assert titles(fig)[-1].endswith("action_is_pad = 00000000") and titles(fig)[-3] == f"sample {padded_end}: agentview"
+    assert len(fig.axes[-1].patches) == 5 and "learned" in fig.axes[-1].get_xlabel()
     chunk_axis = fig.axes[2]
     assert len(chunk_axis.lines) == dataset.action_dim
     first_action = dataset.get_batch([0], shifts=torch.zeros(1, 2, 2, dtype=torch.int64))["actions"][0]

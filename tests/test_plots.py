@@ -77,6 +77,29 @@ def test_table1_frame_is_ours_beside_the_papers():
     assert wide.ours_ci_low_pct < 100 * clopper_pearson(40, 60)[0]   # seeds that disagree widen it
 
 
+def test_table1_shows_the_references_beside_a_and_dp():
+    refs = records_table([record(s, p, seed=seed, successes=(4, 4) if p == "blind" else (10, 10))
+                          for seed in (0, 1, 2) for s in ("spatial", "object", "goal", "long")
+                          for p in ("blind", "oracle")])
+    table = pd.concat([sanity_table(), refs], ignore_index=True)
+    frame = plots.table1_frame(table)
+    assert list(frame[frame.suite == "goal"].paradigm) == ["A", "DP", "blind", "oracle"]
+    blind = frame[(frame.suite == "average") & (frame.paradigm == "blind")].iloc[0]
+    assert blind.ours_success_pct == pytest.approx(40.0) and math.isnan(blind.paper_success_pct)
+    shown = plots.table1_display(frame)
+    assert list(shown.index)[-2:] == ["blind reference (ours)", "state oracle (ours)"]   # no paper rows for them
+    diffs = plots.table1_differences(table, "blind").set_index("suite")
+    assert diffs.loc["goal", "ours_diff_pp"] == pytest.approx(40.0) and diffs["paper_diff_pp"].isna().all()
+    lines = plots.table1_verdicts(table)
+    assert len(lines) == 10 and lines[5].startswith("A-S - blind reference, spatial: +40.0")
+    assert "paper" not in lines[-1] and lines[4].endswith("paper: +13.2 pp")
+    ax = plots.table1_figure(table).axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[-2:] == ["blind reference (ours)", "state oracle (ours)"]
+    levels = [c for c in ax.collections if c.get_label() == "blind reference (ours)"][0]
+    assert [round(seg[0][1], 6) for seg in levels.get_segments()] == [40.0] * 5
+
+
 def test_table1_differences_and_figure_label_the_paper(tmp_path):
     table = sanity_table()
     diffs = plots.table1_differences(table).set_index("suite")
@@ -84,7 +107,7 @@ def test_table1_differences_and_figure_label_the_paper(tmp_path):
     assert diffs.loc["long", "ours_diff_pp"] == pytest.approx(25.0) and diffs.loc["long", "seeds"] == 3
     assert diffs.loc["average", "paper_diff_pp"] == pytest.approx(13.2)
     assert diffs.loc["spatial", "paper_diff_pp"] == pytest.approx(8.7)
-    assert (diffs.loc["long", "a_success_pct"], diffs.loc["long", "dp_success_pct"]) == pytest.approx((80.0, 55.0))
+    assert (diffs.loc["long", "a_success_pct"], diffs.loc["long", "baseline_success_pct"]) == pytest.approx((80.0, 55.0))
     # identical seeds: the t term is 0 and the binomial term sets the width, z * sqrt(seeds * v_seed) / seeds,
     # v_seed = the cells' variances over cells^2 (2 cells per suite, 8 over the suites)
     cells = sum(binomial_variance(a, 10) + binomial_variance(dp, 10) for a, dp in ((7, 5), (9, 6)))

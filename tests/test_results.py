@@ -329,7 +329,8 @@ def test_profile_grids_are_paired_run_specs():
     assert all(s.suite == "long" and s.train_steps == quick.train_steps and s.extra == quick.run_extra
                for s in grid)
     sanity = quick.sanity_grid()
-    assert {(s.suite, s.paradigm) for s in sanity} == {(x, p) for x in quick.suites for p in ("A", "DP")}
+    assert {(s.suite, s.paradigm) for s in sanity} == {(x, p) for x in quick.suites
+                                                       for p in ("A", "DP", "blind", "oracle")}
     one = quick.spec("goal", "H", "IF+L", seed=5, data_fraction=0.4, extra={"lr": 1e-3})
     assert (one.plans, one.seed, one.data_fraction, one.extra["lr"]) == (("L", "IF"), 5, 0.4, 1e-3)
     assert (one.image_size, one.tasks_per_suite) == (quick.image_size, quick.tasks_per_suite)

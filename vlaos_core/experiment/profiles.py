@@ -60,7 +60,8 @@ from vlaos_core.spec import (
 )
 
 # Training choices shared by every profile (measured by bench learn, see the module docstring).
-RECIPE = {"data": {"action_key": "abs_actions", "shift": 4}, "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
+RECIPE = {"data": {"action_key": "abs_actions", "shift": 4, "mask_padding": False},
+          "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
 
 
 class UnknownProfileError(ConfigError):
@@ -129,8 +130,11 @@ class Profile:
                 for seed in self.seeds for paradigm, plans in variants]
 
     def sanity_grid(self) -> list[RunSpec]:
-        """Table 1: VLA-OS-A and the from-scratch DP baseline on each suite."""
-        return [spec for suite in self.suites for spec in self.specs(suite, [("A", ()), ("DP", ())])]
+        """Table 1: VLA-OS-A and the from-scratch DP baseline on each suite, and beside them the blind and
+        state-oracle references (model/reference.py; seconds to train): what a rate is without perception, or
+        with perfect perception."""
+        variants = [("A", ()), ("DP", ()), ("blind", ()), ("oracle", ())]
+        return [spec for suite in self.suites for spec in self.specs(suite, variants)]
 
     def representation_grid(self, suite: str = "long") -> list[RunSpec]:
         """Table 2: A (the baseline every cell is compared to) and each planning paradigm x plan set."""

@@ -2,7 +2,8 @@
 
 Prismatic-style, as VLA-OS uses it: each image is encoded by two *different* encoders that play the roles of
 DINOv2 and SigLIP (here a patch ViT and a strided conv stem, both giving the same token grid), their features
-are concatenated per image token and projected into the decoder width. The decoder sees
+are concatenated per image token and projected into the decoder width (`keypoints` > 0 adds a third encoder,
+spatial-softmax keypoints as a plain pixel policy reads a frame, as one more token per image). The decoder sees
 [BOS, image tokens of image 1..N, instruction tokens], causally, and every layer's keys/values (RoPE applied)
 are returned for the heads (`vlm_contexts`).
 
@@ -27,7 +28,9 @@ import torch
 import torch.nn as nn
 
 from vlaos_core.atomic import atomic_write
-from vlaos_core.model.blocks import RMSNorm, SwiGLU, apply_rope, attention, merge_heads, rope_tables, split_heads
+from vlaos_core.model.blocks import (
+    KeypointEncoder, RMSNorm, SwiGLU, apply_rope, attention, merge_heads, rope_tables, split_heads
+)
 from vlaos_core.spec import SIZES, ConfigError
 
 # spec.SIZES -> (n_layers, d_model, n_heads, n_kv_heads, mlp_hidden)
@@ -77,6 +80,7 @@ class VLMConfig:
     vit_layers: int = 2
     vit_heads: int = 4
     conv_dim: int = 96           # SigLIP-role encoder: strided conv stem
+    keypoints: int = 0           # > 0: a third encoder, spatial-softmax keypoints, one more token per image
     n_layers: int = 4
     d_model: int = 128
     n_heads: int = 4
@@ -101,8 +105,12 @@ class VLMConfig:
         return self.d_model // self.n_heads
 
     @property
-    def tokens_per_image(self) -> int:
+    def patch_tokens(self) -> int:
         return (self.image_size // self.patch) ** 2
+
+    @property
+    def tokens_per_image(self) -> int:
+        return self.patch_tokens + (self.keypoints > 0)
 
     def resolved(self) -> "VLMConfig":
         """For decoder="hf": the kit fields overwritten by any matching key the user put in hf_config."""
@@ -130,6 +138,7 @@ class VLMConfig:
         need(self.max_images >= 1, "max_images", "at least 1")
         need(self.vit_dim % self.vit_heads == 0, "vit_dim", f"a multiple of vit_heads ({self.vit_heads})")
         need(self.conv_dim >= 8, "conv_dim", "at least 8")
+        need(isinstance(self.keypoints, int) and self.keypoints >= 0, "keypoints", "an integer >= 0 (0: none)")
         if self.decoder == "kit":   # an HF config checks its own attention shape (and may ignore n_kv_heads)
             need(self.d_model % self.n_heads == 0, "d_model", f"a multiple of n_heads ({self.n_heads})")
             need(self.head_dim % 2 == 0, "d_model", "d_model / n_heads even (RoPE rotates pairs)")
@@ -163,7 +172,7 @@ class ViTEncoder(nn.Module):
     def __init__(self, cfg: VLMConfig):
         super().__init__()
         self.patchify = nn.Conv2d(3, cfg.vit_dim, cfg.patch, stride=cfg.patch)
-        self.pos = nn.Parameter(torch.randn(1, cfg.tokens_per_image, cfg.vit_dim) * 0.02)
+        self.pos = nn.Parameter(torch.randn(1, cfg.patch_tokens, cfg.vit_dim) * 0.02)
         layer = nn.TransformerEncoderLayer(cfg.vit_dim, cfg.vit_heads, 4 * cfg.vit_dim, dropout=0.0,
                                            activation="gelu", batch_first=True, norm_first=True)
         self.layers = nn.TransformerEncoder(layer, cfg.vit_layers, enable_nested_tensor=False)
@@ -323,6 +332,12 @@ class VLM(nn.Module):
         # Prismatic's fused projector: concatenated encoder channels -> GELU MLP -> decoder width.
         self.projector = nn.Sequential(nn.Linear(cfg.vit_dim + cfg.conv_dim, cfg.d_model), nn.GELU(),
                                        nn.Linear(cfg.d_model, cfg.d_model))
+        # Where things are, as a plain pixel policy sees it: each keypoint map's expected (y, x) at half the
+        # image's resolution, all of them one token (the patch tokens place things only to their 16 px patch).
+        if cfg.keypoints:
+            self.keypoint_encoder = KeypointEncoder(cfg.keypoints)
+            self.keypoint_projector = nn.Sequential(nn.Linear(2 * cfg.keypoints, cfg.d_model), nn.GELU(),
+                                                    nn.Linear(cfg.d_model, cfg.d_model))
         # Which of the N images (view x history step) a token came from; RoPE alone only orders them.
         self.image_embed = nn.Parameter(torch.randn(cfg.max_images, cfg.d_model) * 0.02)
         self.decoder = KitDecoder(cfg) if cfg.decoder == "kit" else HFDecoder(cfg)
@@ -341,9 +356,12 @@ class VLM(nn.Module):
     def encode_images(self, images):
         """images [B, N, 3, H, W] in [0, 1] -> [B, N * tokens_per_image, d_model]."""
         b, n = images.shape[:2]
-        x = (images.flatten(0, 1) - 0.5) / 0.25
-        fused = torch.cat([self.vit(x), self.conv(x)], dim=-1)
-        tokens = self.projector(fused).view(b, n, self.cfg.tokens_per_image, self.cfg.d_model)
+        frames = images.flatten(0, 1)
+        x = (frames - 0.5) / 0.25
+        tokens = self.projector(torch.cat([self.vit(x), self.conv(x)], dim=-1))
+        if self.cfg.keypoints:   # the keypoint token after each image's patch tokens
+            tokens = torch.cat([tokens, self.keypoint_projector(self.keypoint_encoder(frames))[:, None]], dim=1)
+        tokens = tokens.view(b, n, self.cfg.tokens_per_image, self.cfg.d_model)
         return (tokens + self.image_embed[:n, None]).flatten(1, 2)
 
     def forward(self, images, text_ids, text_mask) -> VLMOutput:

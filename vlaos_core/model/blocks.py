@@ -189,3 +189,17 @@ def spatial_softmax(maps: torch.Tensor) -> torch.Tensor:
     ys = torch.linspace(-1, 1, h, device=maps.device, dtype=maps.dtype)
     xs = torch.linspace(-1, 1, w, device=maps.device, dtype=maps.dtype)
     return torch.stack([(attention.sum(3) * ys).sum(2), (attention.sum(2) * xs).sum(2)], dim=-1)
+
+
+class KeypointEncoder(nn.Module):
+    """One camera [N, 3, H, W] in [0, 1] -> [N, 2 * channels]: conv 5x5 stride 2, two 3x3, then each channel's
+    spatial-softmax keypoint (y, x): where something is, which is what a policy needs from a frame."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.convs = nn.Sequential(nn.Conv2d(3, channels, 5, stride=2, padding=2), nn.ReLU(),
+                                   nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+                                   nn.Conv2d(channels, channels, 3, padding=1))
+
+    def forward(self, x):
+        return spatial_softmax(self.convs(x - 0.5)).flatten(1)

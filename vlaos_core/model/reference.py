@@ -22,7 +22,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from vlaos_core.data.dataset import prompt
-from vlaos_core.model.blocks import spatial_softmax
+from vlaos_core.model.blocks import KeypointEncoder
 from vlaos_core.spec import ConfigError, REFERENCES
 
 
@@ -87,20 +87,6 @@ class ReferenceConfig:
             raise ConfigError(f"ReferenceConfig has no field(s) {unknown}; expected keys among "
                               f"{sorted(f.name for f in fields(cls))}")
         return cls(**d)
-
-
-class KeypointEncoder(nn.Module):
-    """One camera [N, 3, H, W] in [0, 1] -> [N, 2 * channels]: conv 5x5 stride 2, two 3x3, then each channel's
-    spatial-softmax keypoint (y, x): where something is, which is what a policy needs from a frame."""
-
-    def __init__(self, channels: int):
-        super().__init__()
-        self.convs = nn.Sequential(nn.Conv2d(3, channels, 5, stride=2, padding=2), nn.ReLU(),
-                                   nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
-                                   nn.Conv2d(channels, channels, 3, padding=1))
-
-    def forward(self, x):
-        return spatial_softmax(self.convs(x - 0.5)).flatten(1)
 
 
 class ReferencePolicy(nn.Module):

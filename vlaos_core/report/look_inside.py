@@ -30,10 +30,10 @@ TIMING_PARTS = (("backbone_ms", "backbone (VLM)", "#4c72b0"), ("planning_ms", "p
                 ("action_ms", "action head", "#55a868"))
 
 
-def trained_runs(records, runs_dir, suite: str, seed: int | None = None) -> dict[str, TrainedRun]:
+def trained_runs(records, runs_dir, suite: str, seed: int | None = None, paradigms=None) -> dict[str, TrainedRun]:
     """{"A": run, "I-E L+V+IF": run, ...}: the records' trained runs on `suite` for one seed (default: the
-    first record's), by paradigm and plans."""
-    chosen = [r for r in records if r.spec.suite == suite]
+    first record's), by paradigm and plans; only those of `paradigms` when given."""
+    chosen = [r for r in records if r.spec.suite == suite and (paradigms is None or r.spec.paradigm in paradigms)]
     if not chosen:
         raise ConfigError(f"no record on suite {suite!r}; the records cover {sorted({r.spec.suite for r in records})}")
     seed = chosen[0].spec.seed if seed is None else seed
@@ -63,7 +63,8 @@ def _blank(ax, title: str) -> None:
 
 def show_batch(dataset: DemoDataset, indices=None) -> plt.Figure:
     """One training batch as the model receives it, one row per sample: the newest frame of each view, the
-    instruction, and the action chunk (normalised, one line per dimension) with its padded steps shaded.
+    instruction, and the action chunk (normalised, one line per dimension) with the steps past the demo's end
+    shaded (the last action repeated; masked out of the loss only where the dataset masks padding).
     Default samples: the first step of the first demo, the middle of the last demo, and three steps before
     the end of the first demo (so its chunk runs past the episode and is padded)."""
     if indices is None:
@@ -81,16 +82,19 @@ def show_batch(dataset: DemoDataset, indices=None) -> plt.Figure:
             axes[row, col].imshow(_picture(batch["images"][row, -1, col]))
             _blank(axes[row, col], f"sample {index}: {view}")
         axes[row, 0].set_ylabel(textwrap.fill(instruction, 28), fontsize=7)
-        ax, pad = axes[row, -1], batch["action_is_pad"][row].numpy()
+        ax = axes[row, -1]
+        past_end = index + np.arange(chunk) >= dataset.demo_end[dataset.step_demo[index]]
         for dim, name in enumerate(names):
             ax.plot(range(chunk), batch["actions"][row, :, dim].numpy(), marker=".", label=name)
-        for step in np.flatnonzero(pad):
+        for step in np.flatnonzero(past_end):
             ax.axvspan(step - 0.5, step + 0.5, color="0.85", zorder=0)
         ax.set_ylim(-1.1, 1.1)
         ax.set_xticks(range(chunk))
         ax.set_title(f"action chunk ({dataset.cfg.action_key}, normalised); action_is_pad = "
-                     f"{''.join('1' if p else '0' for p in pad)}", fontsize=8)
-    axes[-1, -1].set_xlabel("step in the chunk (grey: padded, the last action repeated)", fontsize=8)
+                     f"{''.join('1' if p else '0' for p in batch['action_is_pad'][row].numpy())}", fontsize=8)
+    fate = "masked out of the loss" if dataset.cfg.mask_padding else "learned"
+    axes[-1, -1].set_xlabel(f"step in the chunk (grey: past the demo's end, the last action repeated, {fate})",
+                            fontsize=8)
     axes[0, -1].legend(fontsize=7, ncol=len(names), loc="upper center", bbox_to_anchor=(0.5, 1.45))
     fig.suptitle(f"One training batch: {len(indices)} samples of {len(dataset)} "
                  f"({dataset.image_size}px frames, history {dataset.cfg.n_hist}, chunk {chunk})", fontsize=10)

@@ -33,8 +33,12 @@ from vlaos_core.report.paper_numbers import PAPER
 from vlaos_core.report.stats import differences_from, success_summary
 from vlaos_core.spec import ALL_PLAN_SETS, PLANNING_PARADIGMS, TABLE1_SUITES
 
-NAMES = {"A": "VLA-OS-A-S", "DP": "Diffusion Policy", "I-I": "VLA-OS-I-I", "I-E": "VLA-OS-I-E", "H": "VLA-OS-H"}
-COLORS = {"A": "#4c72b0", "DP": "#dd8452", "I-I": "#55a868", "I-E": "#c44e52", "H": "#8172b3"}
+NAMES = {"A": "VLA-OS-A-S", "DP": "Diffusion Policy", "I-I": "VLA-OS-I-I", "I-E": "VLA-OS-I-E", "H": "VLA-OS-H",
+         "blind": "blind reference", "oracle": "state oracle", "pixel": "pixel reference"}
+COLORS = {"A": "#4c72b0", "DP": "#dd8452", "I-I": "#55a868", "I-E": "#c44e52", "H": "#8172b3",
+          "blind": "#7f7f7f", "oracle": "#2ca02c", "pixel": "#17becf"}
+TABLE1_PARADIGMS = ("A", "DP")                 # the paper's Table 1
+TABLE1_REFERENCES = ("blind", "oracle")        # beside them: how much of a rate needs no perception, or perfect
 TABLE1_UNIT = ("suite", "seed", "task")   # A - DP pairs over the same suite, seed and task
 
 
@@ -113,32 +117,36 @@ def _suite_rank(suite: str) -> int:
 
 
 def table1_frame(table: pd.DataFrame) -> pd.DataFrame:
-    """Per suite (and "average") and paradigm A / DP: success with its 95% interval (stats.success_summary:
-    seeds as units; NaN with one seed), the number of episodes and seeds, the spread of the per-seed rates,
-    and the paper's success (all in %)."""
+    """Per suite (and "average") and paradigm A / DP, and the blind and oracle references where the table has
+    them: success with its 95% interval (stats.success_summary: seeds as units; NaN with one seed), the number
+    of episodes and seeds, the spread of the per-seed rates, and the paper's success (all in %; none for the
+    references, which the paper does not have)."""
     rows = _main_rows(table, ("suite", "paradigm", "seed", "episodes", "successes"), "table1_frame")
-    rows = rows[rows["paradigm"].isin(("A", "DP"))]
+    rows = rows[rows["paradigm"].isin(TABLE1_PARADIGMS + TABLE1_REFERENCES)]
     if rows.empty:
         raise ValueError("table1_frame: the table has no A or DP runs (profile.sanity_grid())")
     per_suite = success_summary(rows, ["suite", "paradigm"])
     pooled = success_summary(rows, ["paradigm"]).assign(suite="average")
+    order = {p: k for k, p in enumerate(TABLE1_PARADIGMS + TABLE1_REFERENCES)}
     per_suite = per_suite.sort_values(["suite", "paradigm"],
-                                      key=lambda s: s.map(_suite_rank) if s.name == "suite" else s)
+                                      key=lambda s: s.map(_suite_rank) if s.name == "suite" else s.map(order))
+    pooled = pooled.sort_values("paradigm", key=lambda s: s.map(order))
     frame = pd.concat([per_suite, pooled], ignore_index=True)
     out = pd.DataFrame({
         "suite": frame["suite"], "paradigm": frame["paradigm"], "episodes": frame["episodes"],
         "n_seeds": frame["n_seeds"], "ours_success_pct": 100 * frame["rate"],
         "ours_ci_low_pct": 100 * frame["ci_low"], "ours_ci_high_pct": 100 * frame["ci_high"],
         "ours_seed_std_pct": 100 * frame["seed_std"],
-        "paper_success_pct": [PAPER["table1"][p].get(s, math.nan)
+        "paper_success_pct": [PAPER["table1"].get(p, {}).get(s, math.nan)
                               for p, s in zip(frame["paradigm"], frame["suite"])]})
     return out
 
 
 def table1_display(frame: pd.DataFrame) -> pd.DataFrame:
-    """Table 1 laid out as the paper's: one row per method (ours, then the paper's), one column per suite."""
+    """Table 1 laid out as the paper's: one row per method (ours, then the paper's), one column per suite; the
+    references' rows (ours only) after them."""
     cells = {}
-    for paradigm in ("A", "DP"):
+    for paradigm in TABLE1_PARADIGMS + TABLE1_REFERENCES:
         rows = frame[frame["paradigm"] == paradigm].set_index("suite")
         if rows.empty:
             continue
@@ -146,43 +154,51 @@ def table1_display(frame: pd.DataFrame) -> pd.DataFrame:
             s: f"{r.ours_success_pct:.1f} " + ("[one seed]" if pd.isna(r.ours_ci_low_pct) else
                                                 f"[{r.ours_ci_low_pct:.1f}, {r.ours_ci_high_pct:.1f}]")
             for s, r in rows.iterrows()}
-        cells[f"{NAMES[paradigm]} (paper)"] = {s: f"{r.paper_success_pct:.1f}" for s, r in rows.iterrows()}
+        if paradigm in TABLE1_PARADIGMS:
+            cells[f"{NAMES[paradigm]} (paper)"] = {s: f"{r.paper_success_pct:.1f}" for s, r in rows.iterrows()}
     shown = pd.DataFrame(cells).T
     shown.columns.name = "success % [95% interval, seeds as units]"
     return shown
 
 
-def table1_differences(table: pd.DataFrame) -> pd.DataFrame:
-    """A-S - DP per suite and over all suites, paired per (suite, seed, task) with the seeds as units, in
-    points, with both sides' success (%), the seeds paired, what was paired in words, and the paper's."""
+def table1_differences(table: pd.DataFrame, baseline: str = "DP") -> pd.DataFrame:
+    """A-S - `baseline` (DP, the paper's comparison, or a reference: blind, oracle) per suite and over all
+    suites, paired per (suite, seed, task) with the seeds as units, in points, with both sides' success (%), the
+    seeds paired, what was paired in words, and the paper's (DP only)."""
     rows = _main_rows(table, ("suite", "paradigm", "seed", "task", "rate"), "table1_differences")
-    rows = rows[rows["paradigm"].isin(("A", "DP"))]
-    per_suite = differences_from(rows, {"paradigm": "DP"}, ["suite"], unit=TABLE1_UNIT)
-    pooled = differences_from(rows, {"paradigm": "DP"}, ["paradigm"], unit=TABLE1_UNIT)
+    rows = rows[rows["paradigm"].isin(("A", baseline))]
+    per_suite = differences_from(rows, {"paradigm": baseline}, ["suite"], unit=TABLE1_UNIT)
+    pooled = differences_from(rows, {"paradigm": baseline}, ["paradigm"], unit=TABLE1_UNIT)
     per_suite = per_suite.sort_values("suite", key=lambda s: s.map(_suite_rank))
     frame = pd.concat([per_suite, pooled.drop(columns="paradigm").assign(suite="average")], ignore_index=True)
-    paper = {s: round(PAPER["table1"]["A"][s] - PAPER["table1"]["DP"][s], 1) for s in PAPER["table1"]["A"]}
+    paper = ({s: round(PAPER["table1"]["A"][s] - PAPER["table1"]["DP"][s], 1) for s in PAPER["table1"]["A"]}
+             if baseline == "DP" else {})
     return pd.DataFrame({"suite": frame["suite"], "ours_diff_pp": 100 * frame["diff"],
                          "ours_low_pp": 100 * frame["low"], "ours_high_pp": 100 * frame["high"],
-                         "a_success_pct": 100 * frame["mean"], "dp_success_pct": 100 * frame["baseline_mean"],
+                         "a_success_pct": 100 * frame["mean"], "baseline_success_pct": 100 * frame["baseline_mean"],
                          "seeds": frame["seeds"], "design": frame["design"],
                          "paper_diff_pp": [paper.get(s, math.nan) for s in frame["suite"]]})
 
 
 def table1_verdicts(table: pd.DataFrame) -> list[str]:
-    """The sanity check's statement per suite and on average: A-S - DP with its interval and the paper's."""
-    return [explain_difference(f"A-S - DP, {'average over suites' if r.suite == 'average' else r.suite}",
+    """The sanity check's statement per suite and on average: A-S - DP with its interval and the paper's, then
+    A-S - the blind reference (what A-S gets beyond a policy that sees nothing) where the table has it."""
+    baselines = ["DP"] + [p for p in TABLE1_REFERENCES[:1] if (table["paradigm"] == p).any()]
+    return [explain_difference(f"A-S - {'DP' if baseline == 'DP' else NAMES[baseline]}, "
+                               f"{'average over suites' if r.suite == 'average' else r.suite}",
                                r.ours_diff_pp, r.ours_low_pp, r.ours_high_pp, int(r.seeds),
-                               (r.a_success_pct / 100, r.dp_success_pct / 100), r.design, paper=r.paper_diff_pp)
-            for r in table1_differences(table).itertuples()]
+                               (r.a_success_pct / 100, r.baseline_success_pct / 100), r.design,
+                               paper=None if baseline != "DP" else r.paper_diff_pp)
+            for baseline in baselines for r in table1_differences(table, baseline).itertuples()]
 
 
 def table1_figure(table: pd.DataFrame) -> plt.Figure:
     """Bars of success per suite for A-S and DP (ours: solid, 95% whiskers with the seeds as units, none with
-    one seed; paper: hatched, hollow)."""
+    one seed; paper: hatched, hollow); the blind and oracle references, where run, as a level across each
+    suite's bars."""
     frame = table1_frame(table)
     suites = list(dict.fromkeys(frame["suite"]))
-    paradigms = [p for p in ("A", "DP") if p in set(frame["paradigm"])]
+    paradigms = [p for p in TABLE1_PARADIGMS if p in set(frame["paradigm"])]
     fig, ax = plt.subplots(figsize=(9.5, 4.8))
     width = 0.8 / (2 * len(paradigms))
     x = np.arange(len(suites))
@@ -196,11 +212,20 @@ def table1_figure(table: pd.DataFrame) -> plt.Figure:
                     fmt="none", ecolor="black", capsize=3, lw=1)
         ax.bar(ours_x + width, rows["paper_success_pct"], width, fill=False, hatch="///",
                edgecolor=COLORS[paradigm], lw=1.2, label=f"{NAMES[paradigm]} (paper)")
+    for paradigm, style in zip(TABLE1_REFERENCES, ("--", ":")):
+        rows = frame[frame["paradigm"] == paradigm].set_index("suite").reindex(suites)
+        if rows["ours_success_pct"].notna().any():
+            ax.hlines(rows["ours_success_pct"], x - 0.45, x + 0.45, colors=COLORS[paradigm], linestyles=style,
+                      lw=2, label=f"{NAMES[paradigm]} (ours)")
     ax.set_xticks(x, suites)
     ax.set_xlabel("suite (ours: the kit's tabletop suites; paper: LIBERO-Spatial/Object/Goal/Long)")
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), fontsize=8, frameon=False)
+    handles, labels = ax.get_legend_handles_labels()
+    references = [f"{NAMES[p]} (ours)" for p in TABLE1_REFERENCES]   # listed after the bars they are read against
+    order = sorted(range(len(labels)), key=lambda i: labels[i] in references)
+    ax.legend([handles[i] for i in order], [labels[i] for i in order], loc="upper left", bbox_to_anchor=(1.01, 1),
+              fontsize=8, frameon=False)
     ax.grid(axis="y", alpha=0.3)
     fig.suptitle("Table 1, sanity check: success per suite, trained from scratch", fontsize=12)
     ax.set_title(f"{budget_text(table)}\nwhiskers: 95% interval with the seeds as units (Clopper-Pearson at "
