@@ -4,6 +4,7 @@ other notebook still runs, unknown notebooks and profiles rejected with the vali
 import json
 
 import nbformat
+import pytest
 from nbformat.v4 import new_code_cell, new_notebook
 
 from vlaos_core.report import reproduce
@@ -72,3 +73,33 @@ def test_unknown_notebook_or_profile_is_rejected_with_the_valid_ones(tmp_path, c
     assert reproduce.main([*common, "--profile", "laptop"]) == 2
     assert "unknown profile 'laptop'; valid: smoke, quick, full" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists() and not (tmp_path / "f").exists()
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--cell-timeout", "-5"], "--cell-timeout -5: expected seconds >= 1"),
+    (["--cell-timeout", "0"], "--cell-timeout 0: expected seconds >= 1"),
+    (["--jobs", "0"], "--jobs 0: expected a number of worker processes >= 1"),
+    (["--gpus-per-job", "-1", "--launcher", "local"], "--gpus-per-job -1: expected a number of GPUs >= 0"),
+    (["--time-min", "0", "--launcher", "local"], "--time-min 0: expected minutes >= 1"),
+    (["--partition", "foo"], "--partition foo configures cluster jobs; expected it with --launcher slurm (got no "
+                             "--launcher)"),
+    (["--gpus-per-job", "1", "--launcher", "local"], "--gpus-per-job 1 configures cluster jobs; expected it with "
+                                                     "--launcher slurm (got local)"),
+    (["--time-min", "30"], "--time-min 30 configures cluster jobs; expected it with --launcher slurm or local"),
+])
+def test_bad_flags_are_refused_by_name_before_any_work(flags, message, tmp_path, capsys):
+    write_notebook(tmp_path / "00_tour.ipynb", "open('ran.txt', 'w')")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f")]
+    assert reproduce.main([*common, *flags]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: {message}" or (err.startswith(f"error: {message}") and len(err.splitlines()) == 1)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "f").exists()
+
+
+def test_slurm_without_sbatch_is_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))   # no sbatch anywhere on it
+    write_notebook(tmp_path / "00_tour.ipynb", "pass")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f")]
+    assert reproduce.main([*common, "--launcher", "slurm"]) == 2
+    assert "--launcher slurm: this machine has no SLURM (sbatch is not on PATH)" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()

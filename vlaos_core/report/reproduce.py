@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import json
 import os
+import shutil
 import sys
 import time
 from datetime import datetime, timezone
@@ -177,9 +178,31 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--launcher", choices=KINDS, help="submit each run as a cluster job through submitit: slurm, "
                    "or local (submitit's local executor, the same path without a cluster)")
     p.add_argument("--partition", help="SLURM partition (--launcher slurm)")
-    p.add_argument("--gpus-per-job", type=int, default=0, help="GPUs of each cluster job (default 0)")
-    p.add_argument("--time-min", type=int, default=120, help="time limit of each cluster job in minutes (default 120)")
+    p.add_argument("--gpus-per-job", type=int, help="GPUs of each SLURM job (--launcher slurm; default 0)")
+    p.add_argument("--time-min", type=int, help="time limit of each cluster job in minutes (--launcher; default 120)")
     return p
+
+
+def check_flags(args) -> None:
+    """Every numeric and launcher flag, before any work: a ReproduceError naming the flag, its value and what
+    is allowed. A cluster flag without the launcher it configures would be ignored, so it is refused."""
+    if args.jobs < 1:
+        raise ReproduceError(f"--jobs {args.jobs}: expected a number of worker processes >= 1")
+    if args.cell_timeout is not None and args.cell_timeout < 1:
+        raise ReproduceError(f"--cell-timeout {args.cell_timeout}: expected seconds >= 1 (leave it out for no limit)")
+    if args.gpus_per_job is not None and args.gpus_per_job < 0:
+        raise ReproduceError(f"--gpus-per-job {args.gpus_per_job}: expected a number of GPUs >= 0")
+    if args.time_min is not None and args.time_min < 1:
+        raise ReproduceError(f"--time-min {args.time_min}: expected minutes >= 1")
+    for flag, value, needs in (("--partition", args.partition, ("slurm",)),
+                               ("--gpus-per-job", args.gpus_per_job, ("slurm",)),
+                               ("--time-min", args.time_min, KINDS)):
+        if value is not None and args.launcher not in needs:
+            raise ReproduceError(f"{flag} {value} configures cluster jobs; expected it with --launcher "
+                                 f"{' or '.join(needs)} (got {'no --launcher' if not args.launcher else args.launcher})")
+    if args.launcher == "slurm" and shutil.which("sbatch") is None:
+        raise ReproduceError("--launcher slurm: this machine has no SLURM (sbatch is not on PATH); expected a SLURM "
+                             "login node, or --launcher local to run the jobs as local processes")
 
 
 def main(argv: list[str]) -> int:
@@ -188,12 +211,12 @@ def main(argv: list[str]) -> int:
         if args.profile not in PROFILES:
             raise ReproduceError(f"unknown profile {args.profile!r}; valid: {', '.join(PROFILES)}")
         notebooks = select_notebooks(find_notebooks(args.notebook_dir), args.notebooks)
-        if args.jobs < 1:
-            raise ReproduceError(f"--jobs {args.jobs}: expected a number of worker processes >= 1")
+        check_flags(args)
         launcher = None
         if args.launcher:
-            launcher = Launcher(kind=args.launcher, partition=args.partition, gpus_per_job=args.gpus_per_job,
-                                time_min=args.time_min, folder=str(Path(args.runs).resolve() / "jobs"))
+            given = {"partition": args.partition, "gpus_per_job": args.gpus_per_job, "time_min": args.time_min}
+            launcher = Launcher(kind=args.launcher, folder=str(Path(args.runs).resolve() / "jobs"),
+                                **{k: v for k, v in given.items() if v is not None})
         check_device(args.device)
     except (ReproduceError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
