@@ -14,12 +14,20 @@ records, gives the same intervals and verdicts.
 import numpy as np
 import pytest
 
+from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.results import ResultRecord, TaskResult, records_table
 from vlaos_core.report.findings import Claim, Options, compare, judge
 from vlaos_core.report.stats import Difference, binomial_variance, seed_interval
 from vlaos_core.spec import RunSpec
 
-DESIGNS = {"quick": (3, 2, 8), "full": (3, 10, 50)}   # seeds, tasks, episodes per task
+def profile_design(name: str) -> tuple[int, int, int]:
+    """(seeds, tasks per suite, episodes per task) of a profile, read from profiles.py (a 10-task suite where the
+    profile takes every task)."""
+    profile = get_profile(name)
+    return len(profile.seeds), profile.tasks_per_suite or 10, profile.episodes_per_task
+
+
+DESIGNS = {name: profile_design(name) for name in ("quick", "full")}   # seeds, tasks, episodes per task
 SEED_SDS = (0.05, 0.10)
 BASE_RATES = (0.2, 0.5, 0.8)
 TABLES = 2000          # per setting

@@ -306,6 +306,7 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
            (["--paradigm", "I-I", "--plan", "L,Q"], "unknown planning representation(s) ['Q']"),
            (["--image-size", "10"], "VLAConfig.image_size=10: expected a multiple of loc_grid=4"),
            (["--steps", "0"], "TrainConfig.steps=0"),
+           (["--steps", "2", "--warmup-steps", "5"], "--warmup-steps 5: expected 0 to --steps (2)"),
            (["--paradigm", "I-I", "--plan", "L", "--lang-max-len", "3"], "--lang-max-len=3 is shorter than")]
     for args, message in bad:
         assert train_cli.main([*common, "--out", str(tmp_path / "bad"), *args]) == 2
@@ -315,6 +316,9 @@ def test_cli_trains_a_real_vla_and_rejects_bad_configs(tmp_path, capsys):
     assert train_cli.main([*common, "--data", str(bare), "--out", str(tmp_path / "bad"), "--paradigm", "I-I",
                          "--plan", "V"]) == 2
     assert "plan 'V' needs data/demo_0/annotations/visual" in capsys.readouterr().err
+    short = [a for a in common if a not in ("--warmup-steps", "1")] + ["--steps", "2"]
+    assert train_cli.main([*short, "--out", str(tmp_path / "short")]) == 0   # the default warm-up fits a short run
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["step"] == 2
 
 
 def test_a_truncated_latest_checkpoint_falls_back_to_the_previous_one(data_path, reference, tmp_path, capsys):

@@ -65,7 +65,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--batch-size", type=int, default=d.batch_size, help="per process")
     run.add_argument("--lr", type=float, default=d.lr)
     run.add_argument("--min-lr", type=float, default=d.min_lr)
-    run.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
+    run.add_argument("--warmup-steps", type=int,
+                     help=f"linear warmup steps (default: {d.warmup_steps}, or a tenth of --steps when shorter)")
     run.add_argument("--weight-decay", type=float, default=d.weight_decay)
     run.add_argument("--grad-clip", type=float, default=d.grad_clip, help="max gradient norm; 0 disables")
     run.add_argument("--ema", type=float, help="EMA decay, e.g. 0.999 (default: no EMA)")
@@ -121,8 +122,11 @@ def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     rank = 0
     try:
+        warmup = min(TrainConfig.warmup_steps, args.steps // 10) if args.warmup_steps is None else args.warmup_steps
+        if args.steps >= 1 and not 0 <= warmup <= args.steps:
+            raise ValueError(f"--warmup-steps {warmup}: expected 0 to --steps ({args.steps})")
         cfg = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, min_lr=args.min_lr,
-                          warmup_steps=args.warmup_steps, weight_decay=args.weight_decay,
+                          warmup_steps=warmup, weight_decay=args.weight_decay,
                           grad_clip=args.grad_clip or None, ema=args.ema, bf16=args.bf16, device=args.device,
                           seed=args.seed, log_every=args.log_every, ckpt_every=args.ckpt_every, out_dir=args.out,
                           stop_at=args.stop_at, progress=not args.no_progress).validate()
