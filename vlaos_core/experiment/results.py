@@ -392,7 +392,7 @@ def run_experiment(specs, run_fn, store: ResultStore, progress: bool = True,
     done = {}
     with tqdm(total=len(unique), desc="experiment", disable=not progress, file=sys.stderr) as bar:
         for spec in unique:
-            record = _cached(store, spec) if use_cache else None
+            record = _cached(store, spec, use_cache) if use_cache else None
             if record is not None:
                 done[spec.config_hash()] = record
                 bar.update(1)
@@ -441,14 +441,15 @@ def _runs(specs: list[RunSpec], run_fn, jobs: int, bar, launcher: Launcher | Non
                          + "\n  ".join(failed))
 
 
-def _cached(store: ResultStore, spec: RunSpec) -> ResultRecord | None:
+def _cached(store: ResultStore, spec: RunSpec, use_cache: bool | str = True) -> ResultRecord | None:
     path = store.path_for(spec)
     if not path.is_file():
         return None
     try:
         record = store.read(path)
-    except RecordError as error:
-        warnings.warn(f"{path.name}: {error}; rerunning {spec.label()}", ResultsWarning, stacklevel=3)
+    except RecordError as error:   # a redraw (use_cache "only") reruns nothing: the record is missing to it
+        then = "counted as missing (a redraw trains nothing)" if use_cache == "only" else f"rerunning {spec.label()}"
+        warnings.warn(f"{path.name}: {error}; {then}", ResultsWarning, stacklevel=3)
         return None
     return record if record.config_hash == spec.config_hash() else None
 
