@@ -245,7 +245,7 @@ def test_run_experiment_reruns_a_corrupt_record_by_name_and_on_request(tmp_path)
     assert calls == [0, 0, 0] and store.load_all()[1] == []
     store.path_for(spec()).write_text("{not json")   # a redraw says missing, never rerunning, and names the record
     with pytest.warns(ResultsWarning, match="invalid JSON.*counted as missing") as caught, \
-            pytest.raises(MissingRecordsError, match=store.path_for(spec()).name):
+            pytest.raises(MissingRecordsError, match=re.escape(store.path_for(spec()).name)):
         run_experiment([spec()], run_fn, store, progress=False, use_cache="only")
     assert calls == [0, 0, 0] and not any("rerunning" in str(w.message) for w in caught)
 
