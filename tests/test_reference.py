@@ -3,6 +3,7 @@ simulator states and from the evaluator's environments, the same Policy and eval
 train CLI and `bench learn --references`, and their errors."""
 import csv
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -142,14 +143,20 @@ def test_an_unknown_instruction_is_refused(demo_file, tmp_path):
 
 
 def test_train_cli_trains_and_reloads_a_reference(demo_file, tmp_path, capsys):
-    common = ["--data", str(demo_file), "--paradigm", "oracle", "--chunk", "2", "--steps", "4", "--batch-size", "4",
-              "--warmup-steps", "1", "--log-every", "2", "--no-progress", "--out", str(tmp_path / "oracle")]
+    (tmp_path / "old" / "data").mkdir(parents=True)
+    data = tmp_path / "old" / "data" / demo_file.name
+    shutil.copy(demo_file, data)
+    common = ["--data", str(data), "--paradigm", "oracle", "--chunk", "2", "--steps", "4", "--batch-size", "4",
+              "--warmup-steps", "1", "--log-every", "2", "--no-progress", "--out", str(tmp_path / "old" / "oracle")]
     assert train_cli.main(common) == 0
     capsys.readouterr()
-    run = load_run(tmp_path / "oracle")
+    (tmp_path / "old").rename(tmp_path / "moved")   # the folder with its data, moved whole
+    run = load_run(tmp_path / "moved" / "oracle")
+    assert len(run.dataset()) > 0 and Path(run.data_files[0]).resolve() == (tmp_path / "moved" / "data" /
+                                                                           demo_file.name).resolve()
     assert isinstance(run.model, ReferencePolicy) and run.model_cfg.paradigm == "oracle"
     assert ReferenceConfig.from_dict(run.model_cfg.to_dict()) == run.model_cfg
-    assert torch.equal(run.model.state_low, torch.load(tmp_path / "oracle" / "checkpoint.pt",
+    assert torch.equal(run.model.state_low, torch.load(tmp_path / "moved" / "oracle" / "checkpoint.pt",
                                                        weights_only=False)["model"]["state_low"])
 
 

@@ -7,6 +7,7 @@ worker script the subprocess tests launch (`python tests/test_train.py OUT [opti
 """
 import argparse
 import json
+import shutil
 import os
 import signal
 import socket
@@ -185,6 +186,22 @@ def test_stop_and_resume_in_process_equals_an_uninterrupted_run(data_path, refer
     for key in ("model", "ema"):
         assert_same_state(weights(tmp_path, key), weights(ref_out, key))
     assert metric_lines(tmp_path) == metric_lines(ref_out)
+
+
+def test_a_runs_folder_moved_mid_run_with_its_data_resumes(data_path, reference, tmp_path):
+    ref_out, _ = reference
+    old = tmp_path / "old"
+    (old / "data").mkdir(parents=True)
+    shutil.copy(data_path, old / "data" / data_path.name)
+    run(old / "data" / data_path.name, old / "run", stop_at=9)
+    new = tmp_path / "elsewhere" / "runs"
+    new.parent.mkdir()
+    old.rename(new)   # a user moves (or copies) the whole runs folder
+    resumed = run(new / "data" / data_path.name, new / "run")
+    assert resumed.start_step == 9 and resumed.step == 24
+    assert_same_state(weights(new / "run"), weights(ref_out))
+    saved = torch.load(new / "run" / "checkpoint.pt", weights_only=False)["signature"]["data_files"]
+    assert saved == [data_path.name]   # no machine's path in a checkpoint
 
 
 def test_a_checkpoint_from_another_config_refuses_to_load(data_path, tmp_path):

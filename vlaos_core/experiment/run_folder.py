@@ -93,5 +93,7 @@ def load_run(folder) -> TrainedRun:
     except RuntimeError as error:   # load_state_dict: missing, unexpected or misshapen weights
         raise ConfigError(f"{folder / CHECKPOINT} does not hold the model its config.json describes "
                           f"({str(error).splitlines()[0]}); expected the checkpoint of that run") from None
+    # the data files where the run folder says they are, relative to it (older folders: absolute data_files)
+    data = [str(folder / p) for p in config["data_paths"]] if config.get("data_paths") else list(config["data_files"])
     return TrainedRun(folder, model.eval(), tokenizer, NormStats.from_dict(ckpt["norm_stats"]), model_cfg,
-                      DatasetConfig.from_dict(config["data"]), list(config["data_files"]), int(ckpt["step"]))
+                      DatasetConfig.from_dict(config["data"]), data, int(ckpt["step"]))

@@ -12,7 +12,8 @@ with batch W*b. The data position is therefore just (epoch, batch within the epo
 
 Resume. `<out_dir>/checkpoint.pt` holds the model, optimiser, EMA, every rank's RNG states (python, numpy,
 torch, CUDA), the `Position` (step, data position, the unlogged loss sums) and the run's signature (train
-config without run-control fields, model config, data config, data files, dataset length, world size). The learning-rate schedule is a pure
+config without run-control fields, model config, data config, the data files' names, dataset length, world
+size: a copied or moved folder resumes). The learning-rate schedule is a pure
 function of the step (`lr_at`), so the step is the scheduler's whole state. Training 2N steps equals
 training N, stopping (`stop_at`, a crash, SIGKILL) and resuming to 2N, bitwise on CPU. A checkpoint whose
 signature differs refuses to load and names the differing fields. Checkpoints are written to a temp file
@@ -24,7 +25,8 @@ Guards. Norm stats must be finite before they are written; a non-finite loss or 
 (FloatingPointError naming the step) before the optimiser step, so the checkpoint on disk is the last good
 one.
 
-Outputs in out_dir: checkpoint.pt (and checkpoint.prev.pt), config.json (resolved configs), norm_stats.json (the dataset's action
+Outputs in out_dir: checkpoint.pt (and checkpoint.prev.pt), config.json (resolved configs; data_paths: the
+data files relative to out_dir), norm_stats.json (the dataset's action
 and proprio bounds, when it has them), metrics.jsonl (one JSON line per log step: step, epoch, loss and its
 parts, lr, samples/s).
 """
@@ -307,15 +309,18 @@ class Position:
 def run_signature(model, dataset, cfg: TrainConfig, world: int) -> dict:
     """What must match for a checkpoint to be resumed: everything that changes the computation."""
     paths = getattr(dataset, "paths", None)
+    # The data files by name, not by path: a runs folder copied or moved with its data still resumes (the
+    # dataset's config and length say the rest of what the data was).
     return {"train": {k: v for k, v in as_plain(cfg).items() if k not in RUN_CONTROL_FIELDS},
             "model": as_plain(getattr(model, "cfg", None)), "data": as_plain(getattr(dataset, "cfg", None)),
-            "data_files": [str(Path(p).resolve()) for p in paths] if paths else None,
+            "data_files": [Path(p).name for p in paths] if paths else None,
             "dataset_len": len(dataset), "world_size": world}
 
 
 # Config fields added after runs were saved: a signature from before a field existed means its default, so
 # such a run still resumes whether the field is absent from either side or present at its default.
-ADDED_LATER = {"model": {"point_cloud": 0}, "data": {"point_cloud": False}}
+ADDED_LATER = {"model": {"point_cloud": 0},
+               "data": {"point_cloud": False, "privileged": False, "mask_padding": True}}
 
 
 def _with_later_fields(signature: dict) -> dict:
@@ -323,6 +328,8 @@ def _with_later_fields(signature: dict) -> dict:
     for section, defaults in ADDED_LATER.items():
         if isinstance(out.get(section), dict):
             out[section] = {**defaults, **out[section]}
+    if isinstance(out.get("data_files"), list):   # checkpoints before the names held absolute paths
+        out["data_files"] = [Path(p).name for p in out["data_files"]]
     return out
 
 
@@ -394,8 +401,11 @@ def check_finite_stats(stats) -> None:
                              "bounds from finite training data")
 
 
-def _write_run_files(out_dir: Path, signature: dict, cfg: TrainConfig, stats, start_step: int) -> Path:
-    _write_json(out_dir / "config.json", {**signature, "train": as_plain(cfg)})
+def _write_run_files(out_dir: Path, signature: dict, cfg: TrainConfig, stats, start_step: int, data_paths) -> Path:
+    # data_paths: where the data files are, relative to the run folder (run_folder.load_run finds them there
+    # after the runs folder is copied or moved whole)
+    relative = [os.path.relpath(Path(p).resolve(), out_dir.resolve()) for p in data_paths or []]
+    _write_json(out_dir / "config.json", {**signature, "train": as_plain(cfg), "data_paths": relative})
     if stats is not None:
         _write_json(out_dir / "norm_stats.json", as_plain(stats))
     metrics_path = out_dir / "metrics.jsonl"
@@ -435,7 +445,8 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
     # Rotate only a latest checkpoint known to be good: one resumed from the previous keeps that previous.
     keep_previous = source != ckpt_path.with_name(PREVIOUS_CHECKPOINT)
     start_step = pos.step
-    metrics_path = _write_run_files(out_dir, signature, cfg, stats, start_step) if rank == 0 else None
+    metrics_path = (_write_run_files(out_dir, signature, cfg, stats, start_step, getattr(dataset, "paths", None))
+                    if rank == 0 else None)
 
     net = model
     if world > 1:
