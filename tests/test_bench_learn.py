@@ -69,3 +69,20 @@ def test_bad_configurations_and_budgets_get_one_clear_error(extra, message, tmp_
     err = capsys.readouterr().err
     last = err.strip().splitlines()[-1]     # after any progress lines (demos collected before timing a step)
     assert last.startswith("error: ") and message in last and "Traceback" not in err
+
+
+def test_seeds_train_each_configuration_once_per_seed_and_pool_them(tmp_path, capsys):
+    args = TINY + ["--budget-min", "0.02", "--root", str(tmp_path), "--out", str(tmp_path / "out"), "--json",
+                   "--seeds", "0,1", "--config", '{"name": "plain", "batch_size": 4}']
+    assert learn.main(args) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["seeds"] == [0, 1] and [c["seed"] for c in report["configs"]] == [0, 1]
+    rows = list(csv.DictReader((tmp_path / "out" / "learning.csv").open()))
+    assert [(r["seed"], r["point"]) for r in rows] == [("0", "1"), ("0", "2"), ("1", "1"), ("1", "2")]
+    (row,) = list(csv.DictReader((tmp_path / "out" / "ablation.csv").open()))
+    finals = [c["checkpoints"][-1]["successes"] for c in report["configs"]]
+    assert row["seeds"] == "2" and row["final_success"] == f"{sum(finals)}/4"
+    assert row["final_by_seed"] == " ".join(f"{n}/2" for n in finals)
+    assert len(list((tmp_path / "learn").glob("*/progress.json"))) == 2   # one training folder per seed
+    assert learn.main(args[:-4] + ["--seeds", "0,0"]) == 2
+    assert "--seeds '0,0': expected distinct integers" in capsys.readouterr().err

@@ -42,14 +42,21 @@ class TrainedRun:
                       action_key=self.data_cfg.action_key)
 
     def dataset(self) -> DemoDataset:
-        """The run's training samples, normalised with its own stats (loaded on demand: at quick a long-suite
-        dataset holds a few hundred MB of frames)."""
-        return DemoDataset(self.data_files, self.data_cfg, self.tokenizer, stats=self.stats)
+        """The run's training samples, normalised with its own stats (loaded on the first call, then kept: at
+        quick a long-suite dataset holds a few hundred MB of frames)."""
+        if not hasattr(self, "_dataset"):
+            self._dataset = DemoDataset(self.data_files, self.data_cfg, self.tokenizer, stats=self.stats)
+        return self._dataset
 
     @property
     def planner(self):
         """The part that plans: H's high-level model, otherwise the model itself."""
         return self.model.high if isinstance(self.model, HierarchicalVLA) else self.model
+
+
+class RunFolderMissing(paths.PathError):
+    """A record's run folder is not in this runs folder (a redraw from committed records has none): what needs
+    the trained model cannot be shown; the record's numbers still are."""
 
 
 def run_folder(runs_dir, record) -> Path:

@@ -12,6 +12,8 @@ steps the simulator: the models are the runner's checkpoints (EMA weights, as ev
 dataset's, without augmentation.
 """
 import textwrap
+from collections.abc import Mapping
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -20,7 +22,7 @@ import torch
 from vlaos_core.data.dataset import DemoDataset, observation_batch
 from vlaos_core.data.demos import DemoFile
 from vlaos_core.data.visual_plan import overlay_visual_plan
-from vlaos_core.experiment.run_folder import TrainedRun, load_run, run_folder
+from vlaos_core.experiment.run_folder import RunFolderMissing, TrainedRun, load_run, run_folder
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import TIMED_CALLS, decode_visual_plan, time_chunk
 from vlaos_core.spec import ConfigError, plans_label
@@ -30,15 +32,40 @@ TIMING_PARTS = (("backbone_ms", "backbone (VLM)", "#4c72b0"), ("planning_ms", "p
                 ("action_ms", "action head", "#55a868"))
 
 
-def trained_runs(records, runs_dir, suite: str, seed: int | None = None, paradigms=None) -> dict[str, TrainedRun]:
+class TrainedRuns(Mapping):
+    """label -> TrainedRun, each loaded from its run folder on first use (then kept). A label whose folder is
+    absent (a redraw from committed records) raises RunFolderMissing naming it, which `Notebook.looking_inside`
+    turns into a one-line note."""
+
+    def __init__(self, folders: dict[str, tuple[str, Path]]):
+        self.folders, self.loaded = folders, {}
+
+    def __getitem__(self, label: str) -> TrainedRun:
+        if label not in self.loaded:
+            name, folder = self.folders[label]
+            if not folder.is_dir():
+                raise RunFolderMissing(f"the trained run of {name} is not in {folder.parent} (its record is: the "
+                                       "tables and verdicts need only that); run the notebook without --redraw to "
+                                       "train it and look inside")
+            self.loaded[label] = load_run(folder)
+        return self.loaded[label]
+
+    def __iter__(self):
+        return iter(self.folders)
+
+    def __len__(self) -> int:
+        return len(self.folders)
+
+
+def trained_runs(records, runs_dir, suite: str, seed: int | None = None, paradigms=None) -> TrainedRuns:
     """{"A": run, "I-E L+V+IF": run, ...}: the records' trained runs on `suite` for one seed (default: the
-    first record's), by paradigm and plans; only those of `paradigms` when given."""
+    first record's), by paradigm and plans; only those of `paradigms` when given. Loaded when first used."""
     chosen = [r for r in records if r.spec.suite == suite and (paradigms is None or r.spec.paradigm in paradigms)]
     if not chosen:
         raise ConfigError(f"no record on suite {suite!r}; the records cover {sorted({r.spec.suite for r in records})}")
     seed = chosen[0].spec.seed if seed is None else seed
-    return {" ".join([r.spec.paradigm] + ([plans_label(r.spec.plans)] if r.spec.plans else [])):
-            load_run(run_folder(runs_dir, r)) for r in chosen if r.spec.seed == seed}
+    return TrainedRuns({" ".join([r.spec.paradigm] + ([plans_label(r.spec.plans)] if r.spec.plans else [])):
+                        (r.spec.label(), run_folder(runs_dir, r)) for r in chosen if r.spec.seed == seed})
 
 
 def _sample(dataset: DemoDataset, indices) -> dict:

@@ -11,11 +11,13 @@ Relative paths are taken from the repository root, wherever the kernel was start
 written atomically.
 """
 import dataclasses
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 from vlaos_core.experiment.profiles import Profile, get_profile
 from vlaos_core.experiment.results import atomic_write_text
+from vlaos_core.experiment.run_folder import RunFolderMissing
 from vlaos_core.report.findings import Verdict, write_findings_md
 from vlaos_core.report.viz import save_figure
 
@@ -64,6 +66,16 @@ class Notebook:
     def save(self, fig, name: str) -> None:
         """Save a matplotlib figure as <figures_dir>/<name>.png and display it."""
         self.show(save_figure(fig, self.path(f"{name}.png")))
+
+    @contextmanager
+    def looking_inside(self):
+        """Around a cell that looks inside trained runs (look_inside.trained_runs): where a run folder is absent
+        (a redraw from committed records) the cell stops there and one line says what is missing, instead of
+        a traceback; the tables and verdicts, made from the records alone, are unaffected."""
+        try:
+            yield
+        except RunFolderMissing as error:
+            print(f"(not shown: {error})")
 
     def write_csv(self, frame, name: str) -> Path:
         """Write a pandas table as <figures_dir>/<name>.csv."""
