@@ -17,7 +17,9 @@ from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError, prompt
 from vlaos_core.data.privileged import privileged_vector, state_names, state_width
 from vlaos_core.evaluate.rollouts import evaluate
+from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.run_folder import load_run
+from vlaos_core.experiment.runner import run_spec
 from vlaos_core.model.reference import ReferenceConfig, ReferencePolicy
 from vlaos_core.model.vla import Policy, VLAConfig
 from vlaos_core.sim import EnvConfig, get_suite, make_env
@@ -193,3 +195,14 @@ def test_bench_learn_refuses_an_unknown_reference(value, message, tmp_path, caps
     assert learn.main(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: --references") and message in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("paradigm", ["blind", "oracle"])
+def test_the_harness_runs_a_reference_spec_to_a_record(paradigm, tmp_path):
+    profile = get_profile("smoke")
+    record = run_spec(profile.spec("goal", paradigm), profile, root=tmp_path, progress=False)
+    assert [t.episodes for t in record.tasks] == [1, 1] and record.latency_ms > 0 and record.planning_ms == 0.0
+    model = record.resolved_config["model"]
+    assert model["paradigm"] == paradigm and len(model["instructions"]) == 2
+    assert bool(model["state_names"]) == (paradigm == "oracle")
+    assert record.resolved_config["data"]["privileged"] == (paradigm == "oracle")

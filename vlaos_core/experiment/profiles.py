@@ -61,7 +61,8 @@ from vlaos_core.spec import (
 
 # Training choices shared by every profile (measured by bench learn, see the module docstring).
 RECIPE = {"data": {"action_key": "abs_actions", "shift": 4, "mask_padding": False},
-          "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999}}
+          "train": {"lr": 1e-3, "min_lr": 1e-4, "ema": 0.999},
+          "model": {"vlm": {"keypoints": 32}}}
 
 
 class UnknownProfileError(ConfigError):

@@ -349,8 +349,9 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     keys = observation_keys(run.data_cfg.views, getattr(run.model_cfg, "point_cloud", 0))
     batch = observation_batch({k: np.stack([obs[k]] * n_hist)[None] for k in keys}, [task.instruction],
                               run.tokenizer, run.dataset.stats, run.data_cfg.views)
-    if getattr(run.model_cfg, "state_names", ()):   # the oracle's input
-        batch["privileged"] = torch.from_numpy(privileged_vector(privileged, run.model_cfg.state_names))[None, None]
+    names = getattr(run.model.cfg, "state_names", ())   # the oracle's input (its ReferenceConfig's)
+    if names:
+        batch["privileged"] = torch.from_numpy(privileged_vector(privileged, names))[None, None]
     device = next(model.parameters()).device
     timing = time_chunk(model, {k: v.to(device) for k, v in batch.items()})
     return timing["total_ms"], timing.get("planning_ms", 0.0)
