@@ -40,9 +40,9 @@ def test_notebooks_run_with_injected_parameters_and_a_failure_is_reported(tmp_pa
     seen = json.loads((quick / "seen.json").read_text())
     assert seen == {"profile": "quick", "runs_dir": str(runs), "figures_dir": str(quick), "use_cache": False,
                     "seeds": None}
-    executed = nbformat.read(runs / "executed" / "quick" / "00_params.ipynb", as_version=4)
+    executed = nbformat.read(quick / "notebooks" / "00_params.ipynb", as_version=4)
     assert executed.cells[1].metadata.tags == ["injected-parameters"] and "profile = 'quick'" in executed.cells[1].source
-    broken = nbformat.read(runs / "executed" / "quick" / "01_broken.ipynb", as_version=4)
+    broken = nbformat.read(quick / "notebooks" / "01_broken.ipynb", as_version=4)
     assert broken.cells[3].outputs[0].output_type == "error" and not broken.cells[4].get("outputs")
 
     manifest = json.loads((quick / "manifest.json").read_text())
@@ -103,3 +103,17 @@ def test_slurm_without_sbatch_is_refused(tmp_path, capsys, monkeypatch):
     assert reproduce.main([*common, "--launcher", "slurm"]) == 2
     assert "--launcher slurm: this machine has no SLURM (sbatch is not on PATH)" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_executed_copy_goes_beside_the_figures_and_names_no_machine_folder(tmp_path, capsys):
+    write_notebook(tmp_path / "00_tour.ipynb",
+                   "import sys\nfrom vlaos_core.report.reproduce import REPO\n"
+                   "print(REPO / 'runs' / 'quick' / 'results')\nsys.stderr.write('train 10%\\rtrain 50%\\rtrain 100%\\n')")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f"),
+              "--quiet"]
+    assert reproduce.main([*common, "--profile", "smoke"]) == 0
+    executed = nbformat.read(tmp_path / "f" / "smoke" / "notebooks" / "00_tour.ipynb", as_version=4)
+    text = "".join(o.get("text", "") for c in executed.cells for o in c.get("outputs", []))
+    assert "runs/quick/results\n" in text and str(reproduce.REPO) not in text
+    assert "train 100%\n" in text and "train 10%" not in text and "\r" not in text
+    capsys.readouterr()

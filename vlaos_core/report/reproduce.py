@@ -6,9 +6,11 @@ Executes `notebooks/NN_*.ipynb` top to bottom with nbclient, papermill-style: ri
     profile = "<profile>"; runs_dir = "<runs>"; figures_dir = "<figures>/<profile>"; use_cache = True
     jobs = 1; device = "auto"; launcher = None   # from --jobs, --device, --launcher
 
-(absolute paths, so the kernel's working directory does not matter). The executed copies go to
-`<runs>/executed/<profile>/` (outside git); the notebooks write their figures, tables and findings into
-figures_dir. `<figures>/<profile>/manifest.json` records, per notebook, its status ("running", "ok",
+(paths relative to the repository, where the kernel runs). The executed copies, outputs and figures inline,
+go to `<figures>/<profile>/notebooks/` beside the figures they made (committed for `quick`, so a reader sees
+every plot without running anything; the sources in `notebooks/` stay output-free): their text outputs name
+no machine's folders (the repository's path is cut from them) and keep only the last state of a progress
+bar. The notebooks write their figures, tables and findings into figures_dir. `<figures>/<profile>/manifest.json` records, per notebook, its status ("running", "ok",
 "failed" with the failing cell and error), wall seconds, commit and date, plus the machine; it is
 rewritten atomically before and after each notebook, and entries of notebooks not run this time are kept.
 
@@ -112,8 +114,30 @@ def execute_notebook(path: Path, out: Path, parameters: dict, cell_timeout: int 
     except (CellExecutionError, CellTimeoutError, DeadKernelError) as error:
         outcome = {"status": "failed", **_failure(nb, error)}
     outcome["wall_seconds"] = round(time.perf_counter() - start, 1)
-    atomic_write_text(out, nbformat.writes(nb))
+    atomic_write_text(out, nbformat.writes(portable_outputs(nb)))
     return outcome
+
+
+def portable_text(text: str) -> str:
+    """A cell's printed text as a reader should see it: no path of this machine (the repository's own prefix
+    cut, so `runs/quick/...` reads as it would anywhere), and of each line redrawn with carriage returns
+    (a progress bar) only its last state."""
+    text = text.replace(f"{REPO}{os.sep}", "").replace(str(REPO), ".")
+    return "\n".join(line.rstrip("\r").rsplit("\r", 1)[-1] for line in text.split("\n"))
+
+
+def portable_outputs(nb):
+    """The executed notebook with portable_text applied to every text output (streams, plain-text results and
+    tracebacks)."""
+    for cell in nb.cells:
+        for output in cell.get("outputs", []):
+            if "text" in output:
+                output["text"] = portable_text(output["text"])
+            if "text/plain" in output.get("data", {}):
+                output["data"]["text/plain"] = portable_text(output["data"]["text/plain"])
+            if "traceback" in output:
+                output["traceback"] = [portable_text(line) for line in output["traceback"]]
+    return nb
 
 
 def _failure(nb, error) -> dict:
@@ -163,8 +187,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default=DEFAULT_PROFILE, help=f"one of {', '.join(PROFILES)} (default "
                                                               f"{DEFAULT_PROFILE})")
     p.add_argument("--notebooks", help="comma-separated notebook numbers, e.g. 00,01 (default: all)")
-    p.add_argument("--runs", default="runs", help="results, checkpoints, demos and executed notebooks")
-    p.add_argument("--figures", default="figures", help="figures go to FIGURES/<profile>/")
+    p.add_argument("--runs", default="runs", help="results, checkpoints and demos")
+    p.add_argument("--figures", default="figures", help="figures and the executed notebooks go to "
+                                                       "FIGURES/<profile>/")
     p.add_argument("--notebook-dir", default=str(REPO / "notebooks"), help="where the NN_*.ipynb files are")
     cache = p.add_mutually_exclusive_group()
     cache.add_argument("--no-cache", action="store_true", help="rerun every experiment instead of reusing records")
@@ -222,7 +247,7 @@ def main(argv: list[str]) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
-    executed_dir = runs / "executed" / args.profile
+    executed_dir = figures / "notebooks"
     # The kernel runs in the repository: paths inside it go in relative, so records name no machine's folders
     parameters = {"profile": args.profile, "runs_dir": _portable(runs), "figures_dir": _portable(figures),
                   "use_cache": "only" if args.redraw else not args.no_cache, "jobs": args.jobs, "device": args.device,
