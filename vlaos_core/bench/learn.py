@@ -400,19 +400,21 @@ def curves_figure(results: list[dict], title: str):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(10, 5))
-    for name, runs in by_config(results).items():
+    for k, (name, runs) in enumerate(by_config(results).items()):
+        color = plt.cm.tab10(k % 10)   # one colour per configuration, levels included
         points = pooled_points(runs)   # measured points only: nothing is drawn before the first evaluation
         seeds = f", {len(runs)} seeds pooled" if len(runs) > 1 else ""
         paradigm = runs[0]["config"]["paradigm"]
         if paradigm in FLAT_REFERENCES:   # trained in seconds: a level, not a curve
             last = points[-1]
-            line = ax.axhline(last["rate"], linestyle="--", linewidth=1.5,
-                              label=f"{name} ({last['step']} steps, {60 * last['cpu_min']:.0f} CPU-s{seeds})")
-            ax.axhspan(last["low"], last["high"], color=line.get_color(), alpha=0.08, linewidth=0)
+            ax.axhline(last["rate"], color=color, linestyle="-.", linewidth=1.5,
+                       label=f"{name} ({last['step']} steps, {60 * last['cpu_min']:.0f} CPU-s{seeds})")
+            ax.axhspan(last["low"], last["high"], color=color, alpha=0.06, linewidth=0)
             continue
         x = [p["cpu_min"] for p in points]
         style = "--" if paradigm in REFERENCES else "-"
-        line, = ax.plot(x, [p["rate"] for p in points], marker="o", linestyle=style, label=name + seeds, lw=2)
+        line, = ax.plot(x, [p["rate"] for p in points], marker="o", linestyle=style, label=name + seeds, lw=2,
+                        color=color)
         ax.fill_between(x, [p["low"] for p in points], [p["high"] for p in points], color=line.get_color(),
                         alpha=0.12, linewidth=0)
         for r in runs if len(runs) > 1 else []:   # each seed thin, so the spread between seeds shows
