@@ -86,3 +86,11 @@ def test_seeds_train_each_configuration_once_per_seed_and_pool_them(tmp_path, ca
     assert len(list((tmp_path / "learn").glob("*/progress.json"))) == 2   # one training folder per seed
     assert learn.main(args[:-4] + ["--seeds", "0,0"]) == 2
     assert "--seeds '0,0': expected distinct integers" in capsys.readouterr().err
+
+
+def test_the_knee_is_the_first_point_at_ninety_percent_of_the_plateau():
+    points = [{"step": s, "rate": r, "cpu_min": s / 100} for s, r in ((100, 0.2), (200, 0.5), (300, 0.62),
+                                                                       (400, 0.7), (500, 0.6))]
+    # plateau = mean of the two best (0.70, 0.62) = 0.66; 90% of it = 0.594: first reached at step 300
+    assert learn.knee(points)["step"] == 300
+    assert learn.knee(points, share=0.5)["step"] == 200

@@ -38,8 +38,8 @@ budget, as the configurations: the bar a VLA's curve is read against at equal tr
 
 Outputs under --out: learning.csv (a row per configuration x evaluation point), ablation.csv (a row per
 configuration: throughput and its ratio to the first configuration, final and best success with Wilson
-intervals, mean success over the points), learning_curves.png (success against CPU-minutes with Wilson 95%
-bands; the blind and oracle references as levels across it), configs.json (the bench settings and each resolved
+intervals, mean success over the points, the knee: the first point at 90% of the plateau), learning_curves.png
+(success against CPU-minutes with Wilson 95% bands; the blind and oracle references as levels across it), configs.json (the bench settings and each resolved
 configuration). Each configuration trains in --root/learn/<hash of its settings>/ (checkpoint, metrics,
 progress.json), so a killed bench resumes: a configuration's finished points are kept and its training resumes
 from its checkpoint; the same settings under another name reuse them. The last
@@ -358,6 +358,18 @@ def pooled_points(runs: list[dict]) -> list[dict]:
     return pooled
 
 
+KNEE = 0.9   # the knee of a curve: the first point at this share of its plateau
+
+
+def knee(points: list[dict], share: float = KNEE) -> dict:
+    """The first point whose rate reaches `share` of the curve's plateau (the mean of its two best points, so
+    one lucky evaluation does not set it): where more training stops paying much. profiles.py sets each
+    profile's steps from A-S's knee."""
+    best = sorted(p["rate"] for p in points)[-2:]
+    plateau = sum(best) / len(best)
+    return next(p for p in points if p["rate"] >= share * plateau)
+
+
 def ablation_rows(results: list[dict]) -> list[dict]:
     """One row per configuration, pooled over its seeds; throughput ratios are to the first configuration of
     the same invocation (seeds averaged)."""
@@ -382,6 +394,7 @@ def ablation_rows(results: list[dict]) -> list[dict]:
                                                for r in runs),
                      "best_success": f"{best['successes']}/{best['episodes']}", "best_at_cpu_min": round(best["cpu_min"], 2),
                      "mean_rate_over_points": round(sum(p["rate"] for p in points) / len(points), 3),
+                     "knee_step": knee(points)["step"], "knee_cpu_min": round(knee(points)["cpu_min"], 2),
                      "eval_s_per_episode": round(mean(runs, "eval_s_per_episode"), 3)})
     return rows
 
