@@ -15,6 +15,7 @@ EXPECTED = {
     "00_tour": ["contact_sheet_spatial.png", "contact_sheet_object.png", "contact_sheet_goal.png",
                 "contact_sheet_long.png", "contact_sheet_3d.png", "contact_sheet_assembly.png",
                 "contact_sheet_articulated.png", "rollout_strip.png", "annotation_overlay.png", "attention_mask.png",
+                "paradigms.png",
                 "table1_success.png", "table1.csv", "table1_runs.csv"],
     "01_representations": ["table2_heatmap.png", "representation_time.png", "table2.csv", "table2_runs.csv"],
     "02_paradigms": ["table3_families.csv", "table3_family_differences.csv", "point_cloud.png",

@@ -320,3 +320,22 @@ def test_table4_pools_the_counts_gives_intervals_and_the_papers_scores_where_the
     assert out[["ifs_low", "ifs_high"]].iloc[0].isna().all() and out.ifs_low.iloc[1] < 6 / 16 < out.ifs_high.iloc[1]
     assert out.paper_dcs.tolist()[:2] == [0.83, 0.94] and out.paper_dcs.iloc[2:].isna().all()
     assert pd.isna(out.paper_ifs.iloc[0]) and out.paper_ifs.iloc[1] == 0.90 and out.paper_ifs.iloc[2:].isna().all()
+
+
+def test_the_paradigm_picture_is_read_from_the_real_models(tmp_path):
+    from vlaos_core.model.family import wiring
+    wirings = {p: wiring(p) for p in ("A", "I-I", "I-E", "H")}
+    assert wirings["A"]["heads"] == [] and wirings["A"]["run_at_inference"] == ["VLM", "action head"]
+    assert wirings["I-I"]["loss_only"] == ["L", "V", "IF"] and wirings["I-I"]["generated"] == []
+    assert wirings["I-E"]["generated"] == ["L", "V", "IF"]
+    assert wirings["I-E"]["action_reads"][1:] == ["L head keys/values", "V head keys/values", "IF head keys/values"]
+    assert wirings["H"]["action_part"] == "low-level policy" and len(wirings["H"]["low_level_fed"]) == 3
+    assert wiring("I-E", vlm={"keypoints": 4})["sequence"][1] == ("2 images x 17 tokens", 34)   # the keypoint token
+    fig = plots.paradigms_figure(list(wirings.values()))
+    texts = [[t.get_text() for t in ax.texts] for ax in fig.axes]
+    assert [ax.get_title() for ax in fig.axes] == ["A: ActionOnly", "I-I: Integrated, implicit",
+                                                   "I-E: Integrated, explicit", "H: Hierarchical"]
+    assert sum("loss only" in t for t in texts[1]) == 3 and not any("loss only" in t for t in texts[2])
+    assert texts[2].count("its K/V") == 3 and texts[3].count("the plan") == 3 and "its K/V" not in texts[1]
+    save_figure(fig, tmp_path / "paradigms.png")
+    assert (tmp_path / "paradigms.png").stat().st_size > 20_000

@@ -4,6 +4,7 @@ to produce one action chunk.
     params = parameter_table()   # trainable parameters of each part per VLM size
     head_shares(params)          # each head as a percentage of the VLM
     inference_table()    # per paradigm: the parts one predict_chunk call runs, and how many sequential passes
+    wiring("I-E")        # what a paradigm's parts read and which run at training / at inference (the figure's)
 
 Both build real, untrained models (`build_vla`) with the bench's sample vocabulary (model/samples.py); the
 kit's trained vocabulary changes the VLM's embedding count only. Pass counts are counted with forward hooks
@@ -27,10 +28,10 @@ PART_NAMES = {"vlm": "VLM", "plan_lang": "L head", "plan_visual": "V head", "pla
 INFERENCE_VARIANTS = (("A", ()), ("I-I", PLANS), ("I-E", PLANS), ("H", PLANS), ("DP", ()))
 
 
-def _build(paradigm: str, plans, size: str, image_size: int, tokenizer):
+def _build(paradigm: str, plans, size: str, image_size: int, tokenizer, **overrides):
     cfg = VLAConfig(paradigm=paradigm, plans=plans, size=size, image_size=image_size,
                     lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
-                    visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)))
+                    visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)), **overrides)
     image_tokenizer = ImageTokenizer(ImageTokenizerConfig(image_size=image_size)).freeze() if "IF" in plans else None
     torch.manual_seed(0)
     return cfg, build_vla(cfg, tokenizer, image_tokenizer)
@@ -117,3 +118,56 @@ def inference_table(size: str = "S", image_size: int = 64, variants=INFERENCE_VA
                      "latency ms (untrained)": round(latency_ms, 1),
                      "planning ms": round(timing.get("planning_ms", 0.0), 1)})
     return pd.DataFrame(rows)
+
+
+PLAN_INPUTS_OF_LOW_LEVEL = {"L": "language plan (frozen text features)", "V": "visual plan drawn on the image",
+                            "IF": "goal image"}
+
+
+def _parts_run(model: nn.Module, call) -> list[str]:
+    """The parts (_passes_to_count's) that `call()` runs, in the order they first run."""
+    order, hooks = [], []
+    for name, module in _passes_to_count(model).items():
+        hooks.append(module.register_forward_hook(lambda *_, name=name: order.append(name) if name not in order
+                                                  else None))
+    try:
+        call()
+    finally:
+        for hook in hooks:
+            hook.remove()
+    return order
+
+
+def wiring(paradigm: str, plans=PLANS, size: str = "S", image_size: int = 64, **overrides) -> dict:
+    """What the paradigm's real model (build_vla, untrained) is made of, read from the model itself:
+    the VLM's input sequence, the parts a training step runs and those one predict_chunk call runs (hooks),
+    what the action head reads (its per-layer contexts: the VLM's keys/values, and for I-E each planning head's)
+    and, for H, what the low level is fed from the high level. notebook 00's paradigm figure draws it.
+    `overrides`: VLAConfig fields, e.g. the recipe's vlm={"keypoints": 32}."""
+    plans = () if paradigm == "A" else tuple(plans)
+    tokenizer = sample_tokenizer()
+    cfg, model = _build(paradigm, plans, size, image_size, tokenizer, **overrides)
+    batch = synthetic_batch(cfg, tokenizer, 2)
+    trunk = model.high if isinstance(model, HierarchicalVLA) else model
+    model.train()
+    trained = _parts_run(model, lambda: model(batch))
+    model.eval()
+    with torch.no_grad():
+        run = _parts_run(model, lambda: model.predict_chunk(inference_inputs(batch), stop_at_eos=False))
+    vlm = trunk.vlm.cfg
+    sequence = [("BOS", 1), (f"{cfg.n_views} images x {vlm.tokens_per_image} tokens", cfg.n_views * vlm.tokens_per_image),
+                ("instruction", int(batch["text_mask"][0].sum()) - 1)]
+    if isinstance(model, IntegratedVLA):
+        reads = ["VLM keys/values"] + ([f"{p} head keys/values" for p in trunk.heads]
+                                       if len(model.action_head.context_dims) > 1 else [])
+        fed = []
+    else:
+        reads = ["VLM keys/values (detached)"]
+        fed = [PLAN_INPUTS_OF_LOW_LEVEL[p] for p in model.low.cfg.plans]
+    heads = list(trunk.heads)
+    return {"paradigm": paradigm, "sequence": sequence, "heads": heads,
+            "generated": [p for p in heads if f"{p} head" in run],
+            "loss_only": [p for p in heads if f"{p} head" in trained and f"{p} head" not in run],
+            "action_reads": reads, "low_level_fed": fed,
+            "action_part": "action head" if isinstance(model, IntegratedVLA) else "low-level policy",
+            "trained": trained, "run_at_inference": run}

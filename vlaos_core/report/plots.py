@@ -443,3 +443,72 @@ def table4(table: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
     def paper(metric):
         return [PAPER["table4"].get(p, {}).get(plans, {}).get(metric) for p, plans in zip(frame["paradigm"], frame["plans"])]
     return frame.assign(paper_dcs=pd.to_numeric(paper("dcs")), paper_ifs=pd.to_numeric(paper("ifs")))
+
+
+# ----------------------------------------------------------------------------------------------- the paradigms
+PLAN_COLORS = {"L": "#dd8452", "V": "#55a868", "IF": "#8172b3"}
+PLAN_TITLES = {"L": "language plan head", "V": "visual plan head", "IF": "image foresight head"}
+
+
+def _box(ax, x, y, w, h, text, face, edge="black", hatch=None, dashed=False, size=8):
+    from matplotlib.patches import FancyBboxPatch
+    ax.add_patch(FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.01,rounding_size=0.02",
+                                facecolor=face, edgecolor=edge, hatch=hatch, lw=1.2,
+                                linestyle="--" if dashed else "-"))
+    ax.text(x, y, text, ha="center", va="center", fontsize=size, wrap=True)
+
+
+def _arrow(ax, start, end, text="", color="black", dashed=False):
+    ax.annotate("", xy=end, xytext=start, arrowprops=dict(arrowstyle="-|>", color=color, lw=1.2,
+                                                          linestyle="--" if dashed else "-"))
+    if text:
+        ax.text((start[0] + end[0]) / 2 + 0.01, (start[1] + end[1]) / 2, text, fontsize=6.5, color=color,
+                ha="left", va="center")
+
+
+def paradigms_figure(wirings: list[dict]) -> plt.Figure:
+    """One panel per paradigm, drawn from model.family.wiring (the real models' parts, read by hooks): the
+    VLM's token sequence, each planning head (solid: generated at inference; hatched: a training loss only),
+    what the action head (or H's low-level policy) reads, and what flows from H's high level to its low level."""
+    fig, axes = plt.subplots(1, len(wirings), figsize=(3.6 * len(wirings), 5.2))
+    for ax, w in zip(np.atleast_1d(axes), wirings):
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.axis("off")
+        ax.set_title(f"{w['paradigm']}: {PARADIGM_TITLES.get(w['paradigm'], '')}", fontsize=10)
+        tokens = " | ".join(name for name, _ in w["sequence"])
+        n = sum(count for _, count in w["sequence"])
+        high = w["action_part"] == "low-level policy"
+        _box(ax, 0.5, 0.86, 0.94, 0.13, f"VLM{' (high level)' if high else ''}\n[{tokens}]\n{n} tokens, causal",
+             "#c6dbef")
+        heads = w["heads"]
+        centre = lambda k: 0.16 + (k + 0.5) * 0.82 / len(heads)   # noqa: E731  (the left margin: VLM -> action)
+        for k, plan in enumerate(heads):
+            generated = plan in w["generated"]
+            _box(ax, centre(k), 0.55, 0.74 / len(heads), 0.16,
+                 f"{plan}\n{PLAN_TITLES[plan].replace(' head', '').replace(' ', chr(10), 1)}\n"
+                 f"{'generated' + chr(10) + 'at inference' if generated else 'training' + chr(10) + 'loss only'}",
+                 PLAN_COLORS[plan] if generated else "white", edge=PLAN_COLORS[plan],
+                 hatch=None if generated else "///", dashed=not generated, size=6.5)
+            _arrow(ax, (centre(k), 0.79), (centre(k), 0.635), "K/V" if k == 0 else "")
+        reads = "\n".join(w["action_reads"] + w["low_level_fed"])
+        _box(ax, 0.5, 0.15, 0.94, 0.22, f"{w['action_part']}\nreads: {reads}", "#fdd0a2" if high else "#d9f0d3",
+             size=6.5)
+        x = 0.06 if heads else 0.5
+        ax.annotate("", xy=(x, 0.265), xytext=(x, 0.79),
+                    arrowprops=dict(arrowstyle="-|>", lw=1.2, linestyle="--" if high else "-"))
+        ax.text(x + 0.015, 0.52, "VLM K/V, detached" if high else "VLM K/V\nper layer", fontsize=6.5,
+                rotation=90 if heads else 0, ha="left", va="center")
+        for k, plan in enumerate(heads):
+            if f"{plan} head keys/values" in w["action_reads"]:
+                _arrow(ax, (centre(k), 0.47), (centre(k), 0.265), "its K/V", color=PLAN_COLORS[plan])
+            elif high:
+                _arrow(ax, (centre(k), 0.47), (centre(k), 0.265), "the plan", color=PLAN_COLORS[plan])
+    fig.suptitle("The four paradigms, read from the models build_vla makes (hooks on a training step and on "
+                 "predict_chunk)", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+PARADIGM_TITLES = {"A": "ActionOnly", "I-I": "Integrated, implicit", "I-E": "Integrated, explicit",
+                   "H": "Hierarchical"}
