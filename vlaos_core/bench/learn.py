@@ -124,7 +124,7 @@ class LearnConfig:
         return cfg
 
 
-REFERENCE_STEPS = 3000   # blind and oracle: their curves are flat long before (about 7 CPU-seconds)
+REFERENCE_STEPS = 10_000   # blind and oracle: about 35 CPU-seconds; the oracle on long needs them (3,000: 2 of 50)
 FLAT_REFERENCES = ("blind", "oracle")   # drawn as a level with its band (learning_curves.png)
 REFERENCE_NOTES = {"blind": "reference: pose, gripper and task index, no image",
                    "oracle": "reference: blind + the simulator's object positions and articulation angles",

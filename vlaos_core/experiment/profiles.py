@@ -6,8 +6,8 @@
 
 - smoke: CI. Every notebook end to end in about two minutes: one seed, a few steps, two tasks per suite,
   short episodes. Checks that the pipeline runs; its numbers mean nothing.
-- quick: a laptop CPU. Three seeds, two tasks per suite, 16 episodes per task, 200 steps of batch 64 with
-  the learning recipe below; notebook 00 in about an hour on one core (measured: see the README).
+- quick: a laptop CPU. Three seeds, two tasks per suite, 16 episodes per task, 700 steps of batch 64 with
+  the learning recipe below (the knee of A-S's curve); notebook 00 in about 2 hours on 2 cores with --jobs 2.
 - full: the paper's grid (all seven planning sets, four data fractions, four model sizes), three seeds and
   50 episodes per task, enough to separate a few points of success rate; a GPU or a long CPU run.
 
@@ -19,22 +19,26 @@ both 64 px cameras costs about 12 CPU-ms, 128 points about 9; measured 2026-12-1
 docstring lists the keys it reads (image_tokenizer_steps, model, train, data, policy, demo_noise).
 
 The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m vlaos_core bench learn`
-(figures/learning/, its README has the commands): A-S on the first two `goal` tasks, 50 demos each, 40
-closed-loop episodes per point, 5 CPU-minutes per configuration. The old recipe (batch 16, lr 3e-4, delta
-actions) and batch 64 at lr 1e-3 with delta actions both ended at 1/40; absolute end-effector targets at
-8/40; with random-shift augmentation (4 px) 7/40 (best 9/40); with the EMA (warmed up) 10/40 (best 11/40;
-mean over the five points 0.5% -> 10% -> 11% -> 14.5%). DART noise in the demos (0/40), executing 4 of
-8 actions (4/40), 100 or 200 demos per task instead of 50 (peaks 9/40 and 8/40 against 12/40 over 12
-CPU-minutes) and proprio dropout (1/40) did not help; the caption-pretrained VLM was level (15% mean) and
-stays off.
+(figures/learning/README.md has every command and curve), A-S on the first two `goal` tasks, 50 demos each,
+50 closed-loop episodes a point:
+- absolute end-effector targets (turned into deltas at run time), random shift (4 px), batch 64 at lr 1e-3
+  cosine to 1e-4, EMA 0.999 warmed up (figures/learning/masked-pads/: delta actions end at 1 of 40);
+- the chunk steps past a demo's end learned as its last action (`mask_padding` False), not masked out of the
+  loss. A demo ends the step its object is let go, so masked they leave one "open the gripper" label per demo:
+  A-S then carries the cube into the bowl and never lets go, and its curve falls while its loss falls. Over
+  20 CPU-minutes, 6 points: masked 9, 4, 4, 1, 2, 4 of 50, learned 24, 21, 26, 30, 31, 28; the pixel
+  reference masked 5 -> 2, learned 35-43; the blind reference 1 against 19 (figures/learning/collapse/);
+- the VLM's keypoint token (VLMConfig.keypoints 32, one spatial-softmax token per image): 12, 27, 32, 33 of 50
+  over 8 CPU-minutes against 22, 18, 23, 24 without; no dropout in the heads (20 of 50 at the end) and batch 32
+  (30 of 50) were no better (figures/learning/levers/).
 
-Calibration of quick (2-core CPU, 2026-12-15). A run of the recipe costs about 0.6 CPU-s a step of batch 64;
-Table 1 is 4 suites x 2 paradigms x 3 seeds = 24 runs, so 200 steps a run (2 CPU-minutes) keep notebook 00
-near an hour on one core. That buys success rates off the floor on the easier suites, well short of the
-curves' 30% at 4.4 CPU-minutes. Table 2 (13 variants x 3 seeds; a language head then cost about 3x A's step,
-2x since the heads' attention has no dropout) does not fit an hour at this budget: notebook 01 at quick needs
-parallel runs or fewer variants per seed.
-Before this recipe quick ran 100 steps of batch 16 and every success rate was 0.
+Calibration of quick (2-core CPU, 2026-12-24): steps from the knee of A-S's curve, where it first reaches 90% of
+its plateau (bench.learn.knee). On goal over 3 seeds, 12 CPU-minutes each, pooled success 31, 53, 57, 63, 59,
+58% at about 230, 480, 720, 960, 1,200, 1,440 steps: plateau 61%, knee at the third point, about 720 steps
+(figures/learning/parity/goal/). So quick trains 700 steps: A-S costs about 0.5 CPU-s a step of batch 64 with
+the keypoint token, DP about 0.3, the references 3 ms, and notebook 00's 48 runs (A, DP, blind and oracle x
+4 suites x 3 seeds) take under 2 hours with `--jobs 2` on 2 cores. Every planning variant trains the same 700
+steps (a language head about doubles A's step: notebook 01's 13 variants x 3 seeds are a night).
 
 Power: seeds against episodes. The seed is the unit of replication (stats.py), so the number of seeds sets
 what a success verdict can detect. The smallest true difference in success (in steps of 0.05) that a claim
@@ -100,6 +104,7 @@ class Profile:
     continual_tasks: int = 10             # ... first N tasks are learned one after another, ...
     continual_points: int = 11            # ... each evaluated at N points along its training (e = 0 included)
     point_cloud: int = 128                # points each observation's cloud has for a model on a 3D suite
+    reference_steps: int = 10_000         # the blind and oracle references' steps (about 35 CPU-s at batch 64)
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -134,8 +139,14 @@ class Profile:
         """Table 1: VLA-OS-A and the from-scratch DP baseline on each suite, and beside them the blind and
         state-oracle references (model/reference.py; seconds to train): what a rate is without perception, or
         with perfect perception."""
-        variants = [("A", ()), ("DP", ()), ("blind", ()), ("oracle", ())]
-        return [spec for suite in self.suites for spec in self.specs(suite, variants)]
+        return [spec for suite in self.suites
+                for spec in self.specs(suite, [("A", ()), ("DP", ())]) + self.reference_specs(suite)]
+
+    def reference_specs(self, suite: str, references=("blind", "oracle")) -> list[RunSpec]:
+        """The blind and oracle references (model/reference.py) on `suite`, every seed, at reference_steps: they
+        learn from a few numbers per step, so their level costs seconds (the oracle on `long` needs about
+        10,000 steps: 2 of 50 episodes at 3,000, 14 of 50 at 10,000)."""
+        return self.specs(suite, [(r, ()) for r in references], train_steps=self.reference_steps)
 
     def representation_grid(self, suite: str = "long") -> list[RunSpec]:
         """Table 2: A (the baseline every cell is compared to) and each planning paradigm x plan set."""
@@ -169,13 +180,13 @@ PROFILES = {
         seeds=(0,), episodes_per_task=1, demos_per_task=2, train_steps=2, batch_size=4, size="S",
         plan_sets=("L+V+IF",), data_fractions=(0.5, 1.0), model_sizes=("S",), n_envs=2,
         notebook_minutes=2.0, image_size=32, tasks_per_suite=2, eval_max_steps=20, continual_tasks=2,
-        continual_points=2, planning_pretrain={"demos_per_task": 1}, point_cloud=32,
+        continual_points=2, planning_pretrain={"demos_per_task": 1}, point_cloud=32, reference_steps=4,
         run_extra={"image_tokenizer_steps": 20, **RECIPE}),
     "quick": Profile(
-        name="quick", description="laptop CPU: notebook 00 in about an hour on one core",
-        seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=200, batch_size=64, size="S",
+        name="quick", description="laptop CPU: notebook 00 in about 2 hours on 2 cores with --jobs 2",
+        seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=700, batch_size=64, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=60.0, tasks_per_suite=2, continual_tasks=4, continual_points=3,
+        notebook_minutes=120.0, tasks_per_suite=2, continual_tasks=4, continual_points=3,
         # every quick model scores 0 on `long` (notebooks 01, 02), which would make every FWT and NBT 0;
         # `articulated` is the one family notebook 02 measured off the floor at this budget
         continual_suite="articulated",
