@@ -255,12 +255,16 @@ def test_the_pretrained_vlm_id_is_its_cache_file_and_enters_the_config_hash(root
     assert len(hashes) == 3
     profile = dataclasses.replace(PROFILE, vlm_pretrain={"demos_per_task": 1, "steps": 2})
     filled = experiment.with_pretrained_vlm([base, tiny_spec("DP")], profile, root, progress=False)
-    assert filled[0].pretrained_vlm == two and filled[1].pretrained_vlm == ""   # DP has no VLM
+    # the spec's VLM has the recipe's shape (its keypoint token): so has the VLM pretrained for it
+    shaped = experiment.prepare_pretrained_vlm("S", 32, {"demos_per_task": 1, "steps": 2}, root, progress=False,
+                                               vlm=base.extra["model"]["vlm"])
+    assert shaped not in (two, three) and filled[0].pretrained_vlm == shaped
+    assert filled[1].pretrained_vlm == ""   # DP has no VLM
     spy = StateSpy()
     monkeypatch.setattr(experiment, "train", spy)
     (record,), _ = run_specs([base], profile, root=root, progress=False)
-    assert record.spec.pretrained_vlm == two and record.resolved_config["init"] == {"pretrained_vlm": two}
-    saved = torch.load(root / "cache" / "vlm" / f"{two}.pt", weights_only=True)["state_dict"]
+    assert record.spec.pretrained_vlm == shaped and record.resolved_config["init"] == {"pretrained_vlm": shaped}
+    saved = torch.load(root / "cache" / "vlm" / f"{shaped}.pt", weights_only=True)["state_dict"]
     started = spy.started[0]
     same = [k for k in saved if "embed" not in k and "lm_head" not in k]   # token rows are re-indexed
     assert same and all(torch.equal(started[f"vlm.{k}"], saved[k]) for k in same)

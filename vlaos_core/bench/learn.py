@@ -52,6 +52,7 @@ import hashlib
 import io
 import json
 import sys
+import textwrap
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -219,7 +220,7 @@ def build(cfg: LearnConfig, bench: BenchSettings, root: Path, out_dir: Path):
                     image_tokenizer_path=root / "data" / "image_tokenizers" / f"{data_path.stem}-learn.pt")
     pretrain_cpu = 0.0
     if cfg.vlm_pretrain is not None:   # the same cached VLM experiment.run_spec starts from (Profile.vlm_pretrain)
-        vlm_id = prepare_pretrained_vlm(cfg.size, bench.image_size, cfg.vlm_pretrain, root)
+        vlm_id = prepare_pretrained_vlm(cfg.size, bench.image_size, cfg.vlm_pretrain, root, vlm=cfg.model.get("vlm"))
         path = init_pretrained_vlm(run, vlm_id, root, f"bench learn configuration {cfg.name!r}")
         saved = torch.load(path, map_location="cpu", weights_only=True)
         pretrain_cpu = float(saved.get("cpu_seconds", saved["seconds"]))   # older caches recorded wall time only
@@ -437,7 +438,7 @@ def curves_figure(results: list[dict], title: str):
     ax.set_ylabel("closed-loop success (Wilson 95% band)")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlim(left=0)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(textwrap.fill(title, 90), fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()

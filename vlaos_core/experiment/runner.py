@@ -185,17 +185,21 @@ def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: 
     out = []
     for spec in specs:
         if spec.paradigm not in WITHOUT_VLM and not spec.pretrained_vlm:
-            key = (spec.size, spec.image_size)
+            vlm = spec.extra.get("model", {}).get("vlm", {})   # the VLM's shape overrides (the recipe's keypoints)
+            key = (spec.size, spec.image_size, json.dumps(vlm, sort_keys=True))
             if key not in ids:
-                ids[key] = prepare_pretrained_vlm(spec.size, spec.image_size, profile.vlm_pretrain, root, progress)
+                ids[key] = prepare_pretrained_vlm(spec.size, spec.image_size, profile.vlm_pretrain, root, progress,
+                                                  vlm=vlm)
             spec = dataclasses.replace(spec, pretrained_vlm=ids[key])
         out.append(spec)
     return out
 
 
-def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="runs", progress: bool = True) -> str:
-    """Caption-pretrain the VLM of `size` on the pretrain suite (settings: demos_per_task, steps), once: the
-    result is cached in root/cache/vlm. Returns its id (the cache file's stem, "<size>-<hash>")."""
+def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="runs", progress: bool = True,
+                           vlm: dict | None = None) -> str:
+    """Caption-pretrain the VLM of `size` (with `vlm`'s VLMConfig overrides, e.g. the recipe's keypoint token)
+    on the pretrain suite (settings: demos_per_task, steps), once: the result is cached in root/cache/vlm.
+    Returns its id (the cache file's stem, "<size>-<hash>")."""
 
     unknown = sorted(set(settings) - {"demos_per_task", "steps"})
     if unknown:
@@ -203,7 +207,7 @@ def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="run
     root = Path(root)
     source = demo_file("pretrain", get_suite("pretrain"), settings.get("demos_per_task", 5), image_size,
                        root / "data", progress)
-    cfg = vlm_config(VLAConfig(size=size, image_size=image_size), vocab_size=5)   # vocabulary: not in the hash
+    cfg = vlm_config(VLAConfig(size=size, image_size=image_size, vlm=dict(vlm or {})), vocab_size=5)   # (vocabulary: not in the hash)
     pcfg = dataclasses.replace(PretrainConfig(), **({"steps": settings["steps"]} if "steps" in settings else {}))
     captions = scene_captions(source, pcfg.frame_stride, pcfg.seed)
     pretrained_vlm(cfg, captions, pcfg=pcfg, cache_dir=root / "cache" / "vlm", progress=progress)
