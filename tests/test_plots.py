@@ -154,6 +154,11 @@ def test_table2_heatmap_prints_the_tables_differences():
     perturbed = records_table([ResultRecord(RunSpec("long", "I-I", ("L",), seed=s, eval_perturbations="all"),
                                             [TaskResult(f"long/task{k}", 10, 0) for k in range(2)], "test",
                                             {}, 100, 0.1, commit="test", machine={}) for s in (0, 1)])
+    references = records_table([record("long", "blind", seed=seed, successes=(2, 3)) for seed in (0, 1)])
+    with_references = plots.table2_frame(pd.concat([table, references], ignore_index=True)).set_index("paradigm")
+    assert with_references.loc["blind", "ours_success_pct"] == pytest.approx(25.0)
+    assert with_references.loc["blind", "ours_diff_pp"] == pytest.approx(25.0 - 50.0)   # paired with A
+    assert math.isnan(with_references.loc["blind", "paper_success_pct"])
     with_perturbed = plots.table2_frame(pd.concat([table, perturbed], ignore_index=True))
     assert with_perturbed.equals(plots.table2_frame(table))   # only the main condition enters Table 2
 

@@ -327,12 +327,13 @@ def test_profiles_are_data_with_growing_budgets():
 def test_profile_grids_are_paired_run_specs():
     quick = get_profile("quick")
     grid = quick.representation_grid()
-    assert len(grid) == len(quick.seeds) * (1 + 3 * len(quick.plan_sets))
+    assert len(grid) == len(quick.seeds) * (1 + 3 * len(quick.plan_sets) + 2)   # + the blind and oracle references
     assert len({s.config_hash() for s in grid}) == len(grid)
     assert {(s.paradigm, s.plans) for s in grid if s.seed == quick.seeds[0]} == \
         {(s.paradigm, s.plans) for s in grid if s.seed == quick.seeds[1]}
-    assert all(s.suite == "long" and s.train_steps == quick.train_steps and s.extra == quick.run_extra
-               for s in grid)
+    assert all(s.suite == "long" and s.extra == quick.run_extra for s in grid)
+    assert {s.train_steps for s in grid if s.paradigm not in ("blind", "oracle")} == {quick.train_steps}
+    assert {s.train_steps for s in grid if s.paradigm in ("blind", "oracle")} == {quick.reference_steps}
     sanity = quick.sanity_grid()
     assert {(s.suite, s.paradigm) for s in sanity} == {(x, p) for x in quick.suites
                                                        for p in ("A", "DP", "blind", "oracle")}

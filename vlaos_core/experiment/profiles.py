@@ -149,9 +149,10 @@ class Profile:
         return self.specs(suite, [(r, ()) for r in references], train_steps=self.reference_steps)
 
     def representation_grid(self, suite: str = "long") -> list[RunSpec]:
-        """Table 2: A (the baseline every cell is compared to) and each planning paradigm x plan set."""
+        """Table 2: A (the baseline every cell is compared to) and each planning paradigm x plan set, and the
+        blind and oracle references beside them."""
         variants = [("A", ())] + [(p, plans) for p in self.paradigms for plans in self.plan_sets]
-        return self.specs(suite, variants)
+        return self.specs(suite, variants) + self.reference_specs(suite)
 
     def data_grid(self, variants, suite: str = "long") -> list[RunSpec]:
         """Fig. 6a: each variant trained on each of the profile's shares of every task's demonstrations."""

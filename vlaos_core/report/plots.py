@@ -238,7 +238,8 @@ def table1_figure(table: pd.DataFrame) -> plt.Figure:
 def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
     """A and every planning paradigm x plan set on `suite`: our success, our paired difference from A with
     its 95% interval (paired per (seed, task), the seeds as units; `seeds` paired), and the paper's success
-    and difference (all in % / pp). Plan sets the table has no runs of appear with NaN in the ours_* columns."""
+    and difference (all in % / pp). Plan sets the table has no runs of appear with NaN in the ours_* columns;
+    the blind and oracle references, where run, are rows of their own after the cells (no paper values)."""
     rows = _main_rows(table, ("suite", "paradigm", "plans", "seed", "task", "rate"), "table2_frame")
     rows = rows[rows["suite"] == suite]
     if not (rows["paradigm"] == "A").any():
@@ -259,13 +260,20 @@ def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
                 record.update(ours_success_pct=100 * r["mean"], ours_diff_pp=100 * r["diff"],
                               ours_low_pp=100 * r["low"], ours_high_pp=100 * r["high"], seeds=r["seeds"])
             records.append(record)
+    for reference in TABLE1_REFERENCES:   # beside the cells, what no perception and perfect perception give
+        if (reference, "none") in ours.index:
+            r = ours.loc[(reference, "none")]
+            records.append({"paradigm": reference, "plans": "none", "ours_success_pct": 100 * r["mean"],
+                            "ours_diff_pp": 100 * r["diff"], "ours_low_pp": 100 * r["low"],
+                            "ours_high_pp": 100 * r["high"], "seeds": r["seeds"], "paper_success_pct": math.nan,
+                            "paper_diff_pp": math.nan})
     return pd.DataFrame(records, columns=list(records[0]))
 
 
 def table2_display(frame: pd.DataFrame) -> pd.DataFrame:
     """Table 2 as the paper lays it out (paradigm rows, plan-set columns), each cell ours beside the paper's:
     difference from A in points with our 95% interval."""
-    cells = frame[frame["paradigm"] != "A"]
+    cells = frame[frame["paradigm"].isin(PLANNING_PARADIGMS)]
     shown = {}
     for _, r in cells.iterrows():
         ours = "not run" if pd.isna(r["ours_diff_pp"]) else \
@@ -281,7 +289,7 @@ def table2_heatmap(table: pd.DataFrame, suite: str = "long") -> plt.Figure:
     """Rows I-I / I-E / H, columns plan sets; colour and main text: our difference from A with its interval
     (pp); small text: the paper's difference. Cells not run at this profile are grey."""
     frame = table2_frame(table, suite)
-    cells = frame[frame["paradigm"] != "A"]
+    cells = frame[frame["paradigm"].isin(PLANNING_PARADIGMS)]
     plan_sets = list(dict.fromkeys(cells["plans"]))
     grid = cells.pivot(index="paradigm", columns="plans", values="ours_diff_pp").reindex(
         index=list(PLANNING_PARADIGMS), columns=plan_sets)
