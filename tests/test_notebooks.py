@@ -52,13 +52,18 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
     findings = (figures / "findings.md").read_text()
     if name == "00_tour":
         table1 = pd.read_csv(figures / "table1.csv")
-        assert len(table1) == 10 and set(table1.paradigm) == {"A", "DP"}   # 4 suites + average, x 2
-        assert table1.paper_success_pct.notna().all() and table1.ours_success_pct.between(0, 100).all()
+        # 4 suites + average, for A and DP and the two references that see no image / the true object positions
+        assert len(table1) == 5 * 4 and set(table1.paradigm) == {"A", "DP", "blind", "oracle"}
+        learned = table1[table1.paradigm.isin(["A", "DP"])]
+        assert learned.paper_success_pct.notna().all() and table1.ours_success_pct.between(0, 100).all()
+        assert table1[~table1.paradigm.isin(["A", "DP"])].paper_success_pct.isna().all()   # the paper has no references
         assert "A-S - DP, average over suites:" in text and "Finding 1: NOT TESTABLE" in text
         assert "## Notebook 00: sanity check (Table 1), profile smoke" in findings
     elif name == "01_representations":
         table2 = pd.read_csv(figures / "table2.csv")
-        assert len(table2) == 1 + 3 * 7 and table2.ours_diff_pp.notna().sum() == 3   # smoke runs L+V+IF only
+        # A, 3 paradigms x 7 plan combinations, the blind and oracle references; smoke runs L+V+IF and the references
+        assert len(table2) == 1 + 3 * 7 + 2 and set(table2.paradigm[-2:]) == {"blind", "oracle"}
+        assert table2.ours_diff_pp.notna().sum() == 3 + 2
         for n in (2, 3, 4, 10):
             assert f"Finding {n}: " in text and f"### Finding {n}: " in findings
         assert "## Notebook 00" in findings   # 00's section survives 01's write
