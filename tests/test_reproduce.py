@@ -1,7 +1,12 @@
 """The main job's runner on two tiny notebooks written here: parameters injected after the `parameters`
 cell, executed copies and the manifest written, a failing cell reported with a non-zero exit while the
-other notebook still runs, unknown notebooks and profiles rejected with the valid ones listed."""
+other notebook still runs, unknown notebooks and profiles rejected with the valid ones listed, a dead kernel and
+SIGINT / SIGTERM reported in one line with the command that resumes."""
 import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import nbformat
 import pytest
@@ -9,6 +14,7 @@ from nbformat.v4 import new_code_cell, new_notebook
 
 from vlaos_core.report import reproduce
 
+REPO = Path(__file__).resolve().parents[1]
 DEFAULTS = 'profile = "smoke"\nseeds = None\nuse_cache = True\nruns_dir = "runs"\nfigures_dir = None\n'
 
 
@@ -117,3 +123,40 @@ def test_the_executed_copy_goes_beside_the_figures_and_names_no_machine_folder(t
     assert "runs/quick/results\n" in text and str(reproduce.REPO) not in text
     assert "train 100%\n" in text and "train 10%" not in text and "\r" not in text
     capsys.readouterr()
+
+
+def test_a_dead_kernel_names_its_cell_and_the_command_that_resumes(tmp_path, capsys):
+    write_notebook(tmp_path / "00_dies.ipynb", "print('first')", "import os\nos._exit(1)   # the kernel dies")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f")]
+    assert reproduce.main([*common, "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "[00_dies] FAILED in cell 3 `import os`: DeadKernelError" in err
+    assert f"resumes them: python -m vlaos_core reproduce {' '.join(common)} --quiet --notebooks 00" in err
+    manifest = json.loads((tmp_path / "f" / "quick" / "manifest.json").read_text())
+    assert manifest["notebooks"]["00_dies"]["cell"] == 3
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_ends_reproduce_in_one_line_that_says_how_to_resume(tmp_path, signum, code):
+    write_notebook(tmp_path / "00_sleeps.ipynb", "print('asleep', flush=True)\nimport time\ntime.sleep(120)")
+    write_notebook(tmp_path / "01_after.ipynb", "pass")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f")]
+    process = subprocess.Popen([sys.executable, "-m", "vlaos_core", "reproduce", *common], cwd=REPO,
+                               stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in process.stderr:   # wait until the cell runs
+        lines.append(line)
+        if line.startswith("asleep"):
+            break
+    process.send_signal(signum)
+    lines += process.stderr.readlines()
+    assert process.wait(timeout=60) == code
+    text = "".join(line for line in lines if "WARNING" not in line)   # the kernel's notice about its TCP transport
+    assert "Traceback" not in text and "Error" not in text, text
+    name = signal.Signals(signum).name
+    last = text.strip().splitlines()[-1]
+    assert last.startswith(f"{name} in 00_sleeps (cell 2 `print('asleep', flush=True)`): finished no notebook")
+    assert last.endswith(f"resume with: python -m vlaos_core reproduce {' '.join(common)} --notebooks 00,01")
+    manifest = json.loads((tmp_path / "f" / "quick" / "manifest.json").read_text())
+    assert manifest["notebooks"]["00_sleeps"]["status"] == "interrupted"
+    assert (tmp_path / "f" / "quick" / "notebooks" / "00_sleeps.ipynb").is_file()   # what ran is kept

@@ -23,10 +23,12 @@ runs without a record, so a redraw of committed records can never start hours of
 `vlm_pretrain` still prepares its pretrained VLM).
 """
 import argparse
+import asyncio
 import dataclasses
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 from datetime import datetime, timezone
@@ -84,12 +86,57 @@ def inject_parameters(nb, parameters: dict):
     return nb
 
 
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived while a notebook ran (a BaseException, like KeyboardInterrupt, so no
+    `except Exception` in between swallows it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+        self.notebook, self.cell, self.cell_source = None, None, ""   # where it arrived, if in a notebook's cell
+        self.exit_code = 128 + signum   # the shell's convention: 130 for SIGINT, 143 for SIGTERM
+
+
+def _raise_interrupted(signum, frame):
+    raise Interrupted(signum)
+
+
+def catch_interrupts() -> None:
+    """SIGINT and SIGTERM raise Interrupted (between notebooks; nbclient resets them after each one)."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _raise_interrupted)
+
+
 class EchoingClient(NotebookClient):
-    """A NotebookClient that also writes the cells' printed text to `echo` (a file) as the kernel sends it."""
+    """A NotebookClient that also writes the cells' printed text to `echo` (a file) as the kernel sends it,
+    remembers which cell runs (a dead kernel leaves no error output to find the cell by), and on SIGINT or
+    SIGTERM kills the kernel at once and records the signal (nbclient's own handler asks the busy kernel to
+    shut down, which prints the kernel's socket errors, and forgets which signal it was)."""
 
     def __init__(self, nb, echo=None, **kwargs):
         super().__init__(nb, **kwargs)
         self.echo = echo
+        self.running_cell = None
+        self.interrupted_by = None
+        self.on_notebook_start = self._take_signals
+        self.on_cell_start = self._remember_cell
+
+    def _take_signals(self, notebook):
+        loop = asyncio.get_event_loop()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(signum, self._stop, signum)   # replaces nbclient's; it removes them at the end
+
+    def _stop(self, signum):
+        self.interrupted_by = signum
+        self.shutdown_kernel = "immediate"
+        asyncio.ensure_future(self._async_cleanup_kernel())
+
+    async def _async_cleanup_kernel(self):
+        if self.km is not None:   # after a signal nbclient cleans up a second time, on its way out
+            await super()._async_cleanup_kernel()
+
+    def _remember_cell(self, cell, cell_index):
+        self.running_cell = cell_index
 
     def output(self, outs, msg, display_id, cell_index):
         if self.echo is not None and msg["msg_type"] == "stream":
@@ -112,9 +159,19 @@ def execute_notebook(path: Path, out: Path, parameters: dict, cell_timeout: int 
     try:
         client.execute(env=env)
     except (CellExecutionError, CellTimeoutError, DeadKernelError) as error:
-        outcome = {"status": "failed", **_failure(nb, error)}
+        outcome = {"status": "failed", **_failure(nb, error, client.running_cell)}
+    except Exception:
+        if client.interrupted_by is None:
+            raise
+    finally:
+        catch_interrupts()
+        atomic_write_text(out, nbformat.writes(portable_outputs(nb)))   # what ran, also when interrupted
+    if client.interrupted_by is not None:
+        interrupt = Interrupted(client.interrupted_by)
+        interrupt.notebook, interrupt.cell = path, client.running_cell
+        interrupt.cell_source = _first_line(nb.cells[client.running_cell]) if client.running_cell is not None else ""
+        raise interrupt
     outcome["wall_seconds"] = round(time.perf_counter() - start, 1)
-    atomic_write_text(out, nbformat.writes(portable_outputs(nb)))
     return outcome
 
 
@@ -140,15 +197,21 @@ def portable_outputs(nb):
     return nb
 
 
-def _failure(nb, error) -> dict:
-    """The failing cell (index in the executed copy, with the injected cell; first source line) and error."""
+def _first_line(cell) -> str:
+    return cell.source.strip().splitlines()[0][:120] if cell.source.strip() else ""
+
+
+def _failure(nb, error, running_cell: int | None = None) -> dict:
+    """The failing cell (index in the executed copy, with the injected cell; first source line) and error:
+    the cell with an error output, or (a dead kernel, a timeout) the cell that was running."""
     for index, cell in enumerate(nb.cells):
         for output in cell.get("outputs", []):
             if output.get("output_type") == "error":
-                first_line = cell.source.strip().splitlines()[0] if cell.source.strip() else ""
-                return {"cell": index, "cell_source": first_line[:120],
+                return {"cell": index, "cell_source": _first_line(cell),
                         "error": f"{output.get('ename')}: {output.get('evalue')}"}
-    return {"cell": None, "cell_source": "", "error": f"{type(error).__name__}: {str(error).strip()[-500:]}"}
+    source = _first_line(nb.cells[running_cell]) if running_cell is not None else ""
+    return {"cell": running_cell, "cell_source": source,
+            "error": f"{type(error).__name__}: {str(error).strip()[-500:]}"}
 
 
 class Manifest:
@@ -253,6 +316,47 @@ def main(argv: list[str]) -> int:
                   "use_cache": "only" if args.redraw else not args.no_cache, "jobs": args.jobs, "device": args.device,
                   "launcher": dataclasses.asdict(launcher) if launcher else None}
     manifest = Manifest(figures / "manifest.json", args.profile)
+    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+    catch_interrupts()
+    finished = []   # the notebooks of this invocation that ran to the end, in order
+    try:
+        return _run_notebooks(notebooks, args, argv, parameters, manifest, finished)
+    except Interrupted as interrupt:
+        rest = [p for p in notebooks if p not in finished]
+        where = "between notebooks"
+        if interrupt.notebook is not None:
+            where = f"in {interrupt.notebook.stem}" + (f" (cell {interrupt.cell} `{interrupt.cell_source}`)"
+                                                     if interrupt.cell is not None else "")
+            manifest.update(interrupt.notebook.stem, {"status": "interrupted", "signal": str(interrupt),
+                                                      "cell": interrupt.cell,
+                                                      "executed": _portable(executed_dir / interrupt.notebook.name)})
+        print(f"\n{interrupt} {where}: finished {', '.join(p.stem for p in finished) or 'no notebook'}; every "
+              f"finished run's record is kept in {_portable(runs / args.profile / 'results')}, with the executed "
+              f"copy so far; resume with: {resume_command(argv, rest or notebooks)}", file=sys.stderr)
+        return interrupt.exit_code
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+
+
+def resume_command(argv: list[str], notebooks: list[Path]) -> str:
+    """The command line that runs `notebooks` again with the caller's other flags (finished runs are reused)."""
+    kept, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--notebooks":
+            skip = True
+        elif not arg.startswith("--notebooks="):
+            kept.append(arg)
+    numbers = ",".join(p.name[:2] for p in notebooks)
+    return " ".join(["python -m vlaos_core reproduce", *kept, "--notebooks", numbers])
+
+
+def _run_notebooks(notebooks, args, argv, parameters, manifest, finished: list) -> int:
+    """Execute each notebook, reporting as it goes; `finished` gets each that ran to the end."""
+    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
+    executed_dir = figures / "notebooks"
     failed = []
     for path in notebooks:
         out = executed_dir / path.name
@@ -261,14 +365,17 @@ def main(argv: list[str]) -> int:
         outcome = execute_notebook(path, out, parameters, args.cell_timeout, None if args.quiet else sys.stderr)
         manifest.update(path.stem, {**outcome, "executed": _portable(out)})
         if outcome["status"] == "ok":
+            finished.append(path)
             print(f"[{path.stem}] ok in {outcome['wall_seconds']:.0f} s -> {out}", file=sys.stderr)
         else:
-            failed.append(path.stem)
+            failed.append(path)
             print(f"[{path.stem}] FAILED in cell {outcome['cell']} `{outcome['cell_source']}`: "
                   f"{outcome['error']}\n  executed copy with the traceback: {out}", file=sys.stderr)
     print(f"\nexecuted notebooks: {executed_dir}\nfigures and manifest: {figures}\nruns: {runs / args.profile}",
           file=sys.stderr)
     if failed:
-        print(f"{len(failed)} of {len(notebooks)} notebook(s) failed: {', '.join(failed)}", file=sys.stderr)
+        print(f"{len(failed)} of {len(notebooks)} notebook(s) failed: {', '.join(p.stem for p in failed)}; "
+              f"finished runs keep their records, so after a fix this resumes them: {resume_command(argv, failed)}",
+              file=sys.stderr)
         return 1
     return 0
