@@ -183,6 +183,7 @@ def test_task_subset_data_fraction_and_resizing(tmp_path, tokenizer):
     assert demo_ids[0] == demo_ids[1] and demo_ids[0] != demo_ids[2]  # deterministic per seed
     one = DemoDataset(path, DatasetConfig(tasks=("suite/b",), image_size=8), tokenizer)
     assert one.tasks == ["suite/b"] and one[0]["images"].shape[-2:] == (8, 8)
+    assert DemoDataset(path, DatasetConfig(tasks=("b",)), tokenizer).tasks == ["suite/b"]   # the name alone
     assert one.instructions == {"suite/b": "pick up b"}
 
 
@@ -245,7 +246,9 @@ def test_point_clouds_are_recorded_with_the_demos_and_batched_and_a_file_without
     assert stored.shape == (len(ds), 64, 6) and torch.equal(batch["points"][0, 0], torch.from_numpy(stored[0]))
     assert (stored[..., 2] > -0.01).all() and (0 <= stored[..., 3:]).all() and (stored[..., 3:] <= 1).all()
     plain = tmp_path / "plain.hdf5"
-    collect("spatial", 1, plain, config=EnvConfig(image_size=32), tasks=[task.name], progress=False, annotate=False)
+    # a task by its name within the suite, as eval --tasks takes it
+    collect("spatial", 1, plain, config=EnvConfig(image_size=32), tasks=[task.name.split("/")[1]], progress=False,
+            annotate=False)
     with pytest.raises(DatasetError, match=r"demo_0 has no obs/point_cloud.*collect --point-cloud N"):
         DemoDataset(plain, DatasetConfig(point_cloud=True), Tokenizer.fit(text_corpus(plain)[0], loc_grid=16))
     # files collected before the field existed keep matching: a config without points has no point_cloud key

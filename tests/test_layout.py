@@ -133,3 +133,42 @@ def test_no_tracked_file_holds_a_machine_path():
 def test_the_path_check_catches_a_machine_path():
     assert MACHINE_PATH.search('cwd = "' + "/home" + '/alice/vlaos-kit/runs"')   # split: this file is tracked too
     assert not MACHINE_PATH.search("data/demo_0/obs and group /data/demo_1/actions")
+
+
+README = REPO / "README.md"
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def markdown_texts() -> dict[Path, str]:
+    """The README, docs/, the figures' READMEs and the notebooks' markdown cells, by file."""
+    import json
+    texts = {path: path.read_text(encoding="utf-8")
+             for path in [README, *REPO.glob("docs/*.md"), *REPO.glob("figures/**/README.md")]}
+    for notebook in REPO.glob("notebooks/*.ipynb"):
+        cells = json.loads(notebook.read_text(encoding="utf-8"))["cells"]
+        texts[notebook] = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "markdown")
+    return texts
+
+
+def test_every_relative_link_resolves_to_a_file_in_the_repository():
+    broken = []
+    for path, text in markdown_texts().items():
+        for target in LINK.findall(text):
+            if target.startswith(("http://", "https://", "#", "mailto:")):
+                continue
+            if not (path.parent / target.split("#")[0]).exists():
+                broken.append(f"{path.relative_to(REPO)}: {target}")
+    assert not broken, "links to nothing:\n" + "\n".join(broken)
+
+
+def test_the_readme_is_a_front_door():
+    text = README.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    assert len(lines) <= 250, f"README.md has {len(lines)} lines; the front door is read in five minutes (<= 250)"
+    first = "\n".join(lines[:60])
+    assert "python -m vlaos_core reproduce --profile quick" in first and "python -m pytest -q tests" in first
+    assert not re.search(r"\b20\d\d-\d\d-\d\d\b", text), "a date in the README: its history belongs in docs/"
+    hashes = set(re.findall(r"\b[0-9a-f]{7,40}\b", text))
+    commits = [h for h in hashes if subprocess.run(["git", "rev-parse", "--verify", "--quiet", f"{h}^{{commit}}"],
+                                                   cwd=REPO, capture_output=True).returncode == 0]
+    assert not commits, f"commit hashes in the README (provenance is the manifests'): {commits}"

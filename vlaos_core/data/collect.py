@@ -189,7 +189,9 @@ def collect(suite: str, demos_per_task: int, out: str | os.PathLike, seed: int =
     missing = [c for c in ("agentview", "eye_in_hand") if c not in config.cameras]
     if missing:
         raise ValueError(f"demos record both cameras; EnvConfig.cameras={config.cameras} lacks {missing}")
-    tasks = get_suite(suite) if tasks is None else [get_task(t) if isinstance(t, str) else t for t in tasks]
+    # a task by its full name '<suite>/<name>' or, within `suite`, by its name alone
+    tasks = get_suite(suite) if tasks is None else [
+        get_task(t if "/" in t else f"{suite}/{t}") if isinstance(t, str) else t for t in tasks]
     foreign = [t.name for t in tasks if t.suite != suite]
     if foreign:
         raise ValueError(f"tasks {foreign} are not in suite {suite!r}; a file holds one suite")
@@ -262,7 +264,8 @@ def main_collect(argv: list[str]) -> int:
     parser.add_argument("--out", required=True, help="output .hdf5 path")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed (demo j tries seed + j, ...)")
     parser.add_argument("--image-size", type=int, default=EnvConfig().image_size)
-    parser.add_argument("--tasks", default=None, help="comma-separated task names (default: the whole suite)")
+    parser.add_argument("--tasks", default=None, help="comma-separated task names, e.g. put_red_cube_in_bowl or goal/put_red_cube_in_bowl "
+                        "(default: the whole suite)")
     parser.add_argument("--noise", type=float, default=0.0,
                         help="DART noise: std of the noise added to the executed actions (labels stay clean)")
     parser.add_argument("--point-cloud", type=int, default=0, metavar="N",

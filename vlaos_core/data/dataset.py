@@ -205,10 +205,13 @@ def select_demos(path_or_paths, cfg: DatasetConfig = DatasetConfig()) -> list[tu
                 task = demos.task(name)
                 by_task.setdefault(task, []).append((path, name, task, demos.instruction(name)))
     if cfg.tasks is not None:
-        unknown = [t for t in cfg.tasks if t not in by_task]
+        # A task is named '<suite>/<name>' as in the files, or by its name alone where one suite has it.
+        full = {t: [f for f in by_task if f == t or ("/" not in t and f.split("/", 1)[-1] == t)] for t in cfg.tasks}
+        unknown = [t for t, found in full.items() if len(found) != 1]
         if unknown:
-            raise DatasetError(f"tasks {unknown} are not in {[str(p) for p in paths]}; available: {sorted(by_task)}")
-        by_task = {t: by_task[t] for t in cfg.tasks}
+            raise DatasetError(f"tasks {unknown} are not in {[str(p) for p in paths]} (or name more than one); "
+                               f"available: {sorted(by_task)}")
+        by_task = {found[0]: by_task[found[0]] for found in full.values()}
     rng = np.random.default_rng(cfg.seed)
     selected = []
     for task in sorted(by_task):

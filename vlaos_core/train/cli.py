@@ -57,7 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     data.add_argument("--views", default="agentview,eye_in_hand")
     data.add_argument("--image-size", type=int, help="resize frames to this size (default: the file's)")
     data.add_argument("--action-key", default="actions", help="actions (deltas) or abs_actions")
-    data.add_argument("--tasks", help="comma-separated task names (default: every task in the files)")
+    data.add_argument("--tasks", help="comma-separated task names, with or without their '<suite>/' "
+                      "(default: every task in the files)")
     data.add_argument("--data-fraction", type=float, default=1.0)
     run = p.add_argument_group("training (TrainConfig)")
     d = TrainConfig()
