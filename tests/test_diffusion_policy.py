@@ -8,10 +8,11 @@ import pytest
 import torch
 
 from vlaos_core.data.dataset import NormStats
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.samples import inference_inputs, sample_tokenizer, synthetic_batch
-from vlaos_core.model.vla import Policy, VLAConfig, build_vla
+from vlaos_core.model.vla import VLAConfig, build_vla
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.spec import ConfigError
 from vlaos_core.train import cli as train_cli

@@ -103,6 +103,16 @@ def test_stages_import_only_earlier_stages():
     assert not wrong, "imports against the data flow:\n" + "\n".join(sorted(wrong))
 
 
+def test_the_models_know_neither_the_environment_nor_the_dataset():
+    """The model reads widths from its config (filled from the data); the environment's action format and the
+    observation batches live in evaluate/policy.py, the adapter between them."""
+    forbidden = ("vlaos_core.sim", "vlaos_core.data.dataset", "vlaos_core.evaluate")
+    wrong = [f"{module} imports {target}" for module, imported in graph().items()
+             if module.startswith("vlaos_core.model") for target in imported
+             if any(target == f or target.startswith(f + ".") for f in forbidden)]
+    assert not wrong, "\n".join(sorted(wrong))
+
+
 def test_every_package_says_what_it_owns_and_may_import():
     for init in sorted(PACKAGE.glob("*/__init__.py")):
         doc = ast.get_docstring(ast.parse(init.read_text(encoding="utf-8"))) or ""

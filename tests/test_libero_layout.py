@@ -11,8 +11,9 @@ import torch
 
 from vlaos_core.data.dataset import DatasetConfig, DemoDataset, NormStats, proprio_vector
 from vlaos_core.data.demos import DemoFile
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import Policy, VLAConfig, build_vla
+from vlaos_core.model.vla import VLAConfig, build_vla
 from vlaos_core.train import cli as train_cli
 from vlaos_core.train.trainer import CHECKPOINT, load_weights
 

@@ -8,6 +8,7 @@ import torch
 
 from vlaos_core.bench.model import VARIANTS
 from vlaos_core.data.dataset import NormStats
+from vlaos_core.evaluate.policy import Policy, targets_to_deltas
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder
 from vlaos_core.model.samples import inference_inputs, synthetic_batch
@@ -15,12 +16,10 @@ from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import (
     HierarchicalVLA,
     IntegratedVLA,
-    Policy,
     VLAConfig,
     build_vla,
     head_ratios,
     param_counts,
-    targets_to_deltas,
 )
 from vlaos_core.sim.env import ACTION_SCALE
 from vlaos_core.spec import ConfigError

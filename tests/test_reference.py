@@ -14,16 +14,17 @@ import torch
 
 from vlaos_core.bench import learn
 from vlaos_core.data.collect import collect
-from vlaos_core.data.dataset import DatasetConfig, DatasetError, prompt
+from vlaos_core.data.dataset import DatasetConfig, DatasetError
 from vlaos_core.data.privileged import privileged_vector, state_names, state_width
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.run_folder import load_run
 from vlaos_core.experiment.runner import run_spec
 from vlaos_core.model.reference import ReferenceConfig, ReferencePolicy
-from vlaos_core.model.vla import Policy, VLAConfig
+from vlaos_core.model.vla import VLAConfig
 from vlaos_core.sim import EnvConfig, get_suite, make_env
-from vlaos_core.spec import ConfigError
+from vlaos_core.spec import ConfigError, prompt
 from vlaos_core.train import cli as train_cli
 from vlaos_core.train.build import build_run
 

@@ -26,6 +26,7 @@ PARADIGMS = ("A", "I-I", "I-E", "H", "DP") + REFERENCES
 WITHOUT_VLM = ("DP",) + REFERENCES   # paradigms with no VLM (nothing to caption-pretrain, no planning heads)
 WITHOUT_PLANS = ("A",) + WITHOUT_VLM
 PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
+PROMPT = "What action should the robot take to {instruction}?"   # how every model reads an instruction
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
 PROTOCOLS = ("multitask", "continual")
@@ -35,6 +36,10 @@ SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "ar
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
 PLANNING_PARADIGMS = ("I-I", "I-E", "H")
 ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")   # Table 2's columns
+
+
+def prompt(instruction: str) -> str:
+    return PROMPT.format(instruction=instruction.rstrip(". "))
 
 
 class ConfigError(ValueError):

@@ -63,10 +63,11 @@ from vlaos_core.atomic import atomic_write_text
 from vlaos_core.bench.model import count_flops, peak_matmul_gflops
 from vlaos_core.data.dataset import DatasetConfig
 from vlaos_core.evaluate.metrics import wilson_interval
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment.profiles import RECIPE, get_profile
 from vlaos_core.experiment.runner import EVAL_SEED, demo_file, init_pretrained_vlm, prepare_pretrained_vlm
-from vlaos_core.model.vla import Policy, VLAConfig
+from vlaos_core.model.vla import VLAConfig
 from vlaos_core.report.viz import save_figure
 from vlaos_core.sim import EnvConfig, get_suite
 from vlaos_core.spec import REFERENCES

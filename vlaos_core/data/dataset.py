@@ -40,27 +40,19 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from vlaos_core.data.demos import KIT_SPEC, DemoFile, DemoFormatError
+from vlaos_core.data.demos import DemoFile, DemoFormatError
 from vlaos_core.data.privileged import demo_privileged, state_names
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
-from vlaos_core.spec import PLANS
+from vlaos_core.spec import PLANS, prompt
 
-PROMPT = "What action should the robot take to {instruction}?"
 PLAN_ANNOTATION = {"L": "language", "V": "visual", "IF": "foresight_index"}
 ACTION_KEYS = ("actions", "abs_actions")
 QUANTILES = (0.01, 0.99)
 MIN_SPAN = 1e-6  # a dimension whose q01..q99 range is narrower than this is constant: it maps to 0
-# The kit's own files' shapes: the model configs' defaults, for models built without a demo file.
-KIT_ACTION_DIM = KIT_SPEC["actions"][0][0]
-KIT_PROPRIO_DIM = KIT_SPEC["obs/ee_states"][0][0] + 1   # + the gripper opening (proprio_vector)
 
 
 class DatasetError(ValueError):
     """A demo file or dataset config that cannot give the requested batches; the message says how to fix it."""
-
-
-def prompt(instruction: str) -> str:
-    return PROMPT.format(instruction=instruction.rstrip(". "))
 
 
 def gripper_opening(gripper_states: np.ndarray) -> np.ndarray:

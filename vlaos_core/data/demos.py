@@ -39,6 +39,9 @@ KIT_SPEC = {
     "obs/ee_states": ((4,), "f"), "obs/ee_pos": ((3,), "f"), "obs/ee_ori": ((1,), "f"),
     "obs/gripper_states": ((2,), "f"),
 }
+# The kit's own files' widths: the model configs' defaults, for models built without a demo file.
+KIT_ACTION_DIM = KIT_SPEC["actions"][0][0]
+KIT_PROPRIO_DIM = KIT_SPEC["obs/ee_states"][0][0] + 1   # + the gripper opening (data.dataset.proprio_vector)
 PER_ARM = ("actions", "abs_actions", "obs/ee_states", "obs/ee_pos", "obs/ee_ori", "obs/gripper_states")
 
 

@@ -30,9 +30,9 @@ import torch
 
 from vlaos_core.data.annotate import AnnotationConfig
 from vlaos_core.evaluate.bottleneck import BottleneckError, plan_verdicts, subtask_references
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment.results import TaskResult
-from vlaos_core.model.vla import Policy
 from vlaos_core.sim import EnvConfig, get_task, make_env
 from vlaos_core.spec import ConfigError, RunSpec
 

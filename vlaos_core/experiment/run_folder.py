@@ -16,11 +16,12 @@ import torch
 
 from vlaos_core import paths
 from vlaos_core.data.dataset import DatasetConfig, DemoDataset, NormStats
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.reference import ReferenceConfig, ReferencePolicy
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import HierarchicalVLA, Policy, VLAConfig, build_vla
+from vlaos_core.model.vla import HierarchicalVLA, VLAConfig, build_vla
 from vlaos_core.spec import REFERENCES, ConfigError
 from vlaos_core.train.trainer import CHECKPOINT, PREVIOUS_CHECKPOINT, load_weights
 

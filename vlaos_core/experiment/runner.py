@@ -69,6 +69,7 @@ from vlaos_core.atomic import file_lock
 from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch, observation_keys, text_corpus
 from vlaos_core.data.privileged import privileged_vector
+from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
 from vlaos_core.experiment.continual import ordered, run_sequence
@@ -83,7 +84,7 @@ from vlaos_core.experiment.results import (
     run_experiment,
 )
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, Policy, VLAConfig, time_chunk, trunk_state, vlm_config
+from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, VLAConfig, time_chunk, trunk_state, vlm_config
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
 from vlaos_core.spec import WITHOUT_VLM, ConfigError, RunSpec

@@ -1,4 +1,7 @@
-"""The VLA-OS model family: VLM backbone, planning heads, action heads, paradigms, the DP baseline.
+"""The VLA-OS model family: VLM backbone, planning heads, action heads, paradigms, the DP baseline, the
+reference policies.
 
-May import: spec, sim (the action scale), data (the visual-plan format, the observation batch).
+May import: spec, data's file format and visual-plan format (demos.py, visual_plan.py). Not the simulator,
+the dataset or the evaluator: a model reads its widths from its config, and evaluate/policy.py adapts the
+environment's observations and actions to it.
 """

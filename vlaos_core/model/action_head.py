@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import torch
 import torch.nn as nn
 
-from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
+from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.spec import ACTION_LOSSES
 
 from .blocks import HeadBlock, block_causal_mask, sinusoidal_embedding

@@ -24,7 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
+from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, spatial_softmax, split_heads
 from vlaos_core.spec import ConfigError
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
-from vlaos_core.data.dataset import KIT_ACTION_DIM, KIT_PROPRIO_DIM
+from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.blocks import HeadBlock, split_heads
 from vlaos_core.model.point_encoder import PointEncoder

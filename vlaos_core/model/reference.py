@@ -21,9 +21,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from vlaos_core.data.dataset import prompt
 from vlaos_core.model.blocks import KeypointEncoder
-from vlaos_core.spec import ConfigError, REFERENCES
+from vlaos_core.spec import REFERENCES, ConfigError, prompt
 
 
 @dataclass
