@@ -5,7 +5,7 @@ import nbformat
 import pandas as pd
 import pytest
 
-from vlaos_core.report import reproduce
+from vlaos_core.report import execute, reproduce
 from vlaos_core.spec import SUITES
 
 NOTEBOOKS = reproduce.REPO / "notebooks"
@@ -35,7 +35,7 @@ def smoke_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("smoke")
     parameters = {"profile": "smoke", "runs_dir": str(root / "runs"), "figures_dir": str(root / "figures"),
                   "use_cache": True}
-    outcomes = {name: reproduce.execute_notebook(NOTEBOOKS / f"{name}.ipynb", root / "executed" / f"{name}.ipynb",
+    outcomes = {name: execute.execute_notebook(NOTEBOOKS / f"{name}.ipynb", root / "executed" / f"{name}.ipynb",
                                                  parameters) for name in EXPECTED}
     return root, outcomes
 
