@@ -20,6 +20,7 @@ from vlaos_core.report.findings import Claim, Options, compare, judge
 from vlaos_core.report.stats import Difference, binomial_variance, seed_interval
 from vlaos_core.spec import RunSpec
 
+
 def profile_design(name: str) -> tuple[int, int, int]:
     """(seeds, tasks per suite, episodes per task) of a profile, read from profiles.py (a 10-task suite where the
     profile takes every task)."""

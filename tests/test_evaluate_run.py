@@ -9,9 +9,9 @@ from PIL import Image
 
 from vlaos_core.__main__ import main
 from vlaos_core.data.collect import collect
-from vlaos_core.experiment.evaluate_run import VIDEO_SIZE
 from vlaos_core.experiment.run_folder import load_run
 from vlaos_core.experiment.runner import EVAL_SEED
+from vlaos_core.experiment.video import VIDEO_SIZE
 from vlaos_core.sim import EnvConfig, get_task, make_env
 
 TASKS = ("put_red_cube_in_bowl", "open_drawer")

@@ -13,14 +13,7 @@ from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfi
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder
 from vlaos_core.model.samples import inference_inputs, synthetic_batch
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import (
-    HierarchicalVLA,
-    IntegratedVLA,
-    VLAConfig,
-    build_vla,
-    head_ratios,
-    param_counts,
-)
+from vlaos_core.model.vla import HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, head_ratios, param_counts
 from vlaos_core.sim.env import ACTION_SCALE
 from vlaos_core.spec import ConfigError
 

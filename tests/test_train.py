@@ -7,8 +7,8 @@ worker script the subprocess tests launch (`python tests/test_train.py OUT [opti
 """
 import argparse
 import json
-import shutil
 import os
+import shutil
 import signal
 import socket
 import subprocess

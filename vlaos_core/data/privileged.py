@@ -20,7 +20,7 @@ POSITION = "/pos"   # suffix of an object's position entry
 
 def state_names(tasks) -> tuple[str, ...]:
     """The vector layout for these tasks (names or Task objects): sorted object names, then sorted scalars."""
-    from vlaos_core.sim import make_env   # here: the simulator adds 0.3 s to every import of the dataset
+    from vlaos_core.sim import make_env  # here: the simulator adds 0.3 s to every import of the dataset
     objects, scalars = set(), set()
     for task in tasks:
         env = make_env(task)

@@ -60,7 +60,14 @@ only, so quick's success verdicts say "inconclusive" unless the variants differ 
 from dataclasses import dataclass, field
 
 from vlaos_core.spec import (
-    ALL_PLAN_SETS, PLANNING_PARADIGMS, SIZES, TABLE1_SUITES, WITHOUT_VLM, ConfigError, RunSpec, parse_plans
+    ALL_PLAN_SETS,
+    PLANNING_PARADIGMS,
+    SIZES,
+    TABLE1_SUITES,
+    WITHOUT_VLM,
+    ConfigError,
+    RunSpec,
+    parse_plans,
 )
 
 # Training choices shared by every profile (measured by bench learn, see the module docstring).

@@ -29,7 +29,14 @@ import torch.nn as nn
 
 from vlaos_core.atomic import atomic_write
 from vlaos_core.model.blocks import (
-    KeypointEncoder, RMSNorm, SwiGLU, apply_rope, attention, merge_heads, rope_tables, split_heads
+    KeypointEncoder,
+    RMSNorm,
+    SwiGLU,
+    apply_rope,
+    attention,
+    merge_heads,
+    rope_tables,
+    split_heads,
 )
 from vlaos_core.spec import SIZES, ConfigError
 

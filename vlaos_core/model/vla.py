@@ -33,7 +33,15 @@ from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder, newest_cloud
 from vlaos_core.spec import (
-    ACTION_LOSSES, PARADIGMS, PLANS, REFERENCES, SIZES, WITHOUT_PLANS, WITHOUT_VLM, ConfigError, parse_plans
+    ACTION_LOSSES,
+    PARADIGMS,
+    PLANS,
+    REFERENCES,
+    SIZES,
+    WITHOUT_PLANS,
+    WITHOUT_VLM,
+    ConfigError,
+    parse_plans,
 )
 
 PLAN_NAMES = {"L": "lang", "V": "visual", "IF": "foresight"}   # keys of forward()'s loss dict

@@ -14,8 +14,8 @@ import torch.distributed as dist
 
 from vlaos_core.data.dataset import DemoDataset, text_corpus
 from vlaos_core.model.image_tokenizer import ImageTokenizerConfig
-from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.reference import build_reference
+from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import build_vla
 from vlaos_core.spec import REFERENCES, ConfigError
 from vlaos_core.train.image_tokenizer import cached_image_tokenizer
