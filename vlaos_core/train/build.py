@@ -18,10 +18,9 @@ from vlaos_core.model.reference import build_reference
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import build_vla
 from vlaos_core.spec import REFERENCES, ConfigError
+from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS
 from vlaos_core.train.image_tokenizer import cached_image_tokenizer
 from vlaos_core.train.pretrain import init_from_pretrained
-
-IMAGE_TOKENIZER_STEPS = 300           # training steps of the frozen IF image tokenizer
 
 
 @dataclass

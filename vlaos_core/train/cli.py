@@ -5,24 +5,12 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-import torch.distributed as dist
-
 from vlaos_core import paths
-from vlaos_core.data.dataset import DatasetConfig
-from vlaos_core.data.demos import DemoFile
-from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import VLAConfig
 from vlaos_core.spec import plans_from_cli
-from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
-from vlaos_core.train.trainer import (
-    CHECKPOINT,
-    PREVIOUS_CHECKPOINT,
-    TrainConfig,
-    evaluated_state,
-    init_distributed,
-    load_checkpoint,
-    train,
-)
+from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS, TrainConfig
+
+# Only what parsing needs is imported here (`--help` answers at once); torch, the data and the models are
+# imported by the command itself.
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -82,6 +70,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _first_image_size(path: str, view: str) -> int:
+    from vlaos_core.data.demos import DemoFile
     with DemoFile(path) as demos:
         obs = demos.demo(demos.demo_names[0])["obs"]
     if f"{view}_rgb" not in obs:
@@ -90,9 +79,9 @@ def _first_image_size(path: str, view: str) -> int:
     return int(obs[f"{view}_rgb"].shape[1])
 
 
-# What a training run writes into its folder: what --overwrite deletes (nothing else in the folder).
-RUN_FILES = (CHECKPOINT, PREVIOUS_CHECKPOINT, "config.json", "norm_stats.json", "metrics.jsonl", "tokenizer.json",
-             "image_tokenizer.pt", "image_tokenizer.pt.json")
+# What a training run writes into its folder besides its checkpoints: what --overwrite deletes (nothing else).
+RUN_FILES = ("config.json", "norm_stats.json", "metrics.jsonl", "tokenizer.json", "image_tokenizer.pt",
+             "image_tokenizer.pt.json")
 
 
 def _check_paths(args) -> None:
@@ -121,6 +110,20 @@ def _json_object(flag: str, text: str) -> dict:
 
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
+    import torch.distributed as dist
+
+    from vlaos_core.data.dataset import DatasetConfig
+    from vlaos_core.model.tokenizer import Tokenizer
+    from vlaos_core.model.vla import VLAConfig
+    from vlaos_core.train.build import build_run
+    from vlaos_core.train.trainer import (
+        CHECKPOINT,
+        PREVIOUS_CHECKPOINT,
+        evaluated_state,
+        init_distributed,
+        load_checkpoint,
+        train,
+    )
     rank = 0
     try:
         warmup = min(TrainConfig.warmup_steps, args.steps // 10) if args.warmup_steps is None else args.warmup_steps
@@ -135,7 +138,7 @@ def main(argv: list[str]) -> int:
         vlm_overrides = _json_object("--vlm", args.vlm)
         rank, world = init_distributed(cfg.device)
         if args.overwrite and rank == 0:
-            for name in RUN_FILES:
+            for name in (CHECKPOINT, PREVIOUS_CHECKPOINT, *RUN_FILES):
                 (Path(args.out) / name).unlink(missing_ok=True)
         if dist.is_initialized():
             dist.barrier()   # the other ranks start once rank 0 has cleared the folder
