@@ -31,7 +31,8 @@ def test_bench_sim_names_an_unknown_suite_in_one_line(capsys):
 
 def test_annotate_checks_its_file_before_work(tmp_path, capsys):
     for path, message in ((tmp_path, f"file {tmp_path} is a folder; expected a file"),
-                          (tmp_path / "absent.hdf5", f"file {tmp_path / 'absent.hdf5'} does not exist; expected a file")):
+                          (tmp_path / "absent.hdf5",
+                           f"file {tmp_path / 'absent.hdf5'} does not exist; expected a file")):
         assert main(["annotate", str(path)]) == 2
         assert capsys.readouterr().err == f"error: {message}\n"
     assert list(tmp_path.iterdir()) == []

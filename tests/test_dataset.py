@@ -92,7 +92,8 @@ def test_items_have_contract_shapes_history_and_chunk_padding(demo_path, tokeniz
     assert item["images"].shape == (3, 2, 3, IMAGE, IMAGE) and item["images"].dtype == torch.float32
     assert item["proprio"].shape == (3, 5) and item["actions"].shape == (4, 5)
     assert item["text_ids"].dtype == torch.long and item["text_mask"].dtype == torch.bool
-    assert tokenizer.decode(item["text_ids"][item["text_mask"]].tolist()) == "what action should the robot take to pick up a?"
+    assert tokenizer.decode(item["text_ids"][item["text_mask"]].tolist()) \
+        == "what action should the robot take to pick up a?"
 
     def codes(images):  # [n_hist, V, 3, H, W] -> the (demo, step) code of each history frame's first view
         return (images[:, 0, 0, 0, 0] * 255).round().long().tolist()
@@ -120,7 +121,8 @@ def test_normalisation_maps_q01_q99_to_unit_range_and_round_trips(demo_path, tok
     assert np.allclose(ds.unnormalize_actions(normed), np.clip(raw, low, high), atol=1e-5)
     # torch and numpy agree, and stats survive a JSON round trip
     stats = NormStats.from_dict(json.loads(json.dumps(ds.stats.to_dict())))
-    assert torch.allclose(stats.unnormalize_actions(torch.from_numpy(normed)), torch.from_numpy(ds.unnormalize_actions(normed)))
+    assert torch.allclose(stats.unnormalize_actions(torch.from_numpy(normed)),
+                          torch.from_numpy(ds.unnormalize_actions(normed)))
     # a constant dimension maps to 0 and back to its value (no division by a zero range)
     const = NormStats([1.0, 2.0], [1.0, 4.0], [0.0], [1.0])
     assert np.allclose(const.normalize_actions(np.array([[1.0, 3.0]])), [[0.0, 0.0]])
@@ -166,7 +168,8 @@ def test_bad_configs_name_the_field(demo_path, tokenizer):
              (DatasetConfig(action_key="delta"), "action_key='delta'"),
              (DatasetConfig(data_fraction=0.0), "data_fraction=0.0"),
              (DatasetConfig(visual_plan_image=True), "plans must include 'V'"),
-             (DatasetConfig(tasks=("suite/zzz",)), "tasks \\['suite/zzz'\\] are not in .* available: \\['suite/a', 'suite/b'\\]"),
+             (DatasetConfig(tasks=("suite/zzz",)),
+              "tasks \\['suite/zzz'\\] are not in .* available: \\['suite/a', 'suite/b'\\]"),
              (DatasetConfig(views=("agentview", "wrist")), "obs has no \\['wrist_rgb'\\]")]
     for cfg, message in cases:
         with pytest.raises(DatasetError, match=message):
@@ -342,7 +345,8 @@ def test_drawn_shifts_are_seeded_bounded_and_move_the_drawn_visual_plan(demo_pat
 
 def test_proprio_dropout_zeroes_whole_samples_seeded_and_leaves_the_rest(demo_path, tokenizer):
     plain = DemoDataset(demo_path, DatasetConfig(chunk=2, n_hist=2), tokenizer)
-    dropped = DemoDataset(demo_path, DatasetConfig(chunk=2, n_hist=2, proprio_dropout=0.5), tokenizer, stats=plain.stats)
+    dropped = DemoDataset(demo_path, DatasetConfig(chunk=2, n_hist=2, proprio_dropout=0.5), tokenizer,
+                          stats=plain.stats)
     indices = list(range(len(plain)))
     torch.manual_seed(3)
     a = dropped.get_batch(indices)

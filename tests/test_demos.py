@@ -96,7 +96,8 @@ def test_missing_keys_and_wrong_shapes_are_named(tmp_path):
         del f["data/demo_1/actions"]
         f["data/demo_1/actions"] = np.zeros((6, 4))
     with DemoFile(path) as demos:
-        with pytest.raises(DemoFormatError, match=r"/data/demo_0/obs/eye_in_hand_rgb is missing \(expected by the LIBERO"):
+        with pytest.raises(DemoFormatError,
+                           match=r"/data/demo_0/obs/eye_in_hand_rgb is missing \(expected by the LIBERO"):
             demos.demo("demo_0")
         with pytest.raises(DemoFormatError, match=r"/data/demo_1/actions has shape \[6, 4\].*expected shape \[T, 7\]"):
             demos.demo("demo_1")
@@ -284,7 +285,8 @@ def test_non_finite_values_and_out_of_range_actions_are_refused_by_demo_and_key(
     with h5py.File(path, "r+") as f:
         f["data/demo_0/actions"][2, 1] = 1.5
     with DemoFile(path) as demos, pytest.raises(DemoFormatError, match=r"demo_0/actions at step 2 is \[.*1\.5.*\]; "
-                                                                         r"expected every action in the declared range \[-1, 1\]"):
+                                                                         r"expected every action in the declared "
+                                                                         r"range \[-1, 1\]"):
         demos.demo("demo_0")
 
 
@@ -332,7 +334,8 @@ def test_collect_checks_its_output_path_before_collecting(tmp_path, capsys):
     blocker.write_text("x")
     for out, message in [(folder, f"--out {folder} is a folder; expected a file path"),
                          ("/proc/x/demos.hdf5", "--out /proc/x/demos.hdf5: cannot write in /proc"),
-                         (blocker / "demos.hdf5", f"--out {blocker}/demos.hdf5: {blocker} is a file; expected a folder")]:
+                         (blocker / "demos.hdf5",
+                          f"--out {blocker}/demos.hdf5: {blocker} is a file; expected a folder")]:
         start = time.perf_counter()
         assert collect_cli(out) == 2
         err = capsys.readouterr().err

@@ -117,7 +117,8 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, m
     spy = TrainSpy()
     monkeypatch.setattr(experiment, "train", spy)
     # the demo file is reused: not one episode is recorded again
-    monkeypatch.setattr("vlaos_core.data.collect.record_demo", lambda *a, **k: pytest.fail("the demos were collected again"))
+    monkeypatch.setattr("vlaos_core.data.collect.record_demo",
+                        lambda *a, **k: pytest.fail("the demos were collected again"))
     (record,), _ = run_specs([spec], PROFILE, root=root, progress=False)
     assert [(r.start_step, r.step) for r in spy.results] == [(2, 4)]
     assert record.steps_trained == 4 and ResultStore(root / "smoke" / "results").has(spec)
@@ -220,7 +221,8 @@ def test_planning_pretraining_trains_the_planning_parts_once_and_both_paradigms_
     assert trunk and all(torch.equal(ii_start[k], trained[k]) for k in trunk)
     assert any(not torch.equal(ii_start[k], trained[k]) for k in trained if k.startswith("action_head."))  # fresh
     assert all(torch.equal(h_start[f"high.{k}"], trained[k]) for k in trunk)
-    with pytest.raises(ConfigError, match=r"extra\['planning_pretrain'\] sets stage 1.*spec.planning_pretrain is False"):
+    with pytest.raises(ConfigError,
+                       match=r"extra\['planning_pretrain'\] sets stage 1.*spec.planning_pretrain is False"):
         run_spec(tiny_spec("I-I", ("V",), extra=extra), PROFILE, root=root)
     with pytest.raises(ConfigError, match=r"unknown key\(s\) \['epochs'\]"):
         run_spec(tiny_spec("I-I", ("V",), planning_pretrain=True, extra={"planning_pretrain": {"epochs": 1}}),
@@ -230,7 +232,8 @@ def test_planning_pretraining_trains_the_planning_parts_once_and_both_paradigms_
 def test_data_and_policy_extras_reach_the_dataset_and_the_evaluator(root):
     spec = tiny_spec(extra={"data": {"shift": 2, "action_key": "abs_actions"}, "policy": {"execute": 3}})
     (record,), _ = run_specs([spec], PROFILE, root=root, progress=False)
-    assert record.resolved_config["data"]["shift"] == 2 and record.resolved_config["data"]["action_key"] == "abs_actions"
+    assert record.resolved_config["data"]["shift"] == 2 \
+        and record.resolved_config["data"]["action_key"] == "abs_actions"
     assert record.resolved_config["policy"] == {"execute": 3}
     for extra, message in (({"data": {"chunk": 3}}, "extra['data']"), ({"policy": {"horizon": 3}}, "extra['policy']")):
         with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -324,7 +327,8 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
     assert record.phase_seconds["eval"] >= sum(evaluating) and record.phase_seconds["train"] > 0
     folder = tmp_path / "smoke" / "runs" / spec.config_hash()
     progress = json.loads((folder / "progress.json").read_text())
-    assert progress["order"] == [first, second] and sorted(progress["points"]) == ["0/0", "0/1", "0/2", "1/0", "1/1", "1/2"]
+    assert progress["order"] == [first, second] and sorted(progress["points"]) == ["0/0", "0/1", "0/2",
+                                                                                   "1/0", "1/1", "1/2"]
     matrix = record.resolved_config["continual"]["matrix"]
     assert matrix[0][1] == [None, None, None] and all(0 <= v <= 1 for v in matrix[1][0] + matrix[1][1])
     assert {"fwt", "nbt", "auc", "nbt_libero"} <= set(record.metrics) and record.steps_trained == 8
@@ -332,7 +336,8 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
     if kill_at == 5:
         return   # the bad-input checks below need to run once
     for bad, match in ((dict(tasks_per_suite=1), r"tasks_per_suite >= 2, got 1"),
-                       (dict(extra={"continual": {"points": 9}}), r"points'\]=9: expected an integer in \[2, train_steps")):
+                       (dict(extra={"continual": {"points": 9}}),
+                        r"points'\]=9: expected an integer in \[2, train_steps")):
         with pytest.raises(ConfigError, match=match):
             run_spec(tiny_spec(protocol="continual", **{"tasks_per_suite": 2, **bad}), PROFILE, root=tmp_path)
     with pytest.raises(ConfigError, match=r"extra\['continual'\] sets .* expected protocol='continual'"):
@@ -379,7 +384,8 @@ def test_a_perturbed_spec_evaluates_its_unperturbed_twins_model_without_training
     assert again.resolved_config["env"]["perturbations"] == {"lighting": 1.0}
     assert not (root / "smoke" / "runs" / perturbed.config_hash()).exists()
 
-    with pytest.raises(ConfigError, match=r"perturbations=\{'fog': 1.0\}: unknown perturbation\(s\) \['fog'\]; expected"):
+    with pytest.raises(ConfigError,
+                       match=r"perturbations=\{'fog': 1.0\}: unknown perturbation\(s\) \['fog'\]; expected"):
         run_specs([dataclasses.replace(spec, perturbations={"fog": 1.0}, eval_perturbations="fog")], PROFILE, root=root)
 
 

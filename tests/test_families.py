@@ -235,7 +235,8 @@ def _u(radius: float) -> np.ndarray:
     s = np.arange(scene.ROPE_VERTICES) * scene.ROPE_SPACING        # arc length of each vertex
     angle = np.clip((s - arm) / radius, 0, np.pi)
     x = np.where(s < arm, -radius, np.where(s > arm + np.pi * radius, radius, -radius * np.cos(angle)))
-    y = np.where(s < arm, arm - s, np.where(s > arm + np.pi * radius, s - arm - np.pi * radius, -radius * np.sin(angle)))
+    y = np.where(s < arm, arm - s, np.where(s > arm + np.pi * radius, s - arm - np.pi * radius,
+                                            -radius * np.sin(angle)))
     return np.column_stack([x, y])
 
 

@@ -89,7 +89,8 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
     elif name == "05_continual":
         table = pd.read_csv(figures / "table5_6.csv")
         assert len(table) == 8 and set(table.method) == {"Sequential", "ER"}
-        assert table[table.method == "Sequential"].paper_fwt.notna().all() and table[table.method == "ER"].paper_fwt.isna().all()
+        assert table[table.method == "Sequential"].paper_fwt.notna().all() \
+            and table[table.method == "ER"].paper_fwt.isna().all()
         assert table[["fwt", "nbt", "auc"]].apply(lambda c: c.between(0, 1)).all().all()
         assert "task order: " in text and "Finding 13: " in text and "### Finding 14: " in findings
     else:

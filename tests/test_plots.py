@@ -107,7 +107,8 @@ def test_table1_differences_and_figure_label_the_paper(tmp_path):
     assert diffs.loc["long", "ours_diff_pp"] == pytest.approx(25.0) and diffs.loc["long", "seeds"] == 3
     assert diffs.loc["average", "paper_diff_pp"] == pytest.approx(13.2)
     assert diffs.loc["spatial", "paper_diff_pp"] == pytest.approx(8.7)
-    assert (diffs.loc["long", "a_success_pct"], diffs.loc["long", "baseline_success_pct"]) == pytest.approx((80.0, 55.0))
+    assert (diffs.loc["long", "a_success_pct"],
+            diffs.loc["long", "baseline_success_pct"]) == pytest.approx((80.0, 55.0))
     # identical seeds: the t term is 0 and the binomial term sets the width, z * sqrt(seeds * v_seed) / seeds,
     # v_seed = the cells' variances over cells^2 (2 cells per suite, 8 over the suites)
     cells = sum(binomial_variance(a, 10) + binomial_variance(dp, 10) for a, dp in ((7, 5), (9, 6)))
@@ -280,7 +281,8 @@ def test_notebook_setup_resolves_parameters(tmp_path):
     assert nb.runs_dir == REPO_ROOT / "runs" and nb.figures_dir == REPO_ROOT / "figures" / "smoke"
     assert {s.seed for s in nb.profile.sanity_grid()} == {3, 4}
     nb = Notebook.setup("quick", runs_dir=tmp_path / "r", figures_dir=tmp_path / "f")
-    assert nb.profile.seeds == (0, 1, 2) and nb.runs_dir == tmp_path / "r" and nb.path("x.csv") == tmp_path / "f" / "x.csv"
+    assert nb.profile.seeds == (0, 1, 2) and nb.runs_dir == tmp_path / "r" \
+        and nb.path("x.csv") == tmp_path / "f" / "x.csv"
     with pytest.raises(ValueError, match="seeds must be a list of integers"):
         Notebook.setup("smoke", seeds=3)
 

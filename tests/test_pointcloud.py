@@ -44,7 +44,8 @@ def test_point_clouds_are_seeded_xyz_rgb_and_refuse_more_points_than_are_visible
     assert cloud.shape == (256, 6) and cloud.dtype == np.float32
     np.testing.assert_array_equal(cloud, env.point_cloud(256, seed=0))
     visible = len(env.surface_points()["xyz"])
-    with pytest.raises(PointCloudError, match=rf"asked for {visible + 1} points of a cloud of {visible} visible points"):
+    with pytest.raises(PointCloudError,
+                       match=rf"asked for {visible + 1} points of a cloud of {visible} visible points"):
         env.point_cloud(visible + 1)
 
 

@@ -66,7 +66,8 @@ def test_generalization_rows_keep_none_first_and_all_last_with_the_papers_all_ro
     frame = paradigms.generalization_frame(records_table(records), chosen)
     assert list(dict.fromkeys(frame.eval_perturbations)) == ["none", "lighting", "all"]
     paper = frame[frame.eval_perturbations == "all"].set_index("role").paper_colosseum_all_pct
-    assert paper.to_dict() == {"A": 6.1, "H": 7.4, "I": 6.2} and frame[frame.eval_perturbations != "all"].paper_colosseum_all_pct.isna().all()
+    assert paper.to_dict() == {"A": 6.1, "H": 7.4, "I": 6.2} \
+        and frame[frame.eval_perturbations != "all"].paper_colosseum_all_pct.isna().all()
 
 
 def test_pretraining_losses_average_seeds_per_role_and_leave_a_missing_plan_type_empty():

@@ -47,7 +47,8 @@ def test_notebooks_run_with_injected_parameters_and_a_failure_is_reported(tmp_pa
     assert seen == {"profile": "quick", "runs_dir": str(runs), "figures_dir": str(quick), "use_cache": False,
                     "seeds": None}
     executed = nbformat.read(quick / "notebooks" / "00_params.ipynb", as_version=4)
-    assert executed.cells[1].metadata.tags == ["injected-parameters"] and "profile = 'quick'" in executed.cells[1].source
+    assert executed.cells[1].metadata.tags == ["injected-parameters"] \
+        and "profile = 'quick'" in executed.cells[1].source
     broken = nbformat.read(quick / "notebooks" / "01_broken.ipynb", as_version=4)
     assert broken.cells[3].outputs[0].output_type == "error" and not broken.cells[4].get("outputs")
 
@@ -114,7 +115,8 @@ def test_slurm_without_sbatch_is_refused(tmp_path, capsys, monkeypatch):
 def test_the_executed_copy_goes_beside_the_figures_and_names_no_machine_folder(tmp_path, capsys):
     write_notebook(tmp_path / "00_tour.ipynb",
                    "import sys\nfrom vlaos_core.report.reproduce import REPO\n"
-                   "print(REPO / 'runs' / 'quick' / 'results')\nsys.stderr.write('train 10%\\rtrain 50%\\rtrain 100%\\n')")
+                   "print(REPO / 'runs' / 'quick' / 'results')\n"
+                   "sys.stderr.write('train 10%\\rtrain 50%\\rtrain 100%\\n')")
     common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f"),
               "--quiet"]
     assert reproduce.main([*common, "--profile", "smoke"]) == 0

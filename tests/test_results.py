@@ -159,7 +159,8 @@ def test_problems_are_reported_by_name_and_kept_out_of_the_table(tmp_path):
     data["config"]["train_steps"] = 99999
     edited.write_text(json.dumps(data))
     (tmp_path / "copy.json").write_text(good.read_text())
-    (tmp_path / "missing.json").write_text(json.dumps({"schema_version": SCHEMA_VERSION, "config": spec(seed=4).to_dict()}))
+    (tmp_path / "missing.json").write_text(json.dumps({"schema_version": SCHEMA_VERSION,
+                                                       "config": spec(seed=4).to_dict()}))
 
     records, problems = store.load_all()
     assert [r.spec for r in records] == [spec()]

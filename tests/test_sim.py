@@ -81,7 +81,8 @@ def test_specs_and_observations_match():
     assert set(ts.observation) == set(obs_spec)
     for key, s in obs_spec.items():
         s.validate(ts.observation[key])
-    assert np.allclose(ts.observation["ee_states"], np.concatenate([ts.observation["ee_pos"], ts.observation["ee_yaw"]]))
+    assert np.allclose(ts.observation["ee_states"],
+                       np.concatenate([ts.observation["ee_pos"], ts.observation["ee_yaw"]]))
     assert env.action_scale.shape == (4,)
     with pytest.raises(ValueError, match="shape \\(5,\\)"):
         env.step(np.zeros(4))

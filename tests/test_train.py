@@ -486,7 +486,8 @@ def test_cli_starts_the_vlm_from_the_cached_pretrained_vlm(tmp_path, capsys):
                            "vit_dim": 32, "vit_layers": 1, "conv_dim": 32})
     common = ["--data", str(data), "--size", "S", "--vlm", tiny_vlm, "--chunk", "2", "--steps", "1",
               "--batch-size", "4", "--warmup-steps", "1", "--no-progress", "--lr", "1e-9", "--min-lr", "0"]
-    pretrain = ["--vlm-pretrain", str(data), "--vlm-pretrain-steps", "2", "--vlm-pretrain-cache", str(tmp_path / "cache")]
+    pretrain = ["--vlm-pretrain", str(data), "--vlm-pretrain-steps", "2",
+                "--vlm-pretrain-cache", str(tmp_path / "cache")]
     torch.set_num_threads(1)
     assert train_cli.main([*common, "--out", str(tmp_path / "scratch")]) == 0
     assert train_cli.main([*common, "--out", str(tmp_path / "pre"), *pretrain]) == 0

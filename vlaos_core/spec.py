@@ -12,7 +12,8 @@ on the `pretrain` suite first, Table 3's last row), `eval_perturbations` ("none"
 perturbations applied at evaluation only, e.g. "all" for the generalization row), `protocol` ("multitask",
 or "continual" for sequential fine-tuning, whose record carries run-level metrics fwt / nbt / auc). Paradigm
 "DP" is the from-scratch Diffusion-Policy-style baseline of Table 1; "blind", "oracle" and "pixel" are the reference
-policies (no image; privileged object state; a plain conv pixel policy) read beside every learned rate. A spec's config hash is the sha256 of its
+policies (no image; privileged object state; a plain conv pixel policy) read beside every learned rate. A spec's
+config hash is the sha256 of its
 canonical JSON and SCHEMA_VERSION, so dict order never matters.
 """
 import dataclasses
@@ -20,7 +21,8 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
-SCHEMA_VERSION = 3                 # 2: RunSpec.pretrained_vlm; 3: typed image_size, tasks_per_suite, eval_max_steps, perturbations
+SCHEMA_VERSION = 3                 # 2: RunSpec.pretrained_vlm; 3: typed image_size, tasks_per_suite, eval_max_steps,
+                                   # perturbations
 REFERENCES = ("blind", "oracle", "pixel")   # reference policies (model/reference.py): instruments, not the paper's
 PARADIGMS = ("A", "I-I", "I-E", "H", "DP") + REFERENCES
 WITHOUT_VLM = ("DP",) + REFERENCES   # paradigms with no VLM (nothing to caption-pretrain, no planning heads)
@@ -84,7 +86,8 @@ class RunSpec:
     image_size: int = 64               # camera resolution in pixels (both views)
     tasks_per_suite: int | None = None     # train and evaluate on the suite's first N tasks (None: all)
     eval_max_steps: int | None = None      # cap on an evaluation episode's control steps (None: the task's own)
-    perturbations: dict = field(default_factory=dict)   # {factor: strength} at evaluation only (eval_perturbations names the set)
+    perturbations: dict = field(default_factory=dict)   # {factor: strength} at evaluation only (eval_perturbations
+                                                        # names the set)
     # study switches the findings select on (module docstring)
     planning_pretrain: bool = False
     eval_perturbations: str = "none"
@@ -130,13 +133,15 @@ class RunSpec:
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
                 raise ConfigError(f"{name} must be None or an integer >= 1, got {value!r}")
         if not isinstance(self.perturbations, dict):
-            raise ConfigError(f"perturbations must be a dict {{factor: strength}}, got {type(self.perturbations).__name__}")
+            raise ConfigError(f"perturbations must be a dict {{factor: strength}}, got "
+                              f"{type(self.perturbations).__name__}")
         if not isinstance(self.extra, dict):
             raise ConfigError(f"extra must be a dict, got {type(self.extra).__name__}")
         try:
             json.dumps([self.extra, self.perturbations], allow_nan=False)
         except (TypeError, ValueError) as error:
-            raise ConfigError(f"extra and perturbations must be JSON-serialisable (str keys, finite numbers): {error}") from None
+            raise ConfigError("extra and perturbations must be JSON-serialisable (str keys, finite numbers): "
+                              f"{error}") from None
 
     def __hash__(self):
         return hash(self.config_hash())

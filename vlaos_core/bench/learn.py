@@ -39,7 +39,8 @@ budget, as the configurations: the bar a VLA's curve is read against at equal tr
 Outputs under --out: learning.csv (a row per configuration x evaluation point), ablation.csv (a row per
 configuration: throughput and its ratio to the first configuration, final and best success with Wilson
 intervals, mean success over the points, the knee: the first point at 90% of the plateau), learning_curves.png
-(success against CPU-minutes with Wilson 95% bands; the blind and oracle references as levels across it), configs.json (the bench settings and each resolved
+(success against CPU-minutes with Wilson 95% bands; the blind and oracle references as levels across it),
+configs.json (the bench settings and each resolved
 configuration). Each configuration trains in --root/learn/<hash of its settings>/ (checkpoint, metrics,
 progress.json), so a killed bench resumes: a configuration's finished points are kept and its training resumes
 from its checkpoint; the same settings under another name reuse them. The last
@@ -394,7 +395,8 @@ def ablation_rows(results: list[dict]) -> list[dict]:
                      "final_low": round(last["low"], 3), "final_high": round(last["high"], 3),
                      "final_by_seed": " ".join(f"{r['rows'][-1]['successes']}/{r['rows'][-1]['episodes']}"
                                                for r in runs),
-                     "best_success": f"{best['successes']}/{best['episodes']}", "best_at_cpu_min": round(best["cpu_min"], 2),
+                     "best_success": f"{best['successes']}/{best['episodes']}",
+                     "best_at_cpu_min": round(best["cpu_min"], 2),
                      "mean_rate_over_points": round(sum(p["rate"] for p in points) / len(points), 3),
                      "knee_step": knee(points)["step"], "knee_cpu_min": round(knee(points)["cpu_min"], 2),
                      "eval_s_per_episode": round(mean(runs, "eval_s_per_episode"), 3)})

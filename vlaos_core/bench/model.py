@@ -3,10 +3,12 @@
 For every paradigm (A, I-I, I-E, H) and planning set (L, V, IF, L+V+IF) at one size, on synthetic batches
 shaped like the kit's batches (data/dataset.py; plan texts shaped like the annotator's, so sequence lengths are real):
   - trainable parameters per part and each head's ratio to the VLM (the paper keeps each head near 5%);
-  - training samples/s over a few AdamW steps (the fastest step: the machine may be shared), and the FLOPs of one step (torch's FlopCounterMode), hence the
+  - training samples/s over a few AdamW steps (the fastest step: the machine may be shared), and the FLOPs of one
+    step (torch's FlopCounterMode), hence the
     achieved GFLOP/s and its fraction of the machine's peak, measured in the same run by timed large fp32 and
     bf16 matmuls;
-  - inference ms per action chunk at batch 1 (fastest call) with the backbone / planning / action split. Untrained planning
+  - inference ms per action chunk at batch 1 (fastest call) with the backbone / planning / action split. Untrained
+    planning
     heads would stop at a random EOS, so generation here runs to the full plan length (what a trained model
     emits for these texts): the planning share is that of real plans.
 A readable table first; the last line is one JSON object.

@@ -179,6 +179,7 @@ def main(argv: list[str]) -> int:
     else:
         print_table(result)
         for label, report in perturbed.items():
-            print(f"under {label}: " + ", ".join(f"{suite} mean {r['expert_success']:.3f} min {r['min_task_success']:.3f}"
+            print(f"under {label}: " + ", ".join(f"{suite} mean {r['expert_success']:.3f} "
+                                                 f"min {r['min_task_success']:.3f}"
                                                   for suite, r in report.items()))
     return 0

@@ -50,7 +50,8 @@ def record_demo(env, expert, seed: int, noop_tol: float = 1e-4, noise: float = 0
     noise > 0 (DART): on a share NOISE_PROBABILITY of the steps the executed motion is the expert's plus
     Gaussian noise of that standard deviation (in action units, dx, dy, dz only, clipped to [-1, 1]; noise
     on the yaw made the expert flip between its two equivalent grasp yaws), while the recorded labels stay
-    the expert's own action and target. The expert re-reads the state every step, so the demos show states a little off its path,
+    the expert's own action and target. The expert re-reads the state every step, so the demos show states a
+    little off its path,
     labelled with the action that steers back: what a cloned policy meets once its own errors compound."""
     ts = env.reset(seed=seed)
     expert.reset()
@@ -264,7 +265,8 @@ def main_collect(argv: list[str]) -> int:
     parser.add_argument("--out", required=True, help="output .hdf5 path")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed (demo j tries seed + j, ...)")
     parser.add_argument("--image-size", type=int, default=EnvConfig().image_size)
-    parser.add_argument("--tasks", default=None, help="comma-separated task names, e.g. put_red_cube_in_bowl or goal/put_red_cube_in_bowl "
+    parser.add_argument("--tasks", default=None, help="comma-separated task names, e.g. put_red_cube_in_bowl or "
+                        "goal/put_red_cube_in_bowl "
                         "(default: the whole suite)")
     parser.add_argument("--noise", type=float, default=0.0,
                         help="DART noise: std of the noise added to the executed actions (labels stay clean)")

@@ -419,7 +419,8 @@ class DemoDataset(torch.utils.data.Dataset):
             "action_is_pad": torch.from_numpy((future >= end) & self.cfg.mask_padding),
         }
         if "L" in self.cfg.plans:
-            batch["lang_ids"], batch["lang_mask"] = (torch.from_numpy(a[steps]) for a in (self.lang_ids, self.lang_mask))
+            batch["lang_ids"], batch["lang_mask"] = (torch.from_numpy(a[steps])
+                                                     for a in (self.lang_ids, self.lang_mask))
         if "V" in self.cfg.plans:
             batch["visual_ids"], batch["visual_mask"] = (torch.from_numpy(a[steps])
                                                          for a in (self.visual_ids, self.visual_mask))

@@ -173,7 +173,8 @@ class DemoFile:
 
     def demo(self, name: str) -> dict:
         """{step keys: arrays, "obs": {obs key: arrays}}, checked against the layout, for one length T, for
-        finite floats and for actions in the file's declared action_range; a violation is a DemoFormatError naming demo and key."""
+        finite floats and for actions in the file's declared action_range; a violation is a DemoFormatError naming
+        demo and key."""
         group = self._group(name)
         spec = LIBERO_SPEC if self.is_libero else kit_spec(self.arms(name))
         keys = list(spec) + [k for k in LIBERO_OPTIONAL if self.is_libero and k in group]
@@ -208,7 +209,8 @@ class DemoFile:
         if spec is None:
             return array
         shape, dtype = spec
-        bad_shape = array.ndim != 1 + len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape[1:]))
+        bad_shape = array.ndim != 1 + len(shape) or any(s is not None and s != a
+                                                        for s, a in zip(shape, array.shape[1:]))
         bad_dtype = array.dtype != np.dtype(dtype) if dtype == "uint8" else array.dtype.kind not in dtype
         if bad_shape or bad_dtype:
             want = "[T" + "".join(f", {'*' if s is None else s}" for s in shape) + "]"

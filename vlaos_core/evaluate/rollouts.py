@@ -9,7 +9,8 @@ ends when its last episode ends. Within a wave, batch row `env_index` always mea
 so a stateful policy can keep per-environment state between calls.
 
 Policy protocol. `policy(batch_obs, instructions) -> np.ndarray [n, chunk, 5]`, where `batch_obs` holds the
-observation keys of the environment (sim/env.py) stacked over the n environments that need a new chunk (shape [n, ...], or
+observation keys of the environment (sim/env.py) stacked over the n environments that need a new chunk
+(shape [n, ...], or
 [n, history, ...] with `history=h`), plus `env_index` int64 [n] (each row's place in the wave), and
 `instructions` are their task instructions. Optional attributes:
   - `reset(n)`: called at the start of each wave (n = the wave's size);

@@ -123,7 +123,8 @@ def plans_at_starts(policy: Policy, references, config: EnvConfig) -> list[dict]
     policy.reset(len(references))
     instructions = [get_task(r.init.task).instruction for r in references]
     observations = start_observations(references, config, policy.model.cfg.n_hist)
-    policy.plan(observations, instructions) if policy.model.cfg.paradigm == "I-I" else policy(observations, instructions)
+    policy.plan(observations, instructions) if policy.model.cfg.paradigm == "I-I" \
+        else policy(observations, instructions)
     return [policy.last_plans(row) for row in range(len(references))]
 
 

@@ -37,7 +37,8 @@ from vlaos_core.spec import ConfigError, RunSpec
 from vlaos_core.train.trainer import evaluated_state, load_checkpoint
 
 CONTINUAL = {"points": 3,      # evaluation points per task (e = 0 included); the paper's LIBERO runs have 11
-             "replay": 0,      # ER: samples per earlier task in the replay buffer (0: Sequential); LIBERO's ER keeps 1000
+             "replay": 0,      # ER: samples per earlier task in the replay buffer (0: Sequential); LIBERO's ER
+                               # keeps 1000
              "order": None}    # the learning order, a permutation of the task indices (None: as the suite lists them)
 BEST = "best.pt"
 
@@ -49,7 +50,8 @@ def settings(spec: RunSpec) -> dict:
         raise ConfigError(f"{spec.label()}: extra['continual']={given!r}: expected a dict with some of "
                           f"{sorted(CONTINUAL)}")
     out = {**CONTINUAL, **given}
-    if isinstance(out["points"], bool) or not isinstance(out["points"], int) or not 2 <= out["points"] <= spec.train_steps + 1:
+    if isinstance(out["points"], bool) or not isinstance(out["points"], int) \
+            or not 2 <= out["points"] <= spec.train_steps + 1:
         raise ConfigError(f"{spec.label()}: extra['continual']['points']={out['points']!r}: expected an integer in "
                           f"[2, train_steps + 1 = {spec.train_steps + 1}] (e = 0 and at least the task's end)")
     if isinstance(out["replay"], bool) or not isinstance(out["replay"], int) or out["replay"] < 0:

@@ -178,7 +178,8 @@ def _devices(device: str, specs: list[RunSpec]) -> dict[str, str]:
 
 
 def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: bool = True) -> list[RunSpec]:
-    """The specs, each with a VLM (every paradigm but DP and the references) set to start from the profile's pretrained VLM of
+    """The specs, each with a VLM (every paradigm but DP and the references) set to start from the profile's pretrained
+    VLM of
     its size (prepared once per size) when the profile has `vlm_pretrain` and the spec names none."""
     if not profile.vlm_pretrain:
         return specs
@@ -208,7 +209,8 @@ def prepare_pretrained_vlm(size: str, image_size: int, settings: dict, root="run
     root = Path(root)
     source = demo_file("pretrain", get_suite("pretrain"), settings.get("demos_per_task", 5), image_size,
                        root / "data", progress)
-    cfg = vlm_config(VLAConfig(size=size, image_size=image_size, vlm=dict(vlm or {})), vocab_size=5)   # (vocabulary: not in the hash)
+    cfg = vlm_config(VLAConfig(size=size, image_size=image_size, vlm=dict(vlm or {})),
+                     vocab_size=5)   # (vocabulary: not in the hash)
     pcfg = dataclasses.replace(PretrainConfig(), **({"steps": settings["steps"]} if "steps" in settings else {}))
     captions = scene_captions(source, pcfg.frame_stride, pcfg.seed)
     pretrained_vlm(cfg, captions, pcfg=pcfg, cache_dir=root / "cache" / "vlm", progress=progress)
@@ -544,7 +546,8 @@ def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
 def _policy_options(spec: RunSpec) -> dict:
     given = spec.extra.get("policy", {})
     if not isinstance(given, dict) or set(given) - set(POLICY_OPTIONS):
-        raise ConfigError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among {POLICY_OPTIONS}")
+        raise ConfigError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among "
+                          f"{POLICY_OPTIONS}")
     return given
 
 

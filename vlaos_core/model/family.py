@@ -155,7 +155,8 @@ def wiring(paradigm: str, plans=PLANS, size: str = "S", image_size: int = 64, **
     with torch.no_grad():
         run = _parts_run(model, lambda: model.predict_chunk(inference_inputs(batch), stop_at_eos=False))
     vlm = trunk.vlm.cfg
-    sequence = [("BOS", 1), (f"{cfg.n_views} images x {vlm.tokens_per_image} tokens", cfg.n_views * vlm.tokens_per_image),
+    sequence = [("BOS", 1), (f"{cfg.n_views} images x {vlm.tokens_per_image} tokens",
+                             cfg.n_views * vlm.tokens_per_image),
                 ("instruction", int(batch["text_mask"][0].sum()) - 1)]
     if isinstance(model, IntegratedVLA):
         reads = ["VLM keys/values"] + ([f"{p} head keys/values" for p in trunk.heads]

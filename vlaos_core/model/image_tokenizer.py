@@ -81,7 +81,8 @@ class ImageTokenizer(nn.Module):
         up = lambda i, o: nn.ConvTranspose2d(i, o, 4, stride=2, padding=1)  # noqa: E731
         self.encoder = nn.Sequential(nn.Conv2d(3, c, 3, padding=1), *[conv_stage(c, c, down) for _ in range(n_down)],
                                      conv_stage(c, cfg.bits, lambda i, o: nn.Conv2d(i, o, 1)))
-        self.decoder = nn.Sequential(nn.Conv2d(cfg.bits, c, 3, padding=1), *[conv_stage(c, c, up) for _ in range(n_down)],
+        self.decoder = nn.Sequential(nn.Conv2d(cfg.bits, c, 3, padding=1),
+                                     *[conv_stage(c, c, up) for _ in range(n_down)],
                                      conv_stage(c, 3, lambda i, o: nn.Conv2d(i, o, 3, padding=1)))
         self.log_gain = nn.Parameter(torch.log(0.5 ** torch.arange(len(cfg.scales)).float()))
         self.frozen = False
@@ -194,5 +195,6 @@ class ImageTokenizer(nn.Module):
 def frames_to_tensor(frames: np.ndarray, image_size: int) -> torch.Tensor:
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[1:] != (image_size, image_size, 3):
-        raise ValueError(f"frames: got {frames.dtype} {frames.shape}, expected uint8 [N, {image_size}, {image_size}, 3]")
+        raise ValueError(f"frames: got {frames.dtype} {frames.shape}, expected uint8 "
+                         f"[N, {image_size}, {image_size}, 3]")
     return torch.from_numpy(frames).permute(0, 3, 1, 2).float().div(255)

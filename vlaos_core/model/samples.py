@@ -50,7 +50,8 @@ def synthetic_batch(cfg: VLAConfig, tokenizer: Tokenizer, batch_size: int, seed:
         batch["visual_plan_image"] = torch.from_numpy(drawn).permute(2, 0, 1).float().div(255).expand(b, -1, -1, -1)
     if "IF" in cfg.plans:
         batch["goal_image"] = torch.rand(b, 3, s, s, generator=g)
-    if getattr(cfg, "point_cloud", 0):   # a 3D model (DP is RGB only): xyz spread over the tabletop workspace (metres), rgb in [0, 1]
+    if getattr(cfg, "point_cloud", 0):   # a 3D model (DP is RGB only): xyz spread over the tabletop workspace (metres),
+                                         # rgb in [0, 1]
         xyz = (torch.rand(b, cfg.n_hist, cfg.point_cloud, 3, generator=g) - 0.5) * torch.tensor([0.6, 0.6, 0.2])
         batch["points"] = torch.cat([xyz, torch.rand(b, cfg.n_hist, cfg.point_cloud, 3, generator=g)], dim=-1)
     return batch

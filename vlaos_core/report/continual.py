@@ -55,7 +55,8 @@ def continual_table(table: pd.DataFrame) -> pd.DataFrame:
             values = group[metric].to_numpy(dtype=float)
             mean, low, high = (float(x) for x in seed_interval(values[:, None], np.zeros((len(values), 1))))
             finite = np.isfinite(low)   # one seed: no interval (seed_interval's infinite bounds)
-            row |= {metric: mean, f"{metric}_low": low if finite else np.nan, f"{metric}_high": high if finite else np.nan}
+            row |= {metric: mean, f"{metric}_low": low if finite else np.nan,
+                    f"{metric}_high": high if finite else np.nan}
         row |= {f"paper_{m}": v for m, v in paper_row(row["paradigm"], row["plans"], row["replay"]).items()}
         out.append(row)
     return pd.DataFrame(out)
@@ -68,7 +69,8 @@ def _matrices(records) -> dict[str, list[np.ndarray]]:
         if record.spec.protocol != "continual":
             continue
         replay = record.spec.extra.get("continual", {}).get("replay", 0)
-        label = variant_label(record.spec.paradigm, plans_label(record.spec.plans)) + (f" ER {replay}" if replay else "")
+        label = variant_label(record.spec.paradigm,
+                              plans_label(record.spec.plans)) + (f" ER {replay}" if replay else "")
         c = np.array(record.resolved_config["continual"]["matrix"], dtype=float)
         out.setdefault(label, []).append(c)
     if not out:

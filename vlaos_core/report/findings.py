@@ -341,7 +341,8 @@ def finding_5(table, options: Options = Options(), plans: str = "L+V+IF", integr
     ]
     if len(suites) < 2:
         claims.append(Claim("suites covered", ">0", None, f"needs H runs on two or more suites, has {suites}"))
-    return judge(5, claims, options, f"{integrated} {plans} and H {h_plans}, pooled over suites {', '.join(suites) or 'none'}; "
+    return judge(5, claims, options, f"{integrated} {plans} and H {h_plans}, pooled over suites "
+                                     f"{', '.join(suites) or 'none'}; "
                                      f"comparable = within +-{options.margin:.2f}. The paper's 3D, furniture-assembly, "
                                      "articulated, real-world deformable and dual-arm benchmarks are the kit's `3d`, "
                                      "`assembly`, `articulated`, `deformable` and `dual_arm` tabletop suites, so this "

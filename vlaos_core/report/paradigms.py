@@ -89,7 +89,8 @@ def families_frame(table: pd.DataFrame, chosen: dict) -> pd.DataFrame:
     for family, name in FAMILIES.items():
         for role in ROLES:
             row = {"family": family, "paper_benchmark": name, "role": role,
-                   "variant": variant_label(*_variants(chosen)[role]), "paper_success_pct": PAPER["table3"][family][role]}
+                   "variant": variant_label(*_variants(chosen)[role]),
+                   "paper_success_pct": PAPER["table3"][family][role]}
             hit = ours[(ours["suite"] == family) & (ours["role"] == role)] if len(ours) else ours
             if hit.empty:
                 row["status"] = "not run"

@@ -449,7 +449,8 @@ def table4(table: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
                    "ifs_low", "ifs_high"]]
 
     def paper(metric):
-        return [PAPER["table4"].get(p, {}).get(plans, {}).get(metric) for p, plans in zip(frame["paradigm"], frame["plans"])]
+        return [PAPER["table4"].get(p, {}).get(plans, {}).get(metric)
+                for p, plans in zip(frame["paradigm"], frame["plans"])]
     return frame.assign(paper_dcs=pd.to_numeric(paper("dcs")), paper_ifs=pd.to_numeric(paper("ifs")))
 
 

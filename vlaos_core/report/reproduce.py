@@ -10,7 +10,8 @@ Executes `notebooks/NN_*.ipynb` top to bottom with nbclient, papermill-style: ri
 go to `<figures>/<profile>/notebooks/` beside the figures they made (committed for `quick`, so a reader sees
 every plot without running anything; the sources in `notebooks/` stay output-free): their text outputs name
 no machine's folders (the repository's path is cut from them) and keep only the last state of a progress
-bar. The notebooks write their figures, tables and findings into figures_dir. `<figures>/<profile>/manifest.json` records, per notebook, its status ("running", "ok",
+bar. The notebooks write their figures, tables and findings into figures_dir. `<figures>/<profile>/manifest.json`
+records, per notebook, its status ("running", "ok",
 "failed" with the failing cell and error), wall seconds, commit and date, plus the machine; it is
 rewritten atomically before and after each notebook, and entries of notebooks not run this time are kept.
 
@@ -142,7 +143,8 @@ def check_flags(args) -> None:
                                ("--time-min", args.time_min, KINDS)):
         if value is not None and args.launcher not in needs:
             raise ReproduceError(f"{flag} {value} configures cluster jobs; expected it with --launcher "
-                                 f"{' or '.join(needs)} (got {'no --launcher' if not args.launcher else args.launcher})")
+                                 f"{' or '.join(needs)} "
+                                 f"(got {'no --launcher' if not args.launcher else args.launcher})")
     if args.launcher == "slurm" and shutil.which("sbatch") is None:
         raise ReproduceError("--launcher slurm: this machine has no SLURM (sbatch is not on PATH); expected a SLURM "
                              "login node, or --launcher local to run the jobs as local processes")

@@ -221,7 +221,8 @@ class TabletopEnv(dm_env.Environment):
         self._handles = {(n, i): self._id("geom", f"{n}:handle{i}") for n in self.object_names
                          for i in range(scene.HANDLES.get(self._kind[n], 0))}   # geoms: a size perturbation moves them
         self._cam = {c: self._id("camera", c) for c in CAMERAS}
-        self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor", *scene.BACKDROP)]   # not in point clouds
+        self._scenery = [self._id("geom", g) for g in ("table", "table_surface", "floor",
+                                                       *scene.BACKDROP)]   # not in point clouds
 
     # ------------------------------------------------------------------ dm_env API
     def action_spec(self):

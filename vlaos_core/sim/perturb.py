@@ -36,7 +36,8 @@ FRICTION_RANGE = (0.75, 1.0)   # friction scale at strength 1 (COLOSSEUM's range
 MASS_RANGE = 2.0             # mass scale within [1/2, 2] at strength 1
 
 # Model fields the factors write; snapshotted once so every reset starts from the unperturbed values.
-_FIELDS = ("geom_rgba", "geom_matid", "geom_group", "geom_pos", "geom_size", "geom_rbound", "geom_aabb", "geom_friction", "body_mass",
+_FIELDS = ("geom_rgba", "geom_matid", "geom_group", "geom_pos", "geom_size", "geom_rbound", "geom_aabb",
+           "geom_friction", "body_mass",
            "body_inertia", "bvh_aabb", "flex_rgba", "flex_friction", "skin_rgba", "light_diffuse", "light_dir",
            "cam_pos", "cam_quat")
 

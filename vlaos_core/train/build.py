@@ -54,7 +54,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     and `experiment.run_spec` both train).
 
     The model config is the authority on chunk, n_hist, image_size, plans and point_cloud (copied into the
-    dataset config; a 3D model's demo files must hold clouds of its point count); the dataset config on views (n_views) and which demos; the demo files on action_dim and
+    dataset config; a 3D model's demo files must hold clouds of its point count); the dataset config on views
+    (n_views) and which demos; the demo files on action_dim and
     proprio_dim (a LIBERO file's 7-D actions train a 7-D head); the annotations on the loc grid. Plan
     budgets default to the longest label, so a head can emit its own labels. `tokenizer`: reuse one (e.g.
     the tokenizer of the model an H run initialises from), else one is fitted on the data's texts. The IF

@@ -16,7 +16,8 @@ from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS, TrainConfig
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m vlaos_core train", description="Train a VLA-OS model on demo files. "
                                 "Under `torchrun --nproc_per_node N -m vlaos_core train ...` it trains with DDP.")
-    p.add_argument("--data", nargs="+", required=True, help="demo HDF5 file(s) (the layout of data/demos.py, or LIBERO's)")
+    p.add_argument("--data", nargs="+", required=True,
+                   help="demo HDF5 file(s) (the layout of data/demos.py, or LIBERO's)")
     p.add_argument("--out", required=True, help="output folder: checkpoint, metrics.jsonl, config.json, tokenizer; "
                    "a folder with this run's checkpoint resumes, another run's is refused")
     p.add_argument("--overwrite", action="store_true", help="delete the run files already in --out and start over")
@@ -145,7 +146,8 @@ def main(argv: list[str]) -> int:
         views = tuple(v for v in args.views.split(",") if v)
         data_cfg = DatasetConfig(views=views, action_key=args.action_key, data_fraction=args.data_fraction,
                                  seed=cfg.seed, tasks=tuple(args.tasks.split(",")) if args.tasks else None)
-        model_cfg = VLAConfig(paradigm=args.paradigm, plans=plans_from_cli(args.plan), size=args.size, action_loss=args.action_loss,
+        model_cfg = VLAConfig(paradigm=args.paradigm, plans=plans_from_cli(args.plan), size=args.size,
+                              action_loss=args.action_loss,
                               chunk=args.chunk, n_hist=args.n_hist,
                               image_size=args.image_size or _first_image_size(args.data[0], views[0]),
                               dropout=args.dropout, plan_weight=args.plan_weight, action_weight=args.action_weight,

@@ -24,7 +24,8 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 200
     out_dir: str = "runs/train"
-    stop_at: int | None = None            # end this invocation at this step (checkpointed); the schedule still spans `steps`
+    stop_at: int | None = None            # end this invocation at this step (checkpointed); the schedule still
+                                          # spans `steps`
     progress: bool = True                 # tqdm bar on rank 0
 
     def validate(self) -> "TrainConfig":

@@ -267,7 +267,8 @@ def init_from_file(vlm: VLM, tokenizer: Tokenizer, path) -> VLM:
     differing = sorted(k for k in ours if ours[k] != theirs[k])
     if differing:
         raise ValueError(f"{path}: the pretrained VLM is size {pretrained.cfg.size}, this run's VLM is size "
-                         f"{vlm.cfg.size}; they differ in {', '.join(f'{k} ({theirs[k]} vs {ours[k]})' for k in differing)}")
+                         f"{vlm.cfg.size}; they differ in "
+                         f"{', '.join(f'{k} ({theirs[k]} vs {ours[k]})' for k in differing)}")
     caption_tokenizer = Tokenizer.from_dict(saved["tokenizer"], where=str(path))
     if caption_tokenizer.vocab_size != pretrained.cfg.vocab_size:
         raise ValueError(f"{path}: its vocabulary has {caption_tokenizer.vocab_size} tokens but its embedding "
