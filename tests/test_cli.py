@@ -1,8 +1,14 @@
 """The command line as a whole: help for every command and group, one-line errors for bad names and paths."""
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from vlaos_core.__main__ import COMMANDS, main
 from vlaos_core.spec import SUITES
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
@@ -36,3 +42,16 @@ def test_annotate_checks_its_file_before_work(tmp_path, capsys):
         assert main(["annotate", str(path)]) == 2
         assert capsys.readouterr().err == f"error: {message}\n"
     assert list(tmp_path.iterdir()) == []
+
+
+HEAVY = ("torch", "mujoco", "nbclient")   # what a command imports once its flags are parsed, not before
+
+
+@pytest.mark.parametrize("command", ["reproduce", "eval", "train", "bench"])
+def test_help_imports_nothing_heavy(command):
+    """`--help` answers at once: parsing imports neither torch nor the simulator nor the notebook client."""
+    probe = ("import sys\nfrom vlaos_core.__main__ import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n"
+             f"    pass\nprint([m for m in {HEAVY!r} if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", probe, *command.split(), "--help"], capture_output=True, text=True,
+                         cwd=REPO, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]", out
