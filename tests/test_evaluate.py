@@ -69,6 +69,18 @@ def test_zero_and_random_policies_fail():
     assert ev.success_table(rand)["rate"].tolist() == [0.0]
 
 
+def test_a_swapped_instruction_reaches_the_policy_and_success_stays_the_tasks():
+    tasks = get_suite("goal")[:2]
+    told = ev.swapped_instructions(tasks)
+    assert told == {tasks[0].name: tasks[1].instruction, tasks[1].name: tasks[0].instruction}
+    policy = ConstantPolicy(needs_images=False)
+    results = ev.evaluate(policy, tasks, 1, n_envs=2, config=CFG, max_steps=3, progress=False, instructions=told)
+    assert policy.batches[0][1] == [tasks[1].instruction, tasks[0].instruction]
+    assert [r.task for r in results] == [t.name for t in tasks]
+    with pytest.raises(ValueError, match="at least two tasks with different instructions"):
+        ev.swapped_instructions(tasks[:1])
+
+
 def count_observe_calls(monkeypatch):
     calls = []
     real_observe = TabletopEnv.observe

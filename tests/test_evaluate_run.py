@@ -63,6 +63,18 @@ def test_eval_reports_rates_with_intervals_and_writes_a_gif_per_task(run_dir, tm
     assert sorted(p.name for p in videos.iterdir()) == [f"goal-{name}.gif" for name in sorted(TASKS)]
 
 
+def test_eval_tells_every_episode_another_tasks_instruction(run_dir, capsys):
+    capsys.readouterr()
+    assert main(["eval", str(run_dir), "--suite", "goal", "--tasks", TASKS[0], "--episodes", "1", "--max-steps", "4",
+                 "--instruction-from", TASKS[1], "--json"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert json.loads(out[-1])["settings"]["instruction_from"] == TASKS[1]
+    assert f"every episode told {TASKS[1]}'s instruction" in out[0]
+    assert main(["eval", str(run_dir), "--suite", "goal", "--tasks", TASKS[0], "--episodes", "1",
+                 "--instruction-from", "fly_away"]) == 2
+    assert "--tasks: unknown task 'fly_away' in suite 'goal'" in capsys.readouterr().err
+
+
 def test_a_run_folder_loads_into_a_policy_that_exposes_its_plans(run_dir):
     run = load_run(run_dir)
     assert (run.model_cfg.paradigm, run.step) == ("I-E", 2)

@@ -389,6 +389,25 @@ def test_a_perturbed_spec_evaluates_its_unperturbed_twins_model_without_training
         run_specs([dataclasses.replace(spec, perturbations={"fog": 1.0}, eval_perturbations="fog")], PROFILE, root=root)
 
 
+def test_an_instruction_swap_evaluates_the_trained_model_told_the_next_tasks_instruction(tmp_path, monkeypatch):
+    spec = tiny_spec(tasks_per_suite=2)
+    (plain,), _ = run_specs([spec], PROFILE, root=tmp_path, progress=False)
+    told = []
+    real = experiment.evaluate
+    monkeypatch.setattr(experiment, "evaluate", lambda *a, **k: told.append(k["instructions"]) or real(*a, **k))
+    (swapped,), table = run_specs(PROFILE.instruction_swaps([spec]), PROFILE, root=tmp_path, progress=False)
+    first, second = (result.task for result in plain.tasks)
+    assert told[0] is not None and set(told[0]) == {first, second} and told[0][first] != told[0][second]
+    assert swapped.spec.extra["swap_instructions"] and swapped.spec.training_spec() == spec
+    assert swapped.config_hash != plain.config_hash and swapped.steps_trained == plain.steps_trained
+    assert not (tmp_path / "smoke" / "runs" / swapped.config_hash).exists()   # no second training run
+    assert table["extra.swap_instructions"].all()
+    with pytest.raises(ConfigError, match=r"extra\['swap_instructions'\]='yes'; expected True"):
+        run_spec(tiny_spec(extra={"swap_instructions": "yes"}), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"at least two tasks with different instructions.*tasks_per_suite >= 2"):
+        run_spec(tiny_spec(extra={"swap_instructions": True}), PROFILE, root=tmp_path)
+
+
 def test_a_perturbed_spec_alone_gets_its_twin_trained_and_recorded_first_and_continual_trains_its_own(tmp_path):
     twin = tiny_spec()
     perturbed = dataclasses.replace(twin, perturbations={"lighting": 1.0}, eval_perturbations="lighting")

@@ -57,6 +57,7 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         learned = table1[table1.paradigm.isin(["A", "DP"])]
         assert learned.paper_success_pct.notna().all() and table1.ours_success_pct.between(0, 100).all()
         assert table1[~table1.paradigm.isin(["A", "DP"])].paper_success_pct.isna().all()   # the paper has no references
+        assert learned.swapped_success_pct.between(0, 100).all()   # each model told another task's instruction
         assert "A-S - DP, average over suites:" in text and "Finding 1: NOT TESTABLE" in text
         assert "## Notebook 00: sanity check (Table 1), profile smoke" in findings
     elif name == "01_representations":

@@ -100,6 +100,19 @@ def test_table1_shows_the_references_beside_a_and_dp():
     assert [round(seg[0][1], 6) for seg in levels.get_segments()] == [40.0] * 5
 
 
+def test_table1_puts_the_swapped_instruction_rate_beside_each_learned_model():
+    # the same models told another task's instruction: A falls to 1/10 and 2/10, DP keeps 5/10 and 6/10
+    swapped = records_table([record(s, p, seed=seed, successes=(1, 2) if p == "A" else (5, 6)) for seed in (0, 1, 2)
+                             for s in ("spatial", "object", "goal", "long") for p in ("A", "DP")])
+    frame = plots.table1_frame(sanity_table(), swapped=swapped).set_index(["suite", "paradigm"])
+    assert frame.loc[("goal", "A"), "swapped_success_pct"] == pytest.approx(15.0)
+    assert frame.loc[("average", "A"), "swapped_success_pct"] == pytest.approx(15.0)
+    assert frame.loc[("long", "DP"), "swapped_success_pct"] == pytest.approx(55.0)
+    shown = plots.table1_display(frame.reset_index())
+    assert shown.loc["VLA-OS-A-S (ours), told another task", "goal"] == "15.0"
+    assert "swapped_success_pct" not in plots.table1_frame(sanity_table())   # without the swapped records
+
+
 def test_table1_differences_and_figure_label_the_paper(tmp_path):
     table = sanity_table()
     diffs = plots.table1_differences(table).set_index("suite")

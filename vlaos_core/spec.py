@@ -32,7 +32,7 @@ PROMPT = "What action should the robot take to {instruction}?"   # how every mod
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
 PROTOCOLS = ("multitask", "continual")
-EVALUATION_EXTRA = ("bottleneck",)   # spec.extra keys read only at evaluation (not part of what a run trains)
+EVALUATION_EXTRA = ("bottleneck", "swap_instructions")   # spec.extra keys read only at evaluation
 # the tabletop suites (sim/tasks.py builds them): LIBERO's four and its pretraining suite, then the other families
 SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated", "deformable", "dual_arm")
 TABLE1_SUITES = ("spatial", "object", "goal", "long")

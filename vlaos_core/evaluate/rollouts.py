@@ -123,8 +123,11 @@ def subtask_start_states(task: Task | str, seeds, config: EnvConfig | None = Non
 
 def evaluate(policy, tasks=None, episodes_per_task: int = 1, *, n_envs: int = 8, seed: int = 0,
              config: EnvConfig | None = None, init_states=None, max_steps: int | None = None,
-             history: int | None = None, until: str = "task", progress: bool = True) -> list[EpisodeResult]:
-    """Run `policy` in closed loop; one EpisodeResult per episode, in task order then seed order."""
+             history: int | None = None, until: str = "task", progress: bool = True,
+             instructions: dict | None = None) -> list[EpisodeResult]:
+    """Run `policy` in closed loop; one EpisodeResult per episode, in task order then seed order.
+    `instructions` {task name: text} gives the policy another instruction than a task's own (the test of
+    whether a model reads its instruction: swapped_instructions); success is still the task's."""
     episodes = _plan_episodes(tasks, episodes_per_task, seed, init_states)
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
@@ -141,7 +144,8 @@ def evaluate(policy, tasks=None, episodes_per_task: int = 1, *, n_envs: int = 8,
     with tqdm(total=len(episodes), desc="evaluate", disable=not progress, file=sys.stderr) as bar:
         for first in range(0, len(episodes), n_envs):
             wave = episodes[first:first + n_envs]
-            results += _run_wave(policy, wave, _envs_for(pool, wave, config), max_steps, history, until)
+            results += _run_wave(policy, wave, _envs_for(pool, wave, config), max_steps, history, until,
+                                 instructions or {})
             left.subtract(ep.task.name for ep in wave)
             for name in [name for name in pool if left[name] == 0]:
                 for env in pool.pop(name):
@@ -149,6 +153,17 @@ def evaluate(policy, tasks=None, episodes_per_task: int = 1, *, n_envs: int = 8,
             bar.update(len(wave))
             bar.set_postfix(success=f"{np.mean([r.success for r in results]):.2f}")
     return results
+
+
+def swapped_instructions(tasks) -> dict:
+    """{task name: the next task's instruction} (cyclic over `tasks`, at least two with different
+    instructions): every episode is told another task of its suite, so a model that reads its instruction
+    fails where one that ignores it keeps its rate (LIBERO-PRO's corrupted-instruction test)."""
+    tasks = [get_task(t) if isinstance(t, str) else t for t in tasks]
+    if len({t.instruction for t in tasks}) < 2:
+        raise ValueError(f"swapped_instructions needs at least two tasks with different instructions, got "
+                         f"{[t.name for t in tasks]}")
+    return {t.name: tasks[(k + 1) % len(tasks)].instruction for k, t in enumerate(tasks)}
 
 
 def episodes_frame(results: list[EpisodeResult]) -> pd.DataFrame:
@@ -222,7 +237,7 @@ def _start(env, episode: _Episode) -> dm_env.TimeStep:
     return dm_env.restart(env.observe())
 
 
-def _run_wave(policy, wave, envs, max_steps, history, until) -> list[EpisodeResult]:
+def _run_wave(policy, wave, envs, max_steps, history, until, instructions: dict) -> list[EpisodeResult]:
     n = len(wave)
     needs_images = getattr(policy, "needs_images", True)
     for env in envs:
@@ -248,7 +263,8 @@ def _run_wave(policy, wave, envs, max_steps, history, until) -> list[EpisodeResu
         if need:
             batch = _stack([list(seen[i]) for i in need], history)
             batch["env_index"] = np.asarray(need, dtype=np.int64)
-            chunks = np.asarray(policy(batch, [wave[i].task.instruction for i in need]), dtype=np.float32)
+            told = [instructions.get(wave[i].task.name, wave[i].task.instruction) for i in need]
+            chunks = np.asarray(policy(batch, told), dtype=np.float32)
             width = envs[need[0]].action_spec().shape[0]   # 5 per arm
             if chunks.ndim != 3 or chunks.shape[0] != len(need) or chunks.shape[1] < 1 or chunks.shape[2] != width:
                 raise ValueError(f"policy returned actions of shape {chunks.shape}; expected "

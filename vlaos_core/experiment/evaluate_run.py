@@ -12,6 +12,9 @@ seeds, so the rates compare with its records (which evaluate the run's first `ta
 (default 1), e.g. "lighting=0.5,distractors"; "all" stands for every factor. Applied at evaluation only,
 seeded by the episode seed, as the harness's eval_perturbations.
 
+--instruction-from TASK: every episode is told TASK's instruction instead of its own (success is still its
+own task's): a model that reads its instruction then fails, one that acts on the scene alone does not.
+
 --video DIR: one GIF per task of its first episode (seed EVAL_SEED), run again on one environment so that
 every control step's agentview frame is rendered (the evaluator renders only when the policy asks for a
 chunk). The frame is upscaled to about VIDEO_SIZE pixels, the plan the model acts on is drawn on it (I-E, H:
@@ -91,6 +94,8 @@ def _parser() -> argparse.ArgumentParser:
     which.add_argument("--all-tasks", action="store_true", help="every task of the suite")
     p.add_argument("--episodes", type=int, required=True, help="episodes per task (seeds EVAL_SEED + i)")
     p.add_argument("--perturb", default="none", help="'none', or factor[=strength],... of sim.PERTURBATIONS, 'all'")
+    p.add_argument("--instruction-from", metavar="TASK", help="tell every episode this task's instruction (a task "
+                   "of the suite) instead of its own: does the model read its instruction?")
     p.add_argument("--video", help="folder for one GIF per task of its first episode")
     p.add_argument("--json", action="store_true", help="print the report as one JSON line (last line)")
     p.add_argument("--n-envs", type=int, default=8, help="environments evaluated in lockstep")
@@ -114,6 +119,12 @@ def main(argv: list[str]) -> int:
                 raise ConfigError(f"{flag} {value}: expected an integer >= {lowest}")
         tasks = select_tasks(args.suite, args.tasks, args.all_tasks)
         perturbations = parse_perturbations(args.perturb)
+        told = None
+        if args.instruction_from:
+            source = select_tasks(args.suite, args.instruction_from, False)
+            if len(source) != 1:
+                raise ConfigError(f"--instruction-from {args.instruction_from!r}: expected one task of the suite")
+            told = {task.name: source[0].instruction for task in tasks}
         video_dir = paths.output_dir("--video", args.video) if args.video else None
         run = load_run(args.run_dir)
     except ValueError as error:   # ConfigError, PathError, UnknownTaskError, an unreadable checkpoint
@@ -124,7 +135,7 @@ def main(argv: list[str]) -> int:
                        point_cloud=getattr(cfg, "point_cloud", 0))   # a 3D model observes its clouds
     torch.manual_seed(EVAL_SEED)   # a flow action head samples noise: the same numbers every time
     episodes = evaluate(run.policy(), tasks, args.episodes, n_envs=args.n_envs, seed=EVAL_SEED, config=config,
-                        max_steps=args.max_steps, history=cfg.n_hist)
+                        max_steps=args.max_steps, history=cfg.n_hist, instructions=told)
     table = success_table(episodes)
     per_task = {row.task: rate_row(int(row.successes), int(row.episodes)) for row in table.itertuples()}
     report = {"run": str(args.run_dir), "step": run.step, "suite": args.suite, "tasks": per_task,
@@ -132,7 +143,8 @@ def main(argv: list[str]) -> int:
               "settings": {"paradigm": cfg.paradigm, "plans": list(getattr(cfg, "plans", ())),   # DP: none
                            "size": getattr(cfg, "size", None),
                            "episodes_per_task": args.episodes, "seed": EVAL_SEED, "perturb": args.perturb,
-                           "perturbations": perturbations, "n_envs": args.n_envs, "max_steps": args.max_steps,
+                           "perturbations": perturbations, "instruction_from": args.instruction_from,
+                           "n_envs": args.n_envs, "max_steps": args.max_steps,
                            "history": cfg.n_hist, "image_size": cfg.image_size}}
     if video_dir:
         report["videos"] = {}
@@ -149,8 +161,10 @@ def main(argv: list[str]) -> int:
 
 def print_table(report: dict) -> None:
     settings = report["settings"]
+    told = settings["instruction_from"]
     print(f"{report['run']} (step {report['step']}): suite {report['suite']}, {settings['episodes_per_task']} "
-          f"episodes per task from seed {settings['seed']}, perturbations {settings['perturb']}")
+          f"episodes per task from seed {settings['seed']}, perturbations {settings['perturb']}"
+          + (f", every episode told {told}'s instruction" if told else ""))
     print(f"{'task':<36} {'successes':>9} {'rate':>6}  95% interval (Wilson)")
     rows = [*report["tasks"].items(), ("overall", report["overall"])]
     for name, row in rows:

@@ -57,11 +57,12 @@ variant) detect 50 points, 8 seeds x 2 tasks x 8 episodes (128) detect 30. Two s
 success claim, hence quick's three seeds; at 2 tasks x 8 episodes they detect differences of 55-70 points
 only, so quick's success verdicts say "inconclusive" unless the variants differ by that much.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from vlaos_core.spec import (
     ALL_PLAN_SETS,
     PLANNING_PARADIGMS,
+    REFERENCES,
     SIZES,
     TABLE1_SUITES,
     WITHOUT_VLM,
@@ -148,6 +149,12 @@ class Profile:
         with perfect perception."""
         return [spec for suite in self.suites
                 for spec in self.specs(suite, [("A", ()), ("DP", ())]) + self.reference_specs(suite)]
+
+    def instruction_swaps(self, specs) -> list[RunSpec]:
+        """Each learned model's spec (not the references') evaluated once more with every episode told the next
+        task's instruction (runner's extra["swap_instructions"]): evaluations of the same trained models."""
+        return [replace(s, extra={**s.extra, "swap_instructions": True})
+                for s in specs if s.paradigm not in REFERENCES]
 
     def reference_specs(self, suite: str, references=("blind", "oracle")) -> list[RunSpec]:
         """The blind and oracle references (model/reference.py) on `suite`, every seed, at reference_steps: they

@@ -42,6 +42,8 @@ The spec's typed fields (image_size, tasks_per_suite, eval_max_steps, perturbati
     data             DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
     policy           Policy options at evaluation, e.g. {"execute": 4}
     bottleneck       {"seeds": n}: the bottleneck study's dcs / ifs per task (experiment/bottleneck.py)
+    swap_instructions  True: every episode is told the next task's instruction (evaluation only: the model of
+                     the plain twin, `spec.training_spec`), so the record says whether the model reads it
     planning_pretrain  stage 1's settings when spec.planning_pretrain: {"demos_per_task": 5, "steps": N}
 
 Planning pretraining (`spec.planning_pretrain`, Table 3's last row): `planning_stage` trains the VLM and the
@@ -70,7 +72,7 @@ from vlaos_core.data.collect import CollectionMismatch, collect
 from vlaos_core.data.dataset import DatasetConfig, observation_batch, observation_keys, text_corpus
 from vlaos_core.data.privileged import privileged_vector
 from vlaos_core.evaluate.policy import Policy
-from vlaos_core.evaluate.rollouts import episodes_frame, evaluate
+from vlaos_core.evaluate.rollouts import episodes_frame, evaluate, swapped_instructions
 from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
 from vlaos_core.experiment.continual import ordered, run_sequence
 from vlaos_core.experiment.launch import Launcher
@@ -95,7 +97,7 @@ from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, loa
 DEMO_SEED = 0
 EVAL_SEED = 10_000
 EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise", "planning_pretrain",
-              "bottleneck", "continual")
+              "bottleneck", "continual", "swap_instructions")
 # Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at", "device")
@@ -476,9 +478,10 @@ def _policy(run, policy_options: dict) -> Policy:
 def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: dict,
               progress: bool) -> list[TaskResult]:
     policy = _policy(run, policy_options)
+    told = swapped_instructions(tasks) if spec.extra.get("swap_instructions") else None
     episodes = evaluate(policy, tasks, spec.episodes_per_task, n_envs=n_envs, seed=EVAL_SEED, config=config,
                         max_steps=spec.eval_max_steps, history=run.model_cfg.n_hist,
-                        progress=progress)
+                        progress=progress, instructions=told)
     frame = episodes_frame(episodes)
     frame["subtask_rate"] = frame["subtasks_completed"] / frame["n_subtasks"]
     return [TaskResult(task.name, int(len(rows)), int(rows["success"].sum()),
@@ -500,6 +503,9 @@ def _tasks(spec: RunSpec) -> list:
     if unknown:
         raise ConfigError(f"{spec.label()}: unknown extra key(s) {unknown}; run_spec reads {list(EXTRA_KEYS)}")
     check_bottleneck(spec)
+    if spec.extra.get("swap_instructions", True) is not True:
+        raise ConfigError(f"{spec.label()}: extra['swap_instructions']={spec.extra['swap_instructions']!r}; expected "
+                          "True (or no key)")
     if "planning_pretrain" in spec.extra and not spec.planning_pretrain:
         raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] sets stage 1 of planning pretraining, but "
                           "spec.planning_pretrain is False; expected both or neither")
@@ -527,6 +533,12 @@ def _tasks(spec: RunSpec) -> list:
             raise ConfigError(f"{spec.label()}: the continual protocol learns tasks one after another; expected "
                               f"tasks_per_suite >= 2, got {n}")
         ordered(spec, tasks[:n])   # checks extra['continual'] and its learning order here, before any work
+    if spec.extra.get("swap_instructions"):
+        try:
+            swapped_instructions(tasks[:n])
+        except ValueError as error:
+            raise ConfigError(f"{spec.label()}: extra['swap_instructions']: {error}; expected tasks_per_suite >= 2") \
+                from None
     return tasks[:n]
 
 

@@ -116,11 +116,12 @@ def _suite_rank(suite: str) -> int:
     return TABLE1_SUITES.index(suite) if suite in TABLE1_SUITES else len(TABLE1_SUITES)
 
 
-def table1_frame(table: pd.DataFrame) -> pd.DataFrame:
+def table1_frame(table: pd.DataFrame, swapped: pd.DataFrame | None = None) -> pd.DataFrame:
     """Per suite (and "average") and paradigm A / DP, and the blind and oracle references where the table has
     them: success with its 95% interval (stats.success_summary: seeds as units; NaN with one seed), the number
     of episodes and seeds, the spread of the per-seed rates, and the paper's success (all in %; none for the
-    references, which the paper does not have)."""
+    references, which the paper does not have). `swapped` (the same models' records with every episode told
+    another task's instruction: Profile.instruction_swaps) adds their success as swapped_success_pct."""
     rows = _main_rows(table, ("suite", "paradigm", "seed", "episodes", "successes"), "table1_frame")
     rows = rows[rows["paradigm"].isin(TABLE1_PARADIGMS + TABLE1_REFERENCES)]
     if rows.empty:
@@ -139,7 +140,19 @@ def table1_frame(table: pd.DataFrame) -> pd.DataFrame:
         "ours_seed_std_pct": 100 * frame["seed_std"],
         "paper_success_pct": [PAPER["table1"].get(p, {}).get(s, math.nan)
                               for p, s in zip(frame["paradigm"], frame["suite"])]})
+    if swapped is not None:
+        out.insert(out.columns.get_loc("ours_seed_std_pct") + 1, "swapped_success_pct",
+                   _pooled_rates(swapped, ["suite", "paradigm"]).reindex(zip(out["suite"], out["paradigm"])).values)
     return out
+
+
+def _pooled_rates(table: pd.DataFrame, by: list[str]) -> pd.Series:
+    """Success % of every episode pooled per group, and per paradigm over every suite as suite "average"."""
+    per_group = table.groupby(by)[["successes", "episodes"]].sum()
+    average = table.groupby("paradigm")[["successes", "episodes"]].sum()
+    average.index = pd.MultiIndex.from_tuples([("average", p) for p in average.index], names=by)
+    both = pd.concat([per_group, average])
+    return 100 * both["successes"] / both["episodes"]
 
 
 def table1_display(frame: pd.DataFrame) -> pd.DataFrame:
@@ -154,6 +167,9 @@ def table1_display(frame: pd.DataFrame) -> pd.DataFrame:
             s: f"{r.ours_success_pct:.1f} " + ("[one seed]" if pd.isna(r.ours_ci_low_pct) else
                                                 f"[{r.ours_ci_low_pct:.1f}, {r.ours_ci_high_pct:.1f}]")
             for s, r in rows.iterrows()}
+        if "swapped_success_pct" in rows and rows["swapped_success_pct"].notna().any():
+            cells[f"{NAMES[paradigm]} (ours), told another task"] = {
+                s: f"{r.swapped_success_pct:.1f}" for s, r in rows.iterrows()}
         if paradigm in TABLE1_PARADIGMS:
             cells[f"{NAMES[paradigm]} (paper)"] = {s: f"{r.paper_success_pct:.1f}" for s, r in rows.iterrows()}
     shown = pd.DataFrame(cells).T
