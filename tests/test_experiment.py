@@ -64,7 +64,10 @@ def test_a_spec_runs_end_to_end_into_a_valid_record(root, finished):
     assert resolved["model"]["paradigm"] == "I-E" and resolved["model"]["image_size"] == 32
     assert resolved["train"]["steps"] == 2 and resolved["eval"]["max_steps"] == 10
     assert resolved["env"]["image_size"] == 32 and resolved["demos"]["tasks"] == [first_task]
-    with DemoFile(resolved["demos"]["file"]) as demos:   # demo and evaluation episodes never share a seed
+    # the record names its files relative to the runs root: a committed record names no machine's folders
+    assert resolved["train"]["out_dir"] == f"smoke/runs/{spec.config_hash()}"
+    assert resolved["demos"]["file"].startswith("data/") and not Path(resolved["demos"]["file"]).is_absolute()
+    with DemoFile(root / resolved["demos"]["file"]) as demos:   # demo and evaluation episodes never share a seed
         assert max(demos.seed(name) for name in demos.demo_names) < EVAL_SEED == resolved["eval"]["seed"]
     assert (root / "smoke" / "runs" / spec.config_hash() / "checkpoint.pt").is_file()
     assert ResultStore(root / "smoke" / "results").load(spec).to_dict() == record.to_dict()
@@ -91,7 +94,7 @@ def test_a_records_demo_file_is_collected_again_the_same_where_runs_lacks_it(roo
     spec, (record,), _ = finished   # a redraw from committed records has no runs/data: notebook 04 looks inside it
     again = experiment.spec_demo_file(spec, root=tmp_path, progress=False)
     assert again.parent == tmp_path / "data" and again.name == Path(record.resolved_config["demos"]["file"]).name
-    with DemoFile(record.resolved_config["demos"]["file"]) as first, DemoFile(again) as second:
+    with DemoFile(root / record.resolved_config["demos"]["file"]) as first, DemoFile(again) as second:
         assert first.demo_names == second.demo_names
         assert [first.seed(n) for n in first.demo_names] == [second.seed(n) for n in second.demo_names]
     written = again.stat().st_mtime_ns
@@ -183,7 +186,8 @@ def test_h_starts_from_the_trained_integrated_model_and_reuses_its_record(root, 
     h_start = spy.started[1]
     trunk = [k for k in trained if not k.startswith("action_head.")]
     assert trunk and all(torch.equal(h_start[f"high.{k}"], trained[k]) for k in trunk)
-    assert record.resolved_config["init"] == {"from_integrated": source.label(), "checkpoint": str(checkpoint)}
+    assert record.resolved_config["init"] == {"from_integrated": source.label(),
+                                              "checkpoint": str(checkpoint.relative_to(root))}
     # a second H run with the same source (another seed of H would differ) reuses the record: no retraining
     spy.started.clear()
     (again,), _ = run_specs([h], PROFILE, root=root, progress=False, use_cache=False)
@@ -213,7 +217,7 @@ def test_planning_pretraining_trains_the_planning_parts_once_and_both_paradigms_
     stage1 = [(start, step) for out, start, step in spy.results if out == str(folder)]
     assert stage1 == [(0, 3), (3, 3)]              # trained once to its 3 steps; H found it finished
     assert r_ii.resolved_config["init"]["planning_pretrain"] == r_h.resolved_config["init"]["planning_pretrain"] \
-        == str(folder) and r_ii.resolved_config["init"]["demos"].endswith("pretrain-44x1-32px.hdf5")
+        == str(folder.relative_to(root)) and r_ii.resolved_config["init"]["demos"] == "data/pretrain-44x1-32px.hdf5"
     saved = torch.load(folder / "checkpoint.pt", weights_only=False)
     trained = saved["ema"] if saved["ema"] is not None else saved["model"]
     trunk = [k for k in trained if not k.startswith("action_head.")]

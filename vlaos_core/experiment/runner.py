@@ -9,6 +9,8 @@ Layout under `root`:
     <profile>/runs/<config hash>/                          the trainer's folder (checkpoint.pt, metrics.jsonl, ...);
                                                            a perturbed spec's is its unperturbed twin's
     <profile>/results/<label>-<config hash>.json           one record per finished spec (results.ResultStore)
+A record names the files of its run (its trainer's folder, its demos) relative to `root`, so a copied or
+committed runs folder names no machine's folders.
 
 Resume. Demo collection resumes task by task (demos.collect), training from its last checkpoint
 (train.train), and a spec with a record is not run again (results.run_experiment), so an experiment
@@ -294,9 +296,9 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     losses = {f"train_{k}": v for k, v in log[-1].items() if k not in ("step", "epoch", "lr", "samples_per_s")}
     eval_cfg = {"seed": EVAL_SEED, "episodes_per_task": spec.episodes_per_task, "n_envs": profile.n_envs,
                 "max_steps": spec.eval_max_steps, "history": run.model_cfg.n_hist}
-    resolved = {"model": as_plain(run.model.cfg), "train": as_plain(train_cfg), "data": as_plain(run.data_cfg),
-                "env": eval_env.to_dict(), "eval": eval_cfg,
-                "demos": {"file": str(data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
+    resolved = {"model": as_plain(run.model.cfg), "train": {**as_plain(train_cfg), "out_dir": _under(root, out_dir)},
+                "data": as_plain(run.data_cfg), "env": eval_env.to_dict(), "eval": eval_cfg,
+                "demos": {"file": _under(root, data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
                           "demos_per_task": spec.demos_per_task, "demos_used": run.dataset.num_demos,
                           "samples": len(run.dataset)},
                 "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
@@ -380,7 +382,7 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, dev
             _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
             store.write(run_spec(source, profile, root, progress, device=device))
     ckpt, _ = load_checkpoint(checkpoint)
-    return {"init": {"from_integrated": source.label(), "checkpoint": str(checkpoint)},
+    return {"init": {"from_integrated": source.label(), "checkpoint": _under(root, checkpoint)},
             "tokenizer": Tokenizer.load(folder / "tokenizer.json"), "state": evaluated_state(ckpt)}
 
 
@@ -427,8 +429,16 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
         _log(progress, f"{spec.label()}: planning pretraining on the pretrain suite ({steps} steps) in {folder}")
         result = train(run.model, run.dataset, _train_config(stage, steps, folder, progress, device))
     ckpt, _ = load_checkpoint(result.checkpoint)
-    return {"init": {"planning_pretrain": str(folder), "steps": steps, "demos": str(pretrain_path)},
+    return {"init": {"planning_pretrain": _under(root, folder), "steps": steps, "demos": _under(root, pretrain_path)},
             "tokenizer": tokenizer, "state": evaluated_state(ckpt), "budgets": budgets}
+
+
+def _under(root, path) -> str:
+    """`path` relative to the runs root `root` (as a record names it), or as given when it lies elsewhere."""
+    try:
+        return str(Path(path).resolve().relative_to(Path(root).resolve()))
+    except ValueError:
+        return str(path)
 
 
 def load_trunk(model, state: dict) -> None:
