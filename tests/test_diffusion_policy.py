@@ -92,6 +92,22 @@ def test_predict_chunk_shape_and_determinism(tokenizer):
     assert torch.equal(model.predict_chunk(obs, noise=noise), model.predict_chunk(obs, noise=noise))
 
 
+def test_every_word_of_the_instruction_conditions_the_chunk_and_padding_does_not(tokenizer):
+    model = tiny_model(tokenizer).eval()
+    obs = inference_inputs(synthetic_batch(model.cfg, tokenizer, 2))
+    noise = torch.randn(2, 4, 5)
+    first = model.predict_chunk(obs, noise=noise)
+    other_word = dict(obs, text_ids=obs["text_ids"].clone())
+    other_word["text_ids"][:, 5] = (other_word["text_ids"][:, 5] + 1) % tokenizer.vocab_size   # one word differs
+    assert (model.predict_chunk(other_word, noise=noise) - first).abs().max() > 1e-4
+    padded = dict(obs, text_ids=torch.cat([obs["text_ids"], obs["text_ids"][:, :3]], dim=1),
+                  text_mask=torch.cat([obs["text_mask"], torch.zeros_like(obs["text_mask"][:, :3])], dim=1))
+    assert torch.allclose(model.predict_chunk(padded, noise=noise), first, atol=1e-5)   # padding is hidden
+    too_long = dict(obs, text_ids=obs["text_ids"].repeat(1, 4), text_mask=obs["text_mask"].repeat(1, 4))
+    with pytest.raises(ValueError, match=r"a prompt of \d+ tokens; expected at most DPConfig.max_prompt=48"):
+        model.predict_chunk(too_long)
+
+
 def test_parameter_count_matches_vla_os_a_s(tokenizer):
     torch.manual_seed(0)
     dp = build_vla(VLAConfig(paradigm="DP"), tokenizer)

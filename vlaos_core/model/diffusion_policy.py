@@ -1,8 +1,8 @@
 """The from-scratch Diffusion Policy baseline of Table 1 (Chi et al. 2023), at VLA-OS-A-S's parameter count.
 
 Transformer variant (DP-T): the action chunk is denoised by a small transformer whose action tokens attend
-causally to each other and fully to the condition tokens [diffusion step][instruction][per history step:
-one token per view, one proprio token] (`blocks.HeadBlock`, whose context plays DP-T's cross-attention
+causally to each other and fully to the condition tokens [diffusion step][the prompt's words][per history
+step: one token per view, one proprio token] (`blocks.HeadBlock`, whose context plays DP-T's cross-attention
 memory). Each view has its own ResNet-ish CNN with GroupNorm and spatial-softmax keypoints, DP's two changes
 to the robomimic encoder, and DP's random crop in training (centre crop at inference).
 
@@ -14,8 +14,11 @@ does.
 Instruction: conditioned on. Table 1 quotes DP's LIBERO numbers from the OpenVLA paper (its caption: baseline
 results are from their papers), and OpenVLA trained the language-conditioned DP of the DROID policy-learning
 code (openvla/openvla#162), which adds a frozen DistilBERT embedding of the instruction to the condition. Here
-the cheap from-scratch stand-in is a learned word embedding of the prompt, mean-pooled: one condition token.
-Without it a multitask DP cannot tell apart tasks whose scenes look alike.
+the cheap from-scratch stand-in is a learned embedding of each of the prompt's words, with its position, as
+condition tokens the action tokens attend to (padding hidden). Without it a multitask DP cannot tell apart
+tasks whose scenes look alike; mean-pooled into one token it did not either: two goal prompts differ in one
+or two of about fifteen words, and told another task's instruction the pooled DP kept its rate (8.6% against
+8.1% over Table 1's suites at quick).
 """
 import math
 from dataclasses import asdict, dataclass, fields
@@ -47,6 +50,7 @@ class DPConfig:
     train_steps: int = 100           # diffusion steps of training
     inference_steps: int = 10        # DDIM steps at inference
     dropout: float = 0.1
+    max_prompt: int = 48             # longest prompt in tokens (its words are condition tokens)
 
     def __post_init__(self):
         if isinstance(self.channels, list):   # from JSON
@@ -64,7 +68,7 @@ class DPConfig:
         if self.paradigm != "DP":
             fail("paradigm", "'DP'")
         for name in ("chunk", "n_hist", "n_views", "image_size", "action_dim", "proprio_dim", "width", "layers",
-                     "heads", "keypoints", "train_steps", "inference_steps"):
+                     "heads", "keypoints", "train_steps", "inference_steps", "max_prompt"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 fail(name, "an integer >= 1")
         if self.width % (2 * self.heads):
@@ -142,8 +146,9 @@ class DiffusionPolicy(nn.Module):
         self.proprio_mlp = nn.Sequential(nn.Linear(cfg.proprio_dim, d), nn.Mish(), nn.Linear(d, d))
         self.text_embedding = nn.Embedding(tokenizer.vocab_size, d)
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.Mish(), nn.Linear(d, d))
-        n_cond = 2 + cfg.n_hist * (cfg.n_views + 1)
-        self.cond_pos = nn.Parameter(torch.randn(1, n_cond, d) * 0.02)
+        # positions of the diffusion step and the observation tokens; the prompt's words have their own
+        self.cond_pos = nn.Parameter(torch.randn(1, 1 + cfg.n_hist * (cfg.n_views + 1), d) * 0.02)
+        self.text_pos = nn.Parameter(torch.randn(1, cfg.max_prompt, d) * 0.02)
         self.cond_mlp = nn.Sequential(nn.Linear(d, 4 * d), nn.Mish(), nn.Linear(4 * d, d))   # DP-T's cond encoder
         self.action_in = nn.Linear(cfg.action_dim, d)
         self.action_pos = nn.Parameter(torch.randn(1, cfg.chunk, d) * 0.02)
@@ -170,8 +175,9 @@ class DiffusionPolicy(nn.Module):
                                        cols[:, None, :]]
         return picked.permute(0, 3, 1, 2)
 
-    def observation_tokens(self, batch) -> torch.Tensor:
-        """[B, 1 + n_hist * (n_views + 1), width]: the instruction, then per history step the views and proprio."""
+    def observation_tokens(self, batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(tokens [B, T + n_hist * (n_views + 1), width], mask [B, same]): the prompt's T words (padding masked),
+        then per history step the views and proprio, each with its position."""
         cfg, images = self.cfg, batch["images"]
         expected = (cfg.n_hist, cfg.n_views, 3, cfg.image_size, cfg.image_size)
         if images.shape[1:] != expected:
@@ -183,17 +189,23 @@ class DiffusionPolicy(nn.Module):
         b = images.shape[0]
         views = [encoder(self.crop(images[:, :, i].flatten(0, 1))).view(b, cfg.n_hist, -1)
                  for i, encoder in enumerate(self.view_encoders)]
-        steps = torch.stack(views + [self.proprio_mlp(batch["proprio"])], dim=2).flatten(1, 2)
-        mask = batch["text_mask"].to(steps.dtype)[:, :, None]
-        text = (self.text_embedding(batch["text_ids"]) * mask).sum(1) / mask.sum(1).clamp(min=1.0)
-        return torch.cat([text[:, None], steps], dim=1)
+        steps = torch.stack(views + [self.proprio_mlp(batch["proprio"])], dim=2).flatten(1, 2) + self.cond_pos[:, 1:]
+        ids, text_mask = batch["text_ids"], batch["text_mask"]
+        if ids.shape[1] > cfg.max_prompt:
+            raise ValueError(f"DiffusionPolicy: a prompt of {ids.shape[1]} tokens; expected at most "
+                             f"DPConfig.max_prompt={cfg.max_prompt}")
+        text = self.text_embedding(ids) + self.text_pos[:, :ids.shape[1]]
+        mask = torch.cat([text_mask.bool(), text_mask.new_ones(b, steps.shape[1], dtype=torch.bool)], dim=1)
+        return torch.cat([text, steps], dim=1), mask
 
     def denoise(self, observation, noisy_actions, step) -> torch.Tensor:
-        """The predicted noise [B, chunk, action_dim] of noisy_actions at integer diffusion steps `step` [B]."""
+        """The predicted noise [B, chunk, action_dim] of noisy_actions at integer diffusion steps `step` [B];
+        `observation` is observation_tokens' (tokens, mask)."""
+        tokens, mask = observation
         time = self.time_mlp(sinusoidal_embedding(step / self.cfg.train_steps, self.cfg.width))[:, None]
-        cond = self.cond_mlp(torch.cat([time, observation], dim=1) + self.cond_pos)
+        cond = self.cond_mlp(torch.cat([time + self.cond_pos[:, :1], tokens], dim=1))
         heads = split_heads(cond, self.cfg.heads)
-        context = [(heads, heads, torch.ones(cond.shape[:2], dtype=torch.bool, device=cond.device))]
+        context = [(heads, heads, torch.cat([mask.new_ones(mask.shape[0], 1), mask], dim=1))]
         x = self.action_in(noisy_actions) + self.action_pos
         for block in self.blocks:
             x, _ = block(x, block.project_context(context), self.causal)
@@ -218,8 +230,8 @@ class DiffusionPolicy(nn.Module):
         """Normalised actions [B, chunk, action_dim] by DDIM from `noise` (default: fresh N(0, I))."""
         cfg = self.cfg
         observation = self.observation_tokens(batch)
-        b = observation.shape[0]
-        x = torch.randn(b, cfg.chunk, cfg.action_dim, device=observation.device) if noise is None else noise
+        b, device = observation[0].shape[0], observation[0].device
+        x = torch.randn(b, cfg.chunk, cfg.action_dim, device=device) if noise is None else noise
         steps = list(range(0, cfg.train_steps, cfg.train_steps // cfg.inference_steps))[:cfg.inference_steps][::-1]
         for i, step in enumerate(steps):
             alpha_bar = self.alphas_cumprod[step]
