@@ -162,3 +162,17 @@ def test_a_signal_ends_reproduce_in_one_line_that_says_how_to_resume(tmp_path, s
     manifest = json.loads((tmp_path / "f" / "quick" / "manifest.json").read_text())
     assert manifest["notebooks"]["00_sleeps"]["status"] == "interrupted"
     assert (tmp_path / "f" / "quick" / "notebooks" / "00_sleeps.ipynb").is_file()   # what ran is kept
+
+
+def test_seeds_replace_the_profiles_and_go_to_their_own_figures_folder(tmp_path, capsys):
+    write_notebook(tmp_path / "00_seeds.ipynb", "import json, pathlib\nout = pathlib.Path(figures_dir)\n"
+                   "out.mkdir(parents=True, exist_ok=True)\n(out / 'seeds.json').write_text(json.dumps(seeds))")
+    common = ["--notebook-dir", str(tmp_path), "--runs", str(tmp_path / "runs"), "--figures", str(tmp_path / "f"),
+              "--quiet"]
+    assert reproduce.main([*common, "--seeds", "3,4,5"]) == 0
+    assert json.loads((tmp_path / "f" / "quick-seeds345" / "seeds.json").read_text()) == [3, 4, 5]
+    assert json.loads((tmp_path / "f" / "quick-seeds345" / "manifest.json").read_text())["notebooks"]["00_seeds"]
+    assert not (tmp_path / "f" / "quick").exists()
+    capsys.readouterr()
+    assert reproduce.main([*common, "--seeds", "3,x"]) == 2
+    assert "--seeds '3,x': expected distinct integers >= 0" in capsys.readouterr().err

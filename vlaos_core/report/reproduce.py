@@ -106,6 +106,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default=DEFAULT_PROFILE, help=f"one of {', '.join(PROFILES)} (default "
                                                               f"{DEFAULT_PROFILE})")
     p.add_argument("--notebooks", help="comma-separated notebook numbers, e.g. 00,01 (default: all)")
+    p.add_argument("--seeds", help="comma-separated training seeds instead of the profile's, e.g. 3,4,5 (a "
+                   "replication): figures then go to FIGURES/<profile>-seeds345/")
     p.add_argument("--runs", default="runs", help="results, checkpoints and demos")
     p.add_argument("--figures", default="figures", help="figures and the executed notebooks go to "
                                                        "FIGURES/<profile>/")
@@ -132,6 +134,11 @@ def check_flags(args) -> None:
     is allowed. A cluster flag without the launcher it configures would be ignored, so it is refused."""
     if args.jobs < 1:
         raise ReproduceError(f"--jobs {args.jobs}: expected a number of worker processes >= 1")
+    if args.seeds is not None:
+        seeds = args.seeds.split(",")
+        if not all(s.strip().isdigit() for s in seeds) or len(set(seeds)) != len(seeds):
+            raise ReproduceError(f"--seeds {args.seeds!r}: expected distinct integers >= 0, comma-separated, "
+                                 "e.g. 3,4,5")
     if args.cell_timeout is not None and args.cell_timeout < 1:
         raise ReproduceError(f"--cell-timeout {args.cell_timeout}: expected seconds >= 1 (leave it out for no limit)")
     if args.gpus_per_job is not None and args.gpus_per_job < 0:
@@ -168,12 +175,13 @@ def main(argv: list[str]) -> int:
     except (ReproduceError, ConfigError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
+    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / figures_name(args)
     executed_dir = figures / "notebooks"
     # The kernel runs in the repository: paths inside it go in relative, so records name no machine's folders
     parameters = {"profile": args.profile, "runs_dir": _portable(runs), "figures_dir": _portable(figures),
                   "use_cache": "only" if args.redraw else not args.no_cache, "jobs": args.jobs, "device": args.device,
-                  "launcher": dataclasses.asdict(launcher) if launcher else None}
+                  "launcher": dataclasses.asdict(launcher) if launcher else None,
+                  "seeds": [int(s) for s in args.seeds.split(",")] if args.seeds else None}
     manifest = Manifest(figures / "manifest.json", args.profile)
     handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
     catch_interrupts()
@@ -198,6 +206,11 @@ def main(argv: list[str]) -> int:
             signal.signal(signum, handler)
 
 
+def figures_name(args) -> str:
+    """The figures folder of a run: the profile's name, with the seeds when they are not the profile's."""
+    return args.profile + (f"-seeds{''.join(s.strip() for s in args.seeds.split(','))}" if args.seeds else "")
+
+
 def resume_command(argv: list[str], notebooks: list[Path]) -> str:
     """The command line that runs `notebooks` again with the caller's other flags (finished runs are reused)."""
     kept, skip = [], False
@@ -215,7 +228,7 @@ def resume_command(argv: list[str], notebooks: list[Path]) -> str:
 def _run_notebooks(notebooks, args, argv, parameters, manifest, finished: list) -> int:
     """Execute each notebook, reporting as it goes; `finished` gets each that ran to the end."""
     from vlaos_core.report import execute
-    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / args.profile
+    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / figures_name(args)
     executed_dir = figures / "notebooks"
     failed = []
     for path in notebooks:
