@@ -1,10 +1,11 @@
-"""A LIBERO/robomimic-layout file trains end to end: shapes (7-D actions, 7-D proprio, views, image size) come from
-the file through the real train CLI, the trained model predicts 7-D chunks, and planning heads, which need
-annotations a LIBERO file does not carry, are refused by name."""
+"""A LIBERO-layout file (and one with robomimic's key names) trains end to end: shapes (7-D actions, 7-D
+proprio, views, image size) come from the file through the real train CLI, the trained model predicts 7-D
+chunks, and planning heads, which need annotations a LIBERO file does not carry, are refused by name."""
 import json
 import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -87,3 +88,47 @@ def test_a_planning_head_on_a_libero_file_is_refused_naming_the_missing_annotati
     assert f"plan {plan!r} needs data/demo_0/annotations/{annotation}" in err
     assert "a LIBERO file carries none" in err and "train paradigm A or DP" in err
     assert not (out / CHECKPOINT).exists()
+
+
+def write_robomimic_file(path, T=T, size=SIZE, n_demos=2):
+    """A small file with robomimic's key names (its own datasets, robosuite-collected: frames rotated by 180
+    degrees), 7-D actions, no instruction: only env_args names the task."""
+    rng = np.random.default_rng(1)
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs.update({"total": n_demos * T, "env_args": json.dumps({"env_name": "Lift", "type": 1})})
+        for i in range(n_demos):
+            demo = data.create_group(f"demo_{i}")
+            demo.attrs["num_samples"] = T
+            gripper = np.where(np.arange(T) < T // 2, -1.0, 1.0)
+            demo["actions"] = np.concatenate([rng.uniform(-0.5, 0.5, (T, 6)), gripper[:, None]], axis=1)
+            demo["states"] = rng.normal(size=(T, 32))
+            demo["rewards"] = np.r_[np.zeros(T - 1), 1.0]
+            demo["dones"] = np.r_[np.zeros(T - 1), 1].astype(np.int64)
+            obs = demo.create_group("obs")
+            obs["agentview_image"] = rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)
+            obs["robot0_eye_in_hand_image"] = rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)
+            obs["robot0_eef_pos"] = np.cumsum(rng.uniform(-0.01, 0.01, (T, 3)), axis=0)
+            # a quarter turn about z, then the identity: axis-angle (0, 0, pi/2) and (0, 0, 0)
+            obs["robot0_eef_quat"] = np.tile([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)], (T, 1))
+            obs["robot0_eef_quat"][T // 2:] = [0.0, 0.0, 0.0, 1.0]
+            obs["robot0_gripper_qpos"] = np.stack([0.04 - 0.003 * gripper, -0.04 + 0.003 * gripper], axis=1)
+            obs["robot0_joint_pos"] = rng.normal(size=(T, 7))
+    return path
+
+
+def test_a_robomimic_layout_file_reads_as_liberos_and_trains_a(tmp_path, capsys):
+    path = write_robomimic_file(tmp_path / "lift_image.hdf5")
+    with DemoFile(path) as demos:
+        assert demos.layout == "robomimic" and demos.instruction("demo_0") == "Lift" == demos.task("demo_0")
+        obs = demos.demo("demo_0")["obs"]
+    assert obs["ee_states"].shape == (T, 6)
+    np.testing.assert_allclose(obs["ee_states"][0, 3:], [0, 0, np.pi / 2], atol=1e-6)
+    np.testing.assert_allclose(obs["ee_states"][-1, 3:], [0, 0, 0], atol=1e-6)
+    with h5py.File(path) as f:   # frames come back upright, as LIBERO's
+        np.testing.assert_array_equal(obs["agentview_rgb"][0], f["data/demo_0/obs/agentview_image"][0][::-1, ::-1])
+    out = tmp_path / "a"
+    assert train_cli.main([*common_args(path), "--out", str(out)]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert (config["model"]["action_dim"], config["model"]["proprio_dim"], config["model"]["n_views"]) == (7, 7, 2)
+    capsys.readouterr()

@@ -1,4 +1,5 @@
-"""Demo files: the HDF5 layout (LIBERO / robomimic), its reader (also for real LIBERO files) and its writer.
+"""Demo files: the HDF5 layout (LIBERO / robomimic), its reader (also for real LIBERO files and files with
+robomimic's key names) and its writer.
 
 Collection, which runs the scripted experts into such files, is `collect.py`.
 
@@ -57,6 +58,10 @@ LIBERO_SPEC = {
     "obs/ee_states": ((6,), "f"), "obs/gripper_states": ((2,), "f"), "obs/joint_states": ((7,), "f"),
 }
 LIBERO_OPTIONAL = ("states", "robot_states", "rewards", "dones", "obs/ee_pos", "obs/ee_ori")
+# robomimic's names (its own datasets and robosuite-collected files) for what LIBERO stores: such a file reads as
+# LIBERO's layout; obs/ee_states is robot0_eef_pos with the axis-angle of robot0_eef_quat (x, y, z, w).
+ROBOMIMIC_OBS = {"obs/agentview_rgb": "obs/agentview_image", "obs/eye_in_hand_rgb": "obs/robot0_eye_in_hand_image",
+                 "obs/gripper_states": "obs/robot0_gripper_qpos", "obs/joint_states": "obs/robot0_joint_pos"}
 ACTION_RANGE = (-1.0, 1.0)   # the env's action_spec; collect declares it in data.attrs['action_range']
 ANNOTATION_KEYS = ("language", "visual", "foresight_index", "bboxes_px", "flow_px", "affordance_mask")
 
@@ -68,7 +73,7 @@ class DemoFormatError(ValueError):
 # ----------------------------------------------------------------------------- reading
 
 class DemoFile:
-    """Reader for kit demo files and real LIBERO files.
+    """Reader for kit demo files, real LIBERO files and robomimic-layout files (read as LIBERO's: `layout`).
 
     LIBERO stores its frames upside down and mirrored (robosuite's renderer); with upright=True (default) they
     are rotated 180 degrees, as OpenVLA does, so every frame this reader returns is upright like the kit's.
@@ -98,6 +103,9 @@ class DemoFile:
         if not self.demo_names:
             self.close()
             raise DemoFormatError(f"{self.path}: /data holds no demo_i groups (keys: {list(self._data)[:10]})")
+        first_obs = self._data[self.demo_names[0]].get("obs", {})
+        self.layout = ("kit" if not self.is_libero else
+                       "robomimic" if ROBOMIMIC_OBS["obs/agentview_rgb"][4:] in first_obs else "LIBERO")
         if not self.is_libero:
             for key in ("env_args", "tasks", "suite"):
                 self._attr(self._data, key)
@@ -151,6 +159,8 @@ class DemoFile:
         group = self._group(name)
         if "language_instruction" in group.attrs:
             return self._attr(group, "language_instruction")
+        if self.layout == "robomimic" and "problem_info" not in self._data.attrs:
+            return self.attrs["env_args"]["env_name"]   # robomimic's datasets name their task, no instruction
         return json.loads(self._attr(self._data, "problem_info"))["language_instruction"]
 
     def arms(self, name: str) -> int:
@@ -198,14 +208,25 @@ class DemoFile:
         return demo
 
     def _read(self, group: h5py.Group, key: str, spec) -> np.ndarray:
+        """group[key] checked against its (shape, dtype) spec (None: not checked); a robomimic file's under its
+        own names."""
+        if self.layout == "robomimic" and key == "obs/ee_states":
+            pos, quat = (self._read(group, k, None) for k in ("obs/robot0_eef_pos", "obs/robot0_eef_quat"))
+            return self._checked(f"{self.path}: {group.name}/obs/robot0_eef_pos and _quat",
+                                 np.concatenate([pos, quat_to_axis_angle(quat)], axis=-1), spec)
+        if self.layout == "robomimic":
+            key = ROBOMIMIC_OBS.get(key, key)
         where = f"{self.path}: {group.name}/{key}"
         if key not in group:
-            raise DemoFormatError(f"{where} is missing (expected by the "
-                                  f"{'LIBERO' if self.is_libero else 'kit'} layout)")
+            raise DemoFormatError(f"{where} is missing (expected by the {self.layout} layout)")
         try:
             array = group[key][()]
         except OSError as error:
             raise DemoFormatError(f"{where} cannot be read (corrupt or truncated file?): {error}") from None
+        return self._checked(where, array, spec)
+
+    @staticmethod
+    def _checked(where: str, array: np.ndarray, spec) -> np.ndarray:
         if spec is None:
             return array
         shape, dtype = spec
@@ -254,6 +275,15 @@ class DemoFile:
         out.update({key: ann.attrs[key] for key in ann.attrs})
         out["object_names"] = json.loads(out["object_names"])
         return out
+
+
+def quat_to_axis_angle(quat: np.ndarray) -> np.ndarray:
+    """[..., 4] quaternions (x, y, z, w: robosuite's order) -> [..., 3] axis-angle vectors, as robosuite's
+    quat2axisangle (LIBERO's ee_states orientation); the identity gives zeros."""
+    w = np.clip(quat[..., 3:], -1.0, 1.0)
+    sine = np.sqrt(1.0 - w * w)
+    scale = np.divide(2.0 * np.arccos(w), sine, out=np.zeros_like(sine), where=sine > 1e-8)
+    return quat[..., :3] * scale
 
 
 def demo_number(name: str) -> int:
