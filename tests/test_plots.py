@@ -113,6 +113,31 @@ def test_table1_puts_the_swapped_instruction_rate_beside_each_learned_model():
     assert "swapped_success_pct" not in plots.table1_frame(sanity_table())   # without the swapped records
 
 
+def test_table1_agreement_compares_each_verdict_between_two_seed_sets():
+    first = sanity_table()                                # A 7/10, 9/10 against DP 5/10, 6/10 in every seed
+    replication = sanity_table(seeds=(3, 4, 5), a=(5, 6))   # A now level with DP
+    agreement = plots.table1_agreement(first, replication).set_index(["comparison", "suite"])
+    assert list(agreement.index.get_level_values("suite"))[-1] == "average" and len(agreement) == 5
+    goal = agreement.loc[("A-S - DP", "goal")]
+    assert goal.first_diff_pp == pytest.approx(25.0) and goal.first_verdict == "ahead"
+    assert goal.replication_diff_pp == pytest.approx(0.0) and goal.replication_verdict == "not separated"
+    assert not agreement.same_verdict.any()
+    assert plots.table1_agreement(first, sanity_table(seeds=(3, 4, 5))).same_verdict.all()
+
+
+def test_the_replication_script_writes_the_agreement_of_two_figures_folders(tmp_path, capsys):
+    import runpy
+    for name, table in (("quick", sanity_table()), ("quick-seeds345", sanity_table(seeds=(3, 4, 5), a=(5, 6)))):
+        (tmp_path / name).mkdir()
+        table.to_csv(tmp_path / name / "table1_runs.csv", index=False)
+    script = runpy.run_path(str(Path(__file__).resolve().parents[1] / "scripts" / "replication.py"))
+    assert script["main"]([str(tmp_path / "quick"), str(tmp_path / "quick-seeds345")]) == 0
+    assert "0 of 5 verdicts agree" in capsys.readouterr().out
+    written = pd.read_csv(tmp_path / "quick-seeds345" / "replication.csv")
+    assert len(written) == 5 and not written.same_verdict.any()
+    assert script["main"]([str(tmp_path / "quick"), str(tmp_path / "absent")]) == 2
+
+
 def test_table1_differences_and_figure_label_the_paper(tmp_path):
     table = sanity_table()
     diffs = plots.table1_differences(table).set_index("suite")

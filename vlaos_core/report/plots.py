@@ -93,20 +93,21 @@ def difference_text(diff: float, low: float, high: float, sep: str = " ") -> str
     return f"{diff:+.1f}{sep}[{low:+.1f}, {high:+.1f}]"
 
 
+def difference_verdict(seeds: int, rates: tuple[float, ...], low: float, high: float) -> str:
+    """What a difference's interval says: "ahead", "behind", "not separated", or the guard that keeps it from
+    saying anything ("one seed", "at floor", "at ceiling"; `rates` as fractions)."""
+    return guard(seeds, rates) or ("ahead" if low > 0 else "behind" if high < 0 else "not separated")
+
+
 def explain_difference(label: str, diff: float, low: float, high: float, seeds: int, rates: tuple[float, ...],
                        design: str, paper: float | None = None) -> str:
     """One sentence a reader can check: the difference and its interval in points, what was paired (`design`),
     what the interval says or the guard that keeps it from saying anything (`rates` as fractions), the
     paper's."""
-    guarded = guard(seeds, rates)
-    if guarded:
-        verdict = f"{guarded} ({WHY_GUARDED[guarded]}): no conclusion"
-    elif low > 0:
-        verdict = "the interval lies above 0: ahead"
-    elif high < 0:
-        verdict = "the interval lies below 0: behind"
-    else:
-        verdict = "the interval contains 0: not separated at this budget"
+    word = difference_verdict(seeds, rates, low, high)
+    verdict = {"ahead": "the interval lies above 0: ahead", "behind": "the interval lies below 0: behind",
+               "not separated": "the interval contains 0: not separated at this budget"
+               }.get(word) or f"{word} ({WHY_GUARDED[word]}): no conclusion"
     paper_text = "" if paper is None else f"; paper: {paper:+.1f} pp"
     return f"{label}: {difference_text(diff, low, high)} pp (95% interval, {design}); {verdict}{paper_text}"
 
@@ -206,6 +207,29 @@ def table1_verdicts(table: pd.DataFrame) -> list[str]:
                                (r.a_success_pct / 100, r.baseline_success_pct / 100), r.design,
                                paper=None if baseline != "DP" else r.paper_diff_pp)
             for baseline in baselines for r in table1_differences(table, baseline).itertuples()]
+
+
+def table1_agreement(table: pd.DataFrame, replication: pd.DataFrame) -> pd.DataFrame:
+    """Table 1's comparisons (A-S - DP and A-S - each reference the tables have, per suite and on average) in
+    two runs of the notebook on other seeds: each one's difference, interval and verdict, and whether the
+    verdicts agree. How stable a verdict of this profile is."""
+    rows = []
+    baselines = ["DP"] + [p for p in TABLE1_REFERENCES if (table["paradigm"] == p).any()
+                          and (replication["paradigm"] == p).any()]
+    for baseline in baselines:
+        pair = [table1_differences(t, baseline).set_index("suite") for t in (table, replication)]
+        for suite in pair[0].index.intersection(pair[1].index):
+            row = {"comparison": f"A-S - {baseline}", "suite": suite}
+            for name, frame in zip(("first", "replication"), pair):
+                r = frame.loc[suite]
+                row[f"{name}_diff_pp"], row[f"{name}_low_pp"], row[f"{name}_high_pp"] = \
+                    r.ours_diff_pp, r.ours_low_pp, r.ours_high_pp
+                row[f"{name}_verdict"] = difference_verdict(int(r.seeds), (r.a_success_pct / 100,
+                                                            r.baseline_success_pct / 100), r.ours_low_pp,
+                                                            r.ours_high_pp)
+            row["same_verdict"] = row["first_verdict"] == row["replication_verdict"]
+            rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def table1_figure(table: pd.DataFrame) -> plt.Figure:
