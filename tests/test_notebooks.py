@@ -65,6 +65,8 @@ def test_notebook_runs_at_smoke_and_writes_its_files(smoke_run, name):
         # A, 3 paradigms x 7 plan combinations, the blind and oracle references; smoke runs L+V+IF and the references
         assert len(table2) == 1 + 3 * 7 + 2 and set(table2.paradigm[-2:]) == {"blind", "oracle"}
         assert table2.ours_diff_pp.notna().sum() == 3 + 2
+        ran = table2[table2.ours_success_pct.notna() & ~table2.paradigm.isin(["blind", "oracle"])]
+        assert ran.swapped_success_pct.between(0, 100).all()   # each learned model told another task's instruction
         for n in (2, 3, 4, 10):
             assert f"Finding {n}: " in text and f"### Finding {n}: " in findings
         assert "## Notebook 00" in findings   # 00's section survives 01's write

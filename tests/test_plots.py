@@ -138,6 +138,16 @@ def test_the_replication_script_writes_the_agreement_of_two_figures_folders(tmp_
     assert script["main"]([str(tmp_path / "quick"), str(tmp_path / "absent")]) == 2
 
 
+def test_table2_puts_the_swapped_instruction_rate_beside_each_run_cell():
+    table = representation_table()
+    swapped = table.assign(successes=0, rate=0.0)   # the same models, told another task's instruction: 0 of 10
+    frame = plots.table2_frame(table, swapped=swapped).set_index(["paradigm", "plans"])
+    assert frame.loc[("I-I", "L"), "ours_success_pct"] == pytest.approx(70.0)
+    assert frame.loc[("I-I", "L"), "swapped_success_pct"] == 0.0
+    assert frame.loc[("A", "none"), "swapped_success_pct"] == 0.0
+    assert math.isnan(frame.loc[("I-E", "V"), "swapped_success_pct"])   # a cell that did not run
+
+
 def test_table1_differences_and_figure_label_the_paper(tmp_path):
     table = sanity_table()
     diffs = plots.table1_differences(table).set_index("suite")

@@ -147,12 +147,15 @@ def table1_frame(table: pd.DataFrame, swapped: pd.DataFrame | None = None) -> pd
     return out
 
 
-def _pooled_rates(table: pd.DataFrame, by: list[str]) -> pd.Series:
-    """Success % of every episode pooled per group, and per paradigm over every suite as suite "average"."""
-    per_group = table.groupby(by)[["successes", "episodes"]].sum()
-    average = table.groupby("paradigm")[["successes", "episodes"]].sum()
-    average.index = pd.MultiIndex.from_tuples([("average", p) for p in average.index], names=by)
-    both = pd.concat([per_group, average])
+def _pooled_rates(table: pd.DataFrame, by: list[str], average: bool = True) -> pd.Series:
+    """Success % of every episode pooled per group (by [suite, paradigm] or [paradigm, plans]), and with
+    `average` per paradigm over every suite as suite "average"."""
+    groups = [table.groupby(by)[["successes", "episodes"]].sum()]
+    if average:
+        pooled = table.groupby("paradigm")[["successes", "episodes"]].sum()
+        pooled.index = pd.MultiIndex.from_tuples([("average", p) for p in pooled.index], names=by)
+        groups.append(pooled)
+    both = pd.concat(groups)
     return 100 * both["successes"] / both["episodes"]
 
 
@@ -275,11 +278,13 @@ def table1_figure(table: pd.DataFrame) -> plt.Figure:
 
 
 # ----------------------------------------------------------------------------------------------- Table 2
-def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
+def table2_frame(table: pd.DataFrame, suite: str = "long", swapped: pd.DataFrame | None = None) -> pd.DataFrame:
     """A and every planning paradigm x plan set on `suite`: our success, our paired difference from A with
     its 95% interval (paired per (seed, task), the seeds as units; `seeds` paired), and the paper's success
     and difference (all in % / pp). Plan sets the table has no runs of appear with NaN in the ours_* columns;
-    the blind and oracle references, where run, are rows of their own after the cells (no paper values)."""
+    the blind and oracle references, where run, are rows of their own after the cells (no paper values).
+    `swapped` (the same models told another task's instruction: Profile.instruction_swaps) adds their success
+    as swapped_success_pct."""
     rows = _main_rows(table, ("suite", "paradigm", "plans", "seed", "task", "rate"), "table2_frame")
     rows = rows[rows["suite"] == suite]
     if not (rows["paradigm"] == "A").any():
@@ -307,7 +312,12 @@ def table2_frame(table: pd.DataFrame, suite: str = "long") -> pd.DataFrame:
                             "ours_diff_pp": 100 * r["diff"], "ours_low_pp": 100 * r["low"],
                             "ours_high_pp": 100 * r["high"], "seeds": r["seeds"], "paper_success_pct": math.nan,
                             "paper_diff_pp": math.nan})
-    return pd.DataFrame(records, columns=list(records[0]))
+    frame = pd.DataFrame(records, columns=list(records[0]))
+    if swapped is not None:
+        told = _pooled_rates(swapped[swapped["suite"] == suite], ["paradigm", "plans"], average=False)
+        frame.insert(frame.columns.get_loc("seeds") + 1, "swapped_success_pct",
+                     told.reindex(zip(frame["paradigm"], frame["plans"])).values)
+    return frame
 
 
 def table2_display(frame: pd.DataFrame) -> pd.DataFrame:
