@@ -61,7 +61,7 @@ from pathlib import Path
 import torch
 
 from vlaos_core.atomic import atomic_write_text
-from vlaos_core.bench.model import count_flops, peak_matmul_gflops
+from vlaos_core.bench.measure import count_flops, peak_matmul_gflops
 from vlaos_core.data.dataset import DatasetConfig
 from vlaos_core.evaluate.metrics import wilson_interval
 from vlaos_core.evaluate.policy import Policy
