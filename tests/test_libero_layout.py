@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from vlaos_core.data.dataset import DatasetConfig, DemoDataset, NormStats, proprio_vector
-from vlaos_core.data.demos import DemoFile
+from vlaos_core.data.demos import ROBOMIMIC_OBS, DemoFile
 from vlaos_core.evaluate.policy import Policy
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import VLAConfig, build_vla
@@ -90,30 +90,24 @@ def test_a_planning_head_on_a_libero_file_is_refused_naming_the_missing_annotati
     assert not (out / CHECKPOINT).exists()
 
 
-def write_robomimic_file(path, T=T, size=SIZE, n_demos=2):
-    """A small file with robomimic's key names (its own datasets, robosuite-collected: frames rotated by 180
-    degrees), 7-D actions, no instruction: only env_args names the task."""
-    rng = np.random.default_rng(1)
-    with h5py.File(path, "w") as f:
-        data = f.create_group("data")
-        data.attrs.update({"total": n_demos * T, "env_args": json.dumps({"env_name": "Lift", "type": 1})})
-        for i in range(n_demos):
-            demo = data.create_group(f"demo_{i}")
-            demo.attrs["num_samples"] = T
-            gripper = np.where(np.arange(T) < T // 2, -1.0, 1.0)
-            demo["actions"] = np.concatenate([rng.uniform(-0.5, 0.5, (T, 6)), gripper[:, None]], axis=1)
-            demo["states"] = rng.normal(size=(T, 32))
-            demo["rewards"] = np.r_[np.zeros(T - 1), 1.0]
-            demo["dones"] = np.r_[np.zeros(T - 1), 1].astype(np.int64)
-            obs = demo.create_group("obs")
-            obs["agentview_image"] = rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)
-            obs["robot0_eye_in_hand_image"] = rng.integers(0, 255, (T, size, size, 3), dtype=np.uint8)
-            obs["robot0_eef_pos"] = np.cumsum(rng.uniform(-0.01, 0.01, (T, 3)), axis=0)
-            # a quarter turn about z, then the identity: axis-angle (0, 0, pi/2) and (0, 0, 0)
-            obs["robot0_eef_quat"] = np.tile([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)], (T, 1))
-            obs["robot0_eef_quat"][T // 2:] = [0.0, 0.0, 0.0, 1.0]
-            obs["robot0_gripper_qpos"] = np.stack([0.04 - 0.003 * gripper, -0.04 + 0.003 * gripper], axis=1)
-            obs["robot0_joint_pos"] = rng.normal(size=(T, 7))
+def write_robomimic_file(path, T=T, size=SIZE):
+    """test_demos' LIBERO file under robomimic's key names (its own datasets, robosuite-collected: frames rotated
+    by 180 degrees), with no instruction (only env_args names the task) and the orientation as a quaternion (x,
+    y, z, w): a quarter turn about z in the first half of each demo, the identity after."""
+    write_libero_file(path, T=T, size=size, follow_ee=True)
+    with h5py.File(path, "r+") as f:
+        data = f["data"]
+        del data.attrs["problem_info"], data.attrs["bddl_file_name"], data.attrs["env_name"]
+        data.attrs["env_args"] = json.dumps({"env_name": "Lift", "type": 1})
+        for demo in data.values():
+            obs = demo["obs"]
+            for libero, robomimic in ROBOMIMIC_OBS.items():
+                obs.move(libero[4:], robomimic[4:])
+            quat = np.tile([0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)], (T, 1))
+            quat[T // 2:] = [0.0, 0.0, 0.0, 1.0]
+            obs["robot0_eef_pos"], obs["robot0_eef_quat"] = obs["ee_states"][:, :3], quat
+            for key in ("ee_states", "ee_pos", "ee_ori"):
+                del obs[key]
     return path
 
 
