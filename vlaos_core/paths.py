@@ -69,3 +69,12 @@ def input_file(flag: str, path) -> Path:
     if not path.is_file():
         raise PathError(f"{flag} {path} does not exist; expected a file")
     return path
+
+
+def relative_to(base, path) -> str:
+    """`path` relative to `base` when it lies inside it, else as given: what a committed file (a record, a
+    manifest) names, so that it names no machine's folders."""
+    try:
+        return str(Path(path).resolve().relative_to(Path(base).resolve()))
+    except ValueError:
+        return str(path)

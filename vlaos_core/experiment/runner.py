@@ -89,6 +89,7 @@ from vlaos_core.experiment.results import (
 )
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, VLAConfig, time_chunk, trunk_state, vlm_config
+from vlaos_core.paths import relative_to
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
 from vlaos_core.spec import WITHOUT_VLM, ConfigError, RunSpec
@@ -296,9 +297,10 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     losses = {f"train_{k}": v for k, v in log[-1].items() if k not in ("step", "epoch", "lr", "samples_per_s")}
     eval_cfg = {"seed": EVAL_SEED, "episodes_per_task": spec.episodes_per_task, "n_envs": profile.n_envs,
                 "max_steps": spec.eval_max_steps, "history": run.model_cfg.n_hist}
-    resolved = {"model": as_plain(run.model.cfg), "train": {**as_plain(train_cfg), "out_dir": _under(root, out_dir)},
+    resolved = {"model": as_plain(run.model.cfg),
+                "train": {**as_plain(train_cfg), "out_dir": relative_to(root, out_dir)},
                 "data": as_plain(run.data_cfg), "env": eval_env.to_dict(), "eval": eval_cfg,
-                "demos": {"file": _under(root, data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
+                "demos": {"file": relative_to(root, data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
                           "demos_per_task": spec.demos_per_task, "demos_used": run.dataset.num_demos,
                           "samples": len(run.dataset)},
                 "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
@@ -382,7 +384,7 @@ def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, dev
             _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
             store.write(run_spec(source, profile, root, progress, device=device))
     ckpt, _ = load_checkpoint(checkpoint)
-    return {"init": {"from_integrated": source.label(), "checkpoint": _under(root, checkpoint)},
+    return {"init": {"from_integrated": source.label(), "checkpoint": relative_to(root, checkpoint)},
             "tokenizer": Tokenizer.load(folder / "tokenizer.json"), "state": evaluated_state(ckpt)}
 
 
@@ -429,16 +431,9 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
         _log(progress, f"{spec.label()}: planning pretraining on the pretrain suite ({steps} steps) in {folder}")
         result = train(run.model, run.dataset, _train_config(stage, steps, folder, progress, device))
     ckpt, _ = load_checkpoint(result.checkpoint)
-    return {"init": {"planning_pretrain": _under(root, folder), "steps": steps, "demos": _under(root, pretrain_path)},
+    return {"init": {"planning_pretrain": relative_to(root, folder), "steps": steps,
+                     "demos": relative_to(root, pretrain_path)},
             "tokenizer": tokenizer, "state": evaluated_state(ckpt), "budgets": budgets}
-
-
-def _under(root, path) -> str:
-    """`path` relative to the runs root `root` (as a record names it), or as given when it lies elsewhere."""
-    try:
-        return str(Path(path).resolve().relative_to(Path(root).resolve()))
-    except ValueError:
-        return str(path)
 
 
 def load_trunk(model, state: dict) -> None:

@@ -35,6 +35,7 @@ from pathlib import Path
 from vlaos_core.atomic import atomic_write_text
 from vlaos_core.experiment.launch import KINDS, Launcher
 from vlaos_core.experiment.profiles import PROFILES
+from vlaos_core.paths import relative_to
 from vlaos_core.spec import ConfigError
 
 # Only what parsing needs is imported here (`--help` answers at once); the notebook client, git and torch are
@@ -89,11 +90,8 @@ class Manifest:
 
 
 def _portable(path: Path) -> str:
-    """The path relative to the repository when it lies inside it: a committed manifest names no machine's folders."""
-    try:
-        return str(path.resolve().relative_to(REPO))
-    except ValueError:
-        return str(path)
+    """The path as a committed manifest names it: relative to the repository when inside it."""
+    return relative_to(REPO, path)
 
 
 def _now() -> str:
@@ -187,7 +185,7 @@ def main(argv: list[str]) -> int:
     catch_interrupts()
     finished = []   # the notebooks of this invocation that ran to the end, in order
     try:
-        return _run_notebooks(notebooks, args, argv, parameters, manifest, finished)
+        return _run_notebooks(notebooks, args, argv, parameters, manifest, finished, runs, figures)
     except Interrupted as interrupt:
         rest = [p for p in notebooks if p not in finished]
         where = "between notebooks"
@@ -225,10 +223,9 @@ def resume_command(argv: list[str], notebooks: list[Path]) -> str:
     return " ".join(["python -m vlaos_core reproduce", *kept, "--notebooks", numbers])
 
 
-def _run_notebooks(notebooks, args, argv, parameters, manifest, finished: list) -> int:
-    """Execute each notebook, reporting as it goes; `finished` gets each that ran to the end."""
+def _run_notebooks(notebooks, args, argv, parameters, manifest, finished: list, runs: Path, figures: Path) -> int:
+    """Execute each notebook into `figures`, reporting as it goes; `finished` gets each that ran to the end."""
     from vlaos_core.report import execute
-    runs, figures = Path(args.runs).resolve(), Path(args.figures).resolve() / figures_name(args)
     executed_dir = figures / "notebooks"
     failed = []
     for path in notebooks:
