@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from vlaos_core.bench import learn
+from vlaos_core.bench import curves, learn, learn_config
 
 TINY = ["--suite", "goal", "--tasks", "1", "--demos-per-task", "2", "--image-size", "32", "--evals", "2",
         "--episodes", "2", "--eval-max-steps", "8", "--n-envs", "2", "--probe-steps", "2"]
@@ -41,7 +41,8 @@ def test_bench_learn_writes_curves_csv_and_json(bench_run, capsys):
     assert ablation[1]["final_success"] == f"{report['configs'][1]['checkpoints'][-1]['successes']}/2"
     saved = json.loads((root / "out" / "configs.json").read_text())
     assert saved["configs"][1]["data"] == {"shift": 2} and saved["bench"]["episodes"] == 2
-    assert learn._config_list([f"@{root / 'out' / 'configs.json'}"])[1] == learn.LearnConfig.parse(saved["configs"][1])
+    reread = learn_config.config_list([f"@{root / 'out' / 'configs.json'}"])
+    assert reread[1] == learn_config.LearnConfig.parse(saved["configs"][1])
 
 
 def test_a_rerun_keeps_finished_points(bench_run, capsys):
@@ -92,5 +93,5 @@ def test_the_knee_is_the_first_point_at_ninety_percent_of_the_plateau():
     points = [{"step": s, "rate": r, "cpu_min": s / 100} for s, r in ((100, 0.2), (200, 0.5), (300, 0.62),
                                                                        (400, 0.7), (500, 0.6))]
     # plateau = mean of the two best (0.70, 0.62) = 0.66; 90% of it = 0.594: first reached at step 300
-    assert learn.knee(points)["step"] == 300
-    assert learn.knee(points, share=0.5)["step"] == 200
+    assert curves.knee(points)["step"] == 300
+    assert curves.knee(points, share=0.5)["step"] == 200

@@ -47,7 +47,7 @@ def test_annotate_checks_its_file_before_work(tmp_path, capsys):
 HEAVY = ("torch", "mujoco", "nbclient")   # what a command imports once its flags are parsed, not before
 
 
-@pytest.mark.parametrize("command", ["reproduce", "eval", "train", "bench", "bench model"])
+@pytest.mark.parametrize("command", ["reproduce", "eval", "train", "figures", "bench", "bench model", "bench learn"])
 def test_help_imports_nothing_heavy(command):
     """`--help` answers at once: parsing imports neither torch nor the simulator nor the notebook client."""
     probe = ("import sys\nfrom vlaos_core.__main__ import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n"

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from vlaos_core.report import viz
+from vlaos_core.report import benchmark_figures, viz
 from vlaos_core.sim import PERTURBATIONS, get_suite, perturbation_sets
 
 
@@ -32,7 +32,7 @@ def test_rollout_strip_and_cli(tmp_path):
     (w, h), pixels = png_size(out)
     assert (w, h) == (round(1.6 * 3 * viz.DPI), round(4.0 * viz.DPI)) and pixels.std() > 10
 
-    assert viz.main(["--out", str(tmp_path / "figs"), "--image-size", "32", "--suites", "goal"]) == 0
+    assert benchmark_figures.main(["--out", str(tmp_path / "figs"), "--image-size", "32", "--suites", "goal"]) == 0
     written = sorted(p.name for p in (tmp_path / "figs").iterdir())
     assert written == ["annotation_overlay.png", "contact_sheet_goal.png", "expert_rollout.png", "perturbations.png"]
     assert all((tmp_path / "figs" / name).stat().st_size > 10_000 for name in written)
@@ -43,7 +43,7 @@ def test_cli_never_replaces_figures_silently_and_checks_its_out_path(tmp_path, c
     figs.mkdir()
     (figs / "expert_rollout.png").write_bytes(b"my figure")
     argv = ["--out", str(figs), "--image-size", "32", "--suites", "goal"]
-    assert viz.main(argv) == 2
+    assert benchmark_figures.main(argv) == 2
     assert capsys.readouterr().err == (f"error: --out {figs} already holds ['expert_rollout.png']; use another "
                                        "--out, or --overwrite to replace them\n")
     assert [p.name for p in figs.iterdir()] == ["expert_rollout.png"]
@@ -52,10 +52,10 @@ def test_cli_never_replaces_figures_silently_and_checks_its_out_path(tmp_path, c
     a_file.write_text("x")
     for out, message in ((a_file, f"--out {a_file} is a file; expected a folder"),
                          ("/proc/x", "--out /proc/x: cannot write in /proc")):
-        assert viz.main(["--out", str(out), "--suites", "goal"]) == 2
+        assert benchmark_figures.main(["--out", str(out), "--suites", "goal"]) == 2
         err = capsys.readouterr().err
         assert err.startswith(f"error: {message}") and err.count("\n") == 1
-    assert viz.main(argv + ["--overwrite"]) == 0
+    assert benchmark_figures.main(argv + ["--overwrite"]) == 0
     assert (figs / "expert_rollout.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -81,7 +81,7 @@ def test_cli_rejects_bad_arguments(tmp_path, capsys):
     for argv, message in ((["--suites", "nope"], "unknown suite(s) ['nope']"),
                           (["--image-size", "8"], "--image-size must be at least 16")):
         with pytest.raises(SystemExit) as exit_info:
-            viz.main(argv + ["--out", str(tmp_path)])
+            benchmark_figures.main(argv + ["--out", str(tmp_path)])
         assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 

@@ -10,7 +10,7 @@ import sys
 COMMANDS = {
     "collect": ("vlaos_core.data.collect", "main_collect", "collect scripted demonstrations into HDF5"),
     "annotate": ("vlaos_core.data.annotate", "main", "add planning annotations to a demo file"),
-    "figures": ("vlaos_core.report.viz", "main", "contact sheet and annotation overlay PNGs"),
+    "figures": ("vlaos_core.report.benchmark_figures", "main", "contact sheet and annotation overlay PNGs"),
     "bench sim": ("vlaos_core.bench.sim", "main", "expert success and simulator throughput"),
     "bench model": ("vlaos_core.bench.model", "main", "parameter counts, train/infer speed"),
     "bench learn": ("vlaos_core.bench.learn", "main", "closed-loop success against training CPU-minutes"),

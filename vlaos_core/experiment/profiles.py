@@ -33,7 +33,7 @@ The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m
   (30 of 50) were no better (figures/learning/levers/).
 
 Calibration of quick (2-core CPU, 2026-12-24): steps from the knee of A-S's curve, where it first reaches 90% of
-its plateau (bench.learn.knee). On goal over 3 seeds, 12 CPU-minutes each, pooled success 31, 53, 57, 63, 59,
+its plateau (bench.curves.knee). On goal over 3 seeds, 12 CPU-minutes each, pooled success 31, 53, 57, 63, 59,
 58% at about 230, 480, 720, 960, 1,200, 1,440 steps: plateau 61%, knee at the third point, about 720 steps
 (figures/learning/parity/goal/). So quick trains 700 steps: A-S costs about 0.5 CPU-s a step of batch 64 with
 the keypoint token, DP about 0.3, the references 3 ms, and notebook 00's 48 runs (A, DP, blind and oracle x

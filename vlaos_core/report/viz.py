@@ -1,17 +1,12 @@
-"""Benchmark figures: the contact sheet of every task, an annotated frame, and an expert rollout strip.
-
-`python -m vlaos_core figures --out figures/benchmark [--image-size 128] [--suites spatial long ...]` writes
-`contact_sheet_<suite>.png` per suite, and, for the first task of the `long` suite, `annotation_overlay.png`
-(the step whose gripper flow travels farthest) and `expert_rollout.png`. Each PNG is written to a temporary
-file in the same folder and renamed into place, so a killed run leaves either the old figure or the new one.
-An existing figure is never replaced without `--overwrite`.
+"""Figures of the benchmark and of plans, drawn from the simulator and the annotator: contact sheets of the
+tasks, an annotated frame, an expert rollout strip, the perturbation factors, a point cloud; and
+`save_figure`, the one atomic PNG writer every figure goes through. `python -m vlaos_core figures` (its command
+line is report/benchmark_figures.py) writes the benchmark's set.
 Figure sizes are fixed by the layout (no tight bounding box): a contact sheet is
 `contact_sheet_size(n_tasks) * DPI` pixels.
 """
-import argparse
 import json
 import re
-import sys
 import textwrap
 from pathlib import Path
 
@@ -22,13 +17,12 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from vlaos_core import paths  # noqa: E402
 from vlaos_core.atomic import atomic_write  # noqa: E402
 from vlaos_core.data.annotate import LANGUAGE_KEYS, AnnotationConfig, annotate_demo  # noqa: E402
 from vlaos_core.data.collect import record_demo  # noqa: E402
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan  # noqa: E402
 from vlaos_core.model.point_encoder import group_points  # noqa: E402
-from vlaos_core.sim import EnvConfig, Task, get_suite, get_task, list_suites, make_env, make_expert, perturbation_sets  # noqa: E402
+from vlaos_core.sim import EnvConfig, Task, get_suite, get_task, make_env, make_expert  # noqa: E402
 
 DPI = 100
 CELL_IN = 2.4          # width of one contact-sheet cell, inches
@@ -287,40 +281,3 @@ def point_cloud_figure(task, n_points: int = 256, seed: int = 0, image_size: int
         ax.set_title(title, fontsize=9)
     fig.suptitle(f"{task if isinstance(task, str) else task.name}, seed {seed}: the 3D input", fontsize=10)
     return fig
-
-
-def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="python -m vlaos_core figures", description=__doc__.split("\n")[0])
-    parser.add_argument("--out", default="figures/benchmark", help="output folder")
-    parser.add_argument("--image-size", type=int, default=128, help="rendered frame size in pixels")
-    parser.add_argument("--suites", nargs="+", default=None, help="suites to sheet (default: all)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--overwrite", action="store_true", help="replace figures already in --out")
-    args = parser.parse_args(argv)
-    if args.image_size < 16:
-        parser.error(f"--image-size must be at least 16 pixels to show anything, got {args.image_size}")
-    suites = args.suites or list_suites()
-    unknown = sorted(set(suites) - set(list_suites()))
-    if unknown:
-        parser.error(f"unknown suite(s) {unknown}; expected some of {list_suites()}")
-    out = Path(args.out)
-    names = [f"contact_sheet_{suite}.png" for suite in suites] + ["annotation_overlay.png", "expert_rollout.png",
-                                                                  "perturbations.png"]
-    try:
-        paths.output_dir("--out", out)
-    except paths.PathError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    existing = [name for name in names if (out / name).exists()]
-    if existing and not args.overwrite:
-        print(f"error: --out {out} already holds {existing}; use another --out, or --overwrite to replace them",
-              file=sys.stderr)
-        return 2
-    for suite in suites:
-        print(contact_sheet(suite, out / f"contact_sheet_{suite}.png", args.image_size, args.seed))
-    long_task = get_suite("long")[0]
-    print(annotation_overlay(long_task, args.seed, None, out / "annotation_overlay.png", args.image_size))
-    print(rollout_strip(long_task, args.seed, out / "expert_rollout.png", image_size=args.image_size))
-    print(save_figure(perturbation_figure(long_task, perturbation_sets(), args.seed, args.image_size),
-                      out / "perturbations.png"))
-    return 0
