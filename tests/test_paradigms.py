@@ -13,7 +13,15 @@ from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfi
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder
 from vlaos_core.model.samples import inference_inputs, synthetic_batch
 from vlaos_core.model.tokenizer import Tokenizer
-from vlaos_core.model.vla import HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, head_ratios, param_counts
+from vlaos_core.model.vla import (
+    HierarchicalVLA,
+    IntegratedVLA,
+    VLAConfig,
+    build_vla,
+    head_ratios,
+    param_counts,
+    trunk_state,
+)
 from vlaos_core.sim.env import ACTION_SCALE
 from vlaos_core.spec import ConfigError
 
@@ -256,6 +264,10 @@ def test_absolute_targets_become_the_deltas_that_reach_them():
     (dict(head_dim=30, head_heads=4), "head_dim"),
     (dict(dropout=1.0), "dropout"),
     (dict(plan_weight=-1.0), "plan_weight"),
+    (dict(action_keypoints=1, vlm={"keypoints": 8}), "action_keypoints"),
+    (dict(action_keypoints=True), "action_keypoints"),
+    (dict(paradigm="H", plans=("L",), action_keypoints=True, vlm={"keypoints": 8}), "action_keypoints"),
+    (dict(paradigm="DP", action_keypoints=True, vlm={"keypoints": 8}), "action_keypoints"),
 ])
 def test_config_errors_name_the_field(overrides, field):
     with pytest.raises(ConfigError, match=rf"VLAConfig\.{field}="):
@@ -318,3 +330,29 @@ def test_the_point_count_is_checked_and_left_out_of_rgb_configs():
         tiny_cfg("DP", point_cloud=64).validate()
     assert "point_cloud" not in VLAConfig().to_dict()   # RGB configs keep the keys of earlier runs
     assert VLAConfig.from_dict(VLAConfig(point_cloud=64).to_dict()).point_cloud == 64
+
+
+@pytest.mark.parametrize("paradigm,plans", [("A", ()), ("I-E", ("L",))])
+def test_frame_keypoints_reach_the_actions_and_stay_out_of_the_trunk(paradigm, plans, tokenizer, image_tokenizer):
+    model = tiny_model(tokenizer, image_tokenizer, paradigm, plans, action_keypoints=True,
+                       vlm={**TINY_VLM, "keypoints": 4})
+    batch = batch_for(model, tokenizer, size=2)
+    assert model.observe(batch)[1].shape == (2, model.cfg.n_hist * model.cfg.n_views, model.cfg.head_dim)
+    model(batch)["loss"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.frame_keypoints.parameters())
+    # the action loss reaches the VLM's keypoint encoder through the new path too
+    assert model.vlm.keypoint_encoder.convs[0].weight.grad.abs().sum() > 0
+    assert "frame_keypoints" in param_counts(model)
+    # an action-side part: a pretrained trunk is loaded without it, and H's high level never gets it
+    assert not any(k.startswith("frame_keypoints.") for k in trunk_state(model.state_dict()))
+    model.eval()
+    obs = inference_inputs(batch)
+    plans_given = {"L": (batch["lang_ids"], batch["lang_mask"])} if plans else None
+    before = model.predict_chunk(obs, plans=plans_given)
+    with torch.no_grad():   # the keypoint tokens silenced, the VLM's view unchanged: the actions move
+        for p in model.frame_keypoints.parameters():
+            p.zero_()
+    assert not torch.allclose(before, model.predict_chunk(obs, plans=plans_given))
+    assert "action_keypoints" not in VLAConfig().to_dict()   # earlier runs' configs keep their keys and hashes
+    given = VLAConfig(action_keypoints=True, vlm={"keypoints": 32})
+    assert VLAConfig.from_dict(given.to_dict()).validate() == given

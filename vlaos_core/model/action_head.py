@@ -1,9 +1,11 @@
 """The action head: a block-wise causal transformer conditioned on the VLM's per-layer keys/values.
 
 Token blocks, in order: [flow-matching time (1)][extra observation tokens (M, optional)][proprio (n_hist)]
-[action chunk (chunk)]. A block sees itself and every block before it, plus all context (VLM) tokens; the
-context never sees head tokens (HeadBlock only lets information flow into the head). Layer l of the head
-attends to context list l, so the head has exactly as many layers as the VLM decoder.
+[action chunk (chunk)]. The extra tokens are what the head reads beside the VLM: point-cloud tokens, and
+`FrameKeypoints`, the VLM's spatial-softmax keypoints of each frame (the plain pixel policy's input). A block sees
+itself and every block before it, plus all context (VLM) tokens; the context never sees head tokens (HeadBlock
+only lets information flow into the head). Layer l of the head attends to context list l, so the head has
+exactly as many layers as the VLM decoder.
 
 Two losses (paper appendix C):
 - "l1": behaviour cloning. As in the official code the time token is t = 0 and the "noisy actions" fed to
@@ -48,6 +50,20 @@ class ActionHeadConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+class FrameKeypoints(nn.Module):
+    """The VLM's spatial-softmax keypoints of each image [B, N, 2K] -> one action-head token per image
+    [B, N, dim]: where things are, handed to the head as a plain pixel policy reads them, beside the VLM's
+    keys and values (which place things only to their 16 px patches)."""
+
+    def __init__(self, keypoints: int, n_images: int, dim: int):
+        super().__init__()
+        self.project = nn.Linear(2 * keypoints, dim)
+        self.position = nn.Parameter(torch.randn(n_images, dim) * 0.02)
+
+    def forward(self, keypoints):
+        return self.project(keypoints) + self.position
 
 
 def check_contexts(contexts_per_layer, n_layers: int, n_contexts: int, who: str):

@@ -171,6 +171,7 @@ class VLMOutput:
     mask: torch.Tensor  # bool [B, T], True = a real token
     hidden: torch.Tensor  # [B, T, d_model], last layer after the final norm
     image_tokens: int   # image tokens after BOS: text token j >= 1 sits at position image_tokens + j
+    keypoints: torch.Tensor | None = None   # [B, N, 2 * keypoints]: each image's (y, x) per map; None without
 
 
 class ViTEncoder(nn.Module):
@@ -361,25 +362,28 @@ class VLM(nn.Module):
         return self.decoder.kv_dim if self.cfg.decoder == "hf" else self.cfg.n_kv_heads * self.cfg.head_dim
 
     def encode_images(self, images):
-        """images [B, N, 3, H, W] in [0, 1] -> [B, N * tokens_per_image, d_model]."""
+        """images [B, N, 3, H, W] in [0, 1] -> ([B, N * tokens_per_image, d_model], keypoints [B, N, 2K] or None)."""
         b, n = images.shape[:2]
         frames = images.flatten(0, 1)
         x = (frames - 0.5) / 0.25
         tokens = self.projector(torch.cat([self.vit(x), self.conv(x)], dim=-1))
+        keypoints = None
         if self.cfg.keypoints:   # the keypoint token after each image's patch tokens
-            tokens = torch.cat([tokens, self.keypoint_projector(self.keypoint_encoder(frames))[:, None]], dim=1)
+            keypoints = self.keypoint_encoder(frames)
+            tokens = torch.cat([tokens, self.keypoint_projector(keypoints)[:, None]], dim=1)
+            keypoints = keypoints.view(b, n, -1)
         tokens = tokens.view(b, n, self.cfg.tokens_per_image, self.cfg.d_model)
-        return (tokens + self.image_embed[:n, None]).flatten(1, 2)
+        return (tokens + self.image_embed[:n, None]).flatten(1, 2), keypoints
 
     def forward(self, images, text_ids, text_mask) -> VLMOutput:
         self._check_inputs(images, text_ids, text_mask)
-        image_tokens = self.encode_images(images)
+        image_tokens, keypoints = self.encode_images(images)
         text = self.decoder.embed(text_ids)
         x = torch.cat([text[:, :1], image_tokens, text[:, 1:]], dim=1)
         image_mask = torch.ones(image_tokens.shape[:2], dtype=torch.bool, device=text_mask.device)
         mask = torch.cat([text_mask[:, :1], image_mask, text_mask[:, 1:]], dim=1)
         hidden, kv = self.decoder(x, mask)
-        return VLMOutput(kv=kv, mask=mask, hidden=hidden, image_tokens=image_tokens.shape[1])
+        return VLMOutput(kv=kv, mask=mask, hidden=hidden, image_tokens=image_tokens.shape[1], keypoints=keypoints)
 
     def lm_logits(self, hidden):
         return self.decoder.logits(hidden)

@@ -26,8 +26,8 @@ import torch.nn as nn
 
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
-from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
-from vlaos_core.model.backbone import VLM, VLMConfig, vlm_contexts
+from vlaos_core.model.action_head import ActionHead, ActionHeadConfig, FrameKeypoints
+from vlaos_core.model.backbone import VLM, VLMConfig, VLMOutput, vlm_contexts
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
@@ -58,6 +58,8 @@ class VLAConfig:
     n_views: int = 2
     image_size: int = 64
     point_cloud: int = 0             # points [N, 6] (xyz + rgb) of each observation the model reads; 0: RGB only
+    action_keypoints: bool = False   # A / I-I / I-E: the VLM's keypoints (vlm={"keypoints": K}) also go to the
+                                     # action head, one token per image
     action_dim: int = KIT_ACTION_DIM     # the data's (DemoDataset.action_dim): train/build.py fills it in
     proprio_dim: int = KIT_PROPRIO_DIM   # the data's (DemoDataset.proprio_dim), likewise
     loc_grid: int = 16               # P: <loc_i> bins per image side
@@ -110,6 +112,14 @@ class VLAConfig:
                  "(the point encoder's tokens)")
         if self.point_cloud and self.paradigm in WITHOUT_VLM:
             fail("point_cloud", self.point_cloud, f"0 for paradigm {self.paradigm!r} (only the VLAs read point clouds)")
+        if not isinstance(self.action_keypoints, bool):
+            fail("action_keypoints", self.action_keypoints, "True or False")
+        if self.action_keypoints and self.paradigm not in ("A", "I-I", "I-E"):
+            fail("action_keypoints", self.action_keypoints, f"False for paradigm {self.paradigm!r} (only the "
+                 "integrated paradigms' action head reads the VLM's keypoints; H's low level has its own CNNs)")
+        if self.action_keypoints and not self.vlm.get("keypoints"):
+            fail("action_keypoints", self.action_keypoints, 'False, or the VLM\'s keypoints to hand over: '
+                 'vlm={"keypoints": K} with K > 0')
         if self.image_size % self.loc_grid:
             fail("image_size", self.image_size, f"a multiple of loc_grid={self.loc_grid} (the loc-token bins)")
         if self.head_dim % self.head_heads:
@@ -131,8 +141,9 @@ class VLAConfig:
     def to_dict(self) -> dict:
         out = asdict(self)
         out["plans"] = list(self.plans)
-        if not self.point_cloud:   # added later: absent means 0, so the configs of earlier runs match
-            del out["point_cloud"]
+        for name in ("point_cloud", "action_keypoints"):   # added later: absent means 0, so earlier runs match
+            if not out[name]:
+                del out[name]
         return out
 
     @classmethod
@@ -191,12 +202,15 @@ class PlannerVLM(nn.Module):
                                           vocab_size=tokenizer.vocab_size, max_len=max_len, dropout=cfg.dropout)
                 self.heads[plan] = TokenPlanHead(head_cfg, [kv_dim])
 
-    def encode(self, batch) -> list:
-        """Run the VLM on a batch (data/dataset.py's layout) -> contexts_per_layer."""
+    def vlm_output(self, batch) -> VLMOutput:
+        """Run the VLM on a batch (data/dataset.py's layout)."""
         images = batch["images"]
         b, t, v = images.shape[:3]
-        out = self.vlm(images.reshape(b, t * v, *images.shape[3:]), batch["text_ids"], batch["text_mask"])
-        return vlm_contexts(out)
+        return self.vlm(images.reshape(b, t * v, *images.shape[3:]), batch["text_ids"], batch["text_mask"])
+
+    def encode(self, batch) -> list:
+        """Run the VLM on a batch -> contexts_per_layer."""
+        return vlm_contexts(self.vlm_output(batch))
 
     def plan_losses(self, contexts, plans: dict) -> tuple[dict, list]:
         """Teacher-forced plans -> ({plan: loss}, [each head's per-layer contexts]) in one pass per head."""
@@ -239,7 +253,8 @@ def ground_truth_plans(batch, plans) -> dict:
     return out
 
 
-ACTION_PARTS = ("action_head.", "point_encoder.")   # state_dict prefixes of an integrated model's action side
+# state_dict prefixes of an integrated model's action side
+ACTION_PARTS = ("action_head.", "point_encoder.", "frame_keypoints.")
 
 
 def trunk_state(state: dict) -> dict:
@@ -266,18 +281,27 @@ class IntegratedVLA(PlannerVLM):
         self.action_head = ActionHead(head_cfg, context_dims)
         # The 3D input: the action head attends to the point tokens beside the VLM's keys and values.
         self.point_encoder = PointEncoder(cfg.head_dim) if cfg.point_cloud else None
+        self.frame_keypoints = FrameKeypoints(self.vlm.cfg.keypoints, cfg.n_hist * cfg.n_views, cfg.head_dim) \
+            if cfg.action_keypoints else None
         self.last_timing = {}
 
-    def point_tokens(self, batch):
-        """[B, G, head_dim] tokens of the newest point cloud, or None for an RGB-only model."""
-        return self.point_encoder(newest_cloud(batch, self.cfg.point_cloud)) if self.point_encoder else None
+    def observe(self, batch) -> tuple[list, torch.Tensor | None]:
+        """Run the VLM -> (contexts_per_layer, [B, M, head_dim] tokens the action head reads beside them: the
+        newest point cloud's, each image's keypoints; None when it reads the VLM only)."""
+        out = self.vlm_output(batch)
+        tokens = []
+        if self.point_encoder:
+            tokens.append(self.point_encoder(newest_cloud(batch, self.cfg.point_cloud)))
+        if self.frame_keypoints:
+            tokens.append(self.frame_keypoints(out.keypoints))
+        return vlm_contexts(out), torch.cat(tokens, dim=1) if tokens else None
 
     def forward(self, batch) -> dict:
-        contexts = self.encode(batch)
+        contexts, observed = self.observe(batch)
         plan_losses, plan_sources = self.plan_losses(contexts, ground_truth_plans(batch, self.cfg.plans))
         action_contexts = _merge_contexts([contexts] + plan_sources) if self.cfg.explicit else contexts
         action_loss = self.action_head.loss(action_contexts, batch["proprio"], batch["actions"],
-                                            batch["action_is_pad"], self.point_tokens(batch))
+                                            batch["action_is_pad"], observed)
         return _combine(self.cfg, plan_losses, action_loss)
 
     @torch.no_grad()
@@ -288,7 +312,7 @@ class IntegratedVLA(PlannerVLM):
         """
         device = batch["images"].device
         start = _now(device)
-        contexts = self.encode(batch)
+        contexts, observed = self.observe(batch)
         backbone_done = _now(device)
         action_contexts = contexts
         if self.cfg.explicit:
@@ -296,7 +320,7 @@ class IntegratedVLA(PlannerVLM):
                 plans = self.generate_plans(contexts, stop_at_eos)
             action_contexts = _merge_contexts([contexts] + self.plan_contexts(contexts, plans))
         planning_done = _now(device)
-        actions = self.action_head.sample(action_contexts, batch["proprio"], self.point_tokens(batch))
+        actions = self.action_head.sample(action_contexts, batch["proprio"], observed)
         self.last_timing = _timing(start, backbone_done, planning_done, _now(device))
         self.last_plans = plans
         return actions
@@ -461,6 +485,8 @@ def param_counts(model: nn.Module) -> dict:
     point_encoder = getattr(model, "point_encoder", None) or getattr(getattr(model, "low", None), "point_encoder", None)
     if point_encoder is not None:   # shown on its own (H's lives in its low level: taken out of it below)
         parts["point_encoder"] = point_encoder
+    if getattr(model, "frame_keypoints", None) is not None:
+        parts["frame_keypoints"] = model.frame_keypoints
     counts = {name: sum(p.numel() for p in part.parameters() if p.requires_grad) for name, part in parts.items()}
     if "lowlevel" in counts and "point_encoder" in counts:
         counts["lowlevel"] -= counts["point_encoder"]   # every part once: the parts sum to the total
