@@ -12,6 +12,7 @@ from vlaos_core.report.findings import (
     CLAIMS,
     FINDINGS,
     STATUSES,
+    SUMMARIES,
     UNIT,
     Claim,
     Options,
@@ -308,17 +309,26 @@ def test_findings_md_sections_of_several_notebooks_share_one_file(tmp_path):
     write_findings_md(second, path, title="Notebook 01", section="01_representations")
     write_findings_md(first, path, title="Notebook 00", section="00_tour", notes="- A-S - DP: +25.0 pp")
     text = path.read_text()
-    assert text.index("## Notebook 00") < text.index("- A-S - DP: +25.0 pp") < text.index("### Finding 1") \
-        < text.index("## Notebook 01") < text.index("### Finding 2: reproduced")   # sorted by section name
+    assert text.index("## At a glance") < text.index("## Notebook 00") < text.index("- A-S - DP: +25.0 pp") \
+        < text.index("### Finding 1") < text.index("## Notebook 01") < text.index("### Finding 2: reproduced")
+    glance = text[text.index("## At a glance"):text.index("<!-- section:")]   # every section's findings, in order
+    assert [line.split(" | ")[0] for line in glance.splitlines() if line[:3] in ("| 1", "| 2")] == ["| 1", "| 2"]
+    assert f"| 2 | {SUMMARIES[2]} | reproduced | {second[0].statistic} | 01_representations |" in glance
     rerun = evaluate_findings(f2().assign(successes=lambda t: t.episodes // 2, rate=0.5), numbers=[2])
     write_findings_md(rerun, path, title="Notebook 01 again", section="01_representations")
     text = path.read_text()
     assert "Notebook 01 again" in text and "## Notebook 01\n" not in text and "### Finding 2: reproduced" not in text
+    assert f"| 2 | {SUMMARIES[2]} | {rerun[0].label} |" in text   # the table follows the rerun
     assert "## Notebook 00" in text and "- A-S - DP: +25.0 pp" in text and text.count("<!-- section:") == 2
     assert write_findings_md(rerun, path, title="Notebook 01 again", section="01_representations").read_text() == text
     assert [p.name for p in tmp_path.iterdir()] == ["findings.md"]   # no lock or temp file left behind
     with pytest.raises(ValueError, match="section must be a name"):
         write_findings_md(rerun, path, section="01 -->")
+
+
+def test_every_claim_has_its_one_line_summary():
+    assert set(SUMMARIES) == set(CLAIMS) == set(FINDINGS)
+    assert all(len(line) <= 80 and "|" not in line for line in SUMMARIES.values())
 
 
 def test_verdict_explain_lists_each_statistic():

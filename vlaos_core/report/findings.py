@@ -87,6 +87,23 @@ CLAIMS = {
     14: "Visually grounded representations give higher forward transfer and slower forgetting than language.",
 }
 
+SUMMARIES = {   # each claim in one line, for the tables at a glance
+    1: "large pretrained VLAs are not necessarily better than small ones from scratch",
+    2: "integrated: implicit planning helps, explicit planning hurts",
+    3: "visual plans beat language plans, faster and cheaper",
+    4: "with several plans together, H beats I",
+    5: "I and H beat A across tasks, and are comparable",
+    6: "I and H gain alike from planning pretraining",
+    7: "H generalises best under perturbation",
+    8: "H decomposes tasks best (DCS)",
+    9: "visual plans are easier for the low level to follow (IFS)",
+    10: "the language head causes the training cost and latency",
+    11: "planning VLAs scale with data",
+    12: "a larger backbone stops helping early",
+    13: "planning VLAs transfer better (FWT) but forget faster (NBT)",
+    14: "visual plans transfer better and forget less than language",
+}
+
 PAPER_EVIDENCE = {
     2: "Table 2: I-I - A from +0.7 to +7.3 points over the seven planning sets; I-E - A from -23.3 to +1.5",
     3: "Table 2: V/IF vs L: +5.75 vs +2.0 (I-I), +4.35 vs -2.5 (H); Fig. representation_time: L slowest, costliest",
@@ -517,14 +534,36 @@ def findings_markdown(verdicts: list[Verdict], title: str = "Findings", level: i
 
 SECTION = re.compile(r"<!-- section: (?P<name>[^>]+?) -->\n(?P<body>.*?)<!-- end of section: (?P=name) -->\n",
                      re.DOTALL)
+SUMMARY_ROW = re.compile(r"^\| (?P<finding>\d+) \| (?P<verdict>[^|]+) \| (?P<statistic>.*) \|$", re.MULTILINE)
+
+
+def at_a_glance(parts: dict[str, str]) -> str:
+    """One table of every finding judged in any section (finding, the claim in one line, verdict, statistic,
+    section), read back from each section's own summary table, in the order of the findings."""
+    rows = sorted((int(m["finding"]), name, m["verdict"], m["statistic"])
+                  for name, body in parts.items() for m in SUMMARY_ROW.finditer(body))
+    lines = ["## At a glance", "", "| finding | the paper's claim, in one line | our verdict | statistic | notebook |",
+             "| --- | --- | --- | --- | --- |"]
+    lines += [f"| {finding} | {SUMMARIES[finding]} | {verdict} | {statistic} | {name} |"
+              for finding, name, verdict, statistic in rows]
+    return "\n".join(lines) + "\n"
+
+
+def sectioned_markdown(parts: dict[str, str]) -> str:
+    """A shared findings.md: the table at a glance, then each section's part, sorted by name."""
+    text = ("# Findings\n\nOne section per notebook; each notebook rewrites its own section when it runs, and "
+            "the table at a glance is made again from every section.\n\n" + at_a_glance(parts) + "\n")
+    return text + "".join(f"<!-- section: {name} -->\n{body.rstrip()}\n\n<!-- end of section: {name} -->\n"
+                          for name, body in sorted(parts.items()))
 
 
 def write_findings_md(verdicts: list[Verdict], path, title: str = "Findings", section: str | None = None,
                       notes: str = ""):
     """Write the verdicts as Markdown (a summary table, then each finding's claim and detail), atomically.
 
-    With `section` (e.g. "00_tour"), the file is shared: it holds one part per section, sorted by name, and
-    this call replaces its own part (headed `title`, with `notes` under the heading) and keeps the others,
+    With `section` (e.g. "00_tour"), the file is shared: it holds one part per section, sorted by name, under
+    a table of every section's findings at a glance; this call replaces its own part (headed `title`, with
+    `notes` under the heading), keeps the others and makes the table again,
     so every notebook of a profile writes its verdicts into one findings.md. The read-modify-write holds an
     exclusive lock on the folder, so two notebooks finishing at once do not lose each other's part. A file
     without sections is replaced whole.
@@ -543,9 +582,6 @@ def write_findings_md(verdicts: list[Verdict], path, title: str = "Findings", se
         old = path.read_text(encoding="utf-8") if path.exists() else ""
         parts = {m["name"]: m["body"] for m in SECTION.finditer(old)}
         parts[section] = findings_markdown(verdicts, title, level=2, notes=notes)
-        text = "# Findings\n\nOne section per notebook; each notebook rewrites its own section when it runs.\n\n"
-        text += "".join(f"<!-- section: {name} -->\n{body.rstrip()}\n\n<!-- end of section: {name} -->\n"
-                        for name, body in sorted(parts.items()))
-        return atomic_write_text(path, text)
+        return atomic_write_text(path, sectioned_markdown(parts))
     finally:
         os.close(folder)  # releases the lock
