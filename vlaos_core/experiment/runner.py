@@ -253,12 +253,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
                              **_overrides(extra, "data", DatasetConfig, SPEC_DATA_FIELDS))
     # The frozen IF tokenizer depends only on the training frames and seed: one per seed serves every variant.
     tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
-    if spec.planning_pretrain:
-        source = planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
-    elif starts_from_integrated(spec):
-        source = integrated_source(spec, profile, root, progress, device)
-    else:
-        source = None
+    source = _source(spec, profile, root, data_path, data_cfg, progress, device)
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
                     image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
                     tokenizer=source["tokenizer"] if source else None, **(source or {}).get("budgets", {}))
@@ -295,28 +290,45 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     # Median log window: robust to the first window's warm-up and to a window cut by a resume.
     seconds_per_step = statistics.median(train_cfg.batch_size / line["samples_per_s"] for line in log)
     losses = {f"train_{k}": v for k, v in log[-1].items() if k not in ("step", "epoch", "lr", "samples_per_s")}
-    eval_cfg = {"seed": EVAL_SEED, "episodes_per_task": spec.episodes_per_task, "n_envs": profile.n_envs,
-                "max_steps": spec.eval_max_steps, "history": run.model_cfg.n_hist}
-    resolved = {"model": as_plain(run.model.cfg),
-                "train": {**as_plain(train_cfg), "out_dir": relative_to(root, out_dir)},
-                "data": as_plain(run.data_cfg), "env": eval_env.to_dict(), "eval": eval_cfg,
-                "demos": {"file": relative_to(root, data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
-                          "demos_per_task": spec.demos_per_task, "demos_used": run.dataset.num_demos,
-                          "samples": len(run.dataset)},
-                "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
-                "latency": {"calls": TIMED_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
-                "threads": torch.get_num_threads(),
-                "device": str(next(run.model.parameters()).device),
-                "policy": policy_options,
-                "init": (source["init"] if source
-                         else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),
-                "profile": profile.to_dict()}
+    resolved = _resolved_config(spec, profile, root, run, train_cfg, eval_env, data_path, tasks, policy_options,
+                                source)
     if sequence:
         resolved["continual"] = {k: sequence[k] for k in ("order", "stops", "matrix")}
         losses |= sequence["metrics"]
     return ResultRecord(spec=spec, tasks=task_results, profile=profile.name, phase_seconds=phases,
                         steps_trained=steps_trained, seconds_per_step=seconds_per_step, latency_ms=latency_ms,
                         planning_ms=planning_ms, metrics=losses, resolved_config=resolved)
+
+
+def _source(spec: RunSpec, profile: Profile, root: Path, data_path, data_cfg, progress, device) -> dict | None:
+    """What a run starts from besides its own initialisation: the planning-pretrained stage, or the integrated
+    model an H run takes its high level from; None for a run from scratch (or from a pretrained VLM)."""
+    if spec.planning_pretrain:
+        return planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
+    if starts_from_integrated(spec):
+        return integrated_source(spec, profile, root, progress, device)
+    return None
+
+
+def _resolved_config(spec: RunSpec, profile: Profile, root: Path, run, train_cfg, eval_env, data_path, tasks,
+                     policy_options, source) -> dict:
+    """Everything a record says about how its run was made: the resolved configs, demos, device, start."""
+    eval_cfg = {"seed": EVAL_SEED, "episodes_per_task": spec.episodes_per_task, "n_envs": profile.n_envs,
+                "max_steps": spec.eval_max_steps, "history": run.model_cfg.n_hist}
+    return {"model": as_plain(run.model.cfg),
+            "train": {**as_plain(train_cfg), "out_dir": relative_to(root, train_cfg.out_dir)},
+            "data": as_plain(run.data_cfg), "env": eval_env.to_dict(), "eval": eval_cfg,
+            "demos": {"file": relative_to(root, data_path), "seed": DEMO_SEED, "tasks": [t.name for t in tasks],
+                      "demos_per_task": spec.demos_per_task, "demos_used": run.dataset.num_demos,
+                      "samples": len(run.dataset)},
+            "parameters": sum(p.numel() for p in run.model.parameters() if p.requires_grad),
+            "latency": {"calls": TIMED_CALLS, "batch": 1, "device": str(next(run.model.parameters()).device)},
+            "threads": torch.get_num_threads(),
+            "device": str(next(run.model.parameters()).device),
+            "policy": policy_options,
+            "init": (source["init"] if source
+                     else {"pretrained_vlm": spec.pretrained_vlm} if spec.pretrained_vlm else "scratch"),
+            "profile": profile.to_dict()}
 
 
 def spec_demo_file(spec: RunSpec, root="runs", progress: bool = True) -> Path:

@@ -497,66 +497,81 @@ def _add_hinged_lid(body, name: str, lid: str, half, top: float, max_angle: floa
 def _add_articulated(body, name: str, kind: str, rgba):
     """A fixed base and one part on a hinge (about z; a laptop's or a toilet's lid and a bucket's bail about x);
     the part's site marks where the gripper acts."""
-    dark = [0.2, 0.2, 0.22, 1]
-    if kind == "faucet":   # a spout column; the lever points along +x when off and turns counter-clockwise
-        body.add("geom", name=f"{name}:column", type="cylinder", size=[0.018, LEVER_Z / 2], pos=[0, 0, LEVER_Z / 2],
-                 rgba=rgba)
-        part = body.add("body", name=f"{name}:lever", pos=[0, 0, LEVER_Z])
-        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.7], damping=0.3,
-                 frictionloss=0.02)
-        part.add("geom", name=f"{name}:arm", type="capsule", fromto=[0, 0, 0, LEVER_LENGTH, 0, 0],
-                 size=[LEVER_RADIUS], rgba=dark, mass=0.02)
-        part.add("site", name=f"{name}:part", pos=[LEVER_LENGTH - 0.01, 0, 0], size=[0.004], group=4)
-        return
-    if kind == "valve":    # a thin post; the bar sits 45 degrees off x so a quarter turn stays in the wrist's range
-        body.add("geom", name=f"{name}:post", type="cylinder", size=[0.006, VALVE_Z / 2], pos=[0, 0, VALVE_Z / 2],
-                 rgba=rgba)
-        part = body.add("body", name=f"{name}:wheel", pos=[0, 0, VALVE_Z])
-        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.8], damping=0.2,
-                 frictionloss=0.03)
-        part.add("geom", name=f"{name}:bar", type="box", size=list(VALVE_BAR_HALF), euler=[0, 0, -np.pi / 4],
-                 rgba=[0.8, 0.15, 0.1, 1], mass=0.02)
-        part.add("site", name=f"{name}:part", pos=[0, 0, 0], size=[0.004], group=4)
-        return
-    if kind == "laptop":   # the lid lies closed on the base, its hinge along the base's back (+y) edge
-        hx, hy = LAPTOP_HALF
-        body.add("geom", name=f"{name}:base", type="box", size=[hx, hy, LAPTOP_BASE_TOP / 2],
-                 pos=[0, 0, LAPTOP_BASE_TOP / 2], rgba=rgba)
-        _add_hinged_lid(body, name, "screen", LAPTOP_HALF, LAPTOP_BASE_TOP, 1.9, dark, rgba)
-        return
-    if kind == "toilet":   # a bowl with a cistern behind it; the lid, hinged at the bowl's back, leans on the cistern
-        body.add("geom", name=f"{name}:bowl", type="cylinder", size=[TOILET_RADIUS, TOILET_TOP / 2],
-                 pos=[0, 0, TOILET_TOP / 2], rgba=rgba)
-        body.add("geom", name=f"{name}:cistern", type="box", size=list(CISTERN_HALF),
-                 pos=[0, CISTERN_Y, CISTERN_HALF[2]], rgba=rgba)
-        _add_hinged_lid(body, name, "seat", TOILET_LID_HALF, TOILET_TOP, 1.75, rgba, dark)
-        return
-    if kind == "chest":    # four walls on a floor (one drawn mesh), the lid on top
-        (hx, hy), t, wall = CHEST_HALF, CHEST_WALL, CHEST_TOP / 2
-        _add_rigid_boxes(body, name, "chest", [("floor", [hx, hy, t / 2], [0, 0, t / 2])] + [
-            (f"wall{i}", [sx, sy, wall], [x, y, wall])
-            for i, (x, y, sx, sy) in enumerate(((hx - t, 0, t, hy), (-hx + t, 0, t, hy), (0, hy - t, hx, t),
-                                                (0, -hy + t, hx, t)))], rgba)
-        # gravity's pull on the open lid (about 9 mN m at 80 degrees) beats the joint friction, and the light
-        # damping lets it fall shut within about a second
-        _add_hinged_lid(body, name, "top", CHEST_HALF, CHEST_TOP, CHEST_LID_MAX, rgba, dark, friction=0.002,
-                        damping=0.01)
-        return
-    if kind == "bucket":
-        body.add("geom", name=f"{name}:drum", type="cylinder", size=[BUCKET_RADIUS, BUCKET_HEIGHT / 2],
-                 pos=[0, 0, BUCKET_HEIGHT / 2], rgba=rgba)
-        part = body.add("body", name=f"{name}:bail", pos=[0, 0, BUCKET_HEIGHT])
-        part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, 1.7], damping=0.05,
-                 frictionloss=0.02)
-        side = BUCKET_RADIUS + BAIL_RADIUS
-        for sign in (-1, 1):
-            part.add("geom", name=f"{name}:arm{'lr'[sign > 0]}", type="capsule", size=[BAIL_RADIUS],
-                     fromto=[sign * side, 0, 0, sign * side, -BAIL_REACH, 0], rgba=dark, mass=0.005)
-        part.add("geom", name=f"{name}:grip", type="capsule", size=[BAIL_RADIUS],
-                 fromto=[-side, -BAIL_REACH, 0, side, -BAIL_REACH, 0], rgba=dark, mass=0.01)
-        part.add("site", name=f"{name}:part", pos=[0, -BAIL_REACH, 0], size=[0.004], group=4)
-        return
-    # cupboard: a housing open at the front; the door hangs on its left front edge and opens towards -y
+    ARTICULATED_BUILDERS[kind](body, name, rgba, dark=[0.2, 0.2, 0.22, 1])
+
+
+def _add_faucet(body, name: str, rgba, dark):
+    """A spout column; the lever points along +x when off and turns counter-clockwise."""
+    body.add("geom", name=f"{name}:column", type="cylinder", size=[0.018, LEVER_Z / 2], pos=[0, 0, LEVER_Z / 2],
+             rgba=rgba)
+    part = body.add("body", name=f"{name}:lever", pos=[0, 0, LEVER_Z])
+    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.7], damping=0.3,
+             frictionloss=0.02)
+    part.add("geom", name=f"{name}:arm", type="capsule", fromto=[0, 0, 0, LEVER_LENGTH, 0, 0],
+             size=[LEVER_RADIUS], rgba=dark, mass=0.02)
+    part.add("site", name=f"{name}:part", pos=[LEVER_LENGTH - 0.01, 0, 0], size=[0.004], group=4)
+
+
+def _add_valve(body, name: str, rgba, dark):
+    """A thin post; the bar sits 45 degrees off x so a quarter turn stays in the wrist's range."""
+    body.add("geom", name=f"{name}:post", type="cylinder", size=[0.006, VALVE_Z / 2], pos=[0, 0, VALVE_Z / 2],
+             rgba=rgba)
+    part = body.add("body", name=f"{name}:wheel", pos=[0, 0, VALVE_Z])
+    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.8], damping=0.2,
+             frictionloss=0.03)
+    part.add("geom", name=f"{name}:bar", type="box", size=list(VALVE_BAR_HALF), euler=[0, 0, -np.pi / 4],
+             rgba=[0.8, 0.15, 0.1, 1], mass=0.02)
+    part.add("site", name=f"{name}:part", pos=[0, 0, 0], size=[0.004], group=4)
+
+
+def _add_laptop(body, name: str, rgba, dark):
+    """The lid lies closed on the base, its hinge along the base's back (+y) edge."""
+    hx, hy = LAPTOP_HALF
+    body.add("geom", name=f"{name}:base", type="box", size=[hx, hy, LAPTOP_BASE_TOP / 2],
+             pos=[0, 0, LAPTOP_BASE_TOP / 2], rgba=rgba)
+    _add_hinged_lid(body, name, "screen", LAPTOP_HALF, LAPTOP_BASE_TOP, 1.9, dark, rgba)
+
+
+def _add_toilet(body, name: str, rgba, dark):
+    """A bowl with a cistern behind it; the lid, hinged at the bowl's back, leans on the cistern."""
+    body.add("geom", name=f"{name}:bowl", type="cylinder", size=[TOILET_RADIUS, TOILET_TOP / 2],
+             pos=[0, 0, TOILET_TOP / 2], rgba=rgba)
+    body.add("geom", name=f"{name}:cistern", type="box", size=list(CISTERN_HALF),
+             pos=[0, CISTERN_Y, CISTERN_HALF[2]], rgba=rgba)
+    _add_hinged_lid(body, name, "seat", TOILET_LID_HALF, TOILET_TOP, 1.75, rgba, dark)
+
+
+def _add_chest(body, name: str, rgba, dark):
+    """Four walls on a floor (one drawn mesh), the lid on top."""
+    (hx, hy), t, wall = CHEST_HALF, CHEST_WALL, CHEST_TOP / 2
+    _add_rigid_boxes(body, name, "chest", [("floor", [hx, hy, t / 2], [0, 0, t / 2])] + [
+        (f"wall{i}", [sx, sy, wall], [x, y, wall])
+        for i, (x, y, sx, sy) in enumerate(((hx - t, 0, t, hy), (-hx + t, 0, t, hy), (0, hy - t, hx, t),
+                                            (0, -hy + t, hx, t)))], rgba)
+    # gravity's pull on the open lid (about 9 mN m at 80 degrees) beats the joint friction, and the light
+    # damping lets it fall shut within about a second
+    _add_hinged_lid(body, name, "top", CHEST_HALF, CHEST_TOP, CHEST_LID_MAX, rgba, dark, friction=0.002,
+                    damping=0.01)
+
+
+def _add_bucket(body, name: str, rgba, dark):
+    """A drum; the bail, hinged at its rim about x, lies flat towards -y until lifted."""
+    body.add("geom", name=f"{name}:drum", type="cylinder", size=[BUCKET_RADIUS, BUCKET_HEIGHT / 2],
+             pos=[0, 0, BUCKET_HEIGHT / 2], rgba=rgba)
+    part = body.add("body", name=f"{name}:bail", pos=[0, 0, BUCKET_HEIGHT])
+    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[-1, 0, 0], range=[0, 1.7], damping=0.05,
+             frictionloss=0.02)
+    side = BUCKET_RADIUS + BAIL_RADIUS
+    for sign in (-1, 1):
+        part.add("geom", name=f"{name}:arm{'lr'[sign > 0]}", type="capsule", size=[BAIL_RADIUS],
+                 fromto=[sign * side, 0, 0, sign * side, -BAIL_REACH, 0], rgba=dark, mass=0.005)
+    part.add("geom", name=f"{name}:grip", type="capsule", size=[BAIL_RADIUS],
+             fromto=[-side, -BAIL_REACH, 0, side, -BAIL_REACH, 0], rgba=dark, mass=0.01)
+    part.add("site", name=f"{name}:part", pos=[0, -BAIL_REACH, 0], size=[0.004], group=4)
+
+
+def _add_cupboard(body, name: str, rgba, dark):
+    """A housing open at the front; the door hangs on its left front edge and opens towards -y."""
     hx, hy, hz = CUPBOARD_HALF
     t = 0.006
     _add_rigid_boxes(body, name, "cupboard", [
@@ -578,6 +593,10 @@ def _add_articulated(body, name: str, kind: str, rgba):
                                                            HANDLE_Z + dz], rgba=dark, mass=0.005)
     door.add("site", name=f"{name}:part", pos=[handle_x, handle_y, HANDLE_Z], size=[0.004], group=4)
     door.add("site", name=f"{name}:panel", pos=[hx, -DOOR_THICK / 2, hz], size=[0.004], group=4)
+
+
+ARTICULATED_BUILDERS = {"faucet": _add_faucet, "valve": _add_valve, "laptop": _add_laptop, "toilet": _add_toilet,
+                        "chest": _add_chest, "bucket": _add_bucket, "cupboard": _add_cupboard}
 
 
 # Textured materials the texture perturbations (perturb.py) switch geoms to: (builtin, rgb1, rgb2).

@@ -441,18 +441,7 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
         bar.update(1)
 
         if pos.step % cfg.log_every == 0 or pos.step == cfg.steps:
-            keys = sorted(pos.loss_sums)
-            means = torch.stack([pos.loss_sums[k] for k in keys]) / pos.window_steps
-            if world > 1:
-                dist.all_reduce(means)
-                means /= world
-            elapsed = time.perf_counter() - window_start
-            record = {"step": pos.step, "epoch": pos.epoch, **dict(zip(keys, means.tolist())), "lr": lr,
-                      "samples_per_s": pos.window_steps * cfg.batch_size * world / max(elapsed, 1e-9)}
-            if rank == 0:
-                with open(metrics_path, "a") as f:
-                    f.write(json.dumps(record) + "\n")
-                bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['samples_per_s']:.0f}")
+            record = _log_window(pos, lr, time.perf_counter() - window_start, cfg, world, metrics_path, bar)
             pos.loss_sums, pos.window_steps, window_start = {}, 0, time.perf_counter()
         if pos.step % cfg.ckpt_every == 0 or pos.step == end_step:
             _save(ckpt_path, model, optimizer, ema, pos, signature, stats, cfg, rank, world, keep_previous)
@@ -464,6 +453,23 @@ def train(model: torch.nn.Module, dataset, cfg: TrainConfig) -> TrainResult:
                        samples_per_s=trained / max(time.perf_counter() - loop_start, 1e-9),
                        final_loss=record.get("loss", float("nan")), metrics=record, checkpoint=str(ckpt_path),
                        out_dir=str(out_dir))
+
+
+def _log_window(pos: "Position", lr: float, elapsed: float, cfg: TrainConfig, world: int, metrics_path, bar) -> dict:
+    """The window's mean losses (averaged over ranks), lr and throughput: a line of metrics.jsonl (rank 0,
+    the one with a metrics_path) and the progress bar's postfix."""
+    keys = sorted(pos.loss_sums)
+    means = torch.stack([pos.loss_sums[k] for k in keys]) / pos.window_steps
+    if world > 1:
+        dist.all_reduce(means)
+        means /= world
+    record = {"step": pos.step, "epoch": pos.epoch, **dict(zip(keys, means.tolist())), "lr": lr,
+              "samples_per_s": pos.window_steps * cfg.batch_size * world / max(elapsed, 1e-9)}
+    if metrics_path is not None:
+        with open(metrics_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        bar.set_postfix(loss=f"{record['loss']:.4f}", sps=f"{record['samples_per_s']:.0f}")
+    return record
 
 
 def train_step(net, model, batch: dict, optimizer, ema, cfg: TrainConfig, step: int, ckpt_path: Path | None = None):
