@@ -10,7 +10,9 @@ import dataclasses
 import numpy as np
 
 from . import scene
-from .env import FLEX_GRASP_VERTEX, TabletopEnv, wrap_quarter
+from .env import TabletopEnv
+from .progress import wrap_quarter
+from .queries import FLEX_GRASP_VERTEX
 
 Z_TRAVEL = 0.16         # TCP height for moves between waypoints, above every prop
 GAIN, MIN_STEP = 0.3, 0.004

@@ -18,7 +18,7 @@ PRIMITIVES = ("pick_place", "stack", "push", "open_drawer", "close_drawer", "put
               "turn_faucet", "open_door", "close_door", "turn_valve", "open_lid", "lift_handle",
               "straighten_rope", "bend_rope", "fold_cloth", "lift_tray", "hand_over", "hold_lid",
               "hold_dustpan", "sweep")
-FLEX_INITS = ("rest", "curved")   # a rope or cloth starts at rest (straight, flat), or the rope bent (env.curved_rope)
+FLEX_INITS = ("rest", "curved")   # a rope or cloth starts at rest (straight, flat), or a rope bent (layout.curved_rope)
 
 
 class UnknownTaskError(ValueError):
