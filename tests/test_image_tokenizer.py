@@ -87,6 +87,16 @@ def test_frozen_save_load_gives_identical_outputs(trained, tmp_path):
         ImageTokenizer.load(str(tmp_path / "other.pt"))
 
 
+def test_freezing_keeps_the_features_and_encodes_channels_last(trained):
+    unfrozen = ImageTokenizer(CFG)
+    unfrozen.load_state_dict(trained.state_dict())
+    images = frames_to_tensor(tabletop_like_frames(4, seed=5), SIZE)
+    with torch.no_grad():
+        plain = unfrozen.eval().features(images)
+    assert trained.encoder[0].weight.is_contiguous(memory_format=torch.channels_last)
+    torch.testing.assert_close(trained.features(images), plain, rtol=0, atol=1e-5)
+
+
 def test_cache_trains_once_per_input(tmp_path, monkeypatch):
     calls = []
     real_train = it.train_image_tokenizer

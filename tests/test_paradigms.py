@@ -338,9 +338,10 @@ def test_frame_keypoints_reach_the_actions_and_stay_out_of_the_trunk(paradigm, p
                        vlm={**TINY_VLM, "keypoints": 4})
     batch = batch_for(model, tokenizer, size=2)
     assert model.observe(batch)[1].shape == (2, model.cfg.n_hist * model.cfg.n_views, model.cfg.head_dim)
+    with torch.no_grad():   # the VLM's own keypoint token silenced: what reaches its encoder comes the new way
+        model.vlm.keypoint_projector[0].weight.zero_()
     model(batch)["loss"].backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.frame_keypoints.parameters())
-    # the action loss reaches the VLM's keypoint encoder through the new path too
     assert model.vlm.keypoint_encoder.convs[0].weight.grad.abs().sum() > 0
     assert "frame_keypoints" in param_counts(model)
     # an action-side part: a pretrained trunk is loaded without it, and H's high level never gets it

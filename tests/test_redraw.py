@@ -28,6 +28,7 @@ def finished(folder: str) -> list[tuple[str, str]]:
 def test_every_committed_quick_record_is_of_the_current_quick_profile(folder):
     profile = get_profile("quick")
     assert records(folder), f"figures/{folder}/records/ holds no records"
+    assert finished(folder), f"figures/{folder}/manifest.json lists no finished notebook to redraw"
     wrong = []
     for path in records(folder):
         record = json.loads(path.read_text())

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from vlaos_core.bench import learn
+from vlaos_core.bench import learn, learn_config
 from vlaos_core.data.collect import collect
 from vlaos_core.data.dataset import DatasetConfig, DatasetError
 from vlaos_core.data.privileged import privileged_vector, state_names, state_width
@@ -174,7 +174,7 @@ def test_config_errors_name_the_field(overrides, field):
 
 
 def test_bench_learn_references_train_evaluate_and_land_in_the_ablation(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(learn, "REFERENCE_STEPS", 6)
+    monkeypatch.setattr(learn_config, "REFERENCE_STEPS", 6)
     args = ["--suite", "goal", "--tasks", "1", "--demos-per-task", "2", "--image-size", "32", "--evals", "2",
             "--episodes", "2", "--eval-max-steps", "8", "--n-envs", "2", "--probe-steps", "2", "--budget-min", "0.02",
             "--root", str(tmp_path), "--out", str(tmp_path / "out"), "--json",

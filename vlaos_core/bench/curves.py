@@ -105,7 +105,7 @@ def evaluate_point(run, cfg: LearnConfig, tasks, bench: BenchSettings, checkpoin
             "eval_cpu_s": time.process_time() - cpu_start}
 
 
-def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, out: Path, peak_gflops) -> dict:
+def run_config(cfg: LearnConfig, bench: BenchSettings, root: Path, peak_gflops) -> dict:
     """Train one configuration for the budget with evaluations along the way; resumes a killed bench."""
 
     # What the points depend on (the name and note do not change them): its folder's name.
@@ -282,8 +282,8 @@ def curves_figure(results: list[dict], title: str):
     return fig
 
 
-def run_all(configs: list[LearnConfig], bench: BenchSettings, seeds: list[int], root: Path, out: Path) -> list[dict]:
-    """Every configuration once per seed (resuming what is done), then the report under `out`."""
+def run_all(configs: list[LearnConfig], bench: BenchSettings, seeds: list[int], root: Path) -> list[dict]:
+    """Every configuration once per seed, each in root/learn/<hash>/ (resuming what is done there)."""
     peaks = {}
 
     def peak(threads: int) -> float:
@@ -294,7 +294,11 @@ def run_all(configs: list[LearnConfig], bench: BenchSettings, seeds: list[int], 
             torch.set_num_threads(before)
         return peaks[threads]
 
-    results = [run_config(cfg, replace(bench, seed=seed), root, out, peak) for cfg in configs for seed in seeds]
+    return [run_config(cfg, replace(bench, seed=seed), root, peak) for cfg in configs for seed in seeds]
+
+
+def write_report(results: list[dict], bench: BenchSettings, seeds: list[int], out: Path) -> None:
+    """configs.json, learning.csv, ablation.csv and learning_curves.png under `out`."""
     atomic_write_text(out / "configs.json", json.dumps({"bench": asdict(bench), "seeds": seeds, "configs": [
         runs[0]["config"] for runs in by_config(results).values()]}, indent=2) + "\n")
     write_rows(out / "learning.csv", [row for r in results for row in r["rows"]], CSV_COLUMNS)
@@ -304,4 +308,3 @@ def run_all(configs: list[LearnConfig], bench: BenchSettings, seeds: list[int], 
              f"episodes per task and point, {bench.budget_min:g} CPU-min per configuration"
              + (f", seeds {','.join(map(str, seeds))}" if len(seeds) > 1 else ""))
     save_figure(curves_figure(results, title), out / "learning_curves.png")
-    return results

@@ -98,8 +98,6 @@ def main(argv: list[str]) -> int:
                           image_size=args.image_size, budget_min=args.budget_min, evals=args.evals,
                           episodes=args.episodes, eval_max_steps=args.eval_max_steps, n_envs=args.n_envs,
                           amortise_over=args.amortise_over, probe_steps=args.probe_steps)
-    from vlaos_core.bench import curves  # torch, MuJoCo: after the arguments parse
-    from vlaos_core.sim import get_suite
     try:
         seeds = seed_list(args.seeds)
         for name in ("tasks", "demos_per_task", "evals", "episodes", "n_envs", "amortise_over", "probe_steps"):
@@ -107,19 +105,22 @@ def main(argv: list[str]) -> int:
                 raise ValueError(f"--{name.replace('_', '-')}={getattr(bench, name)}: expected an integer >= 1")
         if not bench.budget_min > 0:
             raise ValueError(f"--budget-min={bench.budget_min}: expected a positive number of CPU-minutes")
-        n_tasks = len(get_suite(bench.suite))   # an unknown suite is named here
-        if bench.tasks > n_tasks:
-            raise ValueError(f"--tasks={bench.tasks}: suite {bench.suite!r} has {n_tasks} tasks")
         given = [args.config] if args.config else args.compare or ([] if args.references else ['{"name": "default"}'])
         configs = config_list(given)
         if args.references:
             configs = distinct(configs + reference_configs(args.references))
+        from vlaos_core.bench import curves  # torch, MuJoCo: once the plain arguments are checked
+        from vlaos_core.sim import get_suite
+        n_tasks = len(get_suite(bench.suite))   # an unknown suite is named here
+        if bench.tasks > n_tasks:
+            raise ValueError(f"--tasks={bench.tasks}: suite {bench.suite!r} has {n_tasks} tasks")
         for cfg in configs:
             curves.resolved_configs(cfg, bench)
-        results = curves.run_all(configs, bench, seeds, Path(args.root), Path(args.out))
+        results = curves.run_all(configs, bench, seeds, Path(args.root))
     except ValueError as error:   # a bad configuration, ConfigError, DatasetError, UnknownTaskError
         print(f"error: {error}", file=sys.stderr)
         return 2
+    curves.write_report(results, bench, seeds, Path(args.out))
     for r in results:
         last = r["checkpoints"][-1]
         print(f"{r['name']:<24} seed {r['seed']} {r['steps']:>6} steps  {r['samples_per_s']:>7.1f} samples/s  "

@@ -148,7 +148,7 @@ SUBTASK_REASONS = {
                 "Nothing needs to be carried: the gripper works on the {part} to {desc}."),
 }
 PROGRESS = ("", "Step {done} of the plan is done. ", "Progress: {done} of {n} steps complete. ")
-# Where a primitive without a target prop takes what it holds (a flex's held vertex: sim/expert.py)
+# Where a primitive without a target prop takes what it holds (a flex's held vertex: sim/expert_skills.py)
 DESTINATIONS = {"straighten_rope": "end of a straight line", "bend_rope": "bottom of the U",
                 "fold_cloth": "opposite corner", "hand_over": "other gripper"}
 MOVE_REASONS = {

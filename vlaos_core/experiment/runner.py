@@ -425,11 +425,12 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     # The plan heads' position tables must fit both suites' labels: the longest text of either bounds them.
     longest = max(len(tokenizer.encode(text)) for text in texts)
     budgets = {name: longest for name, plan in (("lang_max_len", "L"), ("visual_max_len", "V")) if plan in spec.plans}
-    # Stage 1 trains no action side, so a 3D model's point cloud stays out of it (the pretrain suite's demos
-    # have none; trunk_state drops the point encoder anyway).
+    # Stage 1 trains no action side, so what only the action head reads stays out of it: a 3D model's point
+    # cloud (the pretrain suite's demos have none) and the keypoints handed to the action head (trunk_state
+    # drops both parts anyway).
     extra = {k: v for k, v in spec.extra.items() if k != "planning_pretrain"}
-    if "point_cloud" in extra.get("model", {}):
-        extra["model"] = {k: v for k, v in extra["model"].items() if k != "point_cloud"}
+    if {"point_cloud", "action_keypoints"} & set(extra.get("model", {})):
+        extra["model"] = {k: v for k, v in extra["model"].items() if k not in ("point_cloud", "action_keypoints")}
     stage = dataclasses.replace(spec.training_spec(), suite="pretrain", paradigm="I-I", planning_pretrain=False,
                                 train_steps=steps, demos_per_task=settings["demos_per_task"], tasks_per_suite=None,
                                 extra=extra)

@@ -141,7 +141,7 @@ class VLAConfig:
     def to_dict(self) -> dict:
         out = asdict(self)
         out["plans"] = list(self.plans)
-        for name in ("point_cloud", "action_keypoints"):   # added later: absent means 0, so earlier runs match
+        for name in ("point_cloud", "action_keypoints"):   # added later: absent means 0 / False, so earlier runs match
             if not out[name]:
                 del out[name]
         return out

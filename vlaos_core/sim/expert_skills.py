@@ -111,7 +111,7 @@ class DeformableSkills:
     """A rope or a cloth (env.flex_vertices)."""
 
     def _flex(self, sub):
-        """Pinch the vertex the primitive holds (env.FLEX_GRASP_VERTEX), the pads closing across the flex there,
+        """Pinch the vertex the primitive holds (queries.FLEX_GRASP_VERTEX), the pads closing across the flex there,
         carry it to where the primitive wants it, aiming the vertex rather than the TCP, let go.
         - straighten_rope: lift it by one end and lay it down along a line (_lay_rope);
         - bend_rope: drag the middle sideways by 60% of the length, to the side of the table's centre;

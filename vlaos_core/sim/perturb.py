@@ -29,7 +29,7 @@ PERTURBATIONS = ("manipulated_color", "manipulated_texture", "manipulated_size",
                  "distractors", "camera_pose", "mass", "friction", "receiver_size")
 MAX_DISTRACTORS = 3          # COLOSSEUM places up to 2; strength 1 here gives 3
 SIZE_RANGE = 0.25            # the size factors scale by 1 +- 0.25 x strength (COLOSSEUM: x0.75-1.25); a receiver
-                             # grows only as far as its layout has room (env.py), and a fit keeps working:
+                             # grows only as far as its layout has room (layout.py), and a fit keeps working:
 GROW_ONLY = ("holder", "socket")   # a quarter smaller, their openings would be narrower than a cube's / peg's diagonal
 SHRINK_ONLY = ("box",)             # a quarter larger, the box would be wider than its lid
 FRICTION_RANGE = (0.75, 1.0)   # friction scale at strength 1 (COLOSSEUM's range)

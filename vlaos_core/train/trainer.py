@@ -283,7 +283,7 @@ def run_signature(model, dataset, cfg: TrainConfig, world: int) -> dict:
 
 # Config fields added after runs were saved: a signature from before a field existed means its default, so
 # such a run still resumes whether the field is absent from either side or present at its default.
-ADDED_LATER = {"model": {"point_cloud": 0},
+ADDED_LATER = {"model": {"point_cloud": 0, "action_keypoints": False},
                "data": {"point_cloud": False, "privileged": False, "mask_padding": True}}
 
 
