@@ -500,13 +500,21 @@ def _add_articulated(body, name: str, kind: str, rgba):
     ARTICULATED_BUILDERS[kind](body, name, rgba, dark=[0.2, 0.2, 0.22, 1])
 
 
+def _add_spindle(body, name: str, rgba, post: str, radius: float, height: float, part_name: str, turn: float,
+                 damping: float, friction: float):
+    """A cylinder `post` of `radius` and `height` with the `part_name` body on top, hinged about z for up to `turn`
+    rad: the faucet's and the valve's base; the caller adds the part's geom and site."""
+    body.add("geom", name=f"{name}:{post}", type="cylinder", size=[radius, height / 2], pos=[0, 0, height / 2],
+             rgba=rgba)
+    part = body.add("body", name=f"{name}:{part_name}", pos=[0, 0, height])
+    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, turn], damping=damping,
+             frictionloss=friction)
+    return part
+
+
 def _add_faucet(body, name: str, rgba, dark):
     """A spout column; the lever points along +x when off and turns counter-clockwise."""
-    body.add("geom", name=f"{name}:column", type="cylinder", size=[0.018, LEVER_Z / 2], pos=[0, 0, LEVER_Z / 2],
-             rgba=rgba)
-    part = body.add("body", name=f"{name}:lever", pos=[0, 0, LEVER_Z])
-    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.7], damping=0.3,
-             frictionloss=0.02)
+    part = _add_spindle(body, name, rgba, "column", 0.018, LEVER_Z, "lever", 1.7, damping=0.3, friction=0.02)
     part.add("geom", name=f"{name}:arm", type="capsule", fromto=[0, 0, 0, LEVER_LENGTH, 0, 0],
              size=[LEVER_RADIUS], rgba=dark, mass=0.02)
     part.add("site", name=f"{name}:part", pos=[LEVER_LENGTH - 0.01, 0, 0], size=[0.004], group=4)
@@ -514,11 +522,7 @@ def _add_faucet(body, name: str, rgba, dark):
 
 def _add_valve(body, name: str, rgba, dark):
     """A thin post; the bar sits 45 degrees off x so a quarter turn stays in the wrist's range."""
-    body.add("geom", name=f"{name}:post", type="cylinder", size=[0.006, VALVE_Z / 2], pos=[0, 0, VALVE_Z / 2],
-             rgba=rgba)
-    part = body.add("body", name=f"{name}:wheel", pos=[0, 0, VALVE_Z])
-    part.add("joint", name=f"{name}:hinge", type="hinge", axis=[0, 0, 1], range=[0, 1.8], damping=0.2,
-             frictionloss=0.03)
+    part = _add_spindle(body, name, rgba, "post", 0.006, VALVE_Z, "wheel", 1.8, damping=0.2, friction=0.03)
     part.add("geom", name=f"{name}:bar", type="box", size=list(VALVE_BAR_HALF), euler=[0, 0, -np.pi / 4],
              rgba=[0.8, 0.15, 0.1, 1], mass=0.02)
     part.add("site", name=f"{name}:part", pos=[0, 0, 0], size=[0.004], group=4)
