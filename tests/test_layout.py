@@ -182,3 +182,15 @@ def test_the_readme_is_a_front_door():
     commits = [h for h in hashes if subprocess.run(["git", "rev-parse", "--verify", "--quiet", f"{h}^{{commit}}"],
                                                    cwd=REPO, capture_output=True).returncode == 0]
     assert not commits, f"commit hashes in the README (provenance is the manifests'): {commits}"
+
+
+NAME_DISPATCH = re.compile(r'== *"(L|V|IF)"|in \("L"|paradigm *== *"(A|I-I|I-E|H)"')
+
+
+def test_no_planning_representation_or_paradigm_is_dispatched_by_its_name():
+    """What a representation or a paradigm is lives in spec's registries (REPRESENTATIONS, PARADIGM_PARTS):
+    the other modules read its declared facts, so a new one is one entry, not a dozen edits."""
+    found = [f"{path.relative_to(REPO)}:{n}: {line.strip()}" for path in sorted(PACKAGE.rglob("*.py"))
+             if path.name != "spec.py"
+             for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if NAME_DISPATCH.search(line)]
+    assert not found, "dispatch by name outside spec.py:\n" + "\n".join(found)

@@ -9,7 +9,9 @@ import torch
 from vlaos_core.bench.model import VARIANTS
 from vlaos_core.data.dataset import NormStats
 from vlaos_core.evaluate.policy import Policy, targets_to_deltas
+from vlaos_core.model.diffusion_policy import DiffusionPolicy
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
+from vlaos_core.model.planning_heads import ForesightHead, TokenPlanHead
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder
 from vlaos_core.model.samples import inference_inputs, synthetic_batch
 from vlaos_core.model.tokenizer import Tokenizer
@@ -23,7 +25,7 @@ from vlaos_core.model.vla import (
     trunk_state,
 )
 from vlaos_core.sim.env import ACTION_SCALE
-from vlaos_core.spec import ConfigError
+from vlaos_core.spec import PARADIGM_PARTS, PLANS, REPRESENTATIONS, ConfigError
 
 INSTRUCTION = "pick up the red cube"
 LANGUAGE = "SUBTASK: pick up the red cube. MOVE: move left."
@@ -357,3 +359,24 @@ def test_frame_keypoints_reach_the_actions_and_stay_out_of_the_trunk(paradigm, p
     assert "action_keypoints" not in VLAConfig().to_dict()   # earlier runs' configs keep their keys and hashes
     given = VLAConfig(action_keypoints=True, vlm={"keypoints": 32})
     assert VLAConfig.from_dict(given.to_dict()).validate() == given
+
+
+@pytest.mark.parametrize("paradigm", [k for k, p in PARADIGM_PARTS.items() if not p.reference])
+def test_every_paradigm_is_built_from_its_registry_entry(paradigm, tokenizer, image_tokenizer):
+    """build_vla composes what spec.PARADIGM_PARTS declares: a VLA has a VLM, its planning heads are the plan
+    set's, an explicit action head reads each head's keys/values, a hierarchical one is a planner + a low level."""
+    parts = PARADIGM_PARTS[paradigm]
+    plans = PLANS if parts.planning else ()
+    model = tiny_model(tokenizer, image_tokenizer, paradigm, plans)
+    if not parts.vlm:
+        assert isinstance(model, DiffusionPolicy)
+        return
+    trunk = model.high if parts.hierarchical else model
+    assert isinstance(model, HierarchicalVLA if parts.hierarchical else IntegratedVLA)
+    assert list(trunk.heads) == list(plans)
+    assert all(isinstance(trunk.heads[p], ForesightHead if REPRESENTATIONS[p].image else TokenPlanHead)
+               for p in plans)
+    if not parts.hierarchical:
+        assert len(model.action_head.context_dims) == 1 + (len(plans) if parts.explicit else 0)
+    losses = model(batch_for(model, tokenizer))
+    assert {REPRESENTATIONS[p].name for p in plans} <= set(losses)

@@ -4,7 +4,11 @@ the one configuration error, and the RunSpec every experiment is made of.
     spec = RunSpec(suite="long", paradigm="I-E", plans=("L", "V"), seed=1, train_steps=300)
     parse_plans("V+L")      # ("L", "V"): one grammar, "+"-joined in canonical order; "none" is the empty set
 
-Every other module imports these names from here and defines none of its own. A command line that takes
+The planning representations (`REPRESENTATIONS`) and the paradigms (`PARADIGM_PARTS`) are registries of
+declared facts: whether a plan is an image or tokens, whether its tokens are spatial, what a paradigm is made of
+(a VLM, planning heads, an action head that reads the plans, a separate low level). The model, the runner, the
+studies and the reports read those facts, never a name, so a new entry is one line here plus what is new about
+it. Every other module imports these names from here and defines none of its own. A command line that takes
 commas ("L,V,IF") converts them at the edge (`plans_from_cli`).
 
 Spec fields the findings read (see report/findings.py): `planning_pretrain` (the planning heads were pretrained
@@ -23,11 +27,65 @@ from dataclasses import dataclass, field
 
 SCHEMA_VERSION = 3                 # 2: RunSpec.pretrained_vlm; 3: typed image_size, tasks_per_suite, eval_max_steps,
                                    # perturbations
-REFERENCES = ("blind", "oracle", "pixel")   # reference policies (model/reference.py): instruments, not the paper's
-PARADIGMS = ("A", "I-I", "I-E", "H", "DP") + REFERENCES
-WITHOUT_VLM = ("DP",) + REFERENCES   # paradigms with no VLM (nothing to caption-pretrain, no planning heads)
-WITHOUT_PLANS = ("A",) + WITHOUT_VLM
-PLANS = ("L", "V", "IF")          # canonical order of a planning set: "L+V+IF"
+
+
+@dataclass(frozen=True)
+class Representation:
+    """A planning representation, declared once: every stage reads these facts instead of testing its name."""
+    key: str                 # its name in a planning set's label: "L" in "L+V+IF"
+    name: str                # forward()'s loss key; a token plan's batch keys are f"{name}_ids", f"{name}_mask"
+    paper_name: str
+    annotation: str          # the demos' annotation it learns from (Subtask / reference field)
+    image: bool = False      # a goal image from the foresight head; False: a token sequence from TokenPlanHead
+    spatial: bool = False    # its tokens hold <loc_i> bins: shifted with the image, decoded and drawn on the frame
+    max_len: str = ""        # the VLAConfig field of a token plan's generation budget
+
+
+@dataclass(frozen=True)
+class Paradigm:
+    """A paradigm as a composition of parts (robomimic's HBC is a planner plus an actor): what it is made of
+    and how its plans reach its actions. The model, the runner and the studies read these facts."""
+    key: str
+    paper_name: str
+    vlm: bool = True             # a VLM trunk (False: the DP baseline and the reference policies)
+    planning: bool = False       # planning heads: a non-empty planning set
+    explicit: bool = False       # the action head reads the plans, generated first at inference (I-E)
+    hierarchical: bool = False   # a separate low-level policy fed the plans (H): trained on ground-truth plans,
+                                 # its high level started from a trained integrated model
+    reference: bool = False      # an instrument read beside every learned rate (model/reference.py)
+
+    @property
+    def acts_on_plans(self) -> bool:
+        """Its actions follow the plans it generates (I-E, H): what IFS scores."""
+        return self.explicit or self.hierarchical
+
+
+REPRESENTATIONS = {r.key: r for r in (
+    Representation("L", "lang", "language plan", "language", max_len="lang_max_len"),
+    Representation("V", "visual", "visual plan", "visual", spatial=True, max_len="visual_max_len"),
+    Representation("IF", "foresight", "image foresight", "goal", image=True),
+)}
+PARADIGM_PARTS = {p.key: p for p in (
+    Paradigm("A", "VLA-OS-A (action only)"),
+    Paradigm("I-I", "VLA-OS-I-I (integrated, implicit)", planning=True),
+    Paradigm("I-E", "VLA-OS-I-E (integrated, explicit)", planning=True, explicit=True),
+    Paradigm("H", "VLA-OS-H (hierarchical)", planning=True, hierarchical=True),
+    Paradigm("DP", "Diffusion Policy (from scratch)", vlm=False),
+    Paradigm("blind", "blind reference", vlm=False, reference=True),
+    Paradigm("oracle", "state-oracle reference", vlm=False, reference=True),
+    Paradigm("pixel", "pixel reference", vlm=False, reference=True),
+)}
+REFERENCES = tuple(k for k, p in PARADIGM_PARTS.items() if p.reference)   # instruments, not the paper's
+PARADIGMS = tuple(PARADIGM_PARTS)
+WITHOUT_VLM = tuple(k for k, p in PARADIGM_PARTS.items() if not p.vlm)   # nothing to caption-pretrain
+WITHOUT_PLANS = tuple(k for k, p in PARADIGM_PARTS.items() if not p.planning)
+PLANNING_PARADIGMS = tuple(k for k, p in PARADIGM_PARTS.items() if p.planning)
+PLANS = tuple(REPRESENTATIONS)    # canonical order of a planning set: "L+V+IF"
+
+
+def image_plans(plans) -> tuple[str, ...]:
+    """The image plans of a planning set: a model planning any needs the frozen image tokenizer."""
+    return tuple(p for p in plans if REPRESENTATIONS[p].image)
 PROMPT = "What action should the robot take to {instruction}?"   # how every model reads an instruction
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
@@ -36,7 +94,6 @@ EVALUATION_EXTRA = ("bottleneck", "swap_instructions")   # spec.extra keys read 
 # the tabletop suites (sim/tasks.py builds them): LIBERO's four and its pretraining suite, then the other families
 SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated", "deformable", "dual_arm")
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
-PLANNING_PARADIGMS = ("I-I", "I-E", "H")
 ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")   # Table 2's columns
 
 

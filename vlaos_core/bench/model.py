@@ -16,10 +16,12 @@ import argparse
 import json
 import time
 
+from vlaos_core.spec import PLANNING_PARADIGMS, PLANS, REPRESENTATIONS
+
 # Only what parsing needs is imported here (`--help` answers at once); torch and the models are imported by the
 # command itself.
-VARIANTS = [("A", ())] + [(p, plans) for p in ("I-I", "I-E", "H")
-                          for plans in (("L",), ("V",), ("IF",), ("L", "V", "IF"))]
+VARIANTS = [("A", ())] + [(p, plans) for p in PLANNING_PARADIGMS
+                          for plans in [(plan,) for plan in PLANS] + [PLANS]]
 
 
 def variant_name(paradigm, plans) -> str:
@@ -27,7 +29,6 @@ def variant_name(paradigm, plans) -> str:
 
 
 def print_table(report: dict):
-    from vlaos_core.model.vla import PLAN_NAMES
     peak = report["machine"]["peak_gflops_fp32"]
     print(f"device {report['machine']['device']}, threads {report['machine']['threads']}: peak matmul "
           f"{peak:.0f} GFLOP/s fp32, {report['machine']['peak_gflops_bf16']:.0f} GFLOP/s bf16 "
@@ -42,9 +43,8 @@ def print_table(report: dict):
               f"{row['train_samples_per_s']:>11.1f}{row['train_gflops']:>9.1f}"
               f"{100 * row['train_gflops'] / peak:>6.1f}%{row['infer_ms_per_chunk']:>10.1f}"
               f"{100 * row['planning_share']:>7.0f}%")
-    print("heads/vlm: trainable parameters of each head (" + ", ".join(
-        f"{k}" for k in ["plan_" + v for v in PLAN_NAMES.values()] + ["action_head | lowlevel", "point_encoder"]) +
-        ", those present) over the VLM's")
+    parts = ["plan_" + r.name for r in REPRESENTATIONS.values()] + ["action_head | lowlevel", "point_encoder"]
+    print(f"heads/vlm: trainable parameters of each head ({', '.join(parts)}, those present) over the VLM's")
 
 
 def main(argv: list[str]) -> int:

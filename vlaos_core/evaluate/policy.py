@@ -15,7 +15,7 @@ from vlaos_core.data.dataset import observation_batch, observation_keys
 from vlaos_core.data.privileged import privileged_vector
 from vlaos_core.model.vla import decode_visual_plan
 from vlaos_core.sim.env import ACTION_SCALE
-from vlaos_core.spec import ConfigError
+from vlaos_core.spec import REPRESENTATIONS, ConfigError
 
 
 class Policy:
@@ -99,12 +99,12 @@ class Policy:
         dict, "IF": goal image uint8 [H, W, 3]} for the heads a model runs at inference (I-E, H); {} otherwise."""
         out = {}
         for plan, value in (getattr(self.model, "last_plans", None) or {}).items():
-            if plan == "IF":
+            if REPRESENTATIONS[plan].image:
                 out[plan] = value[row].clamp(0, 1).mul(255).byte().permute(1, 2, 0).cpu().numpy()
                 continue
             ids = [i for i, keep in zip(value[0][row].tolist(), value[1][row].tolist()) if keep]
-            out[plan] = (decode_visual_plan(self.tokenizer, ids, self.model.cfg.loc_grid) if plan == "V"
-                         else self.tokenizer.decode(ids))
+            out[plan] = (decode_visual_plan(self.tokenizer, ids, self.model.cfg.loc_grid)
+                         if REPRESENTATIONS[plan].spatial else self.tokenizer.decode(ids))
         return out
 
     def select_action(self, obs: dict, instruction: str) -> np.ndarray:

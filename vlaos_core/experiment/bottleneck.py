@@ -34,10 +34,9 @@ from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment.results import TaskResult
 from vlaos_core.sim import EnvConfig, get_task, make_env
-from vlaos_core.spec import ConfigError, RunSpec
+from vlaos_core.spec import PARADIGM_PARTS, PLANNING_PARADIGMS, REPRESENTATIONS, ConfigError, RunSpec
 
-PLANNED = ("I-I", "I-E", "H")         # the paradigms with planning heads: DCS
-ACTS_ON_PLANS = ("I-E", "H")          # the ones whose actions follow their plans: IFS
+ACTS_ON_PLANS = tuple(k for k, p in PARADIGM_PARTS.items() if p.acts_on_plans)   # actions follow their plans: IFS
 COUNTS = ("subtasks", "plans_correct", "executed")
 
 
@@ -51,9 +50,9 @@ def check_bottleneck(spec: RunSpec) -> None:
             or not isinstance(seeds, int) or seeds < 1:
         raise ConfigError(f"{spec.label()}: extra['bottleneck']={settings!r}; expected {{'seeds': n}} with n >= 1 "
                           "start-state seeds per task")
-    if spec.paradigm not in PLANNED:
+    if spec.paradigm not in PLANNING_PARADIGMS:
         raise ConfigError(f"{spec.label()}: extra['bottleneck'] needs a paradigm with planning heads "
-                          f"{PLANNED}; {spec.paradigm} has no DCS / IFS ("
+                          f"{PLANNING_PARADIGMS}; {spec.paradigm} has no DCS / IFS ("
                           "A and DP have no planning heads)")
 
 
@@ -78,7 +77,7 @@ def bottleneck_scores(policy: Policy, tasks, seeds, config: EnvConfig | None = N
     plans = tuple(getattr(cfg, "plans", ()))
     if not plans:
         raise BottleneckError(f"paradigm {cfg.paradigm} has no planning heads, so no plan to score; the bottleneck "
-                              f"study expects a model with planning heads {PLANNED}")
+                              f"study expects a model with planning heads {PLANNING_PARADIGMS}")
     config = config or EnvConfig(image_size=cfg.image_size, point_cloud=getattr(cfg, "point_cloud", 0))
     annotation = AnnotationConfig(P=cfg.loc_grid)
     rows = []
@@ -94,7 +93,8 @@ def bottleneck_scores(policy: Policy, tasks, seeds, config: EnvConfig | None = N
                "dcs": float(correct.mean()), **{f"dcs_{plan}": float(verdicts[plan].mean()) for plan in plans},
                "executed": 0, "ifs": np.nan}   # I-I: Table 4's "--"
         if cfg.paradigm in ACTS_ON_PLANS:
-            actor = GroundTruthPlans(policy, references, n_envs) if cfg.paradigm == "H" else policy
+            actor = GroundTruthPlans(policy, references, n_envs) if PARADIGM_PARTS[cfg.paradigm].hierarchical \
+                else policy
             episodes = evaluate(actor, init_states=[r.init for r in references], n_envs=n_envs, config=config,
                                 max_steps=max_steps, history=cfg.n_hist, until="subtask", progress=progress)
             row["executed"] = sum(e.success for e in episodes)
@@ -123,8 +123,10 @@ def plans_at_starts(policy: Policy, references, config: EnvConfig) -> list[dict]
     policy.reset(len(references))
     instructions = [get_task(r.init.task).instruction for r in references]
     observations = start_observations(references, config, policy.model.cfg.n_hist)
-    policy.plan(observations, instructions) if policy.model.cfg.paradigm == "I-I" \
-        else policy(observations, instructions)
+    if PARADIGM_PARTS[policy.model.cfg.paradigm].acts_on_plans:
+        policy(observations, instructions)   # the plans it acts on
+    else:
+        policy.plan(observations, instructions)   # I-I: its heads asked for a plan, no action taken
     return [policy.last_plans(row) for row in range(len(references))]
 
 
@@ -168,10 +170,10 @@ class GroundTruthPlans:
         """The labels in generate_plans' form, on the policy's device."""
         tokenizer, device, out = self.policy.tokenizer, self.policy.device, {}
         for plan in self.policy.model.cfg.plans:
-            if plan == "IF":
-                goals = np.stack([reference.goal[j] for reference, j in labels])
-                out[plan] = torch.from_numpy(goals).permute(0, 3, 1, 2).float().div(255).to(device)
+            representation = REPRESENTATIONS[plan]
+            values = [getattr(reference, representation.annotation)[j] for reference, j in labels]
+            if representation.image:
+                out[plan] = torch.from_numpy(np.stack(values)).permute(0, 3, 1, 2).float().div(255).to(device)
             else:
-                texts = [(reference.language if plan == "L" else reference.visual)[j] for reference, j in labels]
-                out[plan] = tuple(t.to(device) for t in tokenizer.encode_batch(texts))
+                out[plan] = tuple(t.to(device) for t in tokenizer.encode_batch(values))
         return out

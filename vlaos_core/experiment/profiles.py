@@ -154,10 +154,12 @@ class Profile:
         state-oracle references (model/reference.py; seconds to train): what a rate is without perception, or
         with perfect perception."""
         dp_steps = self.baseline_steps or self.train_steps
-        return [spec for suite in self.suites
-                for spec in [s for seed in self.seeds for s in (self.spec(suite, "A", (), seed),
-                                                                 self.spec(suite, "DP", (), seed, train_steps=dp_steps))]
-                + self.reference_specs(suite)]
+
+        def paired(suite):   # seed-major, as specs(): a partial run has A and DP of each seed
+            return [s for seed in self.seeds for s in (self.spec(suite, "A", (), seed),
+                                                       self.spec(suite, "DP", (), seed, train_steps=dp_steps))]
+
+        return [spec for suite in self.suites for spec in paired(suite) + self.reference_specs(suite)]
 
     def instruction_swaps(self, specs) -> list[RunSpec]:
         """Each learned model's spec (not the references') evaluated once more with every episode told the next

@@ -92,7 +92,7 @@ from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, VLAConfig, time_chun
 from vlaos_core.paths import relative_to
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
-from vlaos_core.spec import WITHOUT_VLM, ConfigError, RunSpec
+from vlaos_core.spec import PARADIGM_PARTS, WITHOUT_VLM, ConfigError, RunSpec
 from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
 from vlaos_core.train.pretrain import PretrainConfig, cache_path, init_from_file, pretrained_vlm, scene_captions
 from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, load_checkpoint, load_weights, train
@@ -152,7 +152,7 @@ def starts_from_integrated(spec: RunSpec) -> bool:
     """Whether the run's high level starts from a trained integrated model (integrated_source). Not under
     planning pretraining (stage 1 trains it) nor the continual protocol (both levels learn task by task,
     continual.py: an integrated model that saw every task is what continual learning forbids)."""
-    return spec.paradigm == "H" and spec.protocol != "continual" and not spec.planning_pretrain
+    return PARADIGM_PARTS[spec.paradigm].hierarchical and spec.protocol != "continual" and not spec.planning_pretrain
 
 
 def _run_with_threads(spec: RunSpec, threads: int, devices: dict, **kwargs) -> ResultRecord:
@@ -452,7 +452,7 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
 def load_trunk(model, state: dict) -> None:
     """Start `model` from a trained integrated model's state without its action head: H's high level
     (from_integrated), or an I-I / I-E model's VLM and planning heads (its own action head stays fresh)."""
-    if model.cfg.paradigm == "H":
+    if PARADIGM_PARTS[model.cfg.paradigm].hierarchical:
         model.from_integrated(state)
         return
     missing, unexpected = model.load_state_dict(trunk_state(state), strict=False)

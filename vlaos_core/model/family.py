@@ -22,7 +22,7 @@ from vlaos_core.model.blocks import HeadBlock
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.samples import SAMPLE_LANGUAGE, SAMPLE_VISUAL, inference_inputs, sample_tokenizer, synthetic_batch
 from vlaos_core.model.vla import HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, param_counts
-from vlaos_core.spec import PLANS, SIZES
+from vlaos_core.spec import PARADIGM_PARTS, PLANS, SIZES, image_plans
 
 PART_NAMES = {"vlm": "VLM", "plan_lang": "L head", "plan_visual": "V head", "plan_foresight": "IF head"}
 INFERENCE_VARIANTS = (("A", ()), ("I-I", PLANS), ("I-E", PLANS), ("H", PLANS), ("DP", ()))
@@ -32,7 +32,8 @@ def _build(paradigm: str, plans, size: str, image_size: int, tokenizer, **overri
     cfg = VLAConfig(paradigm=paradigm, plans=plans, size=size, image_size=image_size,
                     lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
                     visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)), **overrides)
-    image_tokenizer = ImageTokenizer(ImageTokenizerConfig(image_size=image_size)).freeze() if "IF" in plans else None
+    image_tokenizer = (ImageTokenizer(ImageTokenizerConfig(image_size=image_size)).freeze()
+                       if image_plans(plans) else None)
     torch.manual_seed(0)
     return cfg, build_vla(cfg, tokenizer, image_tokenizer)
 
@@ -46,7 +47,8 @@ def parameter_table(sizes=SIZES, image_size: int = 64) -> pd.DataFrame:
     for size in sizes:
         counts = {}
         for paradigm in ("A", "I-E", "H"):
-            _, model = _build(paradigm, () if paradigm == "A" else PLANS, size, image_size, tokenizer)
+            _, model = _build(paradigm, PLANS if PARADIGM_PARTS[paradigm].planning else (), size, image_size,
+                              tokenizer)
             for part, n in param_counts(model).items():
                 if part in PART_NAMES:
                     counts[PART_NAMES[part]] = n
@@ -144,7 +146,7 @@ def wiring(paradigm: str, plans=PLANS, size: str = "S", image_size: int = 64, **
     what the action head reads (its per-layer contexts: the VLM's keys/values, and for I-E each planning head's)
     and, for H, what the low level is fed from the high level. notebook 00's paradigm figure draws it.
     `overrides`: VLAConfig fields, e.g. the recipe's vlm={"keypoints": 32}."""
-    plans = () if paradigm == "A" else tuple(plans)
+    plans = tuple(plans) if PARADIGM_PARTS[paradigm].planning else ()
     tokenizer = sample_tokenizer()
     cfg, model = _build(paradigm, plans, size, image_size, tokenizer, **overrides)
     batch = synthetic_batch(cfg, tokenizer, 2)

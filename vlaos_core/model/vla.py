@@ -34,17 +34,17 @@ from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, 
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder, newest_cloud
 from vlaos_core.spec import (
     ACTION_LOSSES,
+    PARADIGM_PARTS,
     PARADIGMS,
     PLANS,
     REFERENCES,
+    REPRESENTATIONS,
     SIZES,
     WITHOUT_PLANS,
     WITHOUT_VLM,
     ConfigError,
     parse_plans,
 )
-
-PLAN_NAMES = {"L": "lang", "V": "visual", "IF": "foresight"}   # keys of forward()'s loss dict
 
 
 @dataclass
@@ -156,7 +156,7 @@ class VLAConfig:
 
     @property
     def explicit(self) -> bool:
-        return self.paradigm == "I-E"
+        return PARADIGM_PARTS[self.paradigm].explicit
 
 
 def _merge_contexts(per_layer_lists):
@@ -167,6 +167,11 @@ def _merge_contexts(per_layer_lists):
 def _as_lists(per_layer):
     """A per-layer list of single (k, v, mask) contexts -> a per-layer list of one-element context lists."""
     return [[ctx] for ctx in per_layer]
+
+
+def _plan_args(plan: str, value) -> tuple:
+    """A plan as its head's arguments: (goal image,) for an image plan, (ids, mask) for a token plan."""
+    return (value,) if REPRESENTATIONS[plan].image else value
 
 
 def vlm_config(cfg: VLAConfig, vocab_size: int) -> VLMConfig:
@@ -189,15 +194,15 @@ class PlannerVLM(nn.Module):
         n_layers, kv_dim = self.vlm.cfg.n_layers, self.vlm.kv_dim
         self.heads = nn.ModuleDict()
         for plan in cfg.plans:
-            if plan == "IF":
+            if REPRESENTATIONS[plan].image:
                 if image_tokenizer is None:
-                    raise ConfigError("VLAConfig.plans contains 'IF': build_vla needs image_tokenizer "
+                    raise ConfigError(f"VLAConfig.plans contains {plan!r}: build_vla needs image_tokenizer "
                                       "(a trained, frozen ImageTokenizer from train_image_tokenizer)")
                 head_cfg = ForesightHeadConfig(n_layers=n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
                                                bsc_max_flip=cfg.bsc_max_flip, dropout=cfg.dropout)
                 self.heads[plan] = ForesightHead(head_cfg, [kv_dim], image_tokenizer)
             else:
-                max_len = cfg.lang_max_len if plan == "L" else cfg.visual_max_len
+                max_len = getattr(cfg, REPRESENTATIONS[plan].max_len)
                 head_cfg = PlanHeadConfig(n_layers=n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
                                           vocab_size=tokenizer.vocab_size, max_len=max_len, dropout=cfg.dropout)
                 self.heads[plan] = TokenPlanHead(head_cfg, [kv_dim])
@@ -216,8 +221,7 @@ class PlannerVLM(nn.Module):
         """Teacher-forced plans -> ({plan: loss}, [each head's per-layer contexts]) in one pass per head."""
         losses, sources = {}, []
         for plan, head in self.heads.items():
-            target = (plans[plan],) if plan == "IF" else plans[plan]
-            losses[plan], kv = head.loss_and_plan_contexts(contexts, *target)
+            losses[plan], kv = head.loss_and_plan_contexts(contexts, *_plan_args(plan, plans[plan]))
             sources.append(_as_lists(kv))
         return losses, sources
 
@@ -229,7 +233,7 @@ class PlannerVLM(nn.Module):
         eos_id = self.tokenizer.eos_id if stop_at_eos else -1   # -1: an id no token has
         plans = {}
         for plan, head in self.heads.items():
-            if plan == "IF":
+            if REPRESENTATIONS[plan].image:
                 plans[plan] = head.generate(contexts)[1]
             else:
                 plans[plan] = head.generate(contexts, self.tokenizer.bos_id, eos_id, head.cfg.max_len)
@@ -237,7 +241,7 @@ class PlannerVLM(nn.Module):
 
     def plan_contexts(self, contexts, plans: dict) -> list:
         """Each head's own per-layer contexts for given plans (e.g. generated ones), one list per head."""
-        return [_as_lists(head.plan_contexts(contexts, *((plans[plan],) if plan == "IF" else plans[plan])))
+        return [_as_lists(head.plan_contexts(contexts, *_plan_args(plan, plans[plan])))
                 for plan, head in self.heads.items()]
 
 
@@ -245,11 +249,11 @@ def ground_truth_plans(batch, plans) -> dict:
     """The batch's planning targets in the form generate_plans returns."""
     out = {}
     for plan in plans:
-        if plan == "IF":
+        if REPRESENTATIONS[plan].image:
             out[plan] = batch["goal_image"]
         else:
-            prefix = "lang" if plan == "L" else "visual"
-            out[plan] = (batch[f"{prefix}_ids"], batch[f"{prefix}_mask"])
+            name = REPRESENTATIONS[plan].name
+            out[plan] = (batch[f"{name}_ids"], batch[f"{name}_mask"])
     return out
 
 
@@ -426,7 +430,7 @@ def decode_visual_plan(tokenizer, ids, loc_grid: int) -> dict:
 
 
 def _combine(cfg: VLAConfig, plan_losses: dict, action_loss) -> dict:
-    out = {PLAN_NAMES[plan]: loss for plan, loss in plan_losses.items()}
+    out = {REPRESENTATIONS[plan].name: loss for plan, loss in plan_losses.items()}
     out["action"] = action_loss
     total = cfg.action_weight * action_loss
     if plan_losses:
@@ -470,7 +474,7 @@ def build_vla(cfg: VLAConfig, tokenizer, image_tokenizer=None) -> nn.Module:
         return DiffusionPolicy(DPConfig(chunk=cfg.chunk, n_hist=cfg.n_hist, n_views=cfg.n_views,
                                         image_size=cfg.image_size, action_dim=cfg.action_dim,
                                         proprio_dim=cfg.proprio_dim, dropout=cfg.dropout), tokenizer)
-    if cfg.paradigm == "H":
+    if PARADIGM_PARTS[cfg.paradigm].hierarchical:
         return HierarchicalVLA(cfg, tokenizer, image_tokenizer)
     return IntegratedVLA(cfg, tokenizer, image_tokenizer)
 
@@ -479,7 +483,7 @@ def param_counts(model: nn.Module) -> dict:
     """Trainable parameters per part (frozen ones, e.g. the image tokenizer, listed apart), plus the total."""
     trunk = model.high if isinstance(model, HierarchicalVLA) else model
     parts = {"vlm": trunk.vlm}
-    parts.update({f"plan_{PLAN_NAMES[plan]}": head for plan, head in trunk.heads.items()})
+    parts.update({f"plan_{REPRESENTATIONS[plan].name}": head for plan, head in trunk.heads.items()})
     parts["action_head" if isinstance(model, IntegratedVLA) else "lowlevel"] = (
         model.action_head if isinstance(model, IntegratedVLA) else model.low)
     point_encoder = getattr(model, "point_encoder", None) or getattr(getattr(model, "low", None), "point_encoder", None)

@@ -34,15 +34,17 @@ def continual_runs(table: pd.DataFrame) -> pd.DataFrame:
     return rows.drop_duplicates("config_hash")[VARIANT + ["seed", *METRICS]].reset_index(drop=True)
 
 
+TABLE5_ROWS = {("A", "none"): "A", ("I-I", "L+V+IF"): "I", ("H", "L+V+IF"): "H"}   # variant -> the paper's row
+TABLE6_VARIANTS = {("I-I", plans) for plans in PAPER["table6"]}                      # Table 6: I-I per plan set
+
+
 def paper_row(paradigm: str, plans: str, replay: float = 0.0) -> dict:
     """The paper's FWT / NBT / AUC for this variant (Table 5 or 6), or {} where it has none (every ER row)."""
     if replay:
         return {}
-    if paradigm == "A":
-        return PAPER["table5"]["A"]
-    if plans == "L+V+IF" and paradigm in ("I-I", "H"):
-        return PAPER["table5"]["I" if paradigm == "I-I" else "H"]
-    return PAPER["table6"].get(plans, {}) if paradigm == "I-I" else {}
+    if (paradigm, plans) in TABLE5_ROWS:
+        return PAPER["table5"][TABLE5_ROWS[paradigm, plans]]
+    return PAPER["table6"].get(plans, {}) if (paradigm, plans) in TABLE6_VARIANTS else {}
 
 
 def continual_table(table: pd.DataFrame) -> pd.DataFrame:

@@ -49,6 +49,7 @@ import pandas as pd
 from vlaos_core.evaluate.bottleneck import BOX_IOU, FLOW_CELLS, FORESIGHT_MAE
 from vlaos_core.experiment.results import atomic_write_text
 from vlaos_core.report.stats import Difference, compare_units, contrast, unit_cells
+from vlaos_core.spec import PARADIGM_PARTS, REPRESENTATIONS
 
 STATUSES = ("reproduced", "not reproduced", "inconclusive", "not testable")
 EXPECTATIONS = (">0", "<0", "~0", ">=0")
@@ -372,8 +373,8 @@ def finding_6(table, options: Options = Options(), plans: str = "L+V+IF", suite:
     base = main_but("planning_pretrain")
 
     def variant(paradigm, pretrain):
-        return dict(suite=suite, paradigm=paradigm, plans=(h_plans or plans) if paradigm == "H" else plans,
-                    planning_pretrain=pretrain)
+        own_plans = (h_plans or plans) if PARADIGM_PARTS[paradigm].hierarchical else plans
+        return dict(suite=suite, paradigm=paradigm, plans=own_plans, planning_pretrain=pretrain)
 
     claims = [compare(table, f"{p}: pretrained - scratch", ">0", variant(p, True), variant(p, False), options,
                       base=base) for p in (integrated, "H")]
@@ -397,7 +398,7 @@ def finding_7(table, options: Options = Options(), perturbations: str = "all", p
 
 def finding_8(table, options: Options = Options(), suite: str = "long", integrated: str = "I-I") -> Verdict:
     check_table(table)
-    single = tuple(p for p in table["plans"].unique() if p in ("L", "V", "IF"))
+    single = tuple(p for p in table["plans"].unique() if p in REPRESENTATIONS)
     return judge(8, [compare(table, f"DCS: H - {integrated}", ">0", dict(suite=suite, paradigm="H", plans=single),
                              dict(suite=suite, paradigm=integrated, plans=single), options, value="dcs",
                              unit=UNIT + ("plans",))],

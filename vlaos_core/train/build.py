@@ -17,7 +17,7 @@ from vlaos_core.model.image_tokenizer import ImageTokenizerConfig
 from vlaos_core.model.reference import build_reference
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import build_vla
-from vlaos_core.spec import REFERENCES, ConfigError
+from vlaos_core.spec import PARADIGM_PARTS, REFERENCES, REPRESENTATIONS, ConfigError
 from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS
 from vlaos_core.train.image_tokenizer import cached_image_tokenizer
 from vlaos_core.train.pretrain import init_from_pretrained
@@ -72,7 +72,8 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     model_cfg = replace(model_cfg, n_views=len(data_cfg.views), loc_grid=loc_grid or model_cfg.loc_grid).validate()
     data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
                        plans=model_cfg.plans, point_cloud=bool(model_cfg.point_cloud),
-                       visual_plan_image=model_cfg.paradigm == "H" and "V" in model_cfg.plans,
+                       visual_plan_image=PARADIGM_PARTS[model_cfg.paradigm].hierarchical
+                       and any(REPRESENTATIONS[p].spatial for p in model_cfg.plans),
                        privileged=model_cfg.paradigm == "oracle").validate()
     out_dir = Path(out_dir)
     tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)

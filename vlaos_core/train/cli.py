@@ -6,7 +6,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from vlaos_core import paths
-from vlaos_core.spec import plans_from_cli
+from vlaos_core.spec import PARADIGM_PARTS, plans_from_cli
 from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS, TrainConfig
 
 # Only what parsing needs is imported here (`--help` answers at once); torch, the data and the models are
@@ -162,7 +162,10 @@ def main(argv: list[str]) -> int:
         model = run.model
         if args.init_from:
             state = evaluated_state(load_checkpoint(args.init_from)[0])
-            model.from_integrated(state) if run.model_cfg.paradigm == "H" else model.load_state_dict(state)
+            if PARADIGM_PARTS[run.model_cfg.paradigm].hierarchical:
+                model.from_integrated(state)
+            else:
+                model.load_state_dict(state)
         result = train(model, run.dataset, cfg)
     except (ValueError, FloatingPointError) as error:  # ConfigError, DatasetError, DemoFormatError, PathError,
         print(f"error: {error}", file=sys.stderr)      # a mismatched or unreadable checkpoint, a diverged run
