@@ -167,7 +167,7 @@ def test_bad_configs_name_the_field(demo_path, tokenizer):
     cases = [(DatasetConfig(plans=("L", "X")), "plans contains \\['X'\\]"),
              (DatasetConfig(action_key="delta"), "action_key='delta'"),
              (DatasetConfig(data_fraction=0.0), "data_fraction=0.0"),
-             (DatasetConfig(visual_plan_image=True), "plans must include 'V'"),
+             (DatasetConfig(visual_plan_image=True), r"plans must include a spatial plan \(\['V'\]\)"),
              (DatasetConfig(tasks=("suite/zzz",)),
               "tasks \\['suite/zzz'\\] are not in .* available: \\['suite/a', 'suite/b'\\]"),
              (DatasetConfig(views=("agentview", "wrist")), "obs has no \\['wrist_rgb'\\]")]

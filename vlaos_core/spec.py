@@ -35,7 +35,8 @@ class Representation:
     key: str                 # its name in a planning set's label: "L" in "L+V+IF"
     name: str                # forward()'s loss key; a token plan's batch keys are f"{name}_ids", f"{name}_mask"
     paper_name: str
-    annotation: str          # the demos' annotation it learns from (Subtask / reference field)
+    annotation: str          # the demos' annotation it learns from (data/<demo>/annotations/<annotation>); a
+                             # token plan's is also the field of evaluate.bottleneck.SubtaskReference it is scored on
     image: bool = False      # a goal image from the foresight head; False: a token sequence from TokenPlanHead
     spatial: bool = False    # its tokens hold <loc_i> bins: shifted with the image, decoded and drawn on the frame
     max_len: str = ""        # the VLAConfig field of a token plan's generation budget
@@ -63,7 +64,7 @@ class Paradigm:
 REPRESENTATIONS = {r.key: r for r in (
     Representation("L", "lang", "language plan", "language", max_len="lang_max_len"),
     Representation("V", "visual", "visual plan", "visual", spatial=True, max_len="visual_max_len"),
-    Representation("IF", "foresight", "image foresight", "goal", image=True),
+    Representation("IF", "foresight", "image foresight", "foresight_index", image=True),
 )}
 PARADIGM_PARTS = {p.key: p for p in (
     Paradigm("A", "VLA-OS-A (action only)"),
@@ -80,7 +81,7 @@ PARADIGMS = tuple(PARADIGM_PARTS)
 WITHOUT_VLM = tuple(k for k, p in PARADIGM_PARTS.items() if not p.vlm)   # nothing to caption-pretrain
 WITHOUT_PLANS = tuple(k for k, p in PARADIGM_PARTS.items() if not p.planning)
 PLANNING_PARADIGMS = tuple(k for k, p in PARADIGM_PARTS.items() if p.planning)
-PLANS = tuple(REPRESENTATIONS)    # canonical order of a planning set: "L+V+IF"
+PLANS = tuple(REPRESENTATIONS)    # the paper's three, in the canonical order of a planning set: "L+V+IF"
 
 
 def image_plans(plans) -> tuple[str, ...]:
@@ -115,13 +116,14 @@ def parse_plans(plans) -> tuple[str, ...]:
     if isinstance(plans, str):
         plans = () if plans in ("", "none") else tuple(plans.split("+"))
     if not isinstance(plans, (tuple, list)):
-        raise ConfigError(f"plans must be a tuple of {PLANS} or a label like 'L+V', got {plans!r}")
-    unknown = [p for p in plans if p not in PLANS]
+        raise ConfigError(f"plans must be a tuple of {tuple(REPRESENTATIONS)} or a label like 'L+V', got {plans!r}")
+    unknown = [p for p in plans if p not in REPRESENTATIONS]
     if unknown:
-        raise ConfigError(f"plans has unknown planning representation(s) {unknown}; expected a subset of {PLANS}")
+        raise ConfigError(f"plans has unknown planning representation(s) {unknown}; expected a subset of "
+                          f"{tuple(REPRESENTATIONS)}")
     if len(set(plans)) != len(plans):
         raise ConfigError(f"plans lists a representation twice: {list(plans)}")
-    return tuple(p for p in PLANS if p in plans)
+    return tuple(p for p in REPRESENTATIONS if p in plans)
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,10 @@ HDF5 read. Each (demo, step) pair is one sample:
     from the demo's simulator `states` (data/privileged.py; the state oracle's input), raw;
   - `text_ids`/`text_mask`: "What action should the robot take to {instruction}?" (BOS, no EOS: it is a
     prompt the VLM continues, not a finished sentence);
-  - per requested plan: `lang_ids`/`lang_mask` ("L"), `visual_ids`/`visual_mask` ("V") with BOS and EOS
-    (the planning heads generate until EOS), `goal_image` [3, H, W] ("IF": the agentview frame at the
-    annotated foresight index).
+  - per requested plan (spec.REPRESENTATIONS): a token plan's `<name>_ids`/`<name>_mask` (`lang_*` for "L",
+    `visual_*` for "V") with BOS and EOS (the planning heads generate until EOS), tokenised from its
+    annotation; an image plan's `goal_image` [3, H, W] ("IF": the agentview frame at the annotated foresight
+    index).
 
 Shapes come from the files, not from the code: `action_dim` A is the width of the file's actions, 5 for the
 kit's (dx, dy, dz, dyaw, gripper) and 7 for LIBERO's (position and axis-angle deltas, gripper); `proprio_dim`
@@ -43,9 +44,8 @@ import torch.nn.functional as F
 from vlaos_core.data.demos import DemoFile, DemoFormatError
 from vlaos_core.data.privileged import demo_privileged, state_names
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
-from vlaos_core.spec import PLANS, prompt
+from vlaos_core.spec import REPRESENTATIONS, image_plans, prompt
 
-PLAN_ANNOTATION = {"L": "language", "V": "visual", "IF": "foresight_index"}
 ACTION_KEYS = ("actions", "abs_actions")
 QUANTILES = (0.01, 0.99)
 MIN_SPAN = 1e-6  # a dimension whose q01..q99 range is narrower than this is constant: it maps to 0
@@ -129,8 +129,9 @@ class DatasetConfig:
     views: tuple[str, ...] = ("agentview", "eye_in_hand")
     image_size: int | None = None          # None: the file's; otherwise frames are resized once at load
     action_key: str = "actions"            # or "abs_actions" (absolute ee targets)
-    plans: tuple[str, ...] = ()            # subset of PLANS
-    visual_plan_image: bool = False        # also `visual_plan_image` (the H paradigm's drawn visual plan); needs "V"
+    plans: tuple[str, ...] = ()            # planning representations (keys of spec.REPRESENTATIONS)
+    visual_plan_image: bool = False        # also `visual_plan_image` (the H paradigm's drawn visual plan); needs a
+                                           # spatial plan ("V")
     tasks: tuple[str, ...] | None = None   # None: every task in the files
     data_fraction: float = 1.0             # fraction of each task's demos, chosen by `seed`
     seed: int = 0
@@ -141,6 +142,12 @@ class DatasetConfig:
     mask_padding: bool = True              # chunk steps past a demo's end left out of the loss (False: learned as
                                            # the last action repeated, so "open and stay" after a release)
 
+    def token_plans(self) -> tuple[str, ...]:
+        return tuple(p for p in self.plans if not REPRESENTATIONS[p].image)
+
+    def spatial_plans(self) -> tuple[str, ...]:
+        return tuple(p for p in self.plans if REPRESENTATIONS[p].spatial)
+
     def validate(self) -> "DatasetConfig":
         if self.chunk < 1 or self.n_hist < 1:
             raise DatasetError(f"chunk and n_hist must be >= 1, got chunk={self.chunk} n_hist={self.n_hist}")
@@ -148,11 +155,12 @@ class DatasetConfig:
             raise DatasetError("views is empty; expected camera names such as ('agentview', 'eye_in_hand')")
         if self.action_key not in ACTION_KEYS:
             raise DatasetError(f"action_key={self.action_key!r}; expected one of {ACTION_KEYS}")
-        unknown = [p for p in self.plans if p not in PLANS]
+        unknown = [p for p in self.plans if p not in REPRESENTATIONS]
         if unknown:
-            raise DatasetError(f"plans contains {unknown}; expected a subset of {PLANS}")
-        if self.visual_plan_image and "V" not in self.plans:
-            raise DatasetError("visual_plan_image=True draws the visual plan, so plans must include 'V'")
+            raise DatasetError(f"plans contains {unknown}; expected a subset of {tuple(REPRESENTATIONS)}")
+        if self.visual_plan_image and not self.spatial_plans():
+            raise DatasetError("visual_plan_image=True draws the visual plan, so plans must include a spatial "
+                               f"plan ({[k for k, r in REPRESENTATIONS.items() if r.spatial]})")
         if not 0.0 < self.data_fraction <= 1.0:
             raise DatasetError(f"data_fraction={self.data_fraction}; expected 0 < data_fraction <= 1")
         if self.image_size is not None and self.image_size < 8:
@@ -221,7 +229,7 @@ def _annotations(demos: DemoFile, name: str, plans: tuple[str, ...]) -> dict:
            "train paradigm A or DP on it")
     if not demos.has_annotations(name):
         plan = plans[0]
-        raise DatasetError(f"plan {plan!r} needs data/{name}/annotations/{PLAN_ANNOTATION[plan]}, "
+        raise DatasetError(f"plan {plan!r} needs data/{name}/annotations/{REPRESENTATIONS[plan].annotation}, "
                            f"missing in {demos.path}; {fix}")
     try:
         return demos.annotations(name)
@@ -239,7 +247,9 @@ def text_corpus(path_or_paths, cfg: DatasetConfig = DatasetConfig()) -> tuple[li
         with DemoFile(path) as demos:
             if demos.has_annotations(name):
                 ann = demos.annotations(name)
-                texts.update(ann["language"] + ann["visual"])
+                for representation in REPRESENTATIONS.values():
+                    if not representation.image:
+                        texts.update(ann[representation.annotation])
                 grid = int(ann["P"])
     return sorted(texts), grid
 
@@ -293,7 +303,8 @@ class DemoDataset(torch.utils.data.Dataset):
         self.loc_first = tokenizer.loc_id(0) if hasattr(tokenizer, "loc_id") else None  # id of <loc_0>
         frames, proprio, actions, goal_frames, prompts, points, privileged = [], [], [], [], [], [], []
         self.state_names = ()
-        lang, visual, goal_index, starts, size = [], [], [], [0], cfg.image_size
+        plan_texts = {p: [] for p in cfg.token_plans()}
+        goal_index, starts, size = [], [0], cfg.image_size
         with contextlib.ExitStack() as stack:
             files = {path: stack.enter_context(DemoFile(path)) for path in self.paths}
             if cfg.privileged:
@@ -316,8 +327,8 @@ class DemoDataset(torch.utils.data.Dataset):
                 n = len(actions[-1])
                 if ann is not None:
                     self.loc_grid = int(ann["P"])
-                    lang += ann["language"]
-                    visual += ann["visual"]
+                    for plan, texts in plan_texts.items():
+                        texts += ann[REPRESENTATIONS[plan].annotation]
                     goal_index.append(starts[-1] + np.clip(ann["foresight_index"], 0, n - 1))
                     if "agentview" not in cfg.views:  # otherwise goal frames are a view into self.images
                         goal_frames.append(_fit(demo["obs"]["agentview_rgb"], size).transpose(0, 3, 1, 2))
@@ -342,17 +353,15 @@ class DemoDataset(torch.utils.data.Dataset):
         self.demo_task = [task for _, _, task, _ in demos]
         self.instructions = {task: instruction for _, _, task, instruction in demos}
         self.prompt_ids, self.prompt_mask = _tokenize(tokenizer, prompts, bos=True, eos=False)
-        if "L" in cfg.plans:
-            self.lang_ids, self.lang_mask = _tokenize(tokenizer, lang, bos=True, eos=True)
-        if "V" in cfg.plans:
-            self.visual_ids, self.visual_mask = _tokenize(tokenizer, visual, bos=True, eos=True)
-        if "IF" in cfg.plans:
+        self.plan_tokens = {plan: _tokenize(tokenizer, texts, bos=True, eos=True) for plan, texts in plan_texts.items()}
+        if image_plans(cfg.plans):
             self.goal_index = np.concatenate(goal_index)
             self.goal_frames = (self.images[:, cfg.views.index("agentview")] if "agentview" in cfg.views
                                 else np.ascontiguousarray(np.concatenate(goal_frames)))
         if cfg.visual_plan_image:
             # Drawn from the plan *text*, the same path a generated plan takes at inference (H paradigm).
-            canvases, self.plan_canvas_index = _canvases(visual, self.image_size, self.loc_grid)
+            drawn = plan_texts[cfg.spatial_plans()[0]]
+            canvases, self.plan_canvas_index = _canvases(drawn, self.image_size, self.loc_grid)
             self.plan_canvases = canvases
 
     def _frames(self, demo: dict, path: Path, name: str, size: int) -> np.ndarray:
@@ -418,13 +427,10 @@ class DemoDataset(torch.utils.data.Dataset):
             "actions": torch.from_numpy(self.actions[np.minimum(future, end - 1)]),
             "action_is_pad": torch.from_numpy((future >= end) & self.cfg.mask_padding),
         }
-        if "L" in self.cfg.plans:
-            batch["lang_ids"], batch["lang_mask"] = (torch.from_numpy(a[steps])
-                                                     for a in (self.lang_ids, self.lang_mask))
-        if "V" in self.cfg.plans:
-            batch["visual_ids"], batch["visual_mask"] = (torch.from_numpy(a[steps])
-                                                         for a in (self.visual_ids, self.visual_mask))
-        if "IF" in self.cfg.plans:
+        for plan, (ids, mask) in self.plan_tokens.items():
+            name = REPRESENTATIONS[plan].name
+            batch[f"{name}_ids"], batch[f"{name}_mask"] = torch.from_numpy(ids[steps]), torch.from_numpy(mask[steps])
+        if image_plans(self.cfg.plans):
             batch["goal_image"] = torch.from_numpy(self.goal_frames[self.goal_index[steps]])
         if self.cfg.visual_plan_image:
             batch["visual_plan_image"] = torch.from_numpy(self.plan_canvases[self.plan_canvas_index[steps]])
@@ -452,9 +458,10 @@ class DemoDataset(torch.utils.data.Dataset):
         for key in ("goal_image", "visual_plan_image"):
             if key in batch:
                 batch[key] = shift_frames(batch[key], agent)
-        if "visual_ids" in batch:
-            batch["visual_ids"] = shift_loc_ids(batch["visual_ids"], agent, self.loc_first, self.loc_grid,
-                                                self.image_size // self.loc_grid)
+        for plan in self.cfg.spatial_plans():
+            key = f"{REPRESENTATIONS[plan].name}_ids"
+            batch[key] = shift_loc_ids(batch[key], agent, self.loc_first, self.loc_grid,
+                                       self.image_size // self.loc_grid)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         return {key: value[0] for key, value in self.get_batch([index]).items()}

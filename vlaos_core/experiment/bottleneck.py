@@ -170,10 +170,10 @@ class GroundTruthPlans:
         """The labels in generate_plans' form, on the policy's device."""
         tokenizer, device, out = self.policy.tokenizer, self.policy.device, {}
         for plan in self.policy.model.cfg.plans:
-            representation = REPRESENTATIONS[plan]
-            values = [getattr(reference, representation.annotation)[j] for reference, j in labels]
-            if representation.image:
-                out[plan] = torch.from_numpy(np.stack(values)).permute(0, 3, 1, 2).float().div(255).to(device)
+            if REPRESENTATIONS[plan].image:   # the subtask's goal frame
+                goals = np.stack([reference.goal[j] for reference, j in labels])
+                out[plan] = torch.from_numpy(goals).permute(0, 3, 1, 2).float().div(255).to(device)
             else:
-                out[plan] = tuple(t.to(device) for t in tokenizer.encode_batch(values))
+                texts = [getattr(reference, REPRESENTATIONS[plan].annotation)[j] for reference, j in labels]
+                out[plan] = tuple(t.to(device) for t in tokenizer.encode_batch(texts))
         return out

@@ -8,6 +8,7 @@ import torch
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import VLAConfig
+from vlaos_core.spec import REPRESENTATIONS
 
 # One step of a two-subtask task, in the annotator's formats (vlaos_core.data.annotate).
 SAMPLE_INSTRUCTION = "put the red cube in the bowl then close the drawer"
@@ -42,14 +43,18 @@ def synthetic_batch(cfg: VLAConfig, tokenizer: Tokenizer, batch_size: int, seed:
     batch = {"images": torch.rand(b, cfg.n_hist, cfg.n_views, 3, s, s, generator=g),
              "proprio": torch.randn(b, cfg.n_hist, cfg.proprio_dim, generator=g).clamp(-1, 1),
              "text_ids": text_ids, "text_mask": text_mask, "actions": actions, "action_is_pad": action_is_pad}
-    if "L" in cfg.plans:
-        batch["lang_ids"], batch["lang_mask"] = tokenizer.encode_batch([language] * b, cfg.lang_max_len)
-    if "V" in cfg.plans:
-        batch["visual_ids"], batch["visual_mask"] = tokenizer.encode_batch([visual] * b, cfg.visual_max_len)
-        drawn = draw_visual_plan(parse_visual_plan(visual, cfg.loc_grid), s, cfg.loc_grid)
-        batch["visual_plan_image"] = torch.from_numpy(drawn).permute(2, 0, 1).float().div(255).expand(b, -1, -1, -1)
-    if "IF" in cfg.plans:
-        batch["goal_image"] = torch.rand(b, 3, s, s, generator=g)
+    annotations = {"language": language, "visual": visual}   # a token plan's text, by its annotation
+    for plan in cfg.plans:
+        representation = REPRESENTATIONS[plan]
+        if representation.image:
+            batch["goal_image"] = torch.rand(b, 3, s, s, generator=g)
+            continue
+        text, name = annotations[representation.annotation], representation.name
+        batch[f"{name}_ids"], batch[f"{name}_mask"] = tokenizer.encode_batch([text] * b,
+                                                                             getattr(cfg, representation.max_len))
+        if representation.spatial:   # H's low level reads it drawn
+            canvas = torch.from_numpy(draw_visual_plan(parse_visual_plan(text, cfg.loc_grid), s, cfg.loc_grid))
+            batch["visual_plan_image"] = canvas.permute(2, 0, 1).float().div(255).expand(b, -1, -1, -1)
     if getattr(cfg, "point_cloud", 0):   # a 3D model (DP is RGB only): xyz spread over the tabletop workspace (metres),
                                          # rgb in [0, 1]
         xyz = (torch.rand(b, cfg.n_hist, cfg.point_cloud, 3, generator=g) - 0.5) * torch.tensor([0.6, 0.6, 0.2])

@@ -36,7 +36,6 @@ from vlaos_core.spec import (
     ACTION_LOSSES,
     PARADIGM_PARTS,
     PARADIGMS,
-    PLANS,
     REFERENCES,
     REPRESENTATIONS,
     SIZES,
@@ -50,7 +49,7 @@ from vlaos_core.spec import (
 @dataclass
 class VLAConfig:
     paradigm: str = "A"
-    plans: tuple = ()                # any non-empty subset of PLANS for I-I / I-E / H; empty for A
+    plans: tuple = ()                # planning representations (spec.REPRESENTATIONS) for I-I / I-E / H; () for A
     size: str = "S"                  # VLM size (VLMConfig.for_size)
     action_loss: str = "l1"          # "l1" behaviour cloning or "flow" matching
     chunk: int = 8
@@ -87,16 +86,17 @@ class VLAConfig:
         if self.paradigm not in PARADIGMS:
             fail("paradigm", self.paradigm, f"one of {PARADIGMS}")
         if not isinstance(self.plans, tuple):
-            fail("plans", self.plans, f"a tuple of planning heads from {PLANS}")
+            fail("plans", self.plans, f"a tuple of planning heads from {tuple(REPRESENTATIONS)}")
         for plan in self.plans:
-            if plan not in PLANS:
-                fail("plans", self.plans, f"planning heads from {PLANS}, got unknown {plan!r}")
+            if plan not in REPRESENTATIONS:
+                fail("plans", self.plans, f"planning heads from {tuple(REPRESENTATIONS)}, got unknown {plan!r}")
         if len(set(self.plans)) != len(self.plans):
             fail("plans", self.plans, "each planning head at most once")
         if self.paradigm in WITHOUT_PLANS and self.plans:
             fail("plans", self.plans, f"() for paradigm {self.paradigm!r} (it has no planning head)")
         if self.paradigm not in WITHOUT_PLANS and not self.plans:
-            fail("plans", self.plans, f"a non-empty subset of {PLANS} for paradigm {self.paradigm!r}")
+            fail("plans", self.plans, f"a non-empty subset of {tuple(REPRESENTATIONS)} for paradigm "
+                 f"{self.paradigm!r}")
         if self.size not in SIZES:
             fail("size", self.size, f"one of {SIZES}")
         if self.action_loss not in ACTION_LOSSES:

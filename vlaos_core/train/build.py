@@ -17,7 +17,7 @@ from vlaos_core.model.image_tokenizer import ImageTokenizerConfig
 from vlaos_core.model.reference import build_reference
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import build_vla
-from vlaos_core.spec import PARADIGM_PARTS, REFERENCES, REPRESENTATIONS, ConfigError
+from vlaos_core.spec import PARADIGM_PARTS, REFERENCES, REPRESENTATIONS, ConfigError, image_plans
 from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS
 from vlaos_core.train.image_tokenizer import cached_image_tokenizer
 from vlaos_core.train.pretrain import init_from_pretrained
@@ -82,18 +82,21 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
         raise ConfigError(f"the demos' point clouds have {dataset.points.shape[1]} points; the model reads "
                           f"VLAConfig.point_cloud={model_cfg.point_cloud}: expected demos collected with "
                           f"--point-cloud {model_cfg.point_cloud}")
-    budgets = {}
-    for name, given in (("lang", lang_max_len), ("visual", visual_max_len)):
-        labels = getattr(dataset, f"{name}_ids", None)
-        if labels is not None and given is not None and given < labels.shape[1]:
-            raise ValueError(f"--{name}-max-len={given} is shorter than the longest {name} plan label "
-                             f"({labels.shape[1]} tokens with BOS/EOS); expected >= {labels.shape[1]}")
-        if given is not None or labels is not None:
-            budgets[f"{name}_max_len"] = given or labels.shape[1]
+    given = {name: value for name, value in (("lang_max_len", lang_max_len), ("visual_max_len", visual_max_len))
+             if value is not None}
+    budgets = dict(given)   # each token plan's generation budget: as given, else its longest label
+    for plan, (labels, _) in dataset.plan_tokens.items():
+        field, longest = REPRESENTATIONS[plan].max_len, labels.shape[1]
+        if field in given and given[field] < longest:
+            raise ValueError(f"--{field.replace('_', '-')}={given[field]} is shorter than the longest "
+                             f"{REPRESENTATIONS[plan].paper_name} label ({longest} tokens with BOS/EOS); "
+                             f"expected >= {longest}")
+        if field not in given:
+            budgets[field] = max(budgets.get(field, 0), longest)
     model_cfg = replace(model_cfg, action_dim=dataset.action_dim, proprio_dim=dataset.proprio_dim,
                         **budgets).validate()
     image_tokenizer = None
-    if "IF" in model_cfg.plans:
+    if image_plans(model_cfg.plans):
         # Trained once on the training frames, then frozen.
         frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
         tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
