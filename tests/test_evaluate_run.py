@@ -9,9 +9,10 @@ from PIL import Image
 
 from vlaos_core.__main__ import main
 from vlaos_core.data.collect import collect
+from vlaos_core.data.visual_plan import parse_visual_plan
 from vlaos_core.experiment.run_folder import load_run
 from vlaos_core.experiment.runner import EVAL_SEED
-from vlaos_core.experiment.video import VIDEO_SIZE
+from vlaos_core.experiment.video import VIDEO_SIZE, draw_frame
 from vlaos_core.sim import EnvConfig, get_task, make_env
 
 TASKS = ("put_red_cube_in_bowl", "open_drawer")
@@ -111,3 +112,21 @@ def test_bad_input_is_one_error_line_and_exit_2(run_dir, tmp_path, capsys):
         assert main(["eval", *args]) == 2, args
         err = capsys.readouterr().err
         assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+
+
+def test_a_video_frame_draws_each_plan_by_its_kind():
+    """The visual plan drawn on the frame, the goal image as an inset, the language plan in the caption."""
+    rgb = np.full((32, 32, 3), 90, dtype=np.uint8)
+    visual = parse_visual_plan("VISUAL OBJECT BBOXES: red cube <loc_9><loc_18> VISUAL EE FLOW: <loc_3><loc_4> "
+                               "VISUAL AFFORDANCE: <loc_10>", 8)
+    goal = np.full((32, 32, 3), 250, dtype=np.uint8)
+    plain = np.asarray(draw_frame(rgb, "pick up the cube", {}, 8, "step 1"))
+    side = plain.shape[1]
+    planned = {"V": np.asarray(draw_frame(rgb, "pick up the cube", {"V": visual}, 8, "step 1")),
+               "IF": np.asarray(draw_frame(rgb, "pick up the cube", {"IF": goal}, 8, "step 1")),
+               "L": np.asarray(draw_frame(rgb, "pick up the cube", {"L": "move left to the cube"}, 8, "step 1"))}
+    image, caption = slice(0, side), slice(side, None)
+    assert (planned["V"][image] != plain[image]).any() and (planned["V"][caption] == plain[caption]).all()
+    inset = planned["IF"][4:side // 4, side - side // 4:side - 4]
+    assert (inset == 250).all() and (planned["IF"][caption] == plain[caption]).all()
+    assert (planned["L"][image] == plain[image]).all() and (planned["L"][caption] != plain[caption]).any()

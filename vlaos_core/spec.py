@@ -41,6 +41,11 @@ class Representation:
     spatial: bool = False    # its tokens hold <loc_i> bins: shifted with the image, decoded and drawn on the frame
     max_len: str = ""        # the VLAConfig field of a token plan's generation budget
 
+    @property
+    def kind(self) -> str:
+        """How a consumer shows or reads it: "image", "drawn" (spatial tokens, drawn on the frame) or "text"."""
+        return "image" if self.image else "drawn" if self.spatial else "text"
+
 
 @dataclass(frozen=True)
 class Paradigm:

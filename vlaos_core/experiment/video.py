@@ -15,6 +15,7 @@ from vlaos_core.data.visual_plan import overlay_visual_plan
 from vlaos_core.experiment.run_folder import TrainedRun
 from vlaos_core.experiment.runner import EVAL_SEED
 from vlaos_core.sim import EnvConfig, Task, make_env
+from vlaos_core.spec import REPRESENTATIONS
 
 VIDEO_SIZE = 256            # GIF frames are upscaled by a whole factor to about this many pixels
 FRAME_MS = 100              # one control step (10 Hz) per GIF frame: real time
@@ -56,14 +57,15 @@ def draw_frame(rgb: np.ndarray, instruction: str, plans: dict, loc_grid: int, st
     scale = max(1, round(VIDEO_SIZE / size))
     side = size * scale
     frame = Image.new("RGB", (side, side + CAPTION_LINES * LINE_HEIGHT + 4), "black")
-    shown = overlay_visual_plan(rgb, plans["V"], loc_grid) if "V" in plans else rgb
+    kinds = {REPRESENTATIONS[p].kind: value for p, value in plans.items()}   # one of each kind shown: V, IF, L
+    shown = overlay_visual_plan(rgb, kinds["drawn"], loc_grid) if "drawn" in kinds else rgb
     frame.paste(Image.fromarray(shown).resize((side, side), Image.NEAREST))
     draw = ImageDraw.Draw(frame)
-    if "IF" in plans:   # the predicted goal image, a quarter of the frame, top right
+    if "image" in kinds:   # the predicted goal image, a quarter of the frame, top right
         inset = side // 4
-        frame.paste(Image.fromarray(plans["IF"]).resize((inset, inset), Image.NEAREST), (side - inset - 2, 2))
+        frame.paste(Image.fromarray(kinds["image"]).resize((inset, inset), Image.NEAREST), (side - inset - 2, 2))
         draw.rectangle([side - inset - 3, 1, side - 2, inset + 2], outline="white")
-    words = plans["L"].split()[:PLAN_WORDS] if "L" in plans else []
+    words = kinds["text"].split()[:PLAN_WORDS] if "text" in kinds else []
     width = max(10, side // 6)   # characters per caption line at this font
     lines = textwrap.wrap(instruction, width)[:2]
     if words:

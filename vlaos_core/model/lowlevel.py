@@ -5,12 +5,12 @@ decoder the rest, so the low level is as deep as the other paradigms' action hea
 first, then decoder) attends to the high-level VLM's layer-l keys/values, which arrive detached: the action
 loss never reaches the high-level model.
 
-Encoder tokens, all mutually visible:
-  - each view of the current image through a small CNN; the agentview image is stacked with the drawn visual
-    plan (6 channels) when "V" is planned, other views get black plan channels;
-  - the goal image (image foresight, "IF") through a second CNN (3 channels);
-  - the language plan ("L") as frozen text features (the high-level decoder's token embeddings: the stand-in
-    for the paper's frozen Qwen sentence features), projected to the head width;
+Encoder tokens, all mutually visible; each plan enters by its kind (spec.REPRESENTATIONS), at most one per kind:
+  - each view of the current image through a small CNN; the agentview image is stacked with the drawn spatial
+    plan (the visual plan, "V": 6 channels) when one is planned, other views get black plan channels;
+  - an image plan (the goal image of image foresight, "IF") through a second CNN (3 channels);
+  - a text plan (the language plan, "L") as frozen text features (the high-level decoder's token embeddings:
+    the stand-in for the paper's frozen Qwen sentence features), projected to the head width;
   - with `point_cloud`, the newest point cloud's tokens (point_encoder.py), as the 3D action head of A and I.
 Decoder: the standard `ActionHead` ([time][proprio][actions], block-causal), whose layers attend to
 [VLM kv of their layer ; the encoder's output].
@@ -24,6 +24,7 @@ from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.blocks import HeadBlock, split_heads
 from vlaos_core.model.point_encoder import PointEncoder
+from vlaos_core.spec import REPRESENTATIONS
 
 
 @dataclass
@@ -40,7 +41,7 @@ class LowLevelConfig:
     flow_steps: int = 10
     dropout: float = 0.1
     image_size: int = 64
-    plans: tuple = ()              # subset of ("L", "V", "IF"): which plan inputs the encoder takes
+    plans: tuple = ()              # the planning set: which plan inputs the encoder takes
     grid: int = 4                  # CNN tokens per image side (grid * grid tokens per image)
     max_text_len: int = 256
     point_cloud: bool = False      # the encoder also takes point-cloud tokens
@@ -48,6 +49,10 @@ class LowLevelConfig:
     @property
     def n_encoder(self) -> int:
         return self.n_layers // 2
+
+    def plans_of_kind(self, kind: str) -> tuple[str, ...]:
+        """The plans the encoder reads as `kind` (spec.Representation.kind: "drawn", "image" or "text")."""
+        return tuple(p for p in self.plans if REPRESENTATIONS[p].kind == kind)
 
 
 class ImageEncoderCNN(nn.Module):
@@ -71,12 +76,16 @@ class LowLevelPolicy(nn.Module):
         if cfg.n_layers < 2:
             raise ValueError(f"LowLevelConfig.n_layers={cfg.n_layers}: expected >= 2 (encoder and decoder)")
         self.cfg = cfg
-        plan_channels = 3 if "V" in cfg.plans else 0
+        crowded = [kind for kind in ("drawn", "image", "text") if len(cfg.plans_of_kind(kind)) > 1]
+        if crowded:
+            raise ValueError(f"LowLevelPolicy: plans {cfg.plans} hold more than one {crowded[0]} plan; the encoder "
+                             "reads at most one plan of each kind (drawn, image, text)")
+        plan_channels = 3 if cfg.plans_of_kind("drawn") else 0
         self.image_cnn = ImageEncoderCNN(3 + plan_channels, cfg.dim, cfg.grid)
         self.view_embedding = nn.Parameter(torch.zeros(cfg.n_views, 1, cfg.dim))
-        if "IF" in cfg.plans:
+        if cfg.plans_of_kind("image"):
             self.goal_cnn = ImageEncoderCNN(3, cfg.dim, cfg.grid)
-        if "L" in cfg.plans:
+        if cfg.plans_of_kind("text"):
             self.text_proj = nn.Linear(text_dim, cfg.dim)
             self.text_position = nn.Parameter(torch.zeros(1, cfg.max_text_len, cfg.dim))
         self.point_encoder = PointEncoder(cfg.dim) if cfg.point_cloud else None
@@ -99,18 +108,18 @@ class LowLevelPolicy(nn.Module):
         """images_now [B, V, 3, H, W] -> encoder output as one context (k, v, mask) for the decoder."""
         b, n_views = images_now.shape[:2]
         views = list(images_now.unbind(1))
-        if "V" in self.cfg.plans:
+        if self.cfg.plans_of_kind("drawn"):
             plan = self._check("visual_plan_image", visual_plan_image)
             views = [torch.cat([view, plan if i == 0 else torch.zeros_like(plan)], dim=1)
                      for i, view in enumerate(views)]
         tokens = self.image_cnn(torch.cat(views)).view(n_views, b, -1, self.cfg.dim) + self.view_embedding[:, None]
         tokens = [tokens.transpose(0, 1).reshape(b, -1, self.cfg.dim)]
-        if "IF" in self.cfg.plans:
+        if self.cfg.plans_of_kind("image"):
             tokens.append(self.goal_cnn(self._check("goal_image", goal_image)))
         if self.point_encoder is not None:
             tokens.append(self.point_encoder(self._check("points", points)))
         masks = [torch.ones(b, sum(t.shape[1] for t in tokens), dtype=torch.bool, device=images_now.device)]
-        if "L" in self.cfg.plans:
+        if self.cfg.plans_of_kind("text"):
             text = self._check("text_features", text_features)[:, :self.cfg.max_text_len]
             tokens.append(self.text_proj(text) + self.text_position[:, :text.shape[1]])
             masks.append(self._check("text_mask", text_mask)[:, :self.cfg.max_text_len])

@@ -368,23 +368,23 @@ class HierarchicalVLA(nn.Module):
         inputs = {"vlm_contexts": [[(k.detach(), v.detach(), m) for k, v, m in layer] for layer in contexts]}
         if self.cfg.point_cloud:
             inputs["points"] = newest_cloud(batch, self.cfg.point_cloud)
-        if "L" in plans:
-            ids, mask = plans["L"]
-            inputs["text_features"] = self.text_features(ids)
-            inputs["text_mask"] = mask
-        if "V" in plans:
-            inputs["visual_plan_image"] = plans["V"]
-        if "IF" in plans:
-            inputs["goal_image"] = plans["IF"].detach()
+        for plan, value in plans.items():   # each plan by its kind: one of each at most (LowLevelPolicy)
+            kind = REPRESENTATIONS[plan].kind
+            if kind == "text":
+                inputs["text_features"], inputs["text_mask"] = self.text_features(value[0]), value[1]
+            elif kind == "drawn":
+                inputs["visual_plan_image"] = value
+            else:
+                inputs["goal_image"] = value.detach()
         return inputs
 
     def forward(self, batch) -> dict:
         contexts = self.high.encode(batch)
         plans = ground_truth_plans(batch, self.cfg.plans)
         plan_losses, _ = self.high.plan_losses(contexts, plans)
-        if "V" in plans:   # the drawn ground-truth plan (drawn here from its tokens if the batch lacks it)
-            plans["V"] = batch["visual_plan_image"] if "visual_plan_image" in batch else \
-                self.draw_visual_plans(*plans["V"], contexts[0][0][0].device)
+        for plan in self.low.cfg.plans_of_kind("drawn"):   # drawn here from its tokens if the batch lacks it
+            plans[plan] = batch["visual_plan_image"] if "visual_plan_image" in batch else \
+                self.draw_visual_plans(*plans[plan], contexts[0][0][0].device)
         action_loss = self.low.loss(batch["images"][:, -1], batch["proprio"], batch["actions"],
                                     batch["action_is_pad"], **self._low_inputs(batch, contexts, plans))
         return _combine(self.cfg, plan_losses, action_loss)
@@ -402,8 +402,8 @@ class HierarchicalVLA(nn.Module):
         if plans is None:
             plans = self.high.generate_plans(contexts, stop_at_eos)
         self.last_plans, plans = plans, dict(plans)   # last_plans keeps the tokens, plans gets the drawing
-        if "V" in plans:
-            plans["V"] = self.draw_visual_plans(*plans["V"], device)
+        for plan in self.low.cfg.plans_of_kind("drawn"):
+            plans[plan] = self.draw_visual_plans(*plans[plan], device)
         planning_done = _now(device)
         actions = self.low.sample(batch["images"][:, -1], batch["proprio"], **self._low_inputs(batch, contexts, plans))
         self.last_timing = _timing(start, backbone_done, planning_done, _now(device))
