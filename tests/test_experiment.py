@@ -14,7 +14,7 @@ from vlaos_core.experiment.profiles import get_profile
 from vlaos_core.experiment.results import MissingRecordsError, ResultStore
 from vlaos_core.experiment.runner import EVAL_SEED, run_spec, run_specs
 from vlaos_core.sim import get_suite
-from vlaos_core.spec import ConfigError, RunSpec
+from vlaos_core.spec import PARADIGM_PARTS, ConfigError, RunSpec
 from vlaos_core.train import trainer
 
 PROFILE = get_profile("smoke")
@@ -175,7 +175,8 @@ def test_h_starts_from_the_trained_integrated_model_and_reuses_its_record(root, 
     spy = StateSpy()
     monkeypatch.setattr(experiment, "train", spy)
     h = tiny_spec("H", ("V",))
-    source = tiny_spec(experiment.H_SOURCE, ("V",))
+    source = tiny_spec(PARADIGM_PARTS["H"].starts_from, ("V",))
+    assert experiment.source_spec(h) == source
     (record,), _ = run_specs([h], PROFILE, root=root, progress=False)
     store = ResultStore(root / "smoke" / "results")
     assert store.has(source), "the integrated source ran first and left its record"
@@ -192,6 +193,8 @@ def test_h_starts_from_the_trained_integrated_model_and_reuses_its_record(root, 
     spy.started.clear()
     (again,), _ = run_specs([h], PROFILE, root=root, progress=False, use_cache=False)
     assert len(spy.started) == 1
+    with pytest.raises(ConfigError, match=r"starts its high level from .*I-I.*: run both through run_specs"):
+        run_spec(tiny_spec("H", ("V",), seed=1), PROFILE, root=root, progress=False)   # its source never ran
 
 
 class StartSpy(StateSpy):
@@ -446,5 +449,8 @@ def test_only_h_that_starts_from_an_integrated_model_waits_for_the_first_wave(tm
     continual_h = tiny_spec("H", ("L",), protocol="continual", tasks_per_suite=2)
     with pytest.raises(StopIteration):
         run_specs([multitask_h, continual_h, a], PROFILE, root=tmp_path, progress=False)
-    # continual H learns both levels from scratch, so it starts with A instead of after it
-    assert waves == [[continual_h.label(), a.label()], [multitask_h.label()], []]
+    # continual H learns both levels from scratch, so it starts with A instead of after it; the multitask H's
+    # declared source (I-I with its plans), absent from the list and untrained, runs between the two waves
+    source = experiment.source_spec(multitask_h)
+    assert source.paradigm == "I-I" and source.plans == ("L",)
+    assert waves == [[continual_h.label(), a.label()], [source.label()], [multitask_h.label()], []]

@@ -56,8 +56,9 @@ class Paradigm:
     vlm: bool = True             # a VLM trunk (False: the DP baseline and the reference policies)
     planning: bool = False       # planning heads: a non-empty planning set
     explicit: bool = False       # the action head reads the plans, generated first at inference (I-E)
-    hierarchical: bool = False   # a separate low-level policy fed the plans (H): trained on ground-truth plans,
-                                 # its high level started from a trained integrated model
+    hierarchical: bool = False   # a separate low-level policy fed the plans (H), trained on ground-truth plans
+    starts_from: str = ""        # a paradigm whose trained model (same plans, size, seed, budget) this one's
+                                 # trunk starts from: a run the runner schedules first
     reference: bool = False      # an instrument read beside every learned rate (model/reference.py)
 
     @property
@@ -75,7 +76,7 @@ PARADIGM_PARTS = {p.key: p for p in (
     Paradigm("A", "VLA-OS-A (action only)"),
     Paradigm("I-I", "VLA-OS-I-I (integrated, implicit)", planning=True),
     Paradigm("I-E", "VLA-OS-I-E (integrated, explicit)", planning=True, explicit=True),
-    Paradigm("H", "VLA-OS-H (hierarchical)", planning=True, hierarchical=True),
+    Paradigm("H", "VLA-OS-H (hierarchical)", planning=True, hierarchical=True, starts_from="I-I"),
     Paradigm("DP", "Diffusion Policy (from scratch)", vlm=False),
     Paradigm("blind", "blind reference", vlm=False, reference=True),
     Paradigm("oracle", "state-oracle reference", vlm=False, reference=True),

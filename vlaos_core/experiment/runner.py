@@ -22,8 +22,9 @@ meet, and every variant of an experiment meets the same evaluation episodes (pai
 spec's seed drives weight init, data order and the data_fraction subset; the demos are the same for all.
 
 Paradigm H. As in the paper's appendix C, H's high level starts from the trained integrated model with
-the same plans, size, seed and budget (paradigm H_SOURCE, I-I): that spec's record and checkpoint are
-reused when they exist, and it is run first when not. The H run then fine-tunes the high level on its
+the same plans, size, seed and budget: a dependency its registry entry declares (spec.PARADIGM_PARTS["H"]
+.starts_from, I-I; source_spec), which run_specs trains first where no record and checkpoint of it exist, and
+reuses where they do. The H run then fine-tunes the high level on its
 planning losses and trains the low level on ground-truth plans, both in one run of `train_steps`: nothing
 the low level reads carries a gradient back into the high level (vla.py detaches it). Under the continual
 protocol H starts from scratch instead (that integrated model has seen every task; experiment/continual.py).
@@ -107,7 +108,6 @@ SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop
 SPEC_DATA_FIELDS = ("chunk", "n_hist", "image_size", "plans", "visual_plan_image", "tasks", "data_fraction", "seed",
                     "views", "point_cloud")
 POLICY_OPTIONS = ("execute",)
-H_SOURCE = "I-I"           # the integrated paradigm whose trained model H's high level starts from
 PLANNING_PRETRAIN = {"demos_per_task": 5, "steps": None}   # stage 1 of planning pretraining (None: train_steps)
 
 
@@ -136,12 +136,16 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     # too when the list lacks it: then no two perturbed workers train one folder at once)
     twins = [s.training_spec() for s in specs if s.training_spec() != s]
     trained = list(dict.fromkeys(s for s in specs + twins if s.training_spec() == s))
-    devices = _devices(device, specs + twins)
+    after_source = [s for s in trained if starts_from_integrated(s)]
+    sources = list(dict.fromkeys(source_spec(s) for s in after_source))   # their declared dependencies
+    devices = _devices(device, specs + twins + sources)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
-    after_source = [s for s in trained if starts_from_integrated(s)]
     waves = [[s for s in trained if s not in after_source], after_source, [s for s in specs if s.training_spec() != s]]
-    for wave in waves if use_cache != "only" else []:   # a redraw runs nothing: only the read below
+    for i, wave in enumerate(waves if use_cache != "only" else []):   # a redraw runs nothing: only the read below
+        if i == 1:   # the sources the first wave left without a record and checkpoint, trained before H
+            missing = [s for s in sources if not _trained(s, Path(root) / profile.name, store)]
+            run_experiment(missing, run_fn, store, progress=progress, use_cache=False, jobs=jobs, launcher=launcher)
         run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
     # all cached now, read in spec order; for a redraw, one check that names every missing record at once
     records = run_experiment(specs, run_fn, store, progress=False, use_cache="only")
@@ -149,10 +153,18 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
 
 
 def starts_from_integrated(spec: RunSpec) -> bool:
-    """Whether the run's high level starts from a trained integrated model (integrated_source). Not under
-    planning pretraining (stage 1 trains it) nor the continual protocol (both levels learn task by task,
-    continual.py: an integrated model that saw every task is what continual learning forbids)."""
-    return PARADIGM_PARTS[spec.paradigm].hierarchical and spec.protocol != "continual" and not spec.planning_pretrain
+    """Whether the run's high level starts from a trained integrated model (its paradigm's declared
+    `starts_from`; integrated_source). Not under planning pretraining (stage 1 trains it) nor the continual
+    protocol (both levels learn task by task, continual.py: an integrated model that saw every task is what
+    continual learning forbids)."""
+    return bool(PARADIGM_PARTS[spec.paradigm].starts_from) and spec.protocol != "continual" \
+        and not spec.planning_pretrain
+
+
+def source_spec(spec: RunSpec) -> RunSpec:
+    """The run a starts_from_integrated spec starts from: its paradigm's `starts_from` with the same plans, size,
+    seed and budget (a perturbed or bottleneck-study H's is its plain twin's)."""
+    return dataclasses.replace(spec.training_spec(), paradigm=PARADIGM_PARTS[spec.paradigm].starts_from)
 
 
 def _run_with_threads(spec: RunSpec, threads: int, devices: dict, **kwargs) -> ResultRecord:
@@ -306,7 +318,7 @@ def _source(spec: RunSpec, profile: Profile, root: Path, data_path, data_cfg, pr
     if spec.planning_pretrain:
         return planning_stage(spec, profile, root, data_path, data_cfg, progress, device)
     if starts_from_integrated(spec):
-        return integrated_source(spec, profile, root, progress, device)
+        return integrated_source(spec, profile, root)
     return None
 
 
@@ -382,19 +394,21 @@ def chunk_latency(run, task, config) -> tuple[float, float]:
     return timing["total_ms"], timing.get("planning_ms", 0.0)
 
 
-def integrated_source(spec: RunSpec, profile: Profile, root, progress: bool, device: str = "auto") -> dict:
-    """The trained integrated model H's high level starts from: the H_SOURCE spec with the same plans, size,
-    seed and budget, run now unless its record and checkpoint exist. -> {spec, checkpoint, state, tokenizer}."""
+def _trained(spec: RunSpec, profile_root: Path, store: ResultStore | None = None) -> bool:
+    """A record and the checkpoint beside it: a run another one can start from."""
+    store = store or ResultStore(profile_root / "results")
+    return store.has(spec) and (profile_root / "runs" / spec.config_hash() / "checkpoint.pt").is_file()
 
-    # a perturbed or bottleneck-study H's high level is its plain twin's (spec.training_spec)
-    source = dataclasses.replace(spec.training_spec(), paradigm=H_SOURCE)
-    store = ResultStore(Path(root) / profile.name / "results")
-    folder = Path(root) / profile.name / "runs" / source.config_hash()
+
+def integrated_source(spec: RunSpec, profile: Profile, root) -> dict:
+    """The trained integrated model H's high level starts from (source_spec, which run_specs runs first):
+    -> {init, tokenizer, state}. Refused, naming it, when it has not been trained here."""
+    source, profile_root = source_spec(spec), Path(root) / profile.name
+    folder = profile_root / "runs" / source.config_hash()
+    if not _trained(source, profile_root):
+        raise ConfigError(f"{spec.label()} starts its high level from {source.label()}, which has no record and "
+                          f"checkpoint under {profile_root}: run both through run_specs, which trains it first")
     checkpoint = folder / "checkpoint.pt"
-    with file_lock(folder):   # two H runs of one source in parallel workers train it once
-        if not (store.has(source) and checkpoint.is_file()):
-            _log(progress, f"{spec.label()}: training its high level's source first, {source.label()}")
-            store.write(run_spec(source, profile, root, progress, device=device))
     ckpt, _ = load_checkpoint(checkpoint)
     return {"init": {"from_integrated": source.label(), "checkpoint": relative_to(root, checkpoint)},
             "tokenizer": Tokenizer.load(folder / "tokenizer.json"), "state": evaluated_state(ckpt)}
