@@ -93,7 +93,7 @@ from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, VLAConfig, time_chun
 from vlaos_core.paths import relative_to
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
-from vlaos_core.spec import PARADIGM_PARTS, WITHOUT_VLM, ConfigError, RunSpec
+from vlaos_core.spec import PARADIGM_PARTS, REPRESENTATIONS, WITHOUT_VLM, ConfigError, RunSpec
 from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
 from vlaos_core.train.pretrain import PretrainConfig, cache_path, init_from_file, pretrained_vlm, scene_captions
 from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, load_checkpoint, load_weights, train
@@ -438,7 +438,7 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     tokenizer = Tokenizer.fit(texts, loc_grid=loc_grid or 16)
     # The plan heads' position tables must fit both suites' labels: the longest text of either bounds them.
     longest = max(len(tokenizer.encode(text)) for text in texts)
-    budgets = {name: longest for name, plan in (("lang_max_len", "L"), ("visual_max_len", "V")) if plan in spec.plans}
+    budgets = {REPRESENTATIONS[plan].max_len: longest for plan in spec.plans if not REPRESENTATIONS[plan].image}
     # Stage 1 trains no action side, so what only the action head reads stays out of it: a 3D model's point
     # cloud (the pretrain suite's demos have none) and the keypoints handed to the action head (trunk_state
     # drops both parts anyway).
