@@ -39,6 +39,8 @@ def test_bench_learn_writes_curves_csv_and_json(bench_run, capsys):
     ablation = list(csv.DictReader((root / "out" / "ablation.csv").open()))
     assert [r["config"] for r in ablation] == names and ablation[0]["throughput_ratio"] == "1.0"
     assert ablation[1]["final_success"] == f"{report['configs'][1]['checkpoints'][-1]['successes']}/2"
+    over_points = sum(c["successes"] for c in report["configs"][1]["checkpoints"])   # one task: all of them
+    assert ablation[1]["success_by_task"] == f"put_red_cube_in_bowl {over_points}/4"
     saved = json.loads((root / "out" / "configs.json").read_text())
     assert saved["configs"][1]["data"] == {"shift": 2} and saved["bench"]["episodes"] == 2
     reread = learn_config.config_list([f"@{root / 'out' / 'configs.json'}"])

@@ -207,6 +207,17 @@ def knee(points: list[dict], share: float = KNEE) -> dict:
     return next(p for p in points if p["rate"] >= share * plateau)
 
 
+def success_by_task(runs: list[dict]) -> str:
+    """Each task's successes over every point and seed, "task n/N; ...": which task a configuration loses."""
+    totals = {}
+    for p in (p for r in runs for p in r["rows"]):
+        per_task = p.get("per_task", {})
+        for task, n in per_task.items():
+            successes, episodes = totals.get(task, (0, 0))
+            totals[task] = (successes + n, episodes + p["episodes"] // len(per_task))
+    return "; ".join(f"{task.split('/')[-1]} {s}/{e}" for task, (s, e) in totals.items())
+
+
 def ablation_rows(results: list[dict]) -> list[dict]:
     """One row per configuration, pooled over its seeds; throughput ratios are to the first configuration of
     the same invocation (seeds averaged)."""
@@ -233,7 +244,8 @@ def ablation_rows(results: list[dict]) -> list[dict]:
                      "best_at_cpu_min": round(best["cpu_min"], 2),
                      "mean_rate_over_points": round(sum(p["rate"] for p in points) / len(points), 3),
                      "knee_step": knee(points)["step"], "knee_cpu_min": round(knee(points)["cpu_min"], 2),
-                     "eval_s_per_episode": round(mean(runs, "eval_s_per_episode"), 3)})
+                     "eval_s_per_episode": round(mean(runs, "eval_s_per_episode"), 3),
+                     "success_by_task": success_by_task(runs)})
     return rows
 
 
