@@ -110,6 +110,23 @@ def test_later_text_tokens_never_change_earlier_keys_values(vlm_s):
     assert not torch.allclose(a.kv[-1][0][:, :, pos:], b.kv[-1][0][:, :, pos:])
 
 
+def test_prefix_attention_lets_image_tokens_read_the_instruction_and_captions_stay_causal():
+    torch.manual_seed(0)
+    prefix = VLM(VLMConfig(**TINY, prefix_attention=True)).eval()
+    images, ids, mask = batch(length=6, image_size=32)
+    changed = ids.clone()
+    changed[:, 3] = (changed[:, 3] + 1 - 4) % (VOCAB - 4) + 4   # another instruction word
+    with torch.no_grad():
+        a, b = prefix(images, ids, mask), prefix(images, changed, mask)
+        c, d = prefix(images, ids, mask, causal=True), prefix(images, changed, mask, causal=True)
+    images_end = 1 + a.image_tokens
+    assert not torch.allclose(a.kv[-1][0][:, :, 1:images_end], b.kv[-1][0][:, :, 1:images_end])   # they see it
+    torch.testing.assert_close(c.kv[-1][0][:, :, :images_end], d.kv[-1][0][:, :, :images_end])   # causal: not
+    assert "prefix_attention" not in VLMConfig(**TINY).to_dict()   # the default keeps earlier configs' dicts
+    with pytest.raises(ValueError, match="prefix_attention"):
+        VLMConfig(**TINY, prefix_attention=True, decoder="hf").validate()
+
+
 def test_images_come_after_bos_and_views_are_distinguishable(vlm_s):
     images, ids, mask = batch(n=2)
     second_changed = images.clone()

@@ -4,8 +4,9 @@ Prismatic-style, as VLA-OS uses it: each image is encoded by two *different* enc
 DINOv2 and SigLIP (here a patch ViT and a strided conv stem, both giving the same token grid), their features
 are concatenated per image token and projected into the decoder width (`keypoints` > 0 adds a third encoder,
 spatial-softmax keypoints as a plain pixel policy reads a frame, as one more token per image). The decoder sees
-[BOS, image tokens of image 1..N, instruction tokens], causally, and every layer's keys/values (RoPE applied)
-are returned for the heads (`vlm_contexts`).
+[BOS, image tokens of image 1..N, instruction tokens], causally (or, with `prefix_attention`, every token
+seeing every other, as PaliGemma's prefix), and every layer's keys/values (RoPE applied) are returned for the
+heads (`vlm_contexts`).
 
 Sizes S/B/M/L shrink Qwen2.5 0.5B/1.5B/3B/7B keeping its shape of growth:
     Qwen2.5  layers 24/28/36/28   hidden 896/1536/2048/3584 (x1, 1.71, 2.29, 4)   heads 14/12/16/28  kv 2/2/2/4
@@ -88,6 +89,8 @@ class VLMConfig:
     vit_heads: int = 4
     conv_dim: int = 96           # SigLIP-role encoder: strided conv stem
     keypoints: int = 0           # > 0: a third encoder, spatial-softmax keypoints, one more token per image
+    prefix_attention: bool = False   # True: images and instruction attend both ways (PaliGemma's prefix-LM), so
+                                     # image tokens see the instruction; False: causal, as Qwen. Captions train causal
     n_layers: int = 4
     d_model: int = 128
     n_heads: int = 4
@@ -146,6 +149,8 @@ class VLMConfig:
         need(self.vit_dim % self.vit_heads == 0, "vit_dim", f"a multiple of vit_heads ({self.vit_heads})")
         need(self.conv_dim >= 8, "conv_dim", "at least 8")
         need(isinstance(self.keypoints, int) and self.keypoints >= 0, "keypoints", "an integer >= 0 (0: none)")
+        need(isinstance(self.prefix_attention, bool) and not (self.prefix_attention and self.decoder == "hf"),
+             "prefix_attention", 'True or False, and False with decoder="hf" (a causal LM)')
         if self.decoder == "kit":   # an HF config checks its own attention shape (and may ignore n_kv_heads)
             need(self.d_model % self.n_heads == 0, "d_model", f"a multiple of n_heads ({self.n_heads})")
             need(self.head_dim % 2 == 0, "d_model", "d_model / n_heads even (RoPE rotates pairs)")
@@ -155,7 +160,10 @@ class VLMConfig:
         return self
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        if not out["prefix_attention"]:   # added later: absent means causal, so earlier configs read the same
+            del out["prefix_attention"]
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> "VLMConfig":
@@ -245,12 +253,13 @@ class KitDecoder(nn.Module):
     def embed(self, ids):
         return self.embed_tokens(ids)
 
-    def forward(self, x, mask):
-        """x [B, T, D] embeddings, mask [B, T] -> (hidden [B, T, D], [(k, v)] per layer)."""
+    def forward(self, x, mask, causal: bool = True):
+        """x [B, T, D] embeddings, mask [B, T] -> (hidden [B, T, D], [(k, v)] per layer). causal=False: every
+        token sees every real token (a prefix-LM over the whole input)."""
         t = x.shape[1]
         cos, sin = rope_tables(torch.arange(t, device=x.device), self.cfg.head_dim, self.cfg.rope_base)
-        causal = torch.ones(t, t, dtype=torch.bool, device=x.device).tril()
-        allowed = (causal[None] & mask[:, None, :])[:, None]  # [B, 1, T, T]; BOS is always allowed
+        order = torch.ones(t, t, dtype=torch.bool, device=x.device)
+        allowed = ((order.tril() if causal else order)[None] & mask[:, None, :])[:, None]  # [B, 1, T, T]
         kv = []
         for layer in self.layers:
             x, layer_kv = layer(x, cos, sin, allowed)
@@ -311,7 +320,10 @@ class HFDecoder(nn.Module):
     def embed(self, ids):
         return self.model.get_input_embeddings()(ids)
 
-    def forward(self, x, mask):
+    def forward(self, x, mask, causal: bool = True):
+        if not causal:
+            raise ValueError("a Hugging Face causal LM runs causally only (VLMConfig.prefix_attention needs the kit "
+                             "decoder)")
         out = self.model.base_model(inputs_embeds=x, attention_mask=mask.long(), use_cache=True)
         cache = out["cache"] if "cache" in out else out.get("past_key_values")   # renamed in transformers 5
         return out.last_hidden_state, self._cache_layers(cache)
@@ -375,14 +387,15 @@ class VLM(nn.Module):
         tokens = tokens.view(b, n, self.cfg.tokens_per_image, self.cfg.d_model)
         return (tokens + self.image_embed[:n, None]).flatten(1, 2), keypoints
 
-    def forward(self, images, text_ids, text_mask) -> VLMOutput:
+    def forward(self, images, text_ids, text_mask, causal: bool | None = None) -> VLMOutput:
+        """causal: None follows VLMConfig.prefix_attention; True for a caption the model learns to write."""
         self._check_inputs(images, text_ids, text_mask)
         image_tokens, keypoints = self.encode_images(images)
         text = self.decoder.embed(text_ids)
         x = torch.cat([text[:, :1], image_tokens, text[:, 1:]], dim=1)
         image_mask = torch.ones(image_tokens.shape[:2], dtype=torch.bool, device=text_mask.device)
         mask = torch.cat([text_mask[:, :1], image_mask, text_mask[:, 1:]], dim=1)
-        hidden, kv = self.decoder(x, mask)
+        hidden, kv = self.decoder(x, mask, causal=not self.cfg.prefix_attention if causal is None else causal)
         return VLMOutput(kv=kv, mask=mask, hidden=hidden, image_tokens=image_tokens.shape[1], keypoints=keypoints)
 
     def lm_logits(self, hidden):

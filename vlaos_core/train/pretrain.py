@@ -122,7 +122,7 @@ def scene_captions(demo_path, frame_stride: int = 2, seed: int = 0) -> CaptionSe
 
 def caption_loss(vlm: VLM, images, ids, mask):
     """Next-token cross-entropy on the caption given the images: the last image token predicts the first word."""
-    out = vlm(images, ids, mask)
+    out = vlm(images, ids, mask, causal=True)   # the caption is written word by word, whatever the VLM's prefix
     logits = vlm.lm_logits(out.hidden[:, out.image_tokens:out.image_tokens + ids.shape[1] - 1])
     targets = ids[:, 1:].masked_fill(~mask[:, 1:], -100)
     return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), targets.reshape(-1), ignore_index=-100)
@@ -144,7 +144,7 @@ def localisation_report(vlm: VLM, tokenizer: Tokenizer, frames: np.ndarray, capt
         for start in range(0, len(captions), batch_size):
             rows = slice(start, start + batch_size)
             images = torch.from_numpy(frames[order[rows]]).to(device).permute(0, 3, 1, 2)[:, None].float() / 255
-            out = vlm(images, ids[rows].to(device), mask[rows].to(device))
+            out = vlm(images, ids[rows].to(device), mask[rows].to(device), causal=True)
             n = out.image_tokens
             logits = vlm.lm_logits(out.hidden[:, n:n + ids.shape[1] - 1]).cpu()
             target = ids[rows, 1:]
