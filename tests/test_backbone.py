@@ -127,6 +127,18 @@ def test_prefix_attention_lets_image_tokens_read_the_instruction_and_captions_st
         VLMConfig(**TINY, prefix_attention=True, decoder="hf").validate()
 
 
+def test_a_vlm_without_patches_reads_each_image_as_its_keypoint_token():
+    torch.manual_seed(0)
+    vlm = VLM(VLMConfig(**TINY, keypoints=4, patches=False)).eval()
+    assert not hasattr(vlm, "vit") and vlm.cfg.tokens_per_image == 1
+    images, ids, mask = batch(n=3, length=5, image_size=32)
+    out = vlm(images, ids, mask)
+    assert out.image_tokens == 3 and out.keypoints.shape == (2, 3, 8)
+    assert out.hidden.shape == (2, 1 + 3 + 4, TINY["d_model"])
+    with pytest.raises(ValueError, match="patches"):
+        VLMConfig(**TINY, patches=False).validate()   # no keypoints: an image would have no token
+
+
 def test_images_come_after_bos_and_views_are_distinguishable(vlm_s):
     images, ids, mask = batch(n=2)
     second_changed = images.clone()

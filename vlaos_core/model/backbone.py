@@ -89,6 +89,7 @@ class VLMConfig:
     vit_heads: int = 4
     conv_dim: int = 96           # SigLIP-role encoder: strided conv stem
     keypoints: int = 0           # > 0: a third encoder, spatial-softmax keypoints, one more token per image
+    patches: bool = True         # False: no ViT / conv patch tokens, each image is its keypoint token alone
     prefix_attention: bool = False   # True: images and instruction attend both ways (PaliGemma's prefix-LM), so
                                      # image tokens see the instruction; False: causal, as Qwen. Captions train causal
     n_layers: int = 4
@@ -120,7 +121,7 @@ class VLMConfig:
 
     @property
     def tokens_per_image(self) -> int:
-        return self.patch_tokens + (self.keypoints > 0)
+        return self.patch_tokens * self.patches + (self.keypoints > 0)
 
     def resolved(self) -> "VLMConfig":
         """For decoder="hf": the kit fields overwritten by any matching key the user put in hf_config."""
@@ -149,6 +150,8 @@ class VLMConfig:
         need(self.vit_dim % self.vit_heads == 0, "vit_dim", f"a multiple of vit_heads ({self.vit_heads})")
         need(self.conv_dim >= 8, "conv_dim", "at least 8")
         need(isinstance(self.keypoints, int) and self.keypoints >= 0, "keypoints", "an integer >= 0 (0: none)")
+        need(isinstance(self.patches, bool) and (self.patches or self.keypoints > 0), "patches",
+             "True, or False with keypoints > 0 (an image needs at least one token)")
         need(isinstance(self.prefix_attention, bool) and not (self.prefix_attention and self.decoder == "hf"),
              "prefix_attention", 'True or False, and False with decoder="hf" (a causal LM)')
         if self.decoder == "kit":   # an HF config checks its own attention shape (and may ignore n_kv_heads)
@@ -161,8 +164,9 @@ class VLMConfig:
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
-        if not out["prefix_attention"]:   # added later: absent means causal, so earlier configs read the same
-            del out["prefix_attention"]
+        for name, default in (("prefix_attention", False), ("patches", True)):   # added later: absent means
+            if out[name] == default:                                             # the default, so earlier
+                del out[name]                                                    # configs read the same
         return out
 
     @classmethod
@@ -347,11 +351,12 @@ class VLM(nn.Module):
     def __init__(self, cfg: VLMConfig):
         super().__init__()
         self.cfg = cfg = cfg.resolved().validate()
-        self.vit = ViTEncoder(cfg)
-        self.conv = ConvEncoder(cfg)
-        # Prismatic's fused projector: concatenated encoder channels -> GELU MLP -> decoder width.
-        self.projector = nn.Sequential(nn.Linear(cfg.vit_dim + cfg.conv_dim, cfg.d_model), nn.GELU(),
-                                       nn.Linear(cfg.d_model, cfg.d_model))
+        if cfg.patches:
+            self.vit = ViTEncoder(cfg)
+            self.conv = ConvEncoder(cfg)
+            # Prismatic's fused projector: concatenated encoder channels -> GELU MLP -> decoder width.
+            self.projector = nn.Sequential(nn.Linear(cfg.vit_dim + cfg.conv_dim, cfg.d_model), nn.GELU(),
+                                           nn.Linear(cfg.d_model, cfg.d_model))
         # Where things are, as a plain pixel policy sees it: each keypoint map's expected (y, x) at half the
         # image's resolution, all of them one token (the patch tokens place things only to their 16 px patch).
         if cfg.keypoints:
@@ -378,12 +383,13 @@ class VLM(nn.Module):
         b, n = images.shape[:2]
         frames = images.flatten(0, 1)
         x = (frames - 0.5) / 0.25
-        tokens = self.projector(torch.cat([self.vit(x), self.conv(x)], dim=-1))
+        tokens = [self.projector(torch.cat([self.vit(x), self.conv(x)], dim=-1))] if self.cfg.patches else []
         keypoints = None
         if self.cfg.keypoints:   # the keypoint token after each image's patch tokens
             keypoints = self.keypoint_encoder(frames)
-            tokens = torch.cat([tokens, self.keypoint_projector(keypoints)[:, None]], dim=1)
+            tokens.append(self.keypoint_projector(keypoints)[:, None])
             keypoints = keypoints.view(b, n, -1)
+        tokens = torch.cat(tokens, dim=1)
         tokens = tokens.view(b, n, self.cfg.tokens_per_image, self.cfg.d_model)
         return (tokens + self.image_embed[:n, None]).flatten(1, 2), keypoints
 
