@@ -90,9 +90,10 @@ PLANNING_PARADIGMS = tuple(k for k, p in PARADIGM_PARTS.items() if p.planning)
 PLANS = tuple(REPRESENTATIONS)    # the paper's three, in the canonical order of a planning set: "L+V+IF"
 
 
-def image_plans(plans) -> tuple[str, ...]:
-    """The image plans of a planning set: a model planning any needs the frozen image tokenizer."""
-    return tuple(p for p in plans if REPRESENTATIONS[p].image)
+def plans_of_kind(plans, *kinds: str) -> tuple[str, ...]:
+    """The plans of a planning set whose Representation.kind is one of `kinds` ("image": a model planning one
+    needs the frozen image tokenizer; "drawn": spatial tokens; "text")."""
+    return tuple(p for p in plans if REPRESENTATIONS[p].kind in kinds)
 PROMPT = "What action should the robot take to {instruction}?"   # how every model reads an instruction
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")

@@ -10,7 +10,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.samples import SAMPLE_LANGUAGE, SAMPLE_VISUAL, inference_inputs, synthetic_batch
 from vlaos_core.model.vla import VLAConfig, build_vla, head_ratios, param_counts
-from vlaos_core.spec import image_plans
+from vlaos_core.spec import plans_of_kind
 
 
 def to_device(batch: dict, device) -> dict:
@@ -50,7 +50,7 @@ def bench_variant(paradigm, plans, args, tokenizer, device) -> dict:
                     n_views=2, n_hist=1, chunk=8, point_cloud=args.point_cloud,
                     lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
                     visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)))
-    model = build_vla(cfg, tokenizer, image_tokenizer if image_plans(plans) else None).to(device)
+    model = build_vla(cfg, tokenizer, image_tokenizer if plans_of_kind(plans, "image") else None).to(device)
     counts = param_counts(model)
     batch = to_device(synthetic_batch(cfg, tokenizer, args.batch_size), device)
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)

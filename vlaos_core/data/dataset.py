@@ -44,7 +44,7 @@ import torch.nn.functional as F
 from vlaos_core.data.demos import DemoFile, DemoFormatError
 from vlaos_core.data.privileged import demo_privileged, state_names
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
-from vlaos_core.spec import REPRESENTATIONS, image_plans, prompt
+from vlaos_core.spec import REPRESENTATIONS, plans_of_kind, prompt
 
 ACTION_KEYS = ("actions", "abs_actions")
 QUANTILES = (0.01, 0.99)
@@ -142,12 +142,6 @@ class DatasetConfig:
     mask_padding: bool = True              # chunk steps past a demo's end left out of the loss (False: learned as
                                            # the last action repeated, so "open and stay" after a release)
 
-    def token_plans(self) -> tuple[str, ...]:
-        return tuple(p for p in self.plans if not REPRESENTATIONS[p].image)
-
-    def spatial_plans(self) -> tuple[str, ...]:
-        return tuple(p for p in self.plans if REPRESENTATIONS[p].spatial)
-
     def validate(self) -> "DatasetConfig":
         if self.chunk < 1 or self.n_hist < 1:
             raise DatasetError(f"chunk and n_hist must be >= 1, got chunk={self.chunk} n_hist={self.n_hist}")
@@ -158,7 +152,7 @@ class DatasetConfig:
         unknown = [p for p in self.plans if p not in REPRESENTATIONS]
         if unknown:
             raise DatasetError(f"plans contains {unknown}; expected a subset of {tuple(REPRESENTATIONS)}")
-        if self.visual_plan_image and not self.spatial_plans():
+        if self.visual_plan_image and not plans_of_kind(self.plans, "drawn"):
             raise DatasetError("visual_plan_image=True draws the visual plan, so plans must include a spatial "
                                f"plan ({[k for k, r in REPRESENTATIONS.items() if r.spatial]})")
         if not 0.0 < self.data_fraction <= 1.0:
@@ -303,7 +297,7 @@ class DemoDataset(torch.utils.data.Dataset):
         self.loc_first = tokenizer.loc_id(0) if hasattr(tokenizer, "loc_id") else None  # id of <loc_0>
         frames, proprio, actions, goal_frames, prompts, points, privileged = [], [], [], [], [], [], []
         self.state_names = ()
-        plan_texts = {p: [] for p in cfg.token_plans()}
+        plan_texts = {p: [] for p in plans_of_kind(cfg.plans, "drawn", "text")}
         goal_index, starts, size = [], [0], cfg.image_size
         with contextlib.ExitStack() as stack:
             files = {path: stack.enter_context(DemoFile(path)) for path in self.paths}
@@ -354,13 +348,13 @@ class DemoDataset(torch.utils.data.Dataset):
         self.instructions = {task: instruction for _, _, task, instruction in demos}
         self.prompt_ids, self.prompt_mask = _tokenize(tokenizer, prompts, bos=True, eos=False)
         self.plan_tokens = {plan: _tokenize(tokenizer, texts, bos=True, eos=True) for plan, texts in plan_texts.items()}
-        if image_plans(cfg.plans):
+        if plans_of_kind(cfg.plans, "image"):
             self.goal_index = np.concatenate(goal_index)
             self.goal_frames = (self.images[:, cfg.views.index("agentview")] if "agentview" in cfg.views
                                 else np.ascontiguousarray(np.concatenate(goal_frames)))
         if cfg.visual_plan_image:
             # Drawn from the plan *text*, the same path a generated plan takes at inference (H paradigm).
-            drawn = plan_texts[cfg.spatial_plans()[0]]
+            drawn = plan_texts[plans_of_kind(cfg.plans, "drawn")[0]]
             canvases, self.plan_canvas_index = _canvases(drawn, self.image_size, self.loc_grid)
             self.plan_canvases = canvases
 
@@ -430,7 +424,7 @@ class DemoDataset(torch.utils.data.Dataset):
         for plan, (ids, mask) in self.plan_tokens.items():
             name = REPRESENTATIONS[plan].name
             batch[f"{name}_ids"], batch[f"{name}_mask"] = torch.from_numpy(ids[steps]), torch.from_numpy(mask[steps])
-        if image_plans(self.cfg.plans):
+        if plans_of_kind(self.cfg.plans, "image"):
             batch["goal_image"] = torch.from_numpy(self.goal_frames[self.goal_index[steps]])
         if self.cfg.visual_plan_image:
             batch["visual_plan_image"] = torch.from_numpy(self.plan_canvases[self.plan_canvas_index[steps]])
@@ -458,7 +452,7 @@ class DemoDataset(torch.utils.data.Dataset):
         for key in ("goal_image", "visual_plan_image"):
             if key in batch:
                 batch[key] = shift_frames(batch[key], agent)
-        for plan in self.cfg.spatial_plans():
+        for plan in plans_of_kind(self.cfg.plans, "drawn"):
             key = f"{REPRESENTATIONS[plan].name}_ids"
             batch[key] = shift_loc_ids(batch[key], agent, self.loc_first, self.loc_grid,
                                        self.image_size // self.loc_grid)

@@ -22,7 +22,7 @@ from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfi
 from vlaos_core.model.reference import ReferenceConfig, ReferencePolicy
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import HierarchicalVLA, VLAConfig, build_vla
-from vlaos_core.spec import REFERENCES, ConfigError, image_plans
+from vlaos_core.spec import REFERENCES, ConfigError, plans_of_kind
 from vlaos_core.train.trainer import CHECKPOINT, PREVIOUS_CHECKPOINT, load_weights
 
 
@@ -94,7 +94,7 @@ def load_run(folder) -> TrainedRun:
     else:
         model_cfg = VLAConfig.from_dict(config["model"])
         image_tokenizer = (ImageTokenizer(ImageTokenizerConfig(image_size=model_cfg.image_size)).freeze()
-                           if image_plans(model_cfg.plans) else None)
+                           if plans_of_kind(model_cfg.plans, "image") else None)
         model = build_vla(model_cfg, tokenizer, image_tokenizer)
     try:
         ckpt = load_weights(model, folder / CHECKPOINT)

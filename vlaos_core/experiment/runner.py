@@ -141,12 +141,14 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     devices = _devices(device, specs + twins + sources)
     run_fn = functools.partial(_run_with_threads, threads=threads, devices=devices, profile=profile, root=root,
                                progress=progress and jobs == 1 and launcher is None, retrain=not use_cache)
-    waves = [[s for s in trained if s not in after_source], after_source, [s for s in specs if s.training_spec() != s]]
-    for i, wave in enumerate(waves if use_cache != "only" else []):   # a redraw runs nothing: only the read below
-        if i == 1:   # the sources the first wave left without a record and checkpoint, trained before H
-            missing = [s for s in sources if not _trained(s, Path(root) / profile.name, store)]
-            run_experiment(missing, run_fn, store, progress=progress, use_cache=False, jobs=jobs, launcher=launcher)
-        run_experiment(wave, run_fn, store, progress=progress, use_cache=use_cache, jobs=jobs, launcher=launcher)
+    run_wave = functools.partial(run_experiment, run_fn=run_fn, store=store, progress=progress, jobs=jobs,
+                                 launcher=launcher)
+    if use_cache != "only":   # a redraw runs nothing: only the read below
+        run_wave([s for s in trained if s not in after_source], use_cache=use_cache)
+        # the H runs' sources that the first wave left without a record and checkpoint, trained before them
+        run_wave([s for s in sources if not _trained(s, Path(root) / profile.name, store)], use_cache=False)
+        run_wave(after_source, use_cache=use_cache)
+        run_wave([s for s in specs if s.training_spec() != s], use_cache=use_cache)
     # all cached now, read in spec order; for a redraw, one check that names every missing record at once
     records = run_experiment(specs, run_fn, store, progress=False, use_cache="only")
     return records, records_table(records)

@@ -382,8 +382,10 @@ class VLM(nn.Module):
         """images [B, N, 3, H, W] in [0, 1] -> ([B, N * tokens_per_image, d_model], keypoints [B, N, 2K] or None)."""
         b, n = images.shape[:2]
         frames = images.flatten(0, 1)
-        x = (frames - 0.5) / 0.25
-        tokens = [self.projector(torch.cat([self.vit(x), self.conv(x)], dim=-1))] if self.cfg.patches else []
+        tokens = []
+        if self.cfg.patches:
+            x = (frames - 0.5) / 0.25
+            tokens.append(self.projector(torch.cat([self.vit(x), self.conv(x)], dim=-1)))
         keypoints = None
         if self.cfg.keypoints:   # the keypoint token after each image's patch tokens
             keypoints = self.keypoint_encoder(frames)

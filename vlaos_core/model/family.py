@@ -22,7 +22,7 @@ from vlaos_core.model.blocks import HeadBlock
 from vlaos_core.model.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
 from vlaos_core.model.samples import SAMPLE_LANGUAGE, SAMPLE_VISUAL, inference_inputs, sample_tokenizer, synthetic_batch
 from vlaos_core.model.vla import HierarchicalVLA, IntegratedVLA, VLAConfig, build_vla, param_counts
-from vlaos_core.spec import PARADIGM_PARTS, PLANS, SIZES, image_plans
+from vlaos_core.spec import PARADIGM_PARTS, PLANS, SIZES, plans_of_kind
 
 PART_NAMES = {"vlm": "VLM", "plan_lang": "L head", "plan_visual": "V head", "plan_foresight": "IF head"}
 INFERENCE_VARIANTS = (("A", ()), ("I-I", PLANS), ("I-E", PLANS), ("H", PLANS), ("DP", ()))
@@ -33,7 +33,7 @@ def _build(paradigm: str, plans, size: str, image_size: int, tokenizer, **overri
                     lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
                     visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)), **overrides)
     image_tokenizer = (ImageTokenizer(ImageTokenizerConfig(image_size=image_size)).freeze()
-                       if image_plans(plans) else None)
+                       if plans_of_kind(plans, "image") else None)
     torch.manual_seed(0)
     return cfg, build_vla(cfg, tokenizer, image_tokenizer)
 

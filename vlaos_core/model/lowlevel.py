@@ -24,7 +24,7 @@ from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.blocks import HeadBlock, split_heads
 from vlaos_core.model.point_encoder import PointEncoder
-from vlaos_core.spec import REPRESENTATIONS
+from vlaos_core.spec import plans_of_kind
 
 
 @dataclass
@@ -50,10 +50,6 @@ class LowLevelConfig:
     def n_encoder(self) -> int:
         return self.n_layers // 2
 
-    def plans_of_kind(self, kind: str) -> tuple[str, ...]:
-        """The plans the encoder reads as `kind` (spec.Representation.kind: "drawn", "image" or "text")."""
-        return tuple(p for p in self.plans if REPRESENTATIONS[p].kind == kind)
-
 
 class ImageEncoderCNN(nn.Module):
     """[B, C, H, W] in [0, 1] -> [B, grid*grid, dim] tokens: three stride-2 convs and an average pool."""
@@ -76,16 +72,16 @@ class LowLevelPolicy(nn.Module):
         if cfg.n_layers < 2:
             raise ValueError(f"LowLevelConfig.n_layers={cfg.n_layers}: expected >= 2 (encoder and decoder)")
         self.cfg = cfg
-        crowded = [kind for kind in ("drawn", "image", "text") if len(cfg.plans_of_kind(kind)) > 1]
+        crowded = [kind for kind in ("drawn", "image", "text") if len(plans_of_kind(cfg.plans, kind)) > 1]
         if crowded:
             raise ValueError(f"LowLevelPolicy: plans {cfg.plans} hold more than one {crowded[0]} plan; the encoder "
                              "reads at most one plan of each kind (drawn, image, text)")
-        plan_channels = 3 if cfg.plans_of_kind("drawn") else 0
+        plan_channels = 3 if plans_of_kind(cfg.plans, "drawn") else 0
         self.image_cnn = ImageEncoderCNN(3 + plan_channels, cfg.dim, cfg.grid)
         self.view_embedding = nn.Parameter(torch.zeros(cfg.n_views, 1, cfg.dim))
-        if cfg.plans_of_kind("image"):
+        if plans_of_kind(cfg.plans, "image"):
             self.goal_cnn = ImageEncoderCNN(3, cfg.dim, cfg.grid)
-        if cfg.plans_of_kind("text"):
+        if plans_of_kind(cfg.plans, "text"):
             self.text_proj = nn.Linear(text_dim, cfg.dim)
             self.text_position = nn.Parameter(torch.zeros(1, cfg.max_text_len, cfg.dim))
         self.point_encoder = PointEncoder(cfg.dim) if cfg.point_cloud else None
@@ -108,18 +104,18 @@ class LowLevelPolicy(nn.Module):
         """images_now [B, V, 3, H, W] -> encoder output as one context (k, v, mask) for the decoder."""
         b, n_views = images_now.shape[:2]
         views = list(images_now.unbind(1))
-        if self.cfg.plans_of_kind("drawn"):
+        if plans_of_kind(self.cfg.plans, "drawn"):
             plan = self._check("visual_plan_image", visual_plan_image)
             views = [torch.cat([view, plan if i == 0 else torch.zeros_like(plan)], dim=1)
                      for i, view in enumerate(views)]
         tokens = self.image_cnn(torch.cat(views)).view(n_views, b, -1, self.cfg.dim) + self.view_embedding[:, None]
         tokens = [tokens.transpose(0, 1).reshape(b, -1, self.cfg.dim)]
-        if self.cfg.plans_of_kind("image"):
+        if plans_of_kind(self.cfg.plans, "image"):
             tokens.append(self.goal_cnn(self._check("goal_image", goal_image)))
         if self.point_encoder is not None:
             tokens.append(self.point_encoder(self._check("points", points)))
         masks = [torch.ones(b, sum(t.shape[1] for t in tokens), dtype=torch.bool, device=images_now.device)]
-        if self.cfg.plans_of_kind("text"):
+        if plans_of_kind(self.cfg.plans, "text"):
             text = self._check("text_features", text_features)[:, :self.cfg.max_text_len]
             tokens.append(self.text_proj(text) + self.text_position[:, :text.shape[1]])
             masks.append(self._check("text_mask", text_mask)[:, :self.cfg.max_text_len])

@@ -43,6 +43,7 @@ from vlaos_core.spec import (
     WITHOUT_VLM,
     ConfigError,
     parse_plans,
+    plans_of_kind,
 )
 
 
@@ -382,7 +383,7 @@ class HierarchicalVLA(nn.Module):
         contexts = self.high.encode(batch)
         plans = ground_truth_plans(batch, self.cfg.plans)
         plan_losses, _ = self.high.plan_losses(contexts, plans)
-        for plan in self.low.cfg.plans_of_kind("drawn"):   # drawn here from its tokens if the batch lacks it
+        for plan in plans_of_kind(self.low.cfg.plans, "drawn"):   # drawn here from its tokens if the batch lacks it
             plans[plan] = batch["visual_plan_image"] if "visual_plan_image" in batch else \
                 self.draw_visual_plans(*plans[plan], contexts[0][0][0].device)
         action_loss = self.low.loss(batch["images"][:, -1], batch["proprio"], batch["actions"],
@@ -402,7 +403,7 @@ class HierarchicalVLA(nn.Module):
         if plans is None:
             plans = self.high.generate_plans(contexts, stop_at_eos)
         self.last_plans, plans = plans, dict(plans)   # last_plans keeps the tokens, plans gets the drawing
-        for plan in self.low.cfg.plans_of_kind("drawn"):
+        for plan in plans_of_kind(self.low.cfg.plans, "drawn"):
             plans[plan] = self.draw_visual_plans(*plans[plan], device)
         planning_done = _now(device)
         actions = self.low.sample(batch["images"][:, -1], batch["proprio"], **self._low_inputs(batch, contexts, plans))

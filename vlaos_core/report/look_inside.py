@@ -25,7 +25,7 @@ from vlaos_core.data.visual_plan import overlay_visual_plan
 from vlaos_core.experiment.run_folder import RunFolderMissing, TrainedRun, load_run, run_folder
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import TIMED_CALLS, decode_visual_plan, time_chunk
-from vlaos_core.spec import REPRESENTATIONS, ConfigError, plans_label
+from vlaos_core.spec import REPRESENTATIONS, ConfigError, plans_label, plans_of_kind
 
 ACTION_DIMS = {"actions": ("dx", "dy", "dz", "dyaw", "gripper"), "abs_actions": ("x", "y", "z", "yaw", "gripper")}
 TIMING_PARTS = (("backbone_ms", "backbone (VLM)", "#4c72b0"), ("planning_ms", "planning", "#c44e52"),
@@ -139,8 +139,7 @@ def show_plans(run: TrainedRun, dataset: DemoDataset, index: int | None = None) 
     """The run's greedy plans for one sample beside the labels it was trained on: the visual plan decoded
     from its `<loc_i>` tokens and drawn on the agentview frame, the language plan as text. Default sample:
     the middle of the first demo."""
-    token_plans = [p for p in run.model_cfg.plans if not REPRESENTATIONS[p].image]
-    plans = sorted(token_plans, key=lambda p: not REPRESENTATIONS[p].spatial)   # the drawn ones first
+    plans = plans_of_kind(run.model_cfg.plans, "drawn") + plans_of_kind(run.model_cfg.plans, "text")
     if not plans:
         raise ConfigError(f"{run.folder}: the run plans {list(run.model_cfg.plans) or 'nothing'}; show_plans needs "
                           "a language (L) or visual (V) planning head")

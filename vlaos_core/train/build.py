@@ -17,7 +17,7 @@ from vlaos_core.model.image_tokenizer import ImageTokenizerConfig
 from vlaos_core.model.reference import build_reference
 from vlaos_core.model.tokenizer import Tokenizer
 from vlaos_core.model.vla import build_vla
-from vlaos_core.spec import PARADIGM_PARTS, REFERENCES, REPRESENTATIONS, ConfigError, image_plans
+from vlaos_core.spec import PARADIGM_PARTS, REFERENCES, REPRESENTATIONS, ConfigError, plans_of_kind
 from vlaos_core.train.config import IMAGE_TOKENIZER_STEPS
 from vlaos_core.train.image_tokenizer import cached_image_tokenizer
 from vlaos_core.train.pretrain import init_from_pretrained
@@ -73,7 +73,7 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     data_cfg = replace(data_cfg, chunk=model_cfg.chunk, n_hist=model_cfg.n_hist, image_size=model_cfg.image_size,
                        plans=model_cfg.plans, point_cloud=bool(model_cfg.point_cloud),
                        visual_plan_image=PARADIGM_PARTS[model_cfg.paradigm].hierarchical
-                       and any(REPRESENTATIONS[p].spatial for p in model_cfg.plans),
+                       and bool(plans_of_kind(model_cfg.plans, "drawn")),
                        privileged=model_cfg.paradigm == "oracle").validate()
     out_dir = Path(out_dir)
     tokenizer = tokenizer or Tokenizer.fit(texts, loc_grid=model_cfg.loc_grid)
@@ -96,7 +96,7 @@ def build_run(data, model_cfg, data_cfg, out_dir, seed: int = 0, lang_max_len: i
     model_cfg = replace(model_cfg, action_dim=dataset.action_dim, proprio_dim=dataset.proprio_dim,
                         **budgets).validate()
     image_tokenizer = None
-    if image_plans(model_cfg.plans):
+    if plans_of_kind(model_cfg.plans, "image"):
         # Trained once on the training frames, then frozen.
         frames = dataset.goal_frames[:: max(1, len(dataset.goal_frames) // 4096)].transpose(0, 2, 3, 1)
         tok_cfg = ImageTokenizerConfig(image_size=dataset.image_size)
