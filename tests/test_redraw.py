@@ -33,8 +33,9 @@ def test_every_committed_quick_record_is_of_the_current_quick_profile(folder):
     for path in records(folder):
         record = json.loads(path.read_text())
         steps = record["config"]["train_steps"]
-        steps_allowed = (profile.reference_steps if record["config"]["paradigm"] in ("blind", "oracle", "pixel")
-                         else profile.train_steps)
+        paradigm = record["config"]["paradigm"]
+        steps_allowed = (profile.reference_steps if paradigm in ("blind", "oracle", "pixel")
+                         else profile.baseline_steps if paradigm == "DP" else profile.train_steps)
         if record["profile"] != "quick" or steps != steps_allowed:
             wrong.append(f"{path.name}: profile {record['profile']}, {steps} steps (quick: {steps_allowed})")
     assert not wrong, f"records of another profile version in figures/{folder}/records:\n" + "\n".join(wrong)

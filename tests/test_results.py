@@ -338,6 +338,9 @@ def test_profile_grids_are_paired_run_specs():
     sanity = quick.sanity_grid()
     assert {(s.suite, s.paradigm) for s in sanity} == {(x, p) for x in quick.suites
                                                        for p in ("A", "DP", "blind", "oracle")}
+    steps = {p: {s.train_steps for s in sanity if s.paradigm == p} for p in ("A", "DP", "blind")}
+    assert steps == {"A": {quick.train_steps}, "DP": {quick.baseline_steps}, "blind": {quick.reference_steps}}
+    assert [s.paradigm for s in sanity[:4]] == ["A", "DP", "A", "DP"]   # seed-major: a partial run stays paired
     one = quick.spec("goal", "H", "IF+L", seed=5, data_fraction=0.4, extra={"lr": 1e-3})
     assert (one.plans, one.seed, one.data_fraction, one.extra["lr"]) == (("L", "IF"), 5, 0.4, 1e-3)
     assert (one.image_size, one.tasks_per_suite) == (quick.image_size, quick.tasks_per_suite)

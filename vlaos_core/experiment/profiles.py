@@ -39,6 +39,11 @@ its plateau (bench.curves.knee). On goal over 3 seeds, 12 CPU-minutes each, pool
 the keypoint token, DP about 0.3, the references 3 ms, and notebook 00's 48 runs (A, DP, blind and oracle x
 4 suites x 3 seeds) take under 2 hours with `--jobs 2` on 2 cores. Every planning variant trains the same 700
 steps (a language head about doubles A's step: notebook 01's 13 variants x 3 seeds are a night).
+Table 1's Diffusion Policy trains to its own knee, not A-S's (`baseline_steps`): on the same goal curves DP
+(3 seeds, 12 CPU-minutes, about 2,150 steps) pools 3, 31, 35, 49, 49, 57% and first reaches 90% of its plateau
+at about 1,430 steps (figures/learning/action-head/): at A-S's 700 steps it is still climbing (about 30%), and
+1,400 of its 0.3 CPU-s steps cost about 1.2 times A-S's 700 of 0.5 s: each model is compared at its knee,
+at nearly equal training CPU.
 
 Power: seeds against episodes. The seed is the unit of replication (stats.py), so the number of seeds sets
 what a success verdict can detect. The smallest true difference in success (in steps of 0.05) that a claim
@@ -113,6 +118,7 @@ class Profile:
     continual_points: int = 11            # ... each evaluated at N points along its training (e = 0 included)
     point_cloud: int = 128                # points each observation's cloud has for a model on a 3D suite
     reference_steps: int = 10_000         # the blind and oracle references' steps (about 35 CPU-s at batch 64)
+    baseline_steps: int | None = None     # Table 1's Diffusion Policy: its own knee (None: train_steps)
 
     def __post_init__(self):
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
@@ -147,8 +153,13 @@ class Profile:
         """Table 1: VLA-OS-A and the from-scratch DP baseline on each suite, and beside them the blind and
         state-oracle references (model/reference.py; seconds to train): what a rate is without perception, or
         with perfect perception."""
-        return [spec for suite in self.suites
-                for spec in self.specs(suite, [("A", ()), ("DP", ())]) + self.reference_specs(suite)]
+        dp_steps = self.baseline_steps or self.train_steps
+
+        def paired(suite):   # seed-major, as specs(): a partial run has A and DP of each seed
+            return [s for seed in self.seeds for s in (self.spec(suite, "A", (), seed),
+                                                       self.spec(suite, "DP", (), seed, train_steps=dp_steps))]
+
+        return [spec for suite in self.suites for spec in paired(suite) + self.reference_specs(suite)]
 
     def instruction_swaps(self, specs) -> list[RunSpec]:
         """Each learned model's spec (not the references') evaluated once more with every episode told the next
@@ -201,7 +212,7 @@ PROFILES = {
         name="quick", description="laptop CPU: notebook 00 in about 2 hours on 2 cores with --jobs 2",
         seeds=(0, 1, 2), episodes_per_task=16, demos_per_task=50, train_steps=700, batch_size=64, size="S",
         plan_sets=("L", "V", "IF", "L+V+IF"), data_fractions=(0.1, 0.4, 1.0), model_sizes=("S", "B"),
-        notebook_minutes=120.0, tasks_per_suite=2, continual_tasks=4, continual_points=3,
+        notebook_minutes=120.0, tasks_per_suite=2, continual_tasks=4, continual_points=3, baseline_steps=1400,
         # every quick model scores 0 on `long` (notebooks 01, 02), which would make every FWT and NBT 0;
         # `articulated` is the one family notebook 02 measured off the floor at this budget
         continual_suite="articulated",
