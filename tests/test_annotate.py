@@ -73,7 +73,7 @@ def test_draw_visual_plan_puts_each_element_in_its_channel():
 def test_config_rejects_a_grid_that_does_not_divide_the_image():
     with pytest.raises(ValueError, match=r"P=10 must divide the image size 64.*valid P: \[2, 4, 8, 16, 32, 64\]"):
         AnnotationConfig(P=10).check(64)
-    with pytest.raises(ValueError, match="unknown AnnotationConfig fields"):
+    with pytest.raises(ValueError, match=r"AnnotationConfig has no field\(s\) \['grid'\]"):
         AnnotationConfig.from_dict({"P": 16, "grid": 3})
 
 

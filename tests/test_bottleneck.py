@@ -157,9 +157,9 @@ def test_integrated_implicit_is_judged_on_its_heads_plans_and_has_no_ifs(trained
 def test_bad_requests_are_refused_naming_them(trained):
     root, spec, record, _ = trained
     with pytest.raises(ConfigError, match="needs a paradigm with planning heads .* A has no DCS"):
-        run_specs([tiny_spec("A", (), bottleneck={"seeds": 1})], PROFILE, root=root, progress=False)
-    with pytest.raises(ConfigError, match="expected \\{'seeds': n\\}"):
-        run_specs([tiny_spec("H", ("L",), bottleneck={"seeds": 0})], PROFILE, root=root, progress=False)
+        tiny_spec("A", (), bottleneck={"seeds": 1})
+    with pytest.raises(ConfigError, match=r"BottleneckSettings.seeds=0: expected an integer >= 1"):
+        tiny_spec("H", ("L",), bottleneck={"seeds": 0})
     (action_only,), _ = run_specs([tiny_spec("A", ())], PROFILE, root=root, progress=False)
     with pytest.raises(BottleneckError, match="paradigm A has no planning heads"):
         bottleneck_scores(load_run(run_folder(root, action_only)).policy(), [TASK], [EVAL_SEED], SMALL)

@@ -130,11 +130,12 @@ def test_a_run_killed_mid_training_resumes_from_its_checkpoint(root, finished, m
 def test_bad_specs_fail_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="unknown suite 'kitchen'.*valid suites: spatial"):
         run_spec(RunSpec(suite="kitchen", paradigm="A", **TINY), PROFILE, root=tmp_path)
-    with pytest.raises(ConfigError, match=r"unknown extra key\(s\) \['image_px'\]"):
-        run_spec(tiny_spec(extra={"image_px": 32}), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"extra: RunSettings has no field\(s\) \['image_px'\]; expected keys "
+                                          r"among \['image_tokenizer_steps'"):
+        tiny_spec(extra={"image_px": 32})
     with pytest.raises(ConfigError, match=r"tasks_per_suite=11: expected None or an integer in \[1, 10\]"):
         run_spec(tiny_spec(tasks_per_suite=11), PROFILE, root=tmp_path)
-    with pytest.raises(ConfigError, match=r"image_size must be an integer number of pixels >= 8, got '32'"):
+    with pytest.raises(ConfigError, match=r"RunSpec.image_size='32': expected an integer >= 8"):
         tiny_spec(image_size="32")
     with pytest.raises(ConfigError, match=r"extra\['model'\] has field\(s\) \['paradigm'\]"):
         run_spec(tiny_spec(extra={"model": {"paradigm": "H"}}), PROFILE, root=tmp_path)
@@ -230,10 +231,9 @@ def test_planning_pretraining_trains_the_planning_parts_once_and_both_paradigms_
     assert all(torch.equal(h_start[f"high.{k}"], trained[k]) for k in trunk)
     with pytest.raises(ConfigError,
                        match=r"extra\['planning_pretrain'\] sets stage 1.*spec.planning_pretrain is False"):
-        run_spec(tiny_spec("I-I", ("V",), extra=extra), PROFILE, root=root)
-    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['epochs'\]"):
-        run_spec(tiny_spec("I-I", ("V",), planning_pretrain=True, extra={"planning_pretrain": {"epochs": 1}}),
-                 PROFILE, root=root)
+        tiny_spec("I-I", ("V",), extra=extra)
+    with pytest.raises(ConfigError, match=r"PlanningPretrainSettings has no field\(s\) \['epochs'\]"):
+        tiny_spec("I-I", ("V",), planning_pretrain=True, extra={"planning_pretrain": {"epochs": 1}})
 
 
 def test_data_and_policy_extras_reach_the_dataset_and_the_evaluator(root):
@@ -242,9 +242,11 @@ def test_data_and_policy_extras_reach_the_dataset_and_the_evaluator(root):
     assert record.resolved_config["data"]["shift"] == 2 \
         and record.resolved_config["data"]["action_key"] == "abs_actions"
     assert record.resolved_config["policy"] == {"execute": 3}
-    for extra, message in (({"data": {"chunk": 3}}, "extra['data']"), ({"policy": {"horizon": 3}}, "extra['policy']")):
-        with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
-            run_spec(tiny_spec(extra=extra), PROFILE, root=root, progress=False)
+    with pytest.raises(ConfigError, match=r"extra\['data'\] has field\(s\) \['chunk'\] that are unknown or set by"):
+        run_spec(tiny_spec(extra={"data": {"chunk": 3}}), PROFILE, root=root, progress=False)
+    with pytest.raises(ConfigError, match=r"extra: PolicySettings has no field\(s\) \['horizon'\]; expected keys "
+                                          r"among \['execute'\]"):
+        tiny_spec(extra={"policy": {"horizon": 3}})
 
 
 @pytest.fixture(scope="module")
@@ -267,7 +269,7 @@ def test_the_pretrained_vlm_id_is_its_cache_file_and_enters_the_config_hash(root
     filled = experiment.with_pretrained_vlm([base, tiny_spec("DP")], profile, root, progress=False)
     # the spec's VLM has the recipe's shape (its keypoint token): so has the VLM pretrained for it
     shaped = experiment.prepare_pretrained_vlm("S", 32, {"demos_per_task": 1, "steps": 2}, root, progress=False,
-                                               vlm=base.extra["model"]["vlm"])
+                                               vlm=base.extra.model["vlm"])
     assert shaped not in (two, three) and filled[0].pretrained_vlm == shaped
     assert filled[1].pretrained_vlm == ""   # DP has no VLM
     spy = StateSpy()
@@ -342,13 +344,12 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
     assert [t.task for t in record.tasks] == [first, second]
     if kill_at == 5:
         return   # the bad-input checks below need to run once
-    for bad, match in ((dict(tasks_per_suite=1), r"tasks_per_suite >= 2, got 1"),
-                       (dict(extra={"continual": {"points": 9}}),
-                        r"points'\]=9: expected an integer in \[2, train_steps")):
-        with pytest.raises(ConfigError, match=match):
-            run_spec(tiny_spec(protocol="continual", **{"tasks_per_suite": 2, **bad}), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"tasks_per_suite >= 2, got 1"):
+        run_spec(tiny_spec(protocol="continual", tasks_per_suite=1), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"points'\]=9: expected an integer in \[2, train_steps"):
+        tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 9}})
     with pytest.raises(ConfigError, match=r"extra\['continual'\] sets .* expected protocol='continual'"):
-        run_spec(tiny_spec(extra={"continual": {"points": 2}}), PROFILE, root=tmp_path)
+        tiny_spec(extra={"continual": {"points": 2}})
 
 
 def test_experience_replay_mixes_earlier_tasks_into_later_batches_and_continual_h_starts_from_scratch(tmp_path,
@@ -375,9 +376,8 @@ def test_experience_replay_mixes_earlier_tasks_into_later_batches_and_continual_
     backwards = tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 2, "order": [1, 0]}})
     record = run_spec(backwards, PROFILE, root=tmp_path, progress=False)
     assert record.resolved_config["continual"]["order"] == [t.name for t in get_suite("spatial")[1::-1]]
-    with pytest.raises(ConfigError, match=r"\['replay'\]=-1: expected an integer number of samples"):
-        run_spec(tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"replay": -1}}), PROFILE,
-                 root=tmp_path)
+    with pytest.raises(ConfigError, match=r"ContinualSettings.replay=-1: expected None or an integer >= 0"):
+        tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"replay": -1}})
 
 
 def test_a_perturbed_spec_evaluates_its_unperturbed_twins_model_without_training_again(root, finished, monkeypatch):
@@ -405,12 +405,12 @@ def test_an_instruction_swap_evaluates_the_trained_model_told_the_next_tasks_ins
     (swapped,), table = run_specs(PROFILE.instruction_swaps([spec]), PROFILE, root=tmp_path, progress=False)
     first, second = (result.task for result in plain.tasks)
     assert told[0] is not None and set(told[0]) == {first, second} and told[0][first] != told[0][second]
-    assert swapped.spec.extra["swap_instructions"] and swapped.spec.training_spec() == spec
+    assert swapped.spec.extra.swap_instructions and swapped.spec.training_spec() == spec
     assert swapped.config_hash != plain.config_hash and swapped.steps_trained == plain.steps_trained
     assert not (tmp_path / "smoke" / "runs" / swapped.config_hash).exists()   # no second training run
     assert table["extra.swap_instructions"].all()
-    with pytest.raises(ConfigError, match=r"extra\['swap_instructions'\]='yes'; expected True"):
-        run_spec(tiny_spec(extra={"swap_instructions": "yes"}), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"RunSettings.swap_instructions='yes': expected None or True"):
+        tiny_spec(extra={"swap_instructions": "yes"})
     with pytest.raises(ConfigError, match=r"at least two tasks with different instructions.*tasks_per_suite >= 2"):
         run_spec(tiny_spec(extra={"swap_instructions": True}), PROFILE, root=tmp_path)
 

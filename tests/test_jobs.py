@@ -77,10 +77,10 @@ def test_a_killed_sweep_resumes_and_runs_every_spec_once(tmp_path):
 
 
 def test_a_failing_spec_is_named_and_the_others_land(tmp_path):
-    good, bad = PROFILE.spec("spatial", "A", (), **TINY), PROFILE.spec("spatial", "A", (), seed=1,
-                                                                       extra={"bogus": 1}, **TINY)
+    good = PROFILE.spec("spatial", "A", (), **TINY)
+    bad = PROFILE.spec("spatial", "A", (), seed=1, **{**TINY, "tasks_per_suite": 11})   # spatial has 10
     with pytest.raises(SweepError,
-                       match=r"(?s)1 of 2 run\(s\) failed.*spatial A S seed1: ConfigError: .*unknown extra"):
+                       match=r"(?s)1 of 2 run\(s\) failed.*spatial A S seed1: ConfigError: .*tasks_per_suite=11"):
         run_specs([good, bad], PROFILE, root=tmp_path, progress=False, jobs=2)
     store = ResultStore(tmp_path / "smoke" / "results")
     assert store.has(good) and not store.has(bad)
@@ -103,11 +103,11 @@ def test_submitit_local_executor_runs_a_smoke_spec_end_to_end(tmp_path):
 
 
 def test_a_failed_cluster_job_is_named_with_its_log(tmp_path):
-    good, bad = PROFILE.spec("spatial", "A", (), **TINY), PROFILE.spec("spatial", "A", (), seed=1,
-                                                                       extra={"bogus": 1}, **TINY)
+    good = PROFILE.spec("spatial", "A", (), **TINY)
+    bad = PROFILE.spec("spatial", "A", (), seed=1, **{**TINY, "tasks_per_suite": 11})   # spatial has 10
     launcher = Launcher(kind="local", folder=str(tmp_path / "submitit"))
     with pytest.raises(SweepError, match=r"(?s)1 of 2 job\(s\) failed.*spatial A S seed1 \(job \d+, log .*_log.err\): "
-                                         r"vlaos_core.spec.ConfigError: .*unknown extra key"):
+                                         r"vlaos_core.config.ConfigError: .*tasks_per_suite=11"):
         run_specs([good, bad], PROFILE, root=tmp_path, progress=False, launcher=launcher)
     store = ResultStore(tmp_path / "smoke" / "results")
     assert store.has(good) and not store.has(bad)

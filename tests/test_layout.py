@@ -9,7 +9,7 @@ PACKAGE = REPO / "vlaos_core"
 # The stages in data-flow order: a stage may import itself and the stages before it.
 STAGES = ("spec", "sim", "data", "model", "train", "evaluate", "experiment", "report")
 ANY_STAGE = ("bench", "__main__")                    # may import every stage; no stage imports them
-UTILITIES = ("atomic", "paths", "diff", "__init__")   # importable by every stage, import no stage
+UTILITIES = ("atomic", "config", "paths", "diff", "__init__")   # importable by every stage, import no stage
 
 
 def module_name(path: Path) -> str:

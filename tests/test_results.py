@@ -42,8 +42,8 @@ def spec(**fields) -> RunSpec:
 # ---- RunSpec -----------------------------------------------------------------------------------------
 
 def test_config_hash_is_stable_over_dict_order_and_canonical_plans():
-    a = spec(plans="IF+L", extra={"lr": 1e-3, "image_size": 64})
-    b = spec(plans=["L", "IF"], extra={"image_size": 64, "lr": 1e-3})
+    a = spec(plans="IF+L", extra={"train": {"lr": 1e-3, "ema": 0.9}, "image_tokenizer_steps": 64})
+    b = spec(plans=["L", "IF"], extra={"image_tokenizer_steps": 64, "train": {"ema": 0.9, "lr": 1e-3}})
     assert a.plans == ("L", "IF") and a == b and a.config_hash() == b.config_hash() and len({a, b}) == 1
     assert re.fullmatch(r"[0-9a-f]{16}", a.config_hash())
     assert spec(seed=1).config_hash() != a.config_hash()
@@ -53,19 +53,21 @@ def test_config_hash_is_stable_over_dict_order_and_canonical_plans():
 
 
 @pytest.mark.parametrize("fields,match", [
-    (dict(paradigm="I"), "paradigm must be one of"),
+    (dict(paradigm="I"), r"RunSpec.paradigm='I': expected one of \('A',"),
     (dict(paradigm="A"), "plans must be empty"),
     (dict(plans=()), "needs at least one planning representation"),
     (dict(plans=("L", "X")), "unknown planning representation"),
     (dict(plans=("L", "L")), "twice"),
-    (dict(size="XL"), "size must be one of"),
-    (dict(action_loss="mse"), "action_loss must be one of"),
-    (dict(data_fraction=0), r"data_fraction must be a number in \(0, 1\]"),
-    (dict(seed=True), "seed must be an integer"),
-    (dict(train_steps=0), "train_steps must be an integer >= 1"),
-    (dict(suite=""), "suite must be a non-empty string"),
-    (dict(protocol="lifelong"), "protocol must be one of"),
-    (dict(extra={"fn": print}), "JSON-serialisable"),
+    (dict(size="XL"), "RunSpec.size='XL': expected one of"),
+    (dict(action_loss="mse"), "RunSpec.action_loss='mse': expected one of"),
+    (dict(data_fraction=0), r"RunSpec.data_fraction=0: expected a number in \(0, 1\]"),
+    (dict(seed=True), "RunSpec.seed=True: expected an integer >= 0"),
+    (dict(train_steps=0), "RunSpec.train_steps=0: expected an integer >= 1"),
+    (dict(suite=""), "RunSpec.suite='': expected a non-empty string"),
+    (dict(protocol="lifelong"), "RunSpec.protocol='lifelong': expected one of"),
+    (dict(extra={"fn": print}), r"extra: RunSettings has no field\(s\) \['fn'\]"),
+    (dict(extra={"train": {"fn": print}}), "JSON-serialisable"),
+    (dict(perturbations={"lighting": float("nan")}), "JSON-serialisable"),
     (dict(paradigm="A", plans=(), planning_pretrain=True), "planning_pretrain"),
 ])
 def test_bad_specs_name_the_field(fields, match):
@@ -74,9 +76,9 @@ def test_bad_specs_name_the_field(fields, match):
 
 
 def test_from_dict_rejects_unknown_and_missing_fields():
-    with pytest.raises(ConfigError, match=r"unknown run spec field\(s\) \['lr'\]"):
+    with pytest.raises(ConfigError, match=r"RunSpec has no field\(s\) \['lr'\]"):
         RunSpec.from_dict({**spec().to_dict(), "lr": 1e-3})
-    with pytest.raises(ConfigError, match=r"missing required field\(s\) \['paradigm'\]"):
+    with pytest.raises(ConfigError, match=r"RunSpec is missing required field\(s\) \['paradigm'\]"):
         RunSpec.from_dict({"suite": "long"})
 
 
@@ -332,7 +334,7 @@ def test_profile_grids_are_paired_run_specs():
     assert len({s.config_hash() for s in grid}) == len(grid)
     assert {(s.paradigm, s.plans) for s in grid if s.seed == quick.seeds[0]} == \
         {(s.paradigm, s.plans) for s in grid if s.seed == quick.seeds[1]}
-    assert all(s.suite == "long" and s.extra == quick.run_extra for s in grid)
+    assert all(s.suite == "long" and s.extra.to_dict() == quick.run_extra for s in grid)
     assert {s.train_steps for s in grid if s.paradigm not in ("blind", "oracle")} == {quick.train_steps}
     assert {s.train_steps for s in grid if s.paradigm in ("blind", "oracle")} == {quick.reference_steps}
     sanity = quick.sanity_grid()
@@ -341,13 +343,13 @@ def test_profile_grids_are_paired_run_specs():
     steps = {p: {s.train_steps for s in sanity if s.paradigm == p} for p in ("A", "DP", "blind")}
     assert steps == {"A": {quick.train_steps}, "DP": {quick.baseline_steps}, "blind": {quick.reference_steps}}
     assert [s.paradigm for s in sanity[:4]] == ["A", "DP", "A", "DP"]   # seed-major: a partial run stays paired
-    one = quick.spec("goal", "H", "IF+L", seed=5, data_fraction=0.4, extra={"lr": 1e-3})
-    assert (one.plans, one.seed, one.data_fraction, one.extra["lr"]) == (("L", "IF"), 5, 0.4, 1e-3)
+    one = quick.spec("goal", "H", "IF+L", seed=5, data_fraction=0.4, extra={"train": {"lr": 1e-3}})
+    assert (one.plans, one.seed, one.data_fraction, one.extra.train) == (("L", "IF"), 5, 0.4, {"lr": 1e-3})
     assert (one.image_size, one.tasks_per_suite) == (quick.image_size, quick.tasks_per_suite)
     smoke_spec = get_profile("smoke").spec("long", "A")
     assert smoke_spec.config_hash() != quick.spec("long", "A").config_hash()
     continual = quick.continual_specs([("A", ()), ("I-I", "L")], replay=5)
     assert {(s.suite, s.tasks_per_suite, s.protocol) for s in continual} == \
         {(quick.continual_suite, quick.continual_tasks, "continual")} and len(continual) == 2 * len(quick.seeds)
-    assert all(s.extra["continual"] == {"points": quick.continual_points, "replay": 5} for s in continual)
+    assert all(s.extra.continual.to_dict() == {"points": quick.continual_points, "replay": 5} for s in continual)
     assert get_profile("full").continual_suite == "long"   # the paper's LIBERO-Long

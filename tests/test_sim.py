@@ -246,7 +246,7 @@ def test_bad_names_and_configs_give_clear_errors():
         EnvConfig(perturbations={"lighting": 2})
     with pytest.raises(ValueError, match="cameras"):
         EnvConfig(cameras=("frontview",))
-    with pytest.raises(ValueError, match="unknown keys \\['size'\\]"):
+    with pytest.raises(ValueError, match="EnvConfig has no field\\(s\\) \\['size'\\]"):
         EnvConfig.from_dict({"size": 64})
     cfg = EnvConfig(image_size=32, cameras=("agentview",), perturbations={"lighting": 0.3})
     assert EnvConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg

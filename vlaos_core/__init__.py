@@ -12,8 +12,9 @@ Data flows one way, one subpackage per stage; a package imports only the ones be
     report      verdict statistics, findings, plots and figures, the paper's numbers, notebooks, `reproduce`
     bench       the sim, model and learning benchmarks (may import any stage)
 
-atomic.py (atomic writes), paths.py (CLI path checks) and diff.py (settings diffs) are utilities every stage
-may import. tests/test_layout.py checks the order and that there is no import cycle.
+atomic.py (atomic writes), config.py (the config dataclasses' rule checks, to_dict and from_dict), paths.py
+(CLI path checks) and diff.py (settings diffs) are utilities every stage may import. tests/test_layout.py
+checks the order and that there is no import cycle.
 """
 
 __version__ = "0.1.0"

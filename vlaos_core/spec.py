@@ -23,7 +23,22 @@ canonical JSON and SCHEMA_VERSION, so dict order never matters.
 import dataclasses
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+
+from vlaos_core.config import (
+    Config,
+    ConfigError,
+    Rule,
+    boolean,
+    integer,
+    mapping,
+    number,
+    one_of,
+    optional,
+    positive,
+    setting,
+    text,
+)
 
 SCHEMA_VERSION = 3                 # 2: RunSpec.pretrained_vlm; 3: typed image_size, tasks_per_suite, eval_max_steps,
                                    # perturbations
@@ -98,7 +113,6 @@ PROMPT = "What action should the robot take to {instruction}?"   # how every mod
 SIZES = ("S", "B", "M", "L")
 ACTION_LOSSES = ("l1", "flow")
 PROTOCOLS = ("multitask", "continual")
-EVALUATION_EXTRA = ("bottleneck", "swap_instructions")   # spec.extra keys read only at evaluation
 # the tabletop suites (sim/tasks.py builds them): LIBERO's four and its pretraining suite, then the other families
 SUITES = ("spatial", "object", "goal", "long", "pretrain", "3d", "assembly", "articulated", "deformable", "dual_arm")
 TABLE1_SUITES = ("spatial", "object", "goal", "long")
@@ -107,10 +121,6 @@ ALL_PLAN_SETS = ("L", "V", "IF", "L+V", "L+IF", "V+IF", "L+V+IF")   # Table 2's 
 
 def prompt(instruction: str) -> str:
     return PROMPT.format(instruction=instruction.rstrip(". "))
-
-
-class ConfigError(ValueError):
-    """A configuration (RunSpec, VLAConfig, a profile, a bench configuration) has a value the kit does not accept."""
 
 
 def plans_label(plans) -> str:
@@ -133,102 +143,140 @@ def parse_plans(plans) -> tuple[str, ...]:
     return tuple(p for p in REPRESENTATIONS if p in plans)
 
 
+def _task_order(v) -> bool:
+    return isinstance(v, tuple) and all(isinstance(i, int) and not isinstance(i, bool) for i in v)
+
+
 @dataclass(frozen=True)
-class RunSpec:
+class ContinualSettings(Config):
+    """The continual protocol's settings (experiment/continual.py; None: its CONTINUAL default)."""
+    points: int | None = setting(None, optional(integer(2)), absent=None)   # evaluation points per task, e = 0
+                                                                              # included (3); LIBERO's runs have 11
+    replay: int | None = setting(None, optional(integer(0)), absent=None)   # ER: samples per earlier task kept
+                                                                              # (0: Sequential); LIBERO keeps 1000
+    order: tuple[int, ...] | None = setting(None, optional(Rule(_task_order, "a list of task indices")),
+                                            absent=None)   # the learning order (as the suite lists them)
+
+
+@dataclass(frozen=True)
+class PlanningPretrainSettings(Config):
+    """Stage 1 of planning pretraining (runner.planning_stage; None: its default)."""
+    demos_per_task: int | None = setting(None, optional(positive), absent=None)   # pretrain-suite demos (5)
+    steps: int | None = setting(None, optional(positive), absent=None)            # (the spec's train_steps)
+
+
+@dataclass(frozen=True)
+class BottleneckSettings(Config):
+    """The bottleneck study's evaluation (experiment/bottleneck.py): DCS / IFS per task."""
+    seeds: int = setting(rule=positive)   # start-state seeds per task, from the evaluation seeds
+
+
+@dataclass(frozen=True)
+class PolicySettings(Config):
+    """evaluate.Policy's options at evaluation."""
+    execute: int | None = setting(None, optional(positive), absent=None)   # chunk steps run before replanning
+
+
+def _of(cls) -> Rule:
+    return optional(Rule(lambda v: isinstance(v, cls), f"a dict of {cls.__name__} fields"))
+
+
+@dataclass(frozen=True)
+class RunSettings(Config):
+    """RunSpec.extra: what a run reads beyond the spec's own fields. Each is None when not set: then it is left
+    out of the spec's dict, so of its config hash, and its reader's default applies (in parentheses)."""
+    image_tokenizer_steps: int | None = setting(None, optional(positive), absent=None)   # IF's image tokenizer
+                                                                                       # (train.IMAGE_TOKENIZER_STEPS)
+    demo_noise: float | None = setting(None, optional(number(0.0, 1.0)), absent=None)   # DART noise of the demos (0)
+    model: dict | None = setting(None, optional(mapping), absent=None)   # VLAConfig fields the spec does not set,
+                                                                           # e.g. {"chunk": 4, "vlm": {"n_layers": 2}}
+    train: dict | None = setting(None, optional(mapping), absent=None)   # TrainConfig fields, e.g. {"ema": 0.999}
+    data: dict | None = setting(None, optional(mapping), absent=None)    # DatasetConfig fields, e.g. {"shift": 4}
+    policy: PolicySettings | None = setting(None, _of(PolicySettings), absent=None)
+    bottleneck: BottleneckSettings | None = setting(None, _of(BottleneckSettings), absent=None)   # evaluation only
+    swap_instructions: bool | None = setting(None, optional(Rule(lambda v: v is True, "True")), absent=None)
+    # True: every episode is told the next task's instruction (evaluation only: the model of the plain twin)
+    planning_pretrain: PlanningPretrainSettings | None = setting(None, _of(PlanningPretrainSettings), absent=None)
+    continual: ContinualSettings | None = setting(None, _of(ContinualSettings), absent=None)
+
+
+@dataclass(frozen=True)
+class RunSpec(Config):
     """One run: what to train, on what, with which budget, and how to evaluate it."""
-    suite: str
-    paradigm: str
+    suite: str = setting(rule=text)
+    paradigm: str = setting(rule=one_of(PARADIGMS))
     plans: tuple[str, ...] = ()
-    size: str = "S"
-    action_loss: str = "l1"
-    data_fraction: float = 1.0
-    seed: int = 0
+    size: str = setting("S", one_of(SIZES))
+    action_loss: str = setting("l1", one_of(ACTION_LOSSES))
+    data_fraction: float = setting(1.0, number(0, 1, low_open=True))
+    seed: int = setting(0, integer(0))
     # budget
-    train_steps: int = 1000
-    batch_size: int = 32
-    demos_per_task: int = 50
-    episodes_per_task: int = 20
+    train_steps: int = setting(1000, positive)
+    batch_size: int = setting(32, positive)
+    demos_per_task: int = setting(50, positive)
+    episodes_per_task: int = setting(20, positive)
     # what every run reads about its data and evaluation
-    image_size: int = 64               # camera resolution in pixels (both views)
-    tasks_per_suite: int | None = None     # train and evaluate on the suite's first N tasks (None: all)
-    eval_max_steps: int | None = None      # cap on an evaluation episode's control steps (None: the task's own)
-    perturbations: dict = field(default_factory=dict)   # {factor: strength} at evaluation only (eval_perturbations
-                                                        # names the set)
+    image_size: int = setting(64, integer(8))            # camera resolution in pixels (both views)
+    tasks_per_suite: int | None = setting(None, optional(positive))   # the suite's first N tasks (None: all)
+    eval_max_steps: int | None = setting(None, optional(positive))    # cap on an evaluation episode's control
+                                                                      # steps (None: the task's own)
+    perturbations: dict = setting({}, mapping)   # {factor: strength} at evaluation only (eval_perturbations
+                                                 # names the set)
     # study switches the findings select on (module docstring)
-    planning_pretrain: bool = False
-    eval_perturbations: str = "none"
-    protocol: str = "multitask"
+    planning_pretrain: bool = setting(False, boolean)
+    eval_perturbations: str = setting("none", text)
+    protocol: str = setting("multitask", one_of(PROTOCOLS))
     pretrained_vlm: str = ""           # id of the cached caption-pretrained VLM the run starts from ("": scratch)
-    extra: dict = field(default_factory=dict)   # anything else the run_fn reads; JSON-able, part of the hash
+    extra: RunSettings = setting(RunSettings(), Rule(lambda v: isinstance(v, RunSettings), "RunSettings"))
+    # the run's other settings; a dict of RunSettings fields is read as one
 
     def __post_init__(self):
         object.__setattr__(self, "plans", parse_plans(self.plans))
+        if isinstance(self.extra, dict):
+            try:
+                object.__setattr__(self, "extra", RunSettings.from_dict(self.extra))
+            except ConfigError as error:
+                raise ConfigError(f"extra: {error}") from None
+        super().__post_init__()
+        object.__setattr__(self, "data_fraction", float(self.data_fraction))
         if not isinstance(self.pretrained_vlm, str) or (self.pretrained_vlm and self.paradigm in WITHOUT_VLM):
             raise ConfigError(f"pretrained_vlm must be a pretrained VLM id (str) for a paradigm with a VLM, got "
-                            f"{self.pretrained_vlm!r} for paradigm {self.paradigm}")
+                              f"{self.pretrained_vlm!r} for paradigm {self.paradigm}")
         if self.pretrained_vlm and not self.pretrained_vlm.startswith(f"{self.size}-"):
             raise ConfigError(f"pretrained_vlm={self.pretrained_vlm!r} is not a VLM of size {self.size} (its id "
-                            f"starts with the size it was pretrained at); expected an id like '{self.size}-<hash>'")
-        for name in ("suite", "eval_perturbations"):
-            if not isinstance(getattr(self, name), str) or not getattr(self, name):
-                raise ConfigError(f"{name} must be a non-empty string, got {getattr(self, name)!r}")
-        for name, allowed in (("paradigm", PARADIGMS), ("size", SIZES), ("action_loss", ACTION_LOSSES),
-                              ("protocol", PROTOCOLS)):
-            if getattr(self, name) not in allowed:
-                raise ConfigError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+                              f"starts with the size it was pretrained at); expected an id like '{self.size}-<hash>'")
         if self.paradigm in WITHOUT_PLANS and self.plans:
             raise ConfigError(f"paradigm {self.paradigm} has no planning heads; plans must be empty, got {self.plans}")
         if self.paradigm not in WITHOUT_PLANS and not self.plans:
             raise ConfigError(f"paradigm {self.paradigm} needs at least one planning representation of {PLANS}")
         if self.planning_pretrain and not self.plans:
             raise ConfigError("planning_pretrain=True needs a paradigm with planning heads")
-        if isinstance(self.data_fraction, bool) or not isinstance(self.data_fraction, (int, float)) \
-                or not 0 < self.data_fraction <= 1:
-            raise ConfigError(f"data_fraction must be a number in (0, 1], got {self.data_fraction!r}")
-        object.__setattr__(self, "data_fraction", float(self.data_fraction))
-        if not isinstance(self.planning_pretrain, bool):
-            raise ConfigError(f"planning_pretrain must be True or False, got {self.planning_pretrain!r}")
-        for name in ("seed", "train_steps", "batch_size", "demos_per_task", "episodes_per_task"):
-            value, lowest = getattr(self, name), 0 if name == "seed" else 1
-            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
-                raise ConfigError(f"{name} must be an integer >= {lowest}, got {value!r}")
-        if isinstance(self.image_size, bool) or not isinstance(self.image_size, int) or self.image_size < 8:
-            raise ConfigError(f"image_size must be an integer number of pixels >= 8, got {self.image_size!r}")
-        for name in ("tasks_per_suite", "eval_max_steps"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-                raise ConfigError(f"{name} must be None or an integer >= 1, got {value!r}")
-        if not isinstance(self.perturbations, dict):
-            raise ConfigError(f"perturbations must be a dict {{factor: strength}}, got "
-                              f"{type(self.perturbations).__name__}")
-        if not isinstance(self.extra, dict):
-            raise ConfigError(f"extra must be a dict, got {type(self.extra).__name__}")
+        self._check_settings()
         try:
-            json.dumps([self.extra, self.perturbations], allow_nan=False)
+            json.dumps(self.to_dict(), allow_nan=False)
         except (TypeError, ValueError) as error:
             raise ConfigError("extra and perturbations must be JSON-serialisable (str keys, finite numbers): "
                               f"{error}") from None
 
+    def _check_settings(self):
+        """The settings in extra that only make sense with some of the spec's own fields."""
+        extra = self.extra
+        if extra.planning_pretrain is not None and not self.planning_pretrain:
+            raise ConfigError(f"{self.label()}: extra['planning_pretrain'] sets stage 1 of planning pretraining, "
+                              "but spec.planning_pretrain is False; expected both or neither")
+        if extra.continual is not None and self.protocol != "continual":
+            raise ConfigError(f"{self.label()}: extra['continual'] sets the continual protocol's evaluation points, "
+                              f"but protocol is {self.protocol!r}; expected protocol='continual'")
+        points = extra.continual.points if extra.continual else None
+        if points is not None and points > self.train_steps + 1:
+            raise ConfigError(f"{self.label()}: extra['continual']['points']={points}: expected an integer in "
+                              f"[2, train_steps + 1 = {self.train_steps + 1}] (e = 0 and at least the task's end)")
+        if extra.bottleneck is not None and not PARADIGM_PARTS[self.paradigm].planning:
+            raise ConfigError(f"{self.label()}: extra['bottleneck'] needs a paradigm with planning heads "
+                              f"{PLANNING_PARADIGMS}; {self.paradigm} has no DCS / IFS")
+
     def __hash__(self):
         return hash(self.config_hash())
-
-    def to_dict(self) -> dict:
-        out = dataclasses.asdict(self)
-        out["plans"] = list(self.plans)
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "RunSpec":
-        if not isinstance(data, dict):
-            raise ConfigError(f"a run spec must be a dict, got {type(data).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"unknown run spec field(s) {unknown}; expected a subset of {sorted(names)}")
-        missing = [n for n in ("suite", "paradigm") if n not in data]
-        if missing:
-            raise ConfigError(f"run spec is missing required field(s) {missing}")
-        return cls(**data)
 
     def config_hash(self) -> str:
         payload = json.dumps({"schema_version": SCHEMA_VERSION, "spec": self.to_dict()},
@@ -236,14 +284,14 @@ class RunSpec:
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
     def training_spec(self) -> "RunSpec":
-        """The spec of what this run trains: perturbations and the bottleneck study (extra["bottleneck"]) act
-        at evaluation only, so such a spec trains (and shares the folder of) its plain twin, and evaluating a
-        model under perturbation or at subtask starts costs no second training run (notebook 03 scores the
-        models notebook 01 trained). Not under the continual protocol, whose evaluations choose the checkpoint
-        each task carries forward: there every run trains a model of its own."""
+        """The spec of what this run trains: perturbations and the bottleneck study (extra.bottleneck) act
+        at evaluation only, as does extra.swap_instructions, so such a spec trains (and shares the folder of)
+        its plain twin, and evaluating a model under perturbation or at subtask starts costs no second training
+        run (notebook 03 scores the models notebook 01 trained). Not under the continual protocol, whose
+        evaluations choose the checkpoint each task carries forward: there every run trains a model of its own."""
         if self.protocol == "continual":
             return self
-        extra = {k: v for k, v in self.extra.items() if k not in EVALUATION_EXTRA}
+        extra = dataclasses.replace(self.extra, bottleneck=None, swap_instructions=None)
         return dataclasses.replace(self, perturbations={}, eval_perturbations="none", extra=extra)
 
     def label(self) -> str:

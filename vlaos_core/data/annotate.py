@@ -21,7 +21,7 @@ import json
 import os
 import shutil
 import sys
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -29,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vlaos_core import paths
+from vlaos_core.config import Config, ConfigError, number, positive, setting
 from vlaos_core.data.demos import DemoFile, store
 from vlaos_core.data.visual_plan import format_visual_plan, loc_token, loc_tokens
 from vlaos_core.sim import get_task, make_env
@@ -39,40 +40,26 @@ LANGUAGE_KEYS = ("TASK", "PLAN", "VISIBLE OBJECTS", "SUBTASK REASONING", "SUBTAS
 
 
 @dataclass(frozen=True)
-class AnnotationConfig:
-    P: int = 16                   # loc grid is P x P; must divide the image size
-    K: int = 8                    # foresight: goal frame K control steps ahead (0.8 s at 10 Hz)
-    flow_len: int = 16            # future gripper points in GRIPPER POSITION and VISUAL EE FLOW (paper: 16)
-    move_window: int = 5          # MOVE is read from the ee motion over this many steps (VLA-OS: 10 at 20 Hz)
+class AnnotationConfig(Config):
+    P: int = setting(16, positive)         # loc grid is P x P; must divide the image size (check)
+    K: int = setting(8, positive)          # foresight: goal frame K control steps ahead (0.8 s at 10 Hz)
+    flow_len: int = setting(16, positive)  # future gripper points in GRIPPER POSITION and VISUAL EE FLOW (paper: 16)
+    move_window: int = setting(5, positive)   # MOVE is read from the ee motion over this many steps (VLA-OS: 10
+                                              # at 20 Hz)
     move_threshold: float = 0.01  # metres over the window below which an axis counts as still
     rotate_threshold: float = 0.15  # radians of yaw over the window below which there is no rotation
-    sigma_px: float = 3.0         # affordance Gaussian around the projected grasp point, in pixels
-    threshold: float = 0.5        # affordance bins: Gaussian (inside the target's mask) above this
+    sigma_px: float = setting(3.0, number(0.0, 100.0, low_open=True))   # affordance Gaussian around the projected
+                                                                          # grasp point, in pixels
+    threshold: float = setting(0.5, number(0.0, 1.0, low_open=True))    # affordance bins: Gaussian (inside the
+                                                                          # target's mask) above this
     camera: str = "agentview"
     seed: int = 0
 
     def check(self, image_size: int) -> None:
-        if self.P < 1 or image_size % self.P:
+        if image_size % self.P:
             divisors = [p for p in range(2, image_size + 1) if image_size % p == 0]
-            raise ValueError(f"AnnotationConfig.P={self.P} must divide the image size {image_size} "
-                             f"(bins of image_size/P pixels); valid P: {divisors}")
-        for name in ("K", "flow_len", "move_window"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"AnnotationConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.threshold < 1.0 or self.sigma_px <= 0:
-            raise ValueError(f"AnnotationConfig needs sigma_px > 0 and 0 < threshold < 1, "
-                             f"got sigma_px={self.sigma_px}, threshold={self.threshold}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "AnnotationConfig":
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"unknown AnnotationConfig fields {sorted(unknown)}; "
-                             f"expected some of {sorted(cls.__dataclass_fields__)}")
-        return cls(**d)
+            raise ConfigError(f"AnnotationConfig.P={self.P} must divide the image size {image_size} "
+                              f"(bins of image_size/P pixels); valid P: {divisors}")
 
 
 # ----------------------------------------------------------------------------- geometry from the simulator

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vlaos_core.config import Config
 from vlaos_core.data.demos import DemoFile, DemoFormatError
 from vlaos_core.data.privileged import demo_privileged, state_names
 from vlaos_core.data.visual_plan import draw_visual_plan, parse_visual_plan
@@ -123,7 +124,7 @@ def _from_unit(y, low, high):
 
 
 @dataclass
-class DatasetConfig:
+class DatasetConfig(Config):
     chunk: int = 8
     n_hist: int = 1
     views: tuple[str, ...] = ("agentview", "eye_in_hand")
@@ -166,16 +167,6 @@ class DatasetConfig:
             raise DatasetError(f"proprio_dropout={self.proprio_dropout!r}; expected a share of samples in [0, 1]")
         return self
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "DatasetConfig":
-        d = dict(d)
-        for key in ("views", "plans", "tasks"):
-            if d.get(key) is not None:
-                d[key] = tuple(d[key])
-        return cls(**d)
 
 
 def _paths(path_or_paths) -> list[Path]:

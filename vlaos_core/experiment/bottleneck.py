@@ -18,11 +18,11 @@ Who gets what:
 Columns: task, subtasks (reset points), plans_correct, dcs, dcs_<plan> per representation (a model with
 several is correct when all are), executed, ifs.
 
-Records. A spec with `extra["bottleneck"] = {"seeds": n}` (n start-state seeds from the evaluation seeds
-on; the key is part of the record's config hash, but not of what the run trains: spec.training_spec drops it,
-so the study scores the model its plain twin trained, notebook 01's) gets each task's dcs, ifs and their
-counts in TaskResult.metrics, where findings 8 and 9 read them (`with_bottleneck_scores`, called by
-runner.run_spec, with the run's own policy and its options).
+Records. A spec with `extra={"bottleneck": {"seeds": n}}` (spec.BottleneckSettings: n start-state seeds from
+the evaluation seeds on; refused for a paradigm without planning heads; part of the record's config hash, but
+not of what the run trains: spec.training_spec drops it, so the study scores the model its plain twin trained,
+notebook 01's) gets each task's dcs, ifs and their counts in TaskResult.metrics, where findings 8 and 9 read
+them (`with_bottleneck_scores`, called by runner.run_spec, with the run's own policy and its options).
 """
 import numpy as np
 import pandas as pd
@@ -34,35 +34,19 @@ from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import evaluate
 from vlaos_core.experiment.results import TaskResult
 from vlaos_core.sim import EnvConfig, get_task, make_env
-from vlaos_core.spec import PARADIGM_PARTS, PLANNING_PARADIGMS, REPRESENTATIONS, ConfigError, RunSpec
+from vlaos_core.spec import PARADIGM_PARTS, PLANNING_PARADIGMS, REPRESENTATIONS, RunSpec
 
 ACTS_ON_PLANS = tuple(k for k, p in PARADIGM_PARTS.items() if p.acts_on_plans)   # actions follow their plans: IFS
 COUNTS = ("subtasks", "plans_correct", "executed")
 
 
-def check_bottleneck(spec: RunSpec) -> None:
-    """Refuse, before any work, a spec whose extra["bottleneck"] the study cannot run."""
-    settings = spec.extra.get("bottleneck")
-    if settings is None:
-        return
-    seeds = settings.get("seeds") if isinstance(settings, dict) else None
-    if set(settings if isinstance(settings, dict) else ()) != {"seeds"} or isinstance(seeds, bool) \
-            or not isinstance(seeds, int) or seeds < 1:
-        raise ConfigError(f"{spec.label()}: extra['bottleneck']={settings!r}; expected {{'seeds': n}} with n >= 1 "
-                          "start-state seeds per task")
-    if spec.paradigm not in PLANNING_PARADIGMS:
-        raise ConfigError(f"{spec.label()}: extra['bottleneck'] needs a paradigm with planning heads "
-                          f"{PLANNING_PARADIGMS}; {spec.paradigm} has no DCS / IFS ("
-                          "A and DP have no planning heads)")
-
-
 def with_bottleneck_scores(task_results: list[TaskResult], policy: Policy, spec: RunSpec, tasks, config: EnvConfig,
                            seed: int, n_envs: int = 8) -> list[TaskResult]:
     """The run's task results with dcs / ifs and their counts added to each task's metrics (no-op without
-    extra["bottleneck"]); `policy` is the trained run's, `seed` the first start-state seed."""
-    if "bottleneck" not in spec.extra:
+    extra.bottleneck); `policy` is the trained run's, `seed` the first start-state seed."""
+    if spec.extra.bottleneck is None:
         return task_results
-    seeds = range(seed, seed + spec.extra["bottleneck"]["seeds"])
+    seeds = range(seed, seed + spec.extra.bottleneck.seeds)
     scores = bottleneck_scores(policy, tasks, seeds, config, spec.eval_max_steps, n_envs)
     scored = {row["task"]: {k: v for k, v in row.items() if k != "task" and pd.notna(v)}   # I-I: no ifs ("--")
               for row in scores.to_dict("records")}

@@ -1,7 +1,7 @@
 """Sequential fine-tuning over a suite's tasks (`RunSpec.protocol="continual"`, the paper's Tables 5-6).
 
 The tasks are the spec's (the suite's first `tasks_per_suite`), learned one after another in that order (or in
-extra["continual"]["order"], a permutation of their indices), as
+extra.continual.order, a permutation of their indices), as
 LIBERO's Sequential baseline learns them: each task gets a fresh AdamW and cosine schedule for `train_steps`
 steps, starting from the weights the previous task ended with. At `points` evaluation points along a task
 (the first before any update, e = 0) the model is evaluated in closed loop on every task seen so far; the
@@ -9,7 +9,7 @@ best checkpoint on the current task (strict improvement) is kept and carried for
 c[i, j, e] gives FWT / NBT / AUC (evaluate/continual.py); the record carries them as run-level metrics, the
 matrix in resolved_config["continual"], and per task the success after the last task.
 
-Experience replay (extra["continual"]["replay"] = n > 0, LIBERO's ER): from the second task on, every batch
+Experience replay (extra.continual.replay = n > 0, LIBERO's ER): from the second task on, every batch
 is joined by an equal-size batch from a buffer of the first n samples of each earlier task (data/replay.py;
 a task's samples and the buffer are both drawn from the one dataset of the whole suite).
 replay = 0 is the Sequential baseline.
@@ -44,30 +44,16 @@ BEST = "best.pt"
 
 
 def settings(spec: RunSpec) -> dict:
-    given = spec.extra.get("continual", {})
-    unknown = sorted(set(given) - set(CONTINUAL)) if isinstance(given, dict) else None
-    if unknown is None or unknown:
-        raise ConfigError(f"{spec.label()}: extra['continual']={given!r}: expected a dict with some of "
-                          f"{sorted(CONTINUAL)}")
-    out = {**CONTINUAL, **given}
-    if isinstance(out["points"], bool) or not isinstance(out["points"], int) \
-            or not 2 <= out["points"] <= spec.train_steps + 1:
-        raise ConfigError(f"{spec.label()}: extra['continual']['points']={out['points']!r}: expected an integer in "
-                          f"[2, train_steps + 1 = {spec.train_steps + 1}] (e = 0 and at least the task's end)")
-    if isinstance(out["replay"], bool) or not isinstance(out["replay"], int) or out["replay"] < 0:
-        raise ConfigError(f"{spec.label()}: extra['continual']['replay']={out['replay']!r}: expected an integer "
-                          "number of samples per earlier task >= 0 (0: no replay)")
-    return out
+    """extra.continual's settings, CONTINUAL's where it sets none (the spec checked their values)."""
+    return {**CONTINUAL, **(spec.extra.continual.to_dict() if spec.extra.continual else {})}
 
 
 def ordered(spec: RunSpec, tasks: list) -> list:
-    """The spec's tasks in the order they are learned: extra['continual']['order'] (a permutation of their
+    """The spec's tasks in the order they are learned: extra.continual.order (a permutation of their
     indices, like LIBERO's fixed task orders), or as listed."""
     order, n = settings(spec)["order"], len(tasks)
     if order is None:
         return list(tasks)
-    if not isinstance(order, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in order):
-        raise ConfigError(f"{spec.label()}: extra['continual']['order']={order!r}: expected a list of task indices")
     repeated = sorted({i for i in order if order.count(i) > 1})
     unknown = [i for i in order if not 0 <= i < n]
     if repeated or unknown or len(order) != n:

@@ -64,6 +64,7 @@ only, so quick's success verdicts say "inconclusive" unless the variants differ 
 """
 from dataclasses import dataclass, field, replace
 
+from vlaos_core.config import Config
 from vlaos_core.spec import (
     ALL_PLAN_SETS,
     PLANNING_PARADIGMS,
@@ -90,7 +91,7 @@ POINT_CLOUD_SUITES = ("3d",)   # suites whose models also read point clouds, as 
 
 
 @dataclass(frozen=True)
-class Profile:
+class Profile(Config):
     name: str
     description: str
     seeds: tuple[int, ...]
@@ -121,6 +122,7 @@ class Profile:
     baseline_steps: int | None = None     # Table 1's Diffusion Policy: its own knee (None: train_steps)
 
     def __post_init__(self):
+        super().__post_init__()
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"profile {self.name}: seeds must be distinct and non-empty, got {self.seeds}")
         for plans in self.plan_sets:
@@ -163,8 +165,8 @@ class Profile:
 
     def instruction_swaps(self, specs) -> list[RunSpec]:
         """Each learned model's spec (not the references') evaluated once more with every episode told the next
-        task's instruction (runner's extra["swap_instructions"]): evaluations of the same trained models."""
-        return [replace(s, extra={**s.extra, "swap_instructions": True})
+        task's instruction (extra.swap_instructions): evaluations of the same trained models."""
+        return [replace(s, extra=replace(s.extra, swap_instructions=True))
                 for s in specs if s.paradigm not in REFERENCES]
 
     def reference_specs(self, suite: str, references=("blind", "oracle")) -> list[RunSpec]:
@@ -196,8 +198,6 @@ class Profile:
         return self.specs(suite or self.continual_suite, variants, protocol="continual",
                           tasks_per_suite=self.continual_tasks, extra={"continual": settings})
 
-    def to_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
 
 
 PROFILES = {

@@ -252,7 +252,7 @@ class ResultRecord:
                "latency_ms": self.latency_ms, "planning_ms": self.planning_ms,
                "planning_share": (self.planning_ms / self.latency_ms
                                   if self.planning_ms is not None and self.latency_ms else None)}
-        run.update({f"extra.{k}": v for k, v in spec.extra.items()})
+        run.update({f"extra.{k}": v for k, v in spec.extra.to_dict().items()})
         run.update({f"time_{k}_s": v for k, v in self.phase_seconds.items()})
         run.update(self.metrics)
         rows = []

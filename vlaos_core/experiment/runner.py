@@ -36,18 +36,11 @@ its id, the cache file's name, which carries the hash of its config, pretraining
 so that hash is part of every dependent spec's config hash. `run_specs` fills it in for every spec with a VLM
 when the profile sets `vlm_pretrain`.
 
-The spec's typed fields (image_size, tasks_per_suite, eval_max_steps, perturbations) say what every run reads;
-`spec.extra` keys read here (all part of the config hash):
-    image_tokenizer_steps  training steps of the IF image tokenizer (default train.IMAGE_TOKENIZER_STEPS)
-    demo_noise       DART noise of the demonstrations (demos.record_demo; default 0)
-    model            VLAConfig overrides besides the spec's own fields, e.g. {"chunk": 4, "vlm": {"n_layers": 2}}
-    train            TrainConfig overrides, e.g. {"lr": 1e-3, "ema": 0.999}
-    data             DatasetConfig overrides, e.g. {"shift": 4, "action_key": "abs_actions"}
-    policy           Policy options at evaluation, e.g. {"execute": 4}
-    bottleneck       {"seeds": n}: the bottleneck study's dcs / ifs per task (experiment/bottleneck.py)
-    swap_instructions  True: every episode is told the next task's instruction (evaluation only: the model of
-                     the plain twin, `spec.training_spec`), so the record says whether the model reads it
-    planning_pretrain  stage 1's settings when spec.planning_pretrain: {"demos_per_task": 5, "steps": N}
+The spec's fields say what every run reads; `spec.extra` (a spec.RunSettings: the IF tokenizer's steps,
+DART demo noise, VLAConfig / TrainConfig / DatasetConfig overrides, Policy options, the bottleneck study's
+seeds, swapped instructions, planning pretraining's and the continual protocol's settings) what some runs
+read. Both are part of the config hash; the settings' own checks run when the spec is made, the checks that
+need the suite or a config class here (_tasks, _overrides).
 
 Planning pretraining (`spec.planning_pretrain`, Table 3's last row): `planning_stage` trains the VLM and the
 planning heads alone on the `pretrain` suite first (cached, shared by the paradigms), then the spec's own
@@ -76,7 +69,7 @@ from vlaos_core.data.dataset import DatasetConfig, observation_batch, observatio
 from vlaos_core.data.privileged import privileged_vector
 from vlaos_core.evaluate.policy import Policy
 from vlaos_core.evaluate.rollouts import episodes_frame, evaluate, swapped_instructions
-from vlaos_core.experiment.bottleneck import check_bottleneck, with_bottleneck_scores
+from vlaos_core.experiment.bottleneck import with_bottleneck_scores
 from vlaos_core.experiment.continual import ordered, run_sequence
 from vlaos_core.experiment.launch import Launcher
 from vlaos_core.experiment.profiles import Profile, get_profile
@@ -100,14 +93,11 @@ from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, loa
 
 DEMO_SEED = 0
 EVAL_SEED = 10_000
-EXTRA_KEYS = ("image_tokenizer_steps", "model", "train", "data", "policy", "demo_noise", "planning_pretrain",
-              "bottleneck", "continual", "swap_instructions")
-# Fields extra["model"] / extra["train"] may not set: the spec (or the data: views, loc grid) sets them.
+# Fields extra.model / extra.train / extra.data may not set: the spec (or the data: views, loc grid) sets them.
 SPEC_MODEL_FIELDS = ("paradigm", "plans", "size", "action_loss", "image_size", "n_views", "loc_grid")
 SPEC_TRAIN_FIELDS = ("steps", "batch_size", "seed", "out_dir", "progress", "stop_at", "device")
 SPEC_DATA_FIELDS = ("chunk", "n_hist", "image_size", "plans", "visual_plan_image", "tasks", "data_fraction", "seed",
                     "views", "point_cloud")
-POLICY_OPTIONS = ("execute",)
 PLANNING_PRETRAIN = {"demos_per_task": 5, "steps": None}   # stage 1 of planning pretraining (None: train_steps)
 
 
@@ -206,7 +196,7 @@ def with_pretrained_vlm(specs: list[RunSpec], profile: Profile, root, progress: 
     out = []
     for spec in specs:
         if spec.paradigm not in WITHOUT_VLM and not spec.pretrained_vlm:
-            vlm = spec.extra.get("model", {}).get("vlm", {})   # the VLM's shape overrides (the recipe's keypoints)
+            vlm = (spec.extra.model or {}).get("vlm", {})   # the VLM's shape overrides (the recipe's keypoints)
             key = (spec.size, spec.image_size, json.dumps(vlm, sort_keys=True))
             if key not in ids:
                 ids[key] = prepare_pretrained_vlm(spec.size, spec.image_size, profile.vlm_pretrain, root, progress,
@@ -240,7 +230,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
              device: str = "auto") -> ResultRecord:
     """Collect (or reuse) the demos, train (resuming a checkpoint unless `retrain`), evaluate, time inference.
     `device` ("auto", "cpu", "cuda", "cuda:1") is where it trains and evaluates; on CUDA training runs under
-    bf16 autocast unless the spec's extra["train"] says otherwise. The record notes the device."""
+    bf16 autocast unless the spec's extra.train says otherwise. The record notes the device."""
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
     if not isinstance(profile, Profile):
@@ -251,7 +241,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     image_size = spec.image_size
     model_cfg = _model_config(spec)
     eval_env = EnvConfig(image_size=image_size, perturbations=spec.perturbations, point_cloud=model_cfg.point_cloud)
-    policy_options = _policy_options(spec)
+    policy_options = spec.extra.policy.to_dict() if spec.extra.policy else {}
     out_dir = root / profile.name / "runs" / spec.training_spec().config_hash()   # a perturbed spec: its twin's
     train_cfg = _train_config(spec, spec.train_steps, out_dir, progress, device)
     phases = {}
@@ -269,7 +259,7 @@ def run_spec(spec: RunSpec, profile, root="runs", progress: bool = True, retrain
     tokenizer_path = root / "data" / "image_tokenizers" / f"{data_path.stem}-f{spec.data_fraction}-seed{spec.seed}.pt"
     source = _source(spec, profile, root, data_path, data_cfg, progress, device)
     run = build_run(str(data_path), model_cfg, data_cfg, out_dir, seed=spec.seed, image_tokenizer_path=tokenizer_path,
-                    image_tokenizer_steps=extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
+                    image_tokenizer_steps=extra.image_tokenizer_steps or IMAGE_TOKENIZER_STEPS,
                     tokenizer=source["tokenizer"] if source else None, **(source or {}).get("budgets", {}))
     if source:
         load_trunk(run.model, source["state"])
@@ -349,7 +339,7 @@ def spec_demo_file(spec: RunSpec, root="runs", progress: bool = True) -> Path:
     """The demo file the spec trains on, in root/data: collected when missing, so a notebook redrawn from
     committed records can still look inside its data."""
     return demo_file(spec.suite, _tasks(spec), spec.demos_per_task, spec.image_size, Path(root) / "data", progress,
-                     noise=spec.extra.get("demo_noise", 0.0), point_cloud=_model_config(spec).point_cloud)
+                     noise=spec.extra.demo_noise or 0.0, point_cloud=_model_config(spec).point_cloud)
 
 
 def demo_file(suite: str, tasks, demos_per_task: int, image_size: int, data_dir, progress: bool = True,
@@ -424,13 +414,9 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     paradigm with the same plans, size, seed and budget: I-I and I-E fine-tune it whole with a fresh action
     head, H fine-tunes it as its high level while its low level trains (stage 2 is the spec's own run, on
     its own suite). One tokenizer, fitted on both suites' texts, serves both stages; the IF head keeps stage
-    1's frozen image tokenizer, so its bit labels mean the same in both. extra["planning_pretrain"]:
+    1's frozen image tokenizer, so its bit labels mean the same in both. extra.planning_pretrain:
     {"demos_per_task": 5, "steps": the spec's train_steps}. -> {init, tokenizer, state}."""
-    settings = {**PLANNING_PRETRAIN, **spec.extra.get("planning_pretrain", {})}
-    unknown = sorted(set(settings) - set(PLANNING_PRETRAIN))
-    if unknown:
-        raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] has unknown key(s) {unknown}; expected "
-                          f"some of {sorted(PLANNING_PRETRAIN)}")
+    settings = {**PLANNING_PRETRAIN, **spec.extra.planning_pretrain.to_dict()}
     steps = settings["steps"] or spec.train_steps
     pretrain_path = demo_file("pretrain", get_suite("pretrain"), settings["demos_per_task"], spec.image_size,
                               Path(root) / "data", progress)
@@ -444,9 +430,10 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     # Stage 1 trains no action side, so what only the action head reads stays out of it: a 3D model's point
     # cloud (the pretrain suite's demos have none) and the keypoints handed to the action head (trunk_state
     # drops both parts anyway).
-    extra = {k: v for k, v in spec.extra.items() if k != "planning_pretrain"}
-    if {"point_cloud", "action_keypoints"} & set(extra.get("model", {})):
-        extra["model"] = {k: v for k, v in extra["model"].items() if k not in ("point_cloud", "action_keypoints")}
+    model = spec.extra.model
+    if {"point_cloud", "action_keypoints"} & set(model or {}):
+        model = {k: v for k, v in model.items() if k not in ("point_cloud", "action_keypoints")}
+    extra = dataclasses.replace(spec.extra, planning_pretrain=None, model=model)
     stage = dataclasses.replace(spec.training_spec(), suite="pretrain", paradigm="I-I", planning_pretrain=False,
                                 train_steps=steps, demos_per_task=settings["demos_per_task"], tasks_per_suite=None,
                                 extra=extra)
@@ -455,7 +442,7 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     with file_lock(folder):   # the paradigms sharing it may run in parallel workers
         model_cfg = dataclasses.replace(_model_config(stage), action_weight=0.0)
         run = build_run(str(pretrain_path), model_cfg, data_cfg, folder, seed=spec.seed, tokenizer=tokenizer,
-                        image_tokenizer_steps=spec.extra.get("image_tokenizer_steps", IMAGE_TOKENIZER_STEPS),
+                        image_tokenizer_steps=spec.extra.image_tokenizer_steps or IMAGE_TOKENIZER_STEPS,
                         **budgets)
         _log(progress, f"{spec.label()}: planning pretraining on the pretrain suite ({steps} steps) in {folder}")
         result = train(run.model, run.dataset, _train_config(stage, steps, folder, progress, device))
@@ -512,7 +499,7 @@ def _policy(run, policy_options: dict) -> Policy:
 def _evaluate(run, spec: RunSpec, tasks, config, n_envs: int, policy_options: dict,
               progress: bool) -> list[TaskResult]:
     policy = _policy(run, policy_options)
-    told = swapped_instructions(tasks) if spec.extra.get("swap_instructions") else None
+    told = swapped_instructions(tasks) if spec.extra.swap_instructions else None
     episodes = evaluate(policy, tasks, spec.episodes_per_task, n_envs=n_envs, seed=EVAL_SEED, config=config,
                         max_steps=spec.eval_max_steps, history=run.model_cfg.n_hist,
                         progress=progress, instructions=told)
@@ -531,21 +518,11 @@ def _cut_short(rows) -> dict:
 
 
 def _tasks(spec: RunSpec) -> list:
-    """The spec's tasks; every spec setting this module cannot run is rejected here, before any work."""
-
-    unknown = sorted(set(spec.extra) - set(EXTRA_KEYS))
-    if unknown:
-        raise ConfigError(f"{spec.label()}: unknown extra key(s) {unknown}; run_spec reads {list(EXTRA_KEYS)}")
-    check_bottleneck(spec)
-    if spec.extra.get("swap_instructions", True) is not True:
-        raise ConfigError(f"{spec.label()}: extra['swap_instructions']={spec.extra['swap_instructions']!r}; expected "
-                          "True (or no key)")
-    if "planning_pretrain" in spec.extra and not spec.planning_pretrain:
-        raise ConfigError(f"{spec.label()}: extra['planning_pretrain'] sets stage 1 of planning pretraining, but "
-                          "spec.planning_pretrain is False; expected both or neither")
-    if spec.protocol != "continual" and "continual" in spec.extra:
-        raise ConfigError(f"{spec.label()}: extra['continual'] sets the continual protocol's evaluation points, but "
-                          f"protocol is {spec.protocol!r}; expected protocol='continual'")
+    """The spec's tasks; every spec setting that needs the suite or a config class to check (the spec checked
+    the rest when it was made) is checked here, before any work."""
+    for key, config_class, reserved in (("model", VLAConfig, SPEC_MODEL_FIELDS), ("train", TrainConfig,
+                                        SPEC_TRAIN_FIELDS), ("data", DatasetConfig, SPEC_DATA_FIELDS)):
+        _overrides(spec.extra, key, config_class, reserved)
     if (spec.eval_perturbations == "none") != (not spec.perturbations):
         raise ConfigError(f"{spec.label()}: eval_perturbations={spec.eval_perturbations!r} with perturbations="
                           f"{spec.perturbations!r}: expected a non-empty {{factor: strength in [0, 1]}} (factors: "
@@ -566,8 +543,8 @@ def _tasks(spec: RunSpec) -> list:
         if len(tasks[:n]) < 2:
             raise ConfigError(f"{spec.label()}: the continual protocol learns tasks one after another; expected "
                               f"tasks_per_suite >= 2, got {n}")
-        ordered(spec, tasks[:n])   # checks extra['continual'] and its learning order here, before any work
-    if spec.extra.get("swap_instructions"):
+        ordered(spec, tasks[:n])   # checks extra.continual's learning order here, before any work
+    if spec.extra.swap_instructions:
         try:
             swapped_instructions(tasks[:n])
         except ValueError as error:
@@ -576,24 +553,14 @@ def _tasks(spec: RunSpec) -> list:
     return tasks[:n]
 
 
-def _overrides(extra: dict, key: str, config_class, reserved) -> dict:
-    """extra[key] as keyword arguments of config_class, refusing unknown fields and those the spec sets."""
-    given = extra.get(key, {})
-    if not isinstance(given, dict):
-        raise ConfigError(f"extra[{key!r}] must be a dict of {config_class.__name__} fields, got {given!r}")
+def _overrides(extra, key: str, config_class, reserved) -> dict:
+    """extra.<key> as keyword arguments of config_class, refusing unknown fields and those the spec sets."""
+    given = getattr(extra, key) or {}
     known = {f.name for f in fields(config_class)} - set(reserved)
     bad = sorted(set(given) - known)
     if bad:
         raise ConfigError(f"extra[{key!r}] has field(s) {bad} that are unknown or set by the spec itself; "
                         f"expected {config_class.__name__} fields among {sorted(known)}")
-    return given
-
-
-def _policy_options(spec: RunSpec) -> dict:
-    given = spec.extra.get("policy", {})
-    if not isinstance(given, dict) or set(given) - set(POLICY_OPTIONS):
-        raise ConfigError(f"{spec.label()}: extra['policy']={given!r}; expected a dict with keys among "
-                          f"{POLICY_OPTIONS}")
     return given
 
 

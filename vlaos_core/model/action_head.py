@@ -15,41 +15,34 @@ Two losses (paper appendix C):
   dx/dt = v(x, t) with `flow_steps` Euler steps from t = 0 to 1.
 Padded chunk steps (action_is_pad) are left out of both losses.
 """
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 
+from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.spec import ACTION_LOSSES
 
-from .blocks import HeadBlock, block_causal_mask, sinusoidal_embedding
+from .blocks import HeadBlock, block_causal_mask, check_heads, sinusoidal_embedding
 
 
 @dataclass
-class ActionHeadConfig:
-    n_layers: int  # must equal the VLM decoder's layer count (one context list per layer)
-    dim: int
-    n_heads: int
-    chunk: int = 8
-    action_dim: int = KIT_ACTION_DIM   # the data's (DemoDataset.action_dim), filled in through VLAConfig
-    proprio_dim: int = KIT_PROPRIO_DIM
-    n_hist: int = 1
-    loss: str = "l1"
-    flow_steps: int = 10
-    dropout: float = 0.1
+class ActionHeadConfig(Config):
+    n_layers: int = setting(rule=positive)  # must equal the VLM decoder's layer count (one context list per layer)
+    dim: int = setting(rule=positive)
+    n_heads: int = setting(rule=positive)
+    chunk: int = setting(8, positive)
+    action_dim: int = setting(KIT_ACTION_DIM, positive)   # the data's (DemoDataset.action_dim), through VLAConfig
+    proprio_dim: int = setting(KIT_PROPRIO_DIM, positive)
+    n_hist: int = setting(1, positive)
+    loss: str = setting("l1", one_of(ACTION_LOSSES))
+    flow_steps: int = setting(10, positive)
+    dropout: float = setting(0.1, number(0.0, 1.0))
 
     def __post_init__(self):
-        if self.loss not in ACTION_LOSSES:
-            raise ValueError(f"ActionHeadConfig.loss={self.loss!r}: expected one of {ACTION_LOSSES}")
-        for name in ("n_layers", "dim", "n_heads", "chunk", "action_dim", "proprio_dim", "n_hist", "flow_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"ActionHeadConfig.{name}={getattr(self, name)}: expected a positive integer")
-        if self.dim % self.n_heads:
-            raise ValueError(f"ActionHeadConfig.dim={self.dim} is not divisible by n_heads={self.n_heads}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+        super().__post_init__()
+        check_heads(self)
 
 
 class FrameKeypoints(nn.Module):

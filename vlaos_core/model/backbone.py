@@ -29,6 +29,7 @@ import torch
 import torch.nn as nn
 
 from vlaos_core.atomic import atomic_write
+from vlaos_core.config import Config, setting
 from vlaos_core.model.blocks import (
     KeypointEncoder,
     RMSNorm,
@@ -79,7 +80,7 @@ def _hf_user_keys(hf_config: dict) -> dict:
 
 
 @dataclass
-class VLMConfig:
+class VLMConfig(Config):
     size: str = "S"
     image_size: int = 64
     patch: int = 16              # both encoders emit an (image_size / patch)^2 token grid
@@ -89,9 +90,10 @@ class VLMConfig:
     vit_heads: int = 4
     conv_dim: int = 96           # SigLIP-role encoder: strided conv stem
     keypoints: int = 0           # > 0: a third encoder, spatial-softmax keypoints, one more token per image
-    patches: bool = True         # False: no ViT / conv patch tokens, each image is its keypoint token alone
-    prefix_attention: bool = False   # True: images and instruction attend both ways (PaliGemma's prefix-LM), so
-                                     # image tokens see the instruction; False: causal, as Qwen. Captions train causal
+    patches: bool = setting(True, absent=True)   # False: no ViT / conv patch tokens, each image is its
+                                                 # keypoint token alone (absent from to_dict while True: added later)
+    prefix_attention: bool = setting(False, absent=False)   # True: images and instruction attend both ways
+    # (PaliGemma's prefix-LM), so image tokens see the instruction; False: causal, as Qwen. Captions train causal
     n_layers: int = 4
     d_model: int = 128
     n_heads: int = 4
@@ -162,19 +164,6 @@ class VLMConfig:
         need(self.vocab_size >= 5, "vocab_size", "the tokenizer's vocab_size (at least the 4 specials + 1)")
         return self
 
-    def to_dict(self) -> dict:
-        out = dataclasses.asdict(self)
-        for name, default in (("prefix_attention", False), ("patches", True)):   # added later: absent means
-            if out[name] == default:                                             # the default, so earlier
-                del out[name]                                                    # configs read the same
-        return out
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "VLMConfig":
-        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ValueError(f"VLMConfig: unknown field(s) {sorted(unknown)}")
-        return cls(**d)
 
 
 @dataclass

@@ -9,6 +9,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vlaos_core.config import ConfigError
+
 
 class RMSNorm(nn.Module):
     def __init__(self, dim: int, eps: float = 1e-6):
@@ -20,6 +22,12 @@ class RMSNorm(nn.Module):
         x_float = x.float()
         normed = x_float * torch.rsqrt(x_float.pow(2).mean(-1, keepdim=True) + self.eps)
         return normed.type_as(x) * self.weight
+
+
+def check_heads(cfg) -> None:
+    """A head config's attention shape: its width splits evenly into its heads."""
+    if cfg.dim % cfg.n_heads:
+        raise ConfigError(f"{type(cfg).__name__}.dim={cfg.dim}: expected a multiple of n_heads={cfg.n_heads}")
 
 
 def rope_tables(positions: torch.Tensor, head_dim: int, base: float = 10000.0):

@@ -21,19 +21,20 @@ or two of about fifteen words, and told another task's instruction the pooled DP
 8.1% over Table 1's suites at quick).
 """
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vlaos_core.config import Config
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, spatial_softmax, split_heads
 from vlaos_core.spec import ConfigError
 
 
 @dataclass
-class DPConfig:
+class DPConfig(Config):
     paradigm: str = "DP"             # fixed; code that reads model.cfg.paradigm tells the baseline apart
     chunk: int = 8
     n_hist: int = 1
@@ -53,6 +54,7 @@ class DPConfig:
     max_prompt: int = 48             # longest prompt in tokens (its words are condition tokens)
 
     def __post_init__(self):
+        super().__post_init__()
         if isinstance(self.channels, list):   # from JSON
             self.channels = tuple(self.channels)
 
@@ -84,16 +86,6 @@ class DPConfig:
             fail("dropout", "a value in [0, 1)")
         return self
 
-    def to_dict(self) -> dict:
-        return {**asdict(self), "channels": list(self.channels)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "DPConfig":
-        unknown = sorted(set(d) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ConfigError(f"DPConfig has no field(s) {unknown}; expected keys among "
-                              f"{sorted(f.name for f in fields(cls))}")
-        return cls(**d)
 
 
 def squared_cosine_alphas_cumprod(steps: int, max_beta: float = 0.999) -> torch.Tensor:

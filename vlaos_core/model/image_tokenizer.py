@@ -16,7 +16,7 @@ Choices of ours, beyond BSQ / Infinity:
 Trained once on agentview frames by the IF tokenizer stage (train/image_tokenizer.py), then frozen.
 """
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -24,10 +24,11 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from vlaos_core.atomic import atomic_write
+from vlaos_core.config import Config
 
 
 @dataclass
-class ImageTokenizerConfig:
+class ImageTokenizerConfig(Config):
     image_size: int = 64
     latent: int = 8  # latent grid side; image_size / latent must be a power of two (stride-2 convs)
     bits: int = 16  # d, bits per token
@@ -38,6 +39,7 @@ class ImageTokenizerConfig:
     batch_size: int = 32
 
     def __post_init__(self):
+        super().__post_init__()
         self.scales = tuple(int(s) for s in self.scales)
         ratio = self.image_size // self.latent if self.latent > 0 else 0
         if self.latent < 1 or self.image_size % self.latent or ratio & (ratio - 1):
@@ -49,9 +51,6 @@ class ImageTokenizerConfig:
         if self.bits < 1 or self.channels < 8 or self.channels % 8:
             raise ValueError(f"ImageTokenizerConfig: bits={self.bits} must be >= 1 and channels={self.channels} "
                              "a positive multiple of 8 (GroupNorm with 8 groups)")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
     @property
     def tokens_per_scale(self) -> list[int]:

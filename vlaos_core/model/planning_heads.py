@@ -18,35 +18,31 @@ probability drawn per sample and scale from U(0, bsc_max_flip); later scales' la
 the residual of the corrupted reconstruction (ImageTokenizer.residual_quantize), so the head learns to fix
 earlier mistakes, as it must at inference where it conditions on its own predictions.
 """
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vlaos_core.config import Config, number, positive, setting
+
 from .action_head import check_contexts
-from .blocks import HeadBlock, KVCache, block_causal_mask, merge_heads
+from .blocks import HeadBlock, KVCache, block_causal_mask, check_heads, merge_heads
 from .image_tokenizer import ImageTokenizer
 
 
 @dataclass
-class PlanHeadConfig:
-    n_layers: int  # must equal the VLM decoder's layer count
-    dim: int
-    n_heads: int
-    vocab_size: int
-    max_len: int = 128  # longest plan, BOS and EOS included
-    dropout: float = 0.1
+class PlanHeadConfig(Config):
+    n_layers: int = setting(rule=positive)   # must equal the VLM decoder's layer count
+    dim: int = setting(rule=positive)
+    n_heads: int = setting(rule=positive)
+    vocab_size: int = setting(rule=positive)
+    max_len: int = setting(128, positive)    # longest plan, BOS and EOS included
+    dropout: float = setting(0.1, number(0.0, 1.0))
 
     def __post_init__(self):
-        for name in ("n_layers", "dim", "n_heads", "vocab_size", "max_len"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"PlanHeadConfig.{name}={getattr(self, name)}: expected a positive integer")
-        if self.dim % self.n_heads:
-            raise ValueError(f"PlanHeadConfig.dim={self.dim} is not divisible by n_heads={self.n_heads}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+        super().__post_init__()
+        check_heads(self)
 
 
 class TokenPlanHead(nn.Module):
@@ -129,26 +125,17 @@ class TokenPlanHead(nn.Module):
 
 
 @dataclass
-class ForesightHeadConfig:
-    n_layers: int  # must equal the VLM decoder's layer count
-    dim: int
-    n_heads: int
-    bsc_max_flip: float = 0.3
+class ForesightHeadConfig(Config):
+    n_layers: int = setting(rule=positive)   # must equal the VLM decoder's layer count
+    dim: int = setting(rule=positive)
+    n_heads: int = setting(rule=positive)
+    bsc_max_flip: float = setting(0.3, number(0.0, 0.5))   # a flip probability (Infinity uses up to 0.3)
     bsc_scales: int | None = None  # leading scales whose bits are flipped; None: every scale but the last
-    dropout: float = 0.1
+    dropout: float = setting(0.1, number(0.0, 1.0))
 
     def __post_init__(self):
-        for name in ("n_layers", "dim", "n_heads"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"ForesightHeadConfig.{name}={getattr(self, name)}: expected a positive integer")
-        if self.dim % self.n_heads:
-            raise ValueError(f"ForesightHeadConfig.dim={self.dim} is not divisible by n_heads={self.n_heads}")
-        if not 0.0 <= self.bsc_max_flip <= 0.5:
-            raise ValueError(f"ForesightHeadConfig.bsc_max_flip={self.bsc_max_flip}: expected a probability "
-                             "in [0, 0.5] (Infinity uses up to 0.3)")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+        super().__post_init__()
+        check_heads(self)
 
 
 class ForesightHead(nn.Module):

@@ -14,19 +14,20 @@ index is the instruction's position among the instructions the reference was tra
 unknown instruction is refused rather than guessed. The oracle normalises its privileged vector with bounds
 taken from its training data (q01 / q99, as the proprio), kept in its weights.
 """
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from vlaos_core.config import Config
 from vlaos_core.model.blocks import KeypointEncoder
 from vlaos_core.spec import REFERENCES, ConfigError, prompt
 
 
 @dataclass
-class ReferenceConfig:
+class ReferenceConfig(Config):
     paradigm: str = "blind"          # one of spec.REFERENCES
     chunk: int = 8
     n_hist: int = 1
@@ -43,6 +44,7 @@ class ReferenceConfig:
     dropout: float = 0.0
 
     def __post_init__(self):
+        super().__post_init__()
         for name in ("instructions", "state_names"):   # from JSON
             if isinstance(getattr(self, name), list):
                 setattr(self, name, tuple(getattr(self, name)))
@@ -76,16 +78,6 @@ class ReferenceConfig:
             fail("dropout", "a value in [0, 1)")
         return self
 
-    def to_dict(self) -> dict:
-        return {**asdict(self), "instructions": list(self.instructions), "state_names": list(self.state_names)}
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "ReferenceConfig":
-        unknown = sorted(set(d) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ConfigError(f"ReferenceConfig has no field(s) {unknown}; expected keys among "
-                              f"{sorted(f.name for f in fields(cls))}")
-        return cls(**d)
 
 
 class ReferencePolicy(nn.Module):

@@ -19,11 +19,12 @@ dimensions) and dropout.
 """
 import statistics
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields, replace
 
 import torch
 import torch.nn as nn
 
+from vlaos_core.config import Config, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig, FrameKeypoints
@@ -48,7 +49,7 @@ from vlaos_core.spec import (
 
 
 @dataclass
-class VLAConfig:
+class VLAConfig(Config):
     paradigm: str = "A"
     plans: tuple = ()                # planning representations (spec.REPRESENTATIONS) for I-I / I-E / H; () for A
     size: str = "S"                  # VLM size (VLMConfig.for_size)
@@ -57,9 +58,10 @@ class VLAConfig:
     n_hist: int = 1
     n_views: int = 2
     image_size: int = 64
-    point_cloud: int = 0             # points [N, 6] (xyz + rgb) of each observation the model reads; 0: RGB only
-    action_keypoints: bool = False   # A / I-I / I-E: the VLM's keypoints (vlm={"keypoints": K}) also go to the
-                                     # action head, one token per image
+    # (the next two were added later: absent from to_dict while 0 / False, so earlier runs' configs match)
+    point_cloud: int = setting(0, absent=0)   # points [N, 6] (xyz + rgb) of each observation the model reads; 0: RGB
+    action_keypoints: bool = setting(False, absent=False)   # A / I-I / I-E: the VLM's keypoints
+                                     # (vlm={"keypoints": K}) also go to the action head, one token per image
     action_dim: int = KIT_ACTION_DIM     # the data's (DemoDataset.action_dim): train/build.py fills it in
     proprio_dim: int = KIT_PROPRIO_DIM   # the data's (DemoDataset.proprio_dim), likewise
     loc_grid: int = 16               # P: <loc_i> bins per image side
@@ -75,6 +77,7 @@ class VLAConfig:
     vlm: dict = field(default_factory=dict)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
 
     def __post_init__(self):
+        super().__post_init__()
         if isinstance(self.plans, str):      # a label: "L+V", "none" (spec.parse_plans' grammar)
             self.plans = parse_plans(self.plans)
         elif isinstance(self.plans, list):   # from JSON
@@ -138,22 +141,6 @@ class VLAConfig:
         if not isinstance(self.vlm, dict):
             fail("vlm", self.vlm, "a dict of VLMConfig overrides")
         return self
-
-    def to_dict(self) -> dict:
-        out = asdict(self)
-        out["plans"] = list(self.plans)
-        for name in ("point_cloud", "action_keypoints"):   # added later: absent means 0 / False, so earlier runs match
-            if not out[name]:
-                del out[name]
-        return out
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "VLAConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ConfigError(f"VLAConfig has no field(s) {unknown}; expected keys among {sorted(known)}")
-        return cls(**d)
 
     @property
     def explicit(self) -> bool:

@@ -70,7 +70,7 @@ def _matrices(records) -> dict[str, list[np.ndarray]]:
     for record in records:
         if record.spec.protocol != "continual":
             continue
-        replay = record.spec.extra.get("continual", {}).get("replay", 0)
+        replay = (record.spec.extra.continual.replay if record.spec.extra.continual else None) or 0
         label = variant_label(record.spec.paradigm,
                               plans_label(record.spec.plans)) + (f" ER {replay}" if replay else "")
         c = np.array(record.resolved_config["continual"]["matrix"], dtype=float)

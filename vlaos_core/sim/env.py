@@ -9,12 +9,14 @@ controller's absolute end-effector target) and gripper (+1 close, -1 open; thres
 10 Hz: each step holds the target for 50 physics steps of 2 ms (25 of 4 ms with a rope or cloth,
 scene.physics_timestep).
 """
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import dm_env
 import mujoco
 import numpy as np
 from dm_env import specs
+
+from vlaos_core.config import Config, setting
 
 from . import perturb, scene
 from .layout import Layout
@@ -37,15 +39,17 @@ _MJ_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 @dataclass
-class EnvConfig:
+class EnvConfig(Config):
     image_size: int = 64
     cameras: tuple = CAMERAS
     depth: bool = False
     segmentation: bool = False
     perturbations: dict = field(default_factory=dict)
-    point_cloud: int = 0          # points of the "point_cloud" observation [N, 6] (xyz + rgb); 0: none
+    point_cloud: int = setting(0, absent=0)   # points of the "point_cloud" observation [N, 6] (xyz + rgb); 0: none
+                                              # (added later: absent from to_dict while 0, so earlier files match)
 
     def __post_init__(self):
+        super().__post_init__()
         self.cameras = tuple(self.cameras)
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown or not self.cameras:
@@ -56,20 +60,6 @@ class EnvConfig:
         if isinstance(self.point_cloud, bool) or not isinstance(self.point_cloud, int) or self.point_cloud < 0:
             raise ValueError(f"EnvConfig.point_cloud={self.point_cloud!r}: expected a number of points >= 0 (0: none)")
 
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["cameras"] = list(self.cameras)
-        if not self.point_cloud:   # added later: absent means 0, so the settings of files collected before match
-            del d["point_cloud"]
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "EnvConfig":
-        known = {f for f in cls.__dataclass_fields__}
-        extra = sorted(set(d) - known)
-        if extra:
-            raise ValueError(f"EnvConfig.from_dict: unknown keys {extra}; expected keys from {sorted(known)}")
-        return cls(**d)
 
 
 class TabletopEnv(Layout, Views, Progress, Queries, dm_env.Environment):

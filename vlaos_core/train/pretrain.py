@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from vlaos_core.config import Config
 from vlaos_core.data.demos import DemoFile
 from vlaos_core.data.visual_plan import loc_token
 from vlaos_core.model.backbone import VLM, VLMConfig, load_vlm, save_vlm
@@ -38,7 +39,7 @@ DEFAULT_CACHE = Path(__file__).resolve().parents[2] / "cache" / "vlm"
 
 
 @dataclass
-class PretrainConfig:
+class PretrainConfig(Config):
     steps: int = 1000
     batch_size: int = 32
     lr: float = 1e-3           # the paper's 2e-5 fine-tunes pretrained LLMs; these start from scratch
@@ -49,9 +50,6 @@ class PretrainConfig:
     max_caption_len: int = 96
     holdout_every: int = 10    # every k-th episode is held out to measure localisation (0: none)
     seed: int = 0
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 @dataclass
