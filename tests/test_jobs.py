@@ -114,7 +114,7 @@ def test_a_failed_cluster_job_is_named_with_its_log(tmp_path):
 
 
 def test_bad_devices_and_launchers_are_refused(tmp_path, capsys):
-    with pytest.raises(ConfigError, match=r"launcher kind='pbs': expected one of \('slurm', 'local'\)"):
+    with pytest.raises(ConfigError, match=r"Launcher.kind='pbs': expected one of \('slurm', 'local'\)"):
         Launcher(kind="pbs")
     with pytest.raises(ConfigError, match=r"device='tpu': expected 'auto', 'cpu', 'cuda' or 'cuda:N'"):
         run_specs(grid()[:1], PROFILE, root=tmp_path, progress=False, device="tpu")

@@ -14,6 +14,7 @@ from them, of configs that do not use it. `from_dict` refuses unknown keys and r
 configs from their annotations.
 """
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from numbers import Real
@@ -38,10 +39,13 @@ def integer(lowest: int) -> Rule:
     return Rule(lambda v: _is_int(v) and v >= lowest, f"an integer >= {lowest}")
 
 
-def number(low: float, high: float, low_open: bool = False) -> Rule:
+def number(low: float, high: float = math.inf, low_open: bool = False, high_open: bool = False) -> Rule:
     def ok(v):
-        return isinstance(v, Real) and not isinstance(v, bool) and (low < v if low_open else low <= v) and v <= high
-    return Rule(ok, f"a number in {'(' if low_open else '['}{low}, {high}]")
+        return (isinstance(v, Real) and not isinstance(v, bool) and (low < v if low_open else low <= v)
+                and (v < high if high_open else v <= high))
+    if high == math.inf:
+        return Rule(ok, f"a number {'>' if low_open else '>='} {low}")
+    return Rule(ok, f"a number in {'(' if low_open else '['}{low}, {high}{')' if high_open else ']'}")
 
 
 def one_of(options) -> Rule:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import submitit
 
-from vlaos_core.spec import ConfigError
+from vlaos_core.config import Config, integer, one_of, positive, setting
 
 KINDS = ("slurm", "local")
 ERROR_LINE = re.compile(r"^[\w.]*(Error|Exception|Interrupt)\b")   # a traceback's last line
@@ -25,21 +25,13 @@ class SweepError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class Launcher:
-    kind: str = "slurm"
+class Launcher(Config):
+    kind: str = setting("slurm", one_of(KINDS))
     partition: str | None = None     # SLURM partition (None: the cluster's default)
-    gpus_per_job: int = 0
-    cpus_per_job: int = 2
-    time_min: int = 120              # a job's time limit
+    gpus_per_job: int = setting(0, integer(0))
+    cpus_per_job: int = setting(2, positive)
+    time_min: int = setting(120, positive)   # a job's time limit
     folder: str = "runs/jobs"        # submitit's logs and pickles, one folder per job
-
-    def __post_init__(self):
-        if self.kind not in KINDS:
-            raise ConfigError(f"launcher kind={self.kind!r}: expected one of {KINDS}")
-        for name in ("gpus_per_job", "cpus_per_job", "time_min"):
-            value, lowest = getattr(self, name), 0 if name == "gpus_per_job" else 1
-            if isinstance(value, bool) or not isinstance(value, int) or value < lowest:
-                raise ConfigError(f"launcher {name}={value!r}: expected an integer >= {lowest}")
 
     def executor(self) -> submitit.AutoExecutor:
         executor = submitit.AutoExecutor(folder=Path(self.folder) / "%j", cluster=self.kind)

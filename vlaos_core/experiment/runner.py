@@ -120,7 +120,7 @@ def run_specs(specs, profile, root="runs", use_cache: bool | str = True, progres
     check_use_cache(use_cache)
     specs = with_pretrained_vlm(list(specs), profile, root, progress)
     store = ResultStore(Path(root) / profile.name / "results")
-    launcher = Launcher(**launcher) if isinstance(launcher, dict) else launcher
+    launcher = Launcher.from_dict(launcher) if isinstance(launcher, dict) else launcher
     threads = profile.threads or (max(1, (os.cpu_count() or 1) // jobs) if jobs > 1 else torch.get_num_threads())
     # H after the integrated runs it starts from; a perturbed spec after the twin whose model it evaluates (run
     # too when the list lacks it: then no two perturbed workers train one folder at once)

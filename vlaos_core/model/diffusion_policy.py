@@ -27,7 +27,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from vlaos_core.config import Config
+from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, spatial_softmax, split_heads
 from vlaos_core.spec import ConfigError
@@ -35,23 +35,23 @@ from vlaos_core.spec import ConfigError
 
 @dataclass
 class DPConfig(Config):
-    paradigm: str = "DP"             # fixed; code that reads model.cfg.paradigm tells the baseline apart
-    chunk: int = 8
-    n_hist: int = 1
-    n_views: int = 2
-    image_size: int = 64
-    action_dim: int = KIT_ACTION_DIM   # the data's, as VLAConfig's
-    proprio_dim: int = KIT_PROPRIO_DIM
-    width: int = 128                 # every token's width
-    layers: int = 5                  # denoiser layers (5: VLA-OS-A-S's parameter count)
-    heads: int = 4
-    channels: tuple = (32, 64, 128)  # per ResNet stage; multiples of 16 (GroupNorm of 16 channels per group)
-    keypoints: int = 32              # spatial-softmax keypoints per view
-    crop: float = 0.9                # side of the random training crop, as a fraction of the image side
-    train_steps: int = 100           # diffusion steps of training
-    inference_steps: int = 10        # DDIM steps at inference
-    dropout: float = 0.1
-    max_prompt: int = 48             # longest prompt in tokens (its words are condition tokens)
+    paradigm: str = setting("DP", one_of(("DP",)))   # fixed; code that reads model.cfg.paradigm tells it apart
+    chunk: int = setting(8, positive)
+    n_hist: int = setting(1, positive)
+    n_views: int = setting(2, positive)
+    image_size: int = setting(64, positive)
+    action_dim: int = setting(KIT_ACTION_DIM, positive)   # the data's, as VLAConfig's
+    proprio_dim: int = setting(KIT_PROPRIO_DIM, positive)
+    width: int = setting(128, positive)      # every token's width
+    layers: int = setting(5, positive)       # denoiser layers (5: VLA-OS-A-S's parameter count)
+    heads: int = setting(4, positive)
+    channels: tuple = (32, 64, 128)          # per ResNet stage; multiples of 16 (GroupNorm of 16 channels per group)
+    keypoints: int = setting(32, positive)   # spatial-softmax keypoints per view
+    crop: float = 0.9                        # side of the random training crop, as a fraction of the image side
+    train_steps: int = setting(100, positive)     # diffusion steps of training
+    inference_steps: int = setting(10, positive)  # DDIM steps at inference
+    dropout: float = setting(0.1, number(0.0, 1.0, high_open=True))
+    max_prompt: int = setting(48, positive)  # longest prompt in tokens (its words are condition tokens)
 
     def __post_init__(self):
         super().__post_init__()
@@ -67,12 +67,7 @@ class DPConfig(Config):
         def fail(name, expected):
             raise ConfigError(f"DPConfig.{name}={getattr(self, name)!r}: expected {expected}")
 
-        if self.paradigm != "DP":
-            fail("paradigm", "'DP'")
-        for name in ("chunk", "n_hist", "n_views", "image_size", "action_dim", "proprio_dim", "width", "layers",
-                     "heads", "keypoints", "train_steps", "inference_steps", "max_prompt"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                fail(name, "an integer >= 1")
+        super().__post_init__()   # the fields' own rules again: a field may have been set since the config was made
         if self.width % (2 * self.heads):
             fail("width", f"a multiple of 2 * heads = {2 * self.heads} (even per-head width)")
         if not isinstance(self.channels, tuple) or not self.channels or \
@@ -82,8 +77,6 @@ class DPConfig(Config):
             fail("crop", f"a fraction in (0, 1] leaving a crop of >= 8 pixels of image_size={self.image_size}")
         if self.inference_steps > self.train_steps:
             fail("inference_steps", f"<= train_steps={self.train_steps}")
-        if not 0.0 <= self.dropout < 1.0:
-            fail("dropout", "a value in [0, 1)")
         return self
 
 

@@ -21,27 +21,27 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from vlaos_core.config import Config
+from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.model.blocks import KeypointEncoder
 from vlaos_core.spec import REFERENCES, ConfigError, prompt
 
 
 @dataclass
 class ReferenceConfig(Config):
-    paradigm: str = "blind"          # one of spec.REFERENCES
-    chunk: int = 8
-    n_hist: int = 1
-    n_views: int = 2
-    image_size: int = 64
-    action_dim: int = 5              # the data's, filled in by build_reference
-    proprio_dim: int = 5
+    paradigm: str = setting("blind", one_of(REFERENCES))
+    chunk: int = setting(8, positive)
+    n_hist: int = setting(1, positive)
+    n_views: int = setting(2, positive)
+    image_size: int = setting(64, positive)
+    action_dim: int = setting(5, positive)   # the data's, filled in by build_reference
+    proprio_dim: int = setting(5, positive)
     instructions: tuple = ()         # the task index of an instruction is its position here
     state_names: tuple = ()          # oracle: the privileged vector's entries (data/privileged.py)
     state_dim: int = 0               # oracle: their width
-    hidden: int = 256
-    layers: int = 2
-    channels: int = 32               # pixel: conv channels, which are also the keypoints per camera
-    dropout: float = 0.0
+    hidden: int = setting(256, positive)
+    layers: int = setting(2, positive)
+    channels: int = setting(32, positive)    # pixel: conv channels, which are also the keypoints per camera
+    dropout: float = setting(0.0, number(0.0, 1.0, high_open=True))
 
     def __post_init__(self):
         super().__post_init__()
@@ -62,20 +62,13 @@ class ReferenceConfig(Config):
         def fail(name, expected):
             raise ConfigError(f"ReferenceConfig.{name}={getattr(self, name)!r}: expected {expected}")
 
-        if self.paradigm not in REFERENCES:
-            fail("paradigm", f"one of {REFERENCES}")
-        for name in ("chunk", "n_hist", "n_views", "image_size", "action_dim", "proprio_dim", "hidden", "layers",
-                     "channels"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
-                fail(name, "an integer >= 1")
+        super().__post_init__()   # the fields' own rules again: a field may have been set since the config was made
         if not self.instructions:
             fail("instructions", "the training tasks' instructions (build_reference fills them in)")
         if (self.paradigm == "oracle") != (self.state_dim > 0):
             fail("state_dim", "> 0 for the oracle (its privileged vector's width) and 0 otherwise")
         if self.paradigm == "oracle" and self.n_hist != 1:
             fail("n_hist", "1 for the oracle (it reads the current privileged state)")
-        if not 0.0 <= self.dropout < 1.0:
-            fail("dropout", "a value in [0, 1)")
         return self
 
 

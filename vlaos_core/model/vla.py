@@ -19,12 +19,12 @@ dimensions) and dropout.
 """
 import statistics
 import time
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 
 import torch
 import torch.nn as nn
 
-from vlaos_core.config import Config, setting
+from vlaos_core.config import Config, integer, mapping, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig, FrameKeypoints
@@ -50,31 +50,31 @@ from vlaos_core.spec import (
 
 @dataclass
 class VLAConfig(Config):
-    paradigm: str = "A"
+    paradigm: str = setting("A", one_of(PARADIGMS))
     plans: tuple = ()                # planning representations (spec.REPRESENTATIONS) for I-I / I-E / H; () for A
-    size: str = "S"                  # VLM size (VLMConfig.for_size)
-    action_loss: str = "l1"          # "l1" behaviour cloning or "flow" matching
-    chunk: int = 8
-    n_hist: int = 1
-    n_views: int = 2
-    image_size: int = 64
+    size: str = setting("S", one_of(SIZES))                 # VLM size (VLMConfig.for_size)
+    action_loss: str = setting("l1", one_of(ACTION_LOSSES))   # "l1" behaviour cloning or "flow" matching
+    chunk: int = setting(8, positive)
+    n_hist: int = setting(1, positive)
+    n_views: int = setting(2, positive)
+    image_size: int = setting(64, positive)
     # (the next two were added later: absent from to_dict while 0 / False, so earlier runs' configs match)
     point_cloud: int = setting(0, absent=0)   # points [N, 6] (xyz + rgb) of each observation the model reads; 0: RGB
     action_keypoints: bool = setting(False, absent=False)   # A / I-I / I-E: the VLM's keypoints
                                      # (vlm={"keypoints": K}) also go to the action head, one token per image
-    action_dim: int = KIT_ACTION_DIM     # the data's (DemoDataset.action_dim): train/build.py fills it in
-    proprio_dim: int = KIT_PROPRIO_DIM   # the data's (DemoDataset.proprio_dim), likewise
-    loc_grid: int = 16               # P: <loc_i> bins per image side
-    head_dim: int = 64               # width of every head; one width for all sizes, as the paper's tables
-    head_heads: int = 4
-    lang_max_len: int = 96           # generation budget of the language plan (tokens, BOS/EOS included)
-    visual_max_len: int = 64
-    flow_steps: int = 10
-    dropout: float = 0.1
-    bsc_max_flip: float = 0.3        # Bitwise Self-Correction strength of the foresight head
-    plan_weight: float = 1.0
-    action_weight: float = 1.0
-    vlm: dict = field(default_factory=dict)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
+    action_dim: int = setting(KIT_ACTION_DIM, positive)     # the data's (DemoDataset.action_dim): train/build.py
+    proprio_dim: int = setting(KIT_PROPRIO_DIM, positive)   # fills it in; the data's proprio_dim, likewise
+    loc_grid: int = setting(16, positive)        # P: <loc_i> bins per image side
+    head_dim: int = setting(64, positive)        # width of every head; one width for all sizes, as the paper's tables
+    head_heads: int = setting(4, positive)
+    lang_max_len: int = setting(96, integer(2))  # generation budget of the language plan (tokens, BOS/EOS included)
+    visual_max_len: int = setting(64, integer(2))
+    flow_steps: int = setting(10, positive)
+    dropout: float = setting(0.1, number(0.0, 1.0, high_open=True))
+    bsc_max_flip: float = setting(0.3, number(0.0, 0.5))   # Bitwise Self-Correction: a bit-flip probability
+    plan_weight: float = setting(1.0, number(0.0))
+    action_weight: float = setting(1.0, number(0.0))
+    vlm: dict = setting({}, mapping)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
 
     def __post_init__(self):
         super().__post_init__()
@@ -87,8 +87,7 @@ class VLAConfig(Config):
         def fail(name, value, expected):
             raise ConfigError(f"VLAConfig.{name}={value!r}: expected {expected}")
 
-        if self.paradigm not in PARADIGMS:
-            fail("paradigm", self.paradigm, f"one of {PARADIGMS}")
+        super().__post_init__()   # the fields' own rules again: a field may have been set since the config was made
         if not isinstance(self.plans, tuple):
             fail("plans", self.plans, f"a tuple of planning heads from {tuple(REPRESENTATIONS)}")
         for plan in self.plans:
@@ -101,15 +100,6 @@ class VLAConfig(Config):
         if self.paradigm not in WITHOUT_PLANS and not self.plans:
             fail("plans", self.plans, f"a non-empty subset of {tuple(REPRESENTATIONS)} for paradigm "
                  f"{self.paradigm!r}")
-        if self.size not in SIZES:
-            fail("size", self.size, f"one of {SIZES}")
-        if self.action_loss not in ACTION_LOSSES:
-            fail("action_loss", self.action_loss, f"one of {ACTION_LOSSES}")
-        for name in ("chunk", "n_hist", "n_views", "image_size", "action_dim", "proprio_dim", "loc_grid",
-                     "head_dim", "head_heads", "flow_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                fail(name, value, "an integer >= 1")
         if isinstance(self.point_cloud, bool) or not isinstance(self.point_cloud, int) or \
                 not (self.point_cloud == 0 or self.point_cloud >= POINT_TOKENS):
             fail("point_cloud", self.point_cloud, f"0 (RGB only) or a number of points >= {POINT_TOKENS} "
@@ -128,18 +118,6 @@ class VLAConfig(Config):
             fail("image_size", self.image_size, f"a multiple of loc_grid={self.loc_grid} (the loc-token bins)")
         if self.head_dim % self.head_heads:
             fail("head_dim", self.head_dim, f"a multiple of head_heads={self.head_heads}")
-        for name in ("lang_max_len", "visual_max_len"):
-            if not isinstance(getattr(self, name), int) or getattr(self, name) < 2:
-                fail(name, getattr(self, name), "an integer >= 2 (BOS and at least one token)")
-        if not 0.0 <= self.dropout < 1.0:
-            fail("dropout", self.dropout, "a value in [0, 1)")
-        if not 0.0 <= self.bsc_max_flip <= 0.5:
-            fail("bsc_max_flip", self.bsc_max_flip, "a bit-flip probability in [0, 0.5]")
-        for name in ("plan_weight", "action_weight"):
-            if getattr(self, name) < 0:
-                fail(name, getattr(self, name), "a weight >= 0")
-        if not isinstance(self.vlm, dict):
-            fail("vlm", self.vlm, "a dict of VLMConfig overrides")
         return self
 
     @property
