@@ -42,8 +42,8 @@ def demo_file(tmp_path_factory):
     return path
 
 
-def built(demo_file, paradigm, tmp_path, **data):
-    cfg = VLAConfig(paradigm=paradigm, image_size=32, chunk=4)
+def built(demo_file, paradigm, tmp_path, reference_head="mlp", **data):
+    cfg = VLAConfig(paradigm=paradigm, image_size=32, chunk=4, reference_head=reference_head)
     return build_run(str(demo_file), cfg, DatasetConfig(action_key="abs_actions", **data), tmp_path)
 
 
@@ -116,6 +116,24 @@ def test_pixel_reads_each_camera_and_its_gradient_reaches_the_convs(demo_file, t
     changed = {**batch, "images": batch["images"].clone()}
     changed["images"][:, :, 1] = 1.0 - changed["images"][:, :, 1]   # the wrist camera only
     assert not torch.allclose(run.model.predict_chunk(batch), run.model.predict_chunk(changed))
+
+
+def test_the_action_head_variant_reads_each_input_as_a_token_and_its_gradient_reaches_the_convs(demo_file, tmp_path):
+    run = built(demo_file, "pixel", tmp_path, reference_head="action_head")
+    assert not hasattr(run.model, "mlp") and run.model.cfg.head_layers == 4   # A-S's decoder layers
+    assert len(run.model.tokens) == 1 + 2                                   # the task, then each camera
+    batch = run.dataset.get_batch([0, 1])
+    run.model(batch)["loss"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in run.model.encoders.parameters())
+    run.model.eval()
+    changed = {**batch, "images": batch["images"].clone()}
+    changed["images"][:, :, 0] = 1.0 - changed["images"][:, :, 0]
+    chunk = run.model.predict_chunk(batch)
+    assert chunk.shape == (2, 4, run.dataset.action_dim) and not torch.allclose(chunk, run.model.predict_chunk(changed))
+    assert ReferenceConfig.from_dict(run.model.cfg.to_dict()) == run.model.cfg
+    assert "head" not in built(demo_file, "pixel", tmp_path / "mlp").model.cfg.to_dict()   # the MLP's dict as before
+    with pytest.raises(ConfigError, match=r"VLAConfig.reference_head='action_head': expected 'mlp' for paradigm 'A'"):
+        VLAConfig(paradigm="A", reference_head="action_head").validate()
 
 
 def test_oracle_in_closed_loop_reads_the_bound_environments(demo_file, tmp_path):

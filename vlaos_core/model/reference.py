@@ -8,7 +8,10 @@ the paper: a VLA's rate means little until it is read beside what a policy gets 
              a VLA's vision has to clear at equal training
 
 Each is one MLP (`hidden` x `layers`, ReLU) from the concatenated inputs to the whole action chunk; L1 on the
-chunk steps that are not padding, as the VLAs' L1 head. Same batches (data/dataset.py), targets, chunking,
+chunk steps that are not padding, as the VLAs' L1 head. `head="action_head"` (an instrument of bench learn's
+bisection) reads the same inputs with the VLAs' action head instead: each input (the task one-hot, the oracle's
+state, each camera's keypoints) becomes one token, handed to every head layer as the VLM's keys and values are,
+so what differs from A-S is the VLM decoder alone. Same batches (data/dataset.py), targets, chunking,
 norm stats and evaluator (`Policy`) as the VLAs: `build_run` builds one where it would build a VLA. The task
 index is the instruction's position among the instructions the reference was trained on (a one-hot), so an
 unknown instruction is refused rather than guessed. The oracle normalises its privileged vector with bounds
@@ -22,8 +25,12 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from vlaos_core.config import Config, number, one_of, positive, setting
+from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
+from vlaos_core.model.backbone import DECODER_SHAPES
 from vlaos_core.model.blocks import KeypointEncoder
 from vlaos_core.spec import REFERENCES, ConfigError, prompt
+
+REFERENCE_HEADS = ("mlp", "action_head")
 
 
 @dataclass
@@ -42,6 +49,11 @@ class ReferenceConfig(Config):
     layers: int = setting(2, positive)
     channels: int = setting(32, positive)    # pixel: conv channels, which are also the keypoints per camera
     dropout: float = setting(0.0, number(0.0, 1.0, high_open=True))
+    # what reads the inputs: the MLP, or the VLAs' action head (its width, heads and layers, as A-S's)
+    head: str = setting("mlp", one_of(REFERENCE_HEADS), absent="mlp")
+    head_dim: int = setting(64, positive, absent=64)
+    head_heads: int = setting(4, positive, absent=4)
+    head_layers: int = setting(4, positive, absent=4)
 
     def __post_init__(self):
         super().__post_init__()
@@ -88,9 +100,16 @@ class ReferencePolicy(nn.Module):
         # The oracle's q01 / q99 bounds of its privileged vector, set from its training data (set_state_bounds).
         self.register_buffer("state_low", torch.zeros(cfg.state_dim))
         self.register_buffer("state_high", torch.ones(cfg.state_dim))
-        inputs = (cfg.n_hist * cfg.proprio_dim + len(cfg.instructions) + cfg.state_dim
-                  + cfg.n_hist * cfg.n_views * 2 * cfg.channels * cfg.reads_images)
-        layers, width = [], inputs
+        widths = [len(cfg.instructions)] + [cfg.state_dim] * bool(cfg.state_dim) \
+            + [cfg.n_hist * 2 * cfg.channels] * (cfg.n_views * cfg.reads_images)   # of each input (inputs())
+        if cfg.head == "action_head":
+            self.tokens = nn.ModuleList(nn.Linear(w, cfg.head_dim) for w in widths)
+            self.head = ActionHead(ActionHeadConfig(
+                n_layers=cfg.head_layers, dim=cfg.head_dim, n_heads=cfg.head_heads, chunk=cfg.chunk,
+                action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim, n_hist=cfg.n_hist, dropout=cfg.dropout),
+                context_dims=[cfg.head_dim])
+            return
+        layers, width = [], cfg.n_hist * cfg.proprio_dim + sum(widths)
         for _ in range(cfg.layers):
             layers += [nn.Linear(width, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout)]
             width = cfg.hidden
@@ -114,9 +133,11 @@ class ReferencePolicy(nn.Module):
                              f"{list(self.cfg.instructions)}")
         return match.float()
 
-    def features(self, batch) -> torch.Tensor:
+    def inputs(self, batch) -> list[torch.Tensor]:
+        """What the reference reads beside the proprio, one [B, width] tensor each: the task one-hot, (oracle)
+        the normalised privileged state, (pixel) each camera's keypoints over the history."""
         cfg = self.cfg
-        parts = [batch["proprio"].flatten(1), self.task_onehot(batch["text_ids"], batch["text_mask"])]
+        parts = [self.task_onehot(batch["text_ids"], batch["text_mask"])]
         if cfg.state_dim:
             if "privileged" not in batch:
                 raise ValueError("the oracle reads batch['privileged'] (the objects' positions); expected a dataset "
@@ -127,17 +148,30 @@ class ReferencePolicy(nn.Module):
             images = batch["images"]   # [B, n_hist, n_views, 3, H, W]
             parts += [encoder(images[:, :, v].flatten(0, 1)).view(images.shape[0], -1)
                       for v, encoder in enumerate(self.encoders)]
-        return torch.cat(parts, dim=1)
+        return parts
 
-    def chunk(self, batch) -> torch.Tensor:
-        return self.mlp(self.features(batch)).view(-1, self.cfg.chunk, self.cfg.action_dim)
+    def contexts(self, batch) -> list:
+        """head="action_head": the inputs as tokens [B, 1, T, head_dim], the same (k, v, mask) for every head
+        layer (a VLM hands each layer its own)."""
+        tokens = torch.stack([proj(x) for proj, x in zip(self.tokens, self.inputs(batch), strict=True)], dim=1)
+        mask = torch.ones(tokens.shape[:2], dtype=torch.bool, device=tokens.device)
+        return [[(tokens[:, None], tokens[:, None], mask)]] * self.cfg.head_layers
 
     @torch.no_grad()
     def predict_chunk(self, batch, **_) -> torch.Tensor:
         """Normalised actions [B, chunk, action_dim]."""
+        if self.cfg.head == "action_head":
+            return self.head.sample(self.contexts(batch), batch["proprio"])
         return self.chunk(batch)
 
+    def chunk(self, batch) -> torch.Tensor:
+        features = torch.cat([batch["proprio"].flatten(1), *self.inputs(batch)], dim=1)
+        return self.mlp(features).view(-1, self.cfg.chunk, self.cfg.action_dim)
+
     def forward(self, batch) -> dict:
+        if self.cfg.head == "action_head":   # the action head's own L1 over the chunk steps that are not padding
+            loss = self.head.loss(self.contexts(batch), batch["proprio"], batch["actions"], batch["action_is_pad"])
+            return {"loss": loss, "action": loss}
         error = (self.chunk(batch) - batch["actions"]).abs()
         valid = (~batch["action_is_pad"]).to(error.dtype)[:, :, None]
         loss = (error * valid).sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1.0)
@@ -145,8 +179,8 @@ class ReferencePolicy(nn.Module):
 
 
 def build_reference(cfg, tokenizer, dataset) -> ReferencePolicy:
-    """The reference of cfg.paradigm (a VLAConfig or ReferenceConfig) with the dataset's shapes, instructions
-    and (oracle) privileged layout and bounds."""
+    """The reference of cfg.paradigm (a VLAConfig) with the dataset's shapes, instructions and (oracle)
+    privileged layout and bounds."""
     oracle = cfg.paradigm == "oracle"
     if oracle and not getattr(dataset, "state_names", ()):
         raise ConfigError("the oracle reads privileged state: expected a dataset built with privileged=True")
@@ -155,8 +189,18 @@ def build_reference(cfg, tokenizer, dataset) -> ReferencePolicy:
                               proprio_dim=dataset.proprio_dim,
                               instructions=tuple(sorted(set(dataset.instructions.values()))),
                               state_names=tuple(dataset.state_names) if oracle else (),
-                              state_dim=dataset.privileged.shape[1] if oracle else 0)
+                              state_dim=dataset.privileged.shape[1] if oracle else 0,
+                              **_head_settings(cfg))
     model = ReferencePolicy(ref_cfg, tokenizer)
     if oracle:
         model.set_state_bounds(dataset.privileged)
     return model
+
+
+def _head_settings(cfg) -> dict:
+    """VLAConfig.reference_head="action_head": the VLAs' action head, with the VLA's head width, heads and
+    dropout, and as many layers as its VLM decoder has; {} for the MLP."""
+    if cfg.reference_head == "mlp":
+        return {}
+    return {"head": cfg.reference_head, "head_dim": cfg.head_dim, "head_heads": cfg.head_heads,
+            "head_layers": DECODER_SHAPES[cfg.size][0], "dropout": cfg.dropout}

@@ -33,6 +33,7 @@ from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
 from vlaos_core.model.planning_heads import ForesightHead, ForesightHeadConfig, PlanHeadConfig, TokenPlanHead
 from vlaos_core.model.point_encoder import POINT_TOKENS, PointEncoder, newest_cloud
+from vlaos_core.model.reference import REFERENCE_HEADS
 from vlaos_core.spec import (
     ACTION_LOSSES,
     PARADIGM_PARTS,
@@ -75,6 +76,8 @@ class VLAConfig(Config):
     plan_weight: float = setting(1.0, number(0.0))
     action_weight: float = setting(1.0, number(0.0))
     vlm: dict = setting({}, mapping)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
+    reference_head: str = setting("mlp", one_of(REFERENCE_HEADS), absent="mlp")   # a reference policy reads its
+    # inputs with its MLP, or (bench learn's bisection) with this config's action head (model/reference.py)
 
     def __post_init__(self):
         super().__post_init__()
@@ -111,6 +114,9 @@ class VLAConfig(Config):
         if self.action_keypoints and self.paradigm not in ("A", "I-I", "I-E"):
             fail("action_keypoints", self.action_keypoints, f"False for paradigm {self.paradigm!r} (only the "
                  "integrated paradigms' action head reads the VLM's keypoints; H's low level has its own CNNs)")
+        if self.reference_head != "mlp" and self.paradigm not in REFERENCES:
+            fail("reference_head", self.reference_head, f"'mlp' for paradigm {self.paradigm!r} (it sets how a "
+                 f"reference policy {REFERENCES} reads its inputs)")
         if self.action_keypoints and not self.vlm.get("keypoints"):
             fail("action_keypoints", self.action_keypoints, 'False, or the VLM\'s keypoints to hand over: '
                  'vlm={"keypoints": K} with K > 0')
