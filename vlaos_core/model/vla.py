@@ -111,7 +111,8 @@ class VLAConfig(Config):
             fail("point_cloud", self.point_cloud, f"0 for paradigm {self.paradigm!r} (only the VLAs read point clouds)")
         if not isinstance(self.action_keypoints, bool):
             fail("action_keypoints", self.action_keypoints, "True or False")
-        if self.action_keypoints and self.paradigm not in ("A", "I-I", "I-E"):
+        parts = PARADIGM_PARTS[self.paradigm]
+        if self.action_keypoints and not (parts.vlm and not parts.hierarchical):
             fail("action_keypoints", self.action_keypoints, f"False for paradigm {self.paradigm!r} (only the "
                  "integrated paradigms' action head reads the VLM's keypoints; H's low level has its own CNNs)")
         if self.reference_head != "mlp" and self.paradigm not in REFERENCES:
