@@ -199,8 +199,9 @@ def build_reference(cfg, tokenizer, dataset) -> ReferencePolicy:
 
 def _head_settings(cfg) -> dict:
     """VLAConfig.reference_head="action_head": the VLAs' action head, with the VLA's head width, heads and
-    dropout, and as many layers as its VLM decoder has; {} for the MLP."""
+    dropout, and as many layers as its VLM decoder would have (its size's, or vlm={"n_layers": n}); {} for
+    the MLP."""
     if cfg.reference_head == "mlp":
         return {}
     return {"head": cfg.reference_head, "head_dim": cfg.head_dim, "head_heads": cfg.head_heads,
-            "head_layers": DECODER_SHAPES[cfg.size][0], "dropout": cfg.dropout}
+            "head_layers": cfg.vlm.get("n_layers", DECODER_SHAPES[cfg.size][0]), "dropout": cfg.dropout}
