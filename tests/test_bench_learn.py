@@ -57,7 +57,7 @@ def test_a_rerun_keeps_finished_points(bench_run, capsys):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--config", '{"name": "x", "learning_rate": 1}'], "unknown key(s) ['learning_rate']"),
+    (["--config", '{"name": "x", "learning_rate": 1}'], "LearnConfig has no field(s) ['learning_rate']"),
     (["--config", '{"name": "x", "policy": {"chunks": 2}}'], "policy={'chunks': 2}"),
     (["--config", '{"paradigm": "A"}'], "expected a JSON object with a 'name'"),
     (["--config", "{not json"], "is not JSON"),

@@ -3,9 +3,10 @@ under test (LearnConfig, parsed from JSON and refused by name when a key is unkn
 (BenchSettings) and the reference policies' configurations. Light: no torch, no simulator.
 """
 import json
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
+from vlaos_core.config import Config, ConfigError, Rule, mapping, optional, positive, setting, text
 from vlaos_core.experiment.profiles import RECIPE, get_profile
 from vlaos_core.spec import REFERENCES
 
@@ -13,52 +14,43 @@ POLICY_KEYS = ("execute",)
 PRETRAIN_KEYS = ("demos_per_task", "steps")
 
 
+def _object_with(keys) -> Rule:
+    return Rule(lambda v: isinstance(v, dict) and set(v) <= set(keys), f"an object with keys among {list(keys)}")
+
+
 @dataclass
-class LearnConfig:
-    name: str
+class LearnConfig(Config):
+    name: str = setting(rule=text)
     note: str = ""                 # what this configuration changes, for the ablation table
     paradigm: str = "A"
     plans: str = ""
     size: str = "S"
     action_loss: str = "l1"
-    batch_size: int = 16
-    threads: int = 1
-    model: dict = field(default_factory=dict)
-    train: dict = field(default_factory=dict)
-    data: dict = field(default_factory=dict)
-    policy: dict = field(default_factory=dict)
-    vlm_pretrain: dict | None = None
+    batch_size: int = setting(16, positive)
+    threads: int = setting(1, positive)
+    model: dict = setting({}, mapping)
+    train: dict = setting({}, mapping)
+    data: dict = setting({}, mapping)
+    policy: dict = setting({}, _object_with(POLICY_KEYS))
+    vlm_pretrain: dict | None = setting(None, optional(_object_with(PRETRAIN_KEYS)))
     demo_noise: float = 0.0        # DART noise of the demonstrations (a demo file of its own)
-    steps: int | None = None       # a fixed step count instead of what the CPU budget buys
+    steps: int | None = setting(None, optional(positive))   # a fixed step count instead of what the CPU budget buys
 
     @classmethod
     def parse(cls, given) -> "LearnConfig":
-        """A configuration from a JSON object (dict or text), refusing unknown keys by name."""
+        """A configuration from a JSON object (dict or text), refusing unknown keys and bad values by name."""
         if isinstance(given, str):
             try:
                 given = json.loads(given)
             except json.JSONDecodeError as error:
                 raise ValueError(f"bench learn configuration {given!r} is not JSON: {error}") from None
-        known = [f.name for f in fields(cls)]
         if not isinstance(given, dict) or "name" not in given:
             raise ValueError(f"bench learn configuration {given!r}: expected a JSON object with a 'name' and "
-                             f"any of {known[1:]}")
-        unknown = sorted(set(given) - set(known))
-        if unknown:
-            raise ValueError(f"bench learn configuration {given['name']!r}: unknown key(s) {unknown}; "
-                             f"expected keys among {known}")
-        cfg = cls(**given)
-        for key, allowed in (("policy", POLICY_KEYS), ("vlm_pretrain", PRETRAIN_KEYS)):
-            value = getattr(cfg, key)
-            if value is not None and (not isinstance(value, dict) or set(value) - set(allowed)):
-                raise ValueError(f"bench learn configuration {cfg.name!r}: {key}={value!r}; expected an object "
-                                 f"with keys among {list(allowed)}")
-        for name in ("threads", "batch_size") + (("steps",) if cfg.steps is not None else ()):
-            value = getattr(cfg, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"bench learn configuration {cfg.name!r}: {name} must be an integer >= 1, "
-                                 f"got {value!r}")
-        return cfg
+                             f"any of {[f.name for f in fields(cls)][1:]}")
+        try:
+            return cls.from_dict(given)
+        except ConfigError as error:
+            raise ValueError(f"bench learn configuration {given['name']!r}: {error}") from None
 
 
 REFERENCE_STEPS = 10_000   # blind and oracle: about 35 CPU-seconds; the oracle on long needs them (3,000: 2 of 50)
