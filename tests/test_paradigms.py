@@ -270,6 +270,8 @@ def test_absolute_targets_become_the_deltas_that_reach_them():
     (dict(action_keypoints=True), "action_keypoints"),
     (dict(paradigm="H", plans=("L",), action_keypoints=True, vlm={"keypoints": 8}), "action_keypoints"),
     (dict(paradigm="DP", action_keypoints=True, vlm={"keypoints": 8}), "action_keypoints"),
+    (dict(paradigm="I-E", plans=("L",), action_head="mlp"), "action_head"),
+    (dict(action_head="mlp", action_loss="flow"), "action_head"),
 ])
 def test_config_errors_name_the_field(overrides, field):
     with pytest.raises(ConfigError, match=rf"VLAConfig\.{field}="):
@@ -332,6 +334,23 @@ def test_the_point_count_is_checked_and_left_out_of_rgb_configs():
         tiny_cfg("DP", point_cloud=64).validate()
     assert "point_cloud" not in VLAConfig().to_dict()   # RGB configs keep the keys of earlier runs
     assert VLAConfig.from_dict(VLAConfig(point_cloud=64).to_dict()).point_cloud == 64
+
+
+def test_the_readout_head_reads_the_last_token_the_keypoints_and_the_proprio(tokenizer, image_tokenizer):
+    model = tiny_model(tokenizer, image_tokenizer, "A", action_head="mlp", action_keypoints=True,
+                       vlm={**TINY_VLM, "keypoints": 4})
+    assert type(model.action_head).__name__ == "ReadoutHead" and "ActionHead" not in repr(model)
+    batch = batch_for(model, tokenizer, size=2)
+    model(batch)["loss"].backward()
+    assert model.vlm.keypoint_encoder.convs[0].weight.grad.abs().sum() > 0             # through the keypoints
+    assert model.vlm.decoder.embed_tokens.weight.grad.abs().sum() > 0                    # through the last token
+    model.eval()
+    obs = inference_inputs(batch)
+    chunk = model.predict_chunk(obs)
+    assert chunk.shape == (2, model.cfg.chunk, model.cfg.action_dim)
+    moved = {**obs, "proprio": obs["proprio"] + 0.5}
+    assert not torch.allclose(chunk, model.predict_chunk(moved))
+    assert "action_head" not in VLAConfig().to_dict()   # the paper's head keeps earlier runs' configs and hashes
 
 
 @pytest.mark.parametrize("paradigm,plans", [("A", ()), ("I-E", ("L",))])

@@ -24,7 +24,9 @@ from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.spec import ACTION_LOSSES
 
-from .blocks import HeadBlock, block_causal_mask, check_heads, sinusoidal_embedding
+from .blocks import HeadBlock, block_causal_mask, check_heads, merge_heads, sinusoidal_embedding
+
+ACTION_HEADS = ("transformer", "mlp")   # VLAConfig.action_head: the paper's head, or ReadoutHead
 
 
 @dataclass
@@ -155,3 +157,36 @@ class ActionHead(nn.Module):
             t = proprio.new_full((b,), i * dt)
             x = x + dt * self.predict(projected, proprio, x, t, extra_tokens)
         return x
+
+
+class ReadoutHead(nn.Module):
+    """An instrument of bench learn's bisection (VLAConfig.action_head="mlp"), not the paper's head: the pixel
+    reference's MLP (256 x 2, ReLU) in the action head's place. It reads the last VLM layer's value at the last
+    real token (the causal decoder's summary: that token has seen every image and the instruction), the extra
+    tokens (each image's keypoints, with action_keypoints) and the proprio, and regresses the chunk, L1 on the
+    steps that are not padding, as the action head's "l1" loss. Same calls as ActionHead."""
+
+    def __init__(self, cfg: ActionHeadConfig, context_dim: int, n_extra: int, hidden: int = 256, layers: int = 2):
+        super().__init__()
+        self.cfg = cfg
+        width, parts = context_dim + n_extra * cfg.dim + cfg.n_hist * cfg.proprio_dim, []
+        for _ in range(layers):
+            parts += [nn.Linear(width, hidden), nn.ReLU()]
+            width = hidden
+        self.mlp = nn.Sequential(*parts, nn.Linear(width, cfg.chunk * cfg.action_dim))
+
+    def chunk(self, contexts_per_layer, proprio, extra_tokens=None):
+        _, v, mask = contexts_per_layer[-1][0]                       # the last layer's VLM keys / values
+        last = mask.shape[1] - 1 - mask.flip(1).int().argmax(1)      # each row's last real token
+        summary = merge_heads(v)[torch.arange(v.shape[0], device=v.device), last]
+        parts = [summary, proprio.flatten(1)] + ([extra_tokens.flatten(1)] if extra_tokens is not None else [])
+        return self.mlp(torch.cat(parts, dim=1)).view(-1, self.cfg.chunk, self.cfg.action_dim)
+
+    def loss(self, contexts_per_layer, proprio, actions, action_is_pad, extra_tokens=None):
+        error = (self.chunk(contexts_per_layer, proprio, extra_tokens) - actions).abs()
+        valid = (~action_is_pad).to(error.dtype)[:, :, None]
+        return (error * valid).sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1.0)
+
+    @torch.no_grad()
+    def sample(self, contexts_per_layer, proprio, extra_tokens=None, noise=None):
+        return self.chunk(contexts_per_layer, proprio, extra_tokens)

@@ -27,7 +27,7 @@ import torch.nn as nn
 from vlaos_core.config import Config, integer, mapping, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
-from vlaos_core.model.action_head import ActionHead, ActionHeadConfig, FrameKeypoints
+from vlaos_core.model.action_head import ACTION_HEADS, ActionHead, ActionHeadConfig, FrameKeypoints, ReadoutHead
 from vlaos_core.model.backbone import VLM, VLMConfig, VLMOutput, vlm_contexts
 from vlaos_core.model.diffusion_policy import DiffusionPolicy, DPConfig
 from vlaos_core.model.lowlevel import LowLevelConfig, LowLevelPolicy
@@ -76,6 +76,8 @@ class VLAConfig(Config):
     plan_weight: float = setting(1.0, number(0.0))
     action_weight: float = setting(1.0, number(0.0))
     vlm: dict = setting({}, mapping)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
+    action_head: str = setting("transformer", one_of(ACTION_HEADS), absent="transformer")   # "mlp": ReadoutHead,
+    # an instrument of bench learn's bisection (A, I-I; L1; model/action_head.py), not the paper's head
     reference_head: str = setting("mlp", one_of(REFERENCE_HEADS), absent="mlp")   # a reference policy reads its
     # inputs with its MLP, or (bench learn's bisection) with this config's action head (model/reference.py)
 
@@ -115,6 +117,10 @@ class VLAConfig(Config):
         if self.action_keypoints and not (parts.vlm and not parts.hierarchical):
             fail("action_keypoints", self.action_keypoints, f"False for paradigm {self.paradigm!r} (only the "
                  "integrated paradigms' action head reads the VLM's keypoints; H's low level has its own CNNs)")
+        if self.action_head == "mlp" and (parts.explicit or parts.hierarchical or not parts.vlm
+                                          or self.action_loss != "l1" or self.point_cloud):
+            fail("action_head", self.action_head, "'transformer' unless the paradigm is A or I-I with action_loss "
+                 "'l1' and no point cloud (the MLP reads the VLM's last token, the keypoints and the proprio)")
         if self.reference_head != "mlp" and self.paradigm not in REFERENCES:
             fail("reference_head", self.reference_head, f"'mlp' for paradigm {self.paradigm!r} (it sets how a "
                  f"reference policy {REFERENCES} reads its inputs)")
@@ -255,10 +261,12 @@ class IntegratedVLA(PlannerVLM):
                                     chunk=cfg.chunk, action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim,
                                     n_hist=cfg.n_hist, loss=cfg.action_loss, flow_steps=cfg.flow_steps,
                                     dropout=cfg.dropout)
-        self.action_head = ActionHead(head_cfg, context_dims)
+        n_images = cfg.n_hist * cfg.n_views
+        self.action_head = ActionHead(head_cfg, context_dims) if cfg.action_head == "transformer" else \
+            ReadoutHead(head_cfg, self.vlm.kv_dim, n_images if cfg.action_keypoints else 0)
         # The 3D input: the action head attends to the point tokens beside the VLM's keys and values.
         self.point_encoder = PointEncoder(cfg.head_dim) if cfg.point_cloud else None
-        self.frame_keypoints = FrameKeypoints(self.vlm.cfg.keypoints, cfg.n_hist * cfg.n_views, cfg.head_dim) \
+        self.frame_keypoints = FrameKeypoints(self.vlm.cfg.keypoints, n_images, cfg.head_dim) \
             if cfg.action_keypoints else None
         self.last_timing = {}
 
