@@ -346,6 +346,9 @@ def test_a_continual_run_learns_the_tasks_in_order_and_resumes_without_repeating
         return   # the bad-input checks below need to run once
     with pytest.raises(ConfigError, match=r"tasks_per_suite >= 2, got 1"):
         run_spec(tiny_spec(protocol="continual", tasks_per_suite=1), PROFILE, root=tmp_path)
+    with pytest.raises(ConfigError, match=r"points'\]=3 \(the default when not set\): expected an integer in \[2, "
+                                          r"train_steps \+ 1 = 2\]"):
+        run_spec(tiny_spec(protocol="continual", tasks_per_suite=2, train_steps=1), PROFILE, root=tmp_path)
     with pytest.raises(ConfigError, match=r"points'\]=9: expected an integer in \[2, train_steps"):
         tiny_spec(protocol="continual", tasks_per_suite=2, extra={"continual": {"points": 9}})
     with pytest.raises(ConfigError, match=r"extra\['continual'\] sets .* expected protocol='continual'"):

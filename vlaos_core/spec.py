@@ -1,5 +1,6 @@
 """The kit's vocabulary, defined once: paradigms, planning representations, sizes, suites, action losses,
-the one configuration error, and the RunSpec every experiment is made of.
+and the RunSpec every experiment is made of, with its typed settings (RunSettings). The one configuration
+error, ConfigError, lives in config.py with the config mechanism and is importable from here.
 
     spec = RunSpec(suite="long", paradigm="I-E", plans=("L", "V"), seed=1, train_steps=300)
     parse_plans("V+L")      # ("L", "V"): one grammar, "+"-joined in canonical order; "none" is the empty set
@@ -144,7 +145,7 @@ def parse_plans(plans) -> tuple[str, ...]:
 
 
 def _task_order(v) -> bool:
-    return isinstance(v, tuple) and all(isinstance(i, int) and not isinstance(i, bool) for i in v)
+    return isinstance(v, (tuple, list)) and all(isinstance(i, int) and not isinstance(i, bool) for i in v)
 
 
 @dataclass(frozen=True)

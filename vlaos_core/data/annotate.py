@@ -48,10 +48,10 @@ class AnnotationConfig(Config):
                                               # at 20 Hz)
     move_threshold: float = 0.01  # metres over the window below which an axis counts as still
     rotate_threshold: float = 0.15  # radians of yaw over the window below which there is no rotation
-    sigma_px: float = setting(3.0, number(0.0, 100.0, low_open=True))   # affordance Gaussian around the projected
-                                                                          # grasp point, in pixels
-    threshold: float = setting(0.5, number(0.0, 1.0, low_open=True))    # affordance bins: Gaussian (inside the
-                                                                          # target's mask) above this
+    sigma_px: float = setting(3.0, number(0.0, low_open=True))   # affordance Gaussian around the projected grasp
+                                                                   # point, in pixels
+    # affordance bins: the Gaussian (inside the target's mask) above this
+    threshold: float = setting(0.5, number(0.0, 1.0, low_open=True, high_open=True))
     camera: str = "agentview"
     seed: int = 0
 

@@ -168,7 +168,6 @@ class DatasetConfig(Config):
         return self
 
 
-
 def _paths(path_or_paths) -> list[Path]:
     paths = [Path(path_or_paths)] if isinstance(path_or_paths, (str, Path)) else [Path(p) for p in path_or_paths]
     if not paths:

@@ -44,8 +44,14 @@ BEST = "best.pt"
 
 
 def settings(spec: RunSpec) -> dict:
-    """extra.continual's settings, CONTINUAL's where it sets none (the spec checked their values)."""
-    return {**CONTINUAL, **(spec.extra.continual.to_dict() if spec.extra.continual else {})}
+    """extra.continual's settings, CONTINUAL's where it sets none (the spec checked the values it sets; the
+    default points are checked against the spec's steps here)."""
+    out = {**CONTINUAL, **(spec.extra.continual.to_dict() if spec.extra.continual else {})}
+    if out["points"] > spec.train_steps + 1:
+        raise ConfigError(f"{spec.label()}: extra['continual']['points']={out['points']} (the default when not "
+                          f"set): expected an integer in [2, train_steps + 1 = {spec.train_steps + 1}] (e = 0 and "
+                          "at least the task's end)")
+    return out
 
 
 def ordered(spec: RunSpec, tasks: list) -> list:

@@ -15,8 +15,8 @@ On a 3D suite (`3d`) every VLA (not DP, which is RGB only) also reads a point cl
 per observation, as the paper's models do on COLOSSEUM: smoke 32, quick 128, full 512 (a 512-point cloud of
 both 64 px cameras costs about 12 CPU-ms, 128 points about 9; measured 2026-12-18).
 
-`run_extra` is merged into every spec's `extra` (so into its config hash); `vlaos_core/experiment/runner.py`'s
-docstring lists the keys it reads (image_tokenizer_steps, model, train, data, policy, demo_noise).
+`run_extra` is merged into every spec's `extra` (so into its config hash): a dict of `spec.RunSettings` fields
+(image_tokenizer_steps, model, train, data, policy, demo_noise, ...).
 
 The learning recipe (RECIPE, in every profile's run_extra) comes from `python -m vlaos_core bench learn`
 (figures/learning/README.md has every command and curve), A-S on the first two `goal` tasks, 50 demos each,
@@ -197,7 +197,6 @@ class Profile(Config):
         settings = {"points": self.continual_points, **({"replay": replay} if replay else {})}
         return self.specs(suite or self.continual_suite, variants, protocol="continual",
                           tasks_per_suite=self.continual_tasks, extra={"continual": settings})
-
 
 
 PROFILES = {

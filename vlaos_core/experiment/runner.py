@@ -86,7 +86,7 @@ from vlaos_core.model.vla import ACTION_PARTS, TIMED_CALLS, VLAConfig, time_chun
 from vlaos_core.paths import relative_to
 from vlaos_core.sim import EnvConfig, get_suite, make_env
 from vlaos_core.sim.perturb import validate as validate_perturbations
-from vlaos_core.spec import PARADIGM_PARTS, REPRESENTATIONS, WITHOUT_VLM, ConfigError, RunSpec
+from vlaos_core.spec import PARADIGM_PARTS, REPRESENTATIONS, WITHOUT_VLM, ConfigError, PlanningPretrainSettings, RunSpec
 from vlaos_core.train.build import IMAGE_TOKENIZER_STEPS, build_run
 from vlaos_core.train.pretrain import PretrainConfig, cache_path, init_from_file, pretrained_vlm, scene_captions
 from vlaos_core.train.trainer import TrainConfig, as_plain, evaluated_state, load_checkpoint, load_weights, train
@@ -416,7 +416,7 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     its own suite). One tokenizer, fitted on both suites' texts, serves both stages; the IF head keeps stage
     1's frozen image tokenizer, so its bit labels mean the same in both. extra.planning_pretrain:
     {"demos_per_task": 5, "steps": the spec's train_steps}. -> {init, tokenizer, state}."""
-    settings = {**PLANNING_PRETRAIN, **spec.extra.planning_pretrain.to_dict()}
+    settings = {**PLANNING_PRETRAIN, **(spec.extra.planning_pretrain or PlanningPretrainSettings()).to_dict()}
     steps = settings["steps"] or spec.train_steps
     pretrain_path = demo_file("pretrain", get_suite("pretrain"), settings["demos_per_task"], spec.image_size,
                               Path(root) / "data", progress)

@@ -169,6 +169,7 @@ class ReadoutHead(nn.Module):
     def __init__(self, cfg: ActionHeadConfig, context_dim: int, n_extra: int, hidden: int = 256, layers: int = 2):
         super().__init__()
         self.cfg = cfg
+        self.context_dims = [context_dim]   # what it reads, as ActionHead's (the wiring summary reads it)
         width, parts = context_dim + n_extra * cfg.dim + cfg.n_hist * cfg.proprio_dim, []
         for _ in range(layers):
             parts += [nn.Linear(width, hidden), nn.ReLU()]

@@ -165,7 +165,6 @@ class VLMConfig(Config):
         return self
 
 
-
 @dataclass
 class VLMOutput:
     kv: list            # per decoder layer (k, v), each [B, n_kv_heads, T, head_dim], RoPE applied

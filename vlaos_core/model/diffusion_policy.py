@@ -80,7 +80,6 @@ class DPConfig(Config):
         return self
 
 
-
 def squared_cosine_alphas_cumprod(steps: int, max_beta: float = 0.999) -> torch.Tensor:
     """DP's schedule (diffusers' squaredcos_cap_v2): betas from alpha_bar(t) = cos^2((t + 0.008) / 1.008 * pi/2)."""
     t = torch.arange(steps + 1, dtype=torch.float64) / steps

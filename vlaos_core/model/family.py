@@ -70,7 +70,8 @@ def head_shares(params: pd.DataFrame) -> pd.DataFrame:
 def _passes_to_count(model: nn.Module) -> dict[str, nn.Module]:
     """Per part, the module whose every call is one sequential pass through that part."""
     def first_qkv(module):   # runs once per pass, teacher-forced (HeadBlock.forward) or generating (step)
-        return next(m for m in module.modules() if isinstance(m, HeadBlock)).qkv
+        blocks = [m for m in module.modules() if isinstance(m, HeadBlock)]
+        return blocks[0].qkv if blocks else module.mlp   # no attention: the MLP of ReadoutHead
 
     if isinstance(model, (IntegratedVLA, HierarchicalVLA)):
         trunk = model.high if isinstance(model, HierarchicalVLA) else model

@@ -84,7 +84,6 @@ class ReferenceConfig(Config):
         return self
 
 
-
 class ReferencePolicy(nn.Module):
     def __init__(self, cfg: ReferenceConfig, tokenizer):
         super().__init__()

@@ -61,7 +61,6 @@ class EnvConfig(Config):
             raise ValueError(f"EnvConfig.point_cloud={self.point_cloud!r}: expected a number of points >= 0 (0: none)")
 
 
-
 class TabletopEnv(Layout, Views, Progress, Queries, dm_env.Environment):
     def __init__(self, task: Task, config: EnvConfig | None = None):
         self.task = task
