@@ -24,7 +24,7 @@ from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.spec import ACTION_LOSSES
 
-from .blocks import HeadBlock, block_causal_mask, check_heads, merge_heads, sinusoidal_embedding
+from .blocks import HeadBlock, block_causal_mask, check_heads, chunk_loss, merge_heads, mlp, sinusoidal_embedding
 
 ACTION_HEADS = ("transformer", "mlp")   # VLAConfig.action_head: the paper's head, or ReadoutHead
 
@@ -139,8 +139,7 @@ class ActionHead(nn.Module):
             x_t = (1 - t)[:, None, None] * eps + t[:, None, None] * actions
             pred = self.predict(projected, proprio, x_t, t, extra_tokens)
             error = (pred - (actions - eps)).pow(2)
-        valid = (~action_is_pad).to(error.dtype)[:, :, None]
-        return (error * valid).sum() / (valid.sum() * cfg.action_dim).clamp(min=1.0)
+        return chunk_loss(error, action_is_pad)
 
     @torch.no_grad()
     def sample(self, contexts_per_layer, proprio, extra_tokens=None, noise=None):
@@ -170,11 +169,8 @@ class ReadoutHead(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.context_dims = [context_dim]   # what it reads, as ActionHead's (the wiring summary reads it)
-        width, parts = context_dim + n_extra * cfg.dim + cfg.n_hist * cfg.proprio_dim, []
-        for _ in range(layers):
-            parts += [nn.Linear(width, hidden), nn.ReLU()]
-            width = hidden
-        self.mlp = nn.Sequential(*parts, nn.Linear(width, cfg.chunk * cfg.action_dim))
+        self.mlp = mlp(context_dim + n_extra * cfg.dim + cfg.n_hist * cfg.proprio_dim, hidden, layers,
+                       cfg.chunk * cfg.action_dim)
 
     def chunk(self, contexts_per_layer, proprio, extra_tokens=None):
         _, v, mask = contexts_per_layer[-1][0]                       # the last layer's VLM keys / values
@@ -184,9 +180,7 @@ class ReadoutHead(nn.Module):
         return self.mlp(torch.cat(parts, dim=1)).view(-1, self.cfg.chunk, self.cfg.action_dim)
 
     def loss(self, contexts_per_layer, proprio, actions, action_is_pad, extra_tokens=None):
-        error = (self.chunk(contexts_per_layer, proprio, extra_tokens) - actions).abs()
-        valid = (~action_is_pad).to(error.dtype)[:, :, None]
-        return (error * valid).sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1.0)
+        return chunk_loss((self.chunk(contexts_per_layer, proprio, extra_tokens) - actions).abs(), action_is_pad)
 
     @torch.no_grad()
     def sample(self, contexts_per_layer, proprio, extra_tokens=None, noise=None):

@@ -30,6 +30,21 @@ def check_heads(cfg) -> None:
         raise ConfigError(f"{type(cfg).__name__}.dim={cfg.dim}: expected a multiple of n_heads={cfg.n_heads}")
 
 
+def chunk_loss(error: torch.Tensor, action_is_pad: torch.Tensor) -> torch.Tensor:
+    """The mean of a per-entry error [B, chunk, A] over the chunk steps that are not padding."""
+    valid = (~action_is_pad).to(error.dtype)[:, :, None]
+    return (error * valid).sum() / (valid.sum() * error.shape[-1]).clamp(min=1.0)
+
+
+def mlp(width: int, hidden: int, layers: int, out: int, dropout: float | None = None) -> nn.Sequential:
+    """`layers` x (Linear, ReLU[, Dropout]) then a Linear to `out`: the reference policies' regressor."""
+    parts = []
+    for _ in range(layers):
+        parts += [nn.Linear(width, hidden), nn.ReLU()] + ([nn.Dropout(dropout)] if dropout is not None else [])
+        width = hidden
+    return nn.Sequential(*parts, nn.Linear(width, out))
+
+
 def rope_tables(positions: torch.Tensor, head_dim: int, base: float = 10000.0):
     """cos/sin tables [*, T, head_dim] for integer positions [*, T] (rotate-half convention, as Qwen2)."""
     inv_freq = 1.0 / (base ** (torch.arange(0, head_dim, 2, device=positions.device).float() / head_dim))

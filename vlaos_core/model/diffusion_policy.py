@@ -29,7 +29,7 @@ import torch.nn.functional as F
 
 from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
-from vlaos_core.model.blocks import HeadBlock, sinusoidal_embedding, spatial_softmax, split_heads
+from vlaos_core.model.blocks import HeadBlock, chunk_loss, sinusoidal_embedding, spatial_softmax, split_heads
 from vlaos_core.spec import ConfigError
 
 
@@ -205,8 +205,7 @@ class DiffusionPolicy(nn.Module):
         alpha_bar = self.alphas_cumprod[step][:, None, None]
         noisy = alpha_bar.sqrt() * actions + (1 - alpha_bar).sqrt() * noise
         error = (self.denoise(self.observation_tokens(batch), noisy, step) - noise).pow(2)
-        valid = (~batch["action_is_pad"]).to(error.dtype)[:, :, None]
-        loss = (error * valid).sum() / (valid.sum() * cfg.action_dim).clamp(min=1.0)
+        loss = chunk_loss(error, batch["action_is_pad"])
         return {"loss": loss, "action": loss}
 
     @torch.no_grad()

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from vlaos_core.config import Config, number, one_of, positive, setting
 from vlaos_core.model.action_head import ActionHead, ActionHeadConfig
 from vlaos_core.model.backbone import DECODER_SHAPES
-from vlaos_core.model.blocks import KeypointEncoder
+from vlaos_core.model.blocks import KeypointEncoder, chunk_loss, mlp
 from vlaos_core.spec import REFERENCES, ConfigError, prompt
 
 REFERENCE_HEADS = ("mlp", "action_head")
@@ -108,11 +108,8 @@ class ReferencePolicy(nn.Module):
                 action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim, n_hist=cfg.n_hist, dropout=cfg.dropout),
                 context_dims=[cfg.head_dim])
             return
-        layers, width = [], cfg.n_hist * cfg.proprio_dim + sum(widths)
-        for _ in range(cfg.layers):
-            layers += [nn.Linear(width, cfg.hidden), nn.ReLU(), nn.Dropout(cfg.dropout)]
-            width = cfg.hidden
-        self.mlp = nn.Sequential(*layers, nn.Linear(width, cfg.chunk * cfg.action_dim))
+        self.mlp = mlp(cfg.n_hist * cfg.proprio_dim + sum(widths), cfg.hidden, cfg.layers, cfg.chunk * cfg.action_dim,
+                       dropout=cfg.dropout)
 
     def set_state_bounds(self, privileged: np.ndarray) -> None:
         """The oracle's normalisation from its training vectors [N, state_dim]: q01 / q99 per entry."""
@@ -171,9 +168,7 @@ class ReferencePolicy(nn.Module):
         if self.cfg.head == "action_head":   # the action head's own L1 over the chunk steps that are not padding
             loss = self.head.loss(self.contexts(batch), batch["proprio"], batch["actions"], batch["action_is_pad"])
             return {"loss": loss, "action": loss}
-        error = (self.chunk(batch) - batch["actions"]).abs()
-        valid = (~batch["action_is_pad"]).to(error.dtype)[:, :, None]
-        loss = (error * valid).sum() / (valid.sum() * self.cfg.action_dim).clamp(min=1.0)
+        loss = chunk_loss((self.chunk(batch) - batch["actions"]).abs(), batch["action_is_pad"])
         return {"loss": loss, "action": loss}
 
 
