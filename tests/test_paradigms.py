@@ -376,6 +376,23 @@ def test_frame_keypoints_reach_the_actions_and_stay_out_of_the_trunk(paradigm, p
             p.zero_()
     assert not torch.allclose(before, model.predict_chunk(obs, plans=plans_given))
     assert "action_keypoints" not in VLAConfig().to_dict()   # earlier runs' configs keep their keys and hashes
+
+
+def test_direct_inputs_reach_every_action_token_and_need_the_keypoints(tokenizer, image_tokenizer):
+    model = tiny_model(tokenizer, image_tokenizer, "A", action_keypoints=True, direct_inputs=True,
+                       vlm={**TINY_VLM, "keypoints": 4})
+    batch = batch_for(model, tokenizer, size=2)
+    model(batch)["loss"].backward()
+    assert model.action_head.direct_in.weight.grad.abs().sum() > 0
+    model.eval()
+    obs = inference_inputs(batch)
+    before = model.predict_chunk(obs)
+    with torch.no_grad():   # the attention path untouched: the direct read alone moves the actions
+        model.action_head.direct_in.weight.zero_()
+    assert not torch.allclose(before, model.predict_chunk(obs))
+    with pytest.raises(ConfigError, match="direct_inputs=True: expected False unless action_keypoints is True"):
+        tiny_cfg("A", direct_inputs=True).validate()
+    assert "direct_inputs" not in VLAConfig().to_dict()
     given = VLAConfig(action_keypoints=True, vlm={"keypoints": 32})
     assert VLAConfig.from_dict(given.to_dict()).validate() == given
 

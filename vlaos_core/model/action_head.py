@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
-from vlaos_core.config import Config, number, one_of, positive, setting
+from vlaos_core.config import Config, integer, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.spec import ACTION_LOSSES
 
@@ -41,6 +41,8 @@ class ActionHeadConfig(Config):
     loss: str = setting("l1", one_of(ACTION_LOSSES))
     flow_steps: int = setting(10, positive)
     dropout: float = setting(0.1, number(0.0, 1.0))
+    direct_tokens: int = setting(0, integer(0), absent=0)   # > 0: that many extra tokens and the proprio also
+    # enter every action token's input through one linear map (VLAConfig.direct_inputs)
 
     def __post_init__(self):
         super().__post_init__()
@@ -83,6 +85,10 @@ class ActionHead(nn.Module):
         # Learned positions: HeadBlock has no RoPE, and history steps / chunk steps must be told apart.
         self.proprio_pos = nn.Parameter(torch.randn(cfg.n_hist, d) * 0.02)
         self.action_pos = nn.Parameter(torch.randn(cfg.chunk, d) * 0.02)
+        # An instrument of bench learn's bisection: the action tokens also read the extra tokens and the proprio
+        # directly, as the pixel reference's MLP does, not only through attention.
+        self.direct_in = nn.Linear(cfg.direct_tokens * d + cfg.n_hist * cfg.proprio_dim, d) \
+            if cfg.direct_tokens else None
         self.blocks = nn.ModuleList(HeadBlock(d, cfg.n_heads, self.context_dims, dropout=cfg.dropout)
                                     for _ in range(cfg.n_layers))
         self.norm = nn.LayerNorm(d)
@@ -111,6 +117,12 @@ class ActionHead(nn.Module):
         time_token = self.time_mlp(sinusoidal_embedding(t, cfg.dim))[:, None]
         proprio_tokens = self.proprio_in(proprio) + self.proprio_pos
         action_tokens = self.action_in(noisy_actions) + self.action_pos
+        if self.direct_in is not None:
+            if extra_tokens.shape[1] != cfg.direct_tokens:
+                raise ValueError(f"ActionHead: {extra_tokens.shape[1]} extra tokens, expected direct_tokens="
+                                 f"{cfg.direct_tokens}")
+            direct = torch.cat([extra_tokens.flatten(1), proprio.flatten(1)], dim=1)
+            action_tokens = action_tokens + self.direct_in(direct)[:, None]
         x = torch.cat([time_token, extra_tokens, proprio_tokens, action_tokens], dim=1)
         allowed = block_causal_mask([1, extra_tokens.shape[1], cfg.n_hist, cfg.chunk], device=x.device)
         for block, context in zip(self.blocks, projected):

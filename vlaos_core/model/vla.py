@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields, replace
 import torch
 import torch.nn as nn
 
-from vlaos_core.config import Config, integer, mapping, number, one_of, positive, setting
+from vlaos_core.config import Config, boolean, integer, mapping, number, one_of, positive, setting
 from vlaos_core.data.demos import KIT_ACTION_DIM, KIT_PROPRIO_DIM
 from vlaos_core.data.visual_plan import VISUAL_KEYS, draw_visual_plan, parse_visual_plan
 from vlaos_core.model.action_head import ACTION_HEADS, ActionHead, ActionHeadConfig, FrameKeypoints, ReadoutHead
@@ -78,6 +78,8 @@ class VLAConfig(Config):
     vlm: dict = setting({}, mapping)   # overrides for VLMConfig.for_size (e.g. n_layers, d_model)
     action_head: str = setting("transformer", one_of(ACTION_HEADS), absent="transformer")   # "mlp": ReadoutHead,
     # an instrument of bench learn's bisection (A, I-I; L1; model/action_head.py), not the paper's head
+    direct_inputs: bool = setting(False, boolean, absent=False)   # with action_keypoints: the keypoint tokens and the
+    # proprio also enter every action token's input (model/action_head.py), an instrument of bench learn's bisection
     reference_head: str = setting("mlp", one_of(REFERENCE_HEADS), absent="mlp")   # a reference policy reads its
     # inputs with its MLP, or (bench learn's bisection) with this config's action head (model/reference.py)
 
@@ -121,6 +123,9 @@ class VLAConfig(Config):
                                           or self.action_loss != "l1" or self.point_cloud):
             fail("action_head", self.action_head, "'transformer' unless the paradigm is A or I-I with action_loss "
                  "'l1' and no point cloud (the MLP reads the VLM's last token, the keypoints and the proprio)")
+        if self.direct_inputs and (not self.action_keypoints or self.point_cloud or self.action_head != "transformer"):
+            fail("direct_inputs", self.direct_inputs, "False unless action_keypoints is True with the transformer "
+                 "action head and no point cloud (the keypoint tokens are what the action tokens read directly)")
         if self.reference_head != "mlp" and self.paradigm not in REFERENCES:
             fail("reference_head", self.reference_head, f"'mlp' for paradigm {self.paradigm!r} (it sets how a "
                  f"reference policy {REFERENCES} reads its inputs)")
@@ -257,11 +262,11 @@ class IntegratedVLA(PlannerVLM):
     def __init__(self, cfg: VLAConfig, tokenizer, image_tokenizer=None):
         super().__init__(cfg, tokenizer, image_tokenizer)
         context_dims = [self.vlm.kv_dim] + ([cfg.head_dim] * len(cfg.plans) if cfg.explicit else [])
+        n_images = cfg.n_hist * cfg.n_views
         head_cfg = ActionHeadConfig(n_layers=self.vlm.cfg.n_layers, dim=cfg.head_dim, n_heads=cfg.head_heads,
                                     chunk=cfg.chunk, action_dim=cfg.action_dim, proprio_dim=cfg.proprio_dim,
                                     n_hist=cfg.n_hist, loss=cfg.action_loss, flow_steps=cfg.flow_steps,
-                                    dropout=cfg.dropout)
-        n_images = cfg.n_hist * cfg.n_views
+                                    dropout=cfg.dropout, direct_tokens=n_images if cfg.direct_inputs else 0)
         self.action_head = ActionHead(head_cfg, context_dims) if cfg.action_head == "transformer" else \
             ReadoutHead(head_cfg, self.vlm.kv_dim, n_images if cfg.action_keypoints else 0)
         # The 3D input: the action head attends to the point tokens beside the VLM's keys and values.
