@@ -34,6 +34,22 @@ def test_bench_model_json_report(capsys):
     assert rows["I-E/L"]["infer_gflop_per_chunk"] > rows["A"]["infer_gflop_per_chunk"]
 
 
+def test_bench_model_recipe_builds_what_the_profiles_train(capsys):
+    from vlaos_core.experiment.profiles import RECIPE
+    reports = {}
+    for flags in ([], ["--recipe"]):
+        assert cli(["bench", "model", "--json", "--variants", "A,I-I/V", "--train-steps", "1", "--infer-reps", "1",
+                    "--batch-size", "2", "--matmul-n", "256"] + flags) == 0
+        reports[bool(flags)] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert reports[False]["model_settings"] == {} and reports[True]["model_settings"] == RECIPE["model"]
+    # the recipe's keypoint encoder is part of every variant's VLM
+    for name in ("A", "I-I/V"):
+        assert reports[True]["variants"][name]["params"]["vlm"] > reports[False]["variants"][name]["params"]["vlm"]
+    rows = reports[True]["variants"]
+    assert rows["A"]["train_step_vs_A"] == 1.0
+    assert rows["I-I/V"]["train_step_vs_A"] == pytest.approx(rows["I-I/V"]["train_step_ms"] / rows["A"]["train_step_ms"])
+
+
 def test_bench_model_rejects_unknown_variants(capsys):
     with pytest.raises(SystemExit):
         cli(["bench", "model", "--variants", "A,I-X/L"])

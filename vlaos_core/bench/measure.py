@@ -43,13 +43,14 @@ def count_flops(fn) -> int:
     return counter.get_total_flops()
 
 
-def bench_variant(paradigm, plans, args, tokenizer, device) -> dict:
+def bench_variant(paradigm, plans, args, tokenizer, device, model_settings: dict | None = None) -> dict:
+    """One variant's report; model_settings: VLAConfig fields every variant is built with (e.g. RECIPE's)."""
     torch.manual_seed(0)
     image_tokenizer = ImageTokenizer(ImageTokenizerConfig(image_size=args.image_size)).freeze()
     cfg = VLAConfig(paradigm=paradigm, plans=plans, size=args.size, image_size=args.image_size,
                     n_views=2, n_hist=1, chunk=8, point_cloud=args.point_cloud,
                     lang_max_len=len(tokenizer.encode(SAMPLE_LANGUAGE)),
-                    visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)))
+                    visual_max_len=len(tokenizer.encode(SAMPLE_VISUAL)), **(model_settings or {}))
     model = build_vla(cfg, tokenizer, image_tokenizer if plans_of_kind(plans, "image") else None).to(device)
     counts = param_counts(model)
     batch = to_device(synthetic_batch(cfg, tokenizer, args.batch_size), device)

@@ -32,16 +32,19 @@ def print_table(report: dict):
     peak = report["machine"]["peak_gflops_fp32"]
     print(f"device {report['machine']['device']}, threads {report['machine']['threads']}: peak matmul "
           f"{peak:.0f} GFLOP/s fp32, {report['machine']['peak_gflops_bf16']:.0f} GFLOP/s bf16 "
-          f"(n={report['machine']['matmul_n']}); size {report['size']}, train batch {report['batch_size']}")
+          f"(n={report['machine']['matmul_n']}); size {report['size']}, train batch {report['batch_size']}"
+          + (f", model settings {report['model_settings']}" if report["model_settings"] else ""))
     header = (f"{'variant':<14}{'params':>10}{'vlm':>10}{'heads/vlm':>18}{'train s/s':>11}{'GFLOP/s':>9}"
-              f"{'%peak':>7}{'infer ms':>10}{'plan %':>8}")
+              f"{'%peak':>7}{'step/A':>8}{'infer ms':>10}{'plan %':>8}")
     print(header)
     print("-" * len(header))
     for name, row in report["variants"].items():
         ratios = ",".join(f"{v:.0%}" for v in row["head_ratio_to_vlm"].values())
         print(f"{name:<14}{row['params']['total']:>10,}{row['params']['vlm']:>10,}{ratios:>18}"
               f"{row['train_samples_per_s']:>11.1f}{row['train_gflops']:>9.1f}"
-              f"{100 * row['train_gflops'] / peak:>6.1f}%{row['infer_ms_per_chunk']:>10.1f}"
+              f"{100 * row['train_gflops'] / peak:>6.1f}%"
+              + (f"{row['train_step_vs_A']:>7.2f}x" if "train_step_vs_A" in row else f"{'':>8}")
+              + f"{row['infer_ms_per_chunk']:>10.1f}"
               f"{100 * row['planning_share']:>7.0f}%")
     parts = ["plan_" + r.name for r in REPRESENTATIONS.values()] + ["action_head | lowlevel", "point_encoder"]
     print(f"heads/vlm: trainable parameters of each head ({', '.join(parts)}, those present) over the VLM's")
@@ -62,6 +65,9 @@ def main(argv: list[str]) -> int:
                         help="the 3D variants: every model also reads N points per observation (0: RGB only)")
     parser.add_argument("--variants", default="all",
                         help="comma list like A,I-E/L,H/L+V+IF (default: all 13)")
+    parser.add_argument("--recipe", action="store_true",
+                        help="build every variant as the profiles train it (profiles.RECIPE's model settings: the "
+                             "VLM's keypoint token); default: the paper's architecture alone")
     parser.add_argument("--device", default="auto", help="cpu, cuda, or auto (CUDA when available)")
     args = parser.parse_args(argv)
     if args.batch_size < 1 or args.train_steps < 1 or args.infer_reps < 1:
@@ -75,24 +81,29 @@ def main(argv: list[str]) -> int:
     import torch
 
     from vlaos_core.bench.measure import bench_variant, peak_matmul_gflops
+    from vlaos_core.experiment.profiles import RECIPE
     from vlaos_core.model.samples import sample_tokenizer
     torch.set_num_threads(args.threads)
     device = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
     tokenizer = sample_tokenizer()
+    model_settings = RECIPE["model"] if args.recipe else {}
     report = {"size": args.size, "batch_size": args.batch_size, "image_size": args.image_size,
-              "point_cloud": args.point_cloud,
+              "point_cloud": args.point_cloud, "model_settings": model_settings,
               "machine": {"device": str(device), "threads": torch.get_num_threads(), "matmul_n": args.matmul_n,
                           "peak_gflops_fp32": peak_matmul_gflops(device, torch.float32, args.matmul_n),
                           "peak_gflops_bf16": peak_matmul_gflops(device, torch.bfloat16, args.matmul_n)},
               "variants": {}}
     for name in wanted:
         start = time.perf_counter()
-        report["variants"][name] = bench_variant(*known[name], args, tokenizer, device)
+        report["variants"][name] = bench_variant(*known[name], args, tokenizer, device, model_settings)
         report["variants"][name]["bench_s"] = time.perf_counter() - start
         if not args.json:
             print(f"{name}: done in {report['variants'][name]['bench_s']:.1f} s")
+    a_step = report["variants"].get("A", {}).get("train_step_ms")
     for row in report["variants"].values():
         row["train_fraction_of_peak_fp32"] = row["train_gflops"] / report["machine"]["peak_gflops_fp32"]
+        if a_step:   # a step's cost as a multiple of A's, measured in the same run
+            row["train_step_vs_A"] = row["train_step_ms"] / a_step
     print_table(report)
     if args.json:
         print(json.dumps(report, default=float))
