@@ -47,7 +47,8 @@ def test_bench_model_recipe_builds_what_the_profiles_train(capsys):
         assert reports[True]["variants"][name]["params"]["vlm"] > reports[False]["variants"][name]["params"]["vlm"]
     rows = reports[True]["variants"]
     assert rows["A"]["train_step_vs_A"] == 1.0
-    assert rows["I-I/V"]["train_step_vs_A"] == pytest.approx(rows["I-I/V"]["train_step_ms"] / rows["A"]["train_step_ms"])
+    ratio = rows["I-I/V"]["train_step_ms"] / rows["A"]["train_step_ms"]
+    assert rows["I-I/V"]["train_step_vs_A"] == pytest.approx(ratio)
 
 
 def test_bench_model_rejects_unknown_variants(capsys):
