@@ -376,6 +376,8 @@ def test_frame_keypoints_reach_the_actions_and_stay_out_of_the_trunk(paradigm, p
             p.zero_()
     assert not torch.allclose(before, model.predict_chunk(obs, plans=plans_given))
     assert "action_keypoints" not in VLAConfig().to_dict()   # earlier runs' configs keep their keys and hashes
+    given = VLAConfig(action_keypoints=True, vlm={"keypoints": 32})
+    assert VLAConfig.from_dict(given.to_dict()).validate() == given
 
 
 def test_direct_inputs_reach_every_action_token_and_need_the_keypoints(tokenizer, image_tokenizer):
@@ -393,8 +395,6 @@ def test_direct_inputs_reach_every_action_token_and_need_the_keypoints(tokenizer
     with pytest.raises(ConfigError, match="direct_inputs=True: expected False unless action_keypoints is True"):
         tiny_cfg("A", direct_inputs=True).validate()
     assert "direct_inputs" not in VLAConfig().to_dict()
-    given = VLAConfig(action_keypoints=True, vlm={"keypoints": 32})
-    assert VLAConfig.from_dict(given.to_dict()).validate() == given
 
 
 @pytest.mark.parametrize("paradigm", [k for k, p in PARADIGM_PARTS.items() if not p.reference])

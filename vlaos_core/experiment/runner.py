@@ -431,9 +431,7 @@ def planning_stage(spec: RunSpec, profile: Profile, root, data_path: Path, data_
     # cloud (the pretrain suite's demos have none) and the keypoints handed to the action head (trunk_state
     # drops both parts anyway), with the head's direct read of them.
     action_side = ("point_cloud", "action_keypoints", "direct_inputs")
-    model = spec.extra.model
-    if set(action_side) & set(model or {}):
-        model = {k: v for k, v in model.items() if k not in action_side}
+    model = spec.extra.model and {k: v for k, v in spec.extra.model.items() if k not in action_side}
     extra = dataclasses.replace(spec.extra, planning_pretrain=None, model=model)
     stage = dataclasses.replace(spec.training_spec(), suite="pretrain", paradigm="I-I", planning_pretrain=False,
                                 train_steps=steps, demos_per_task=settings["demos_per_task"], tasks_per_suite=None,

@@ -37,7 +37,8 @@ def chunk_loss(error: torch.Tensor, action_is_pad: torch.Tensor) -> torch.Tensor
 
 
 def mlp(width: int, hidden: int, layers: int, out: int, dropout: float | None = None) -> nn.Sequential:
-    """`layers` x (Linear, ReLU[, Dropout]) then a Linear to `out`: the reference policies' regressor."""
+    """`layers` x (Linear, ReLU[, Dropout]) then a Linear to `out`: the reference policies' and ReadoutHead's
+    regressor."""
     parts = []
     for _ in range(layers):
         parts += [nn.Linear(width, hidden), nn.ReLU()] + ([nn.Dropout(dropout)] if dropout is not None else [])
